@@ -1,0 +1,1 @@
+"""Haptic Bayesian exploration of grasp stability (paper 003)."""

@@ -1,0 +1,42 @@
+cmake_minimum_required(VERSION 3.8)
+project(regrasp_cell_interfaces)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(builtin_interfaces REQUIRED)
+find_package(std_msgs REQUIRED)
+find_package(geometry_msgs REQUIRED)
+find_package(sensor_msgs REQUIRED)
+
+file(GLOB _msgs RELATIVE ${CMAKE_CURRENT_SOURCE_DIR} msg/*.msg)
+file(GLOB _srvs RELATIVE ${CMAKE_CURRENT_SOURCE_DIR} srv/*.srv)
+file(GLOB _actions RELATIVE ${CMAKE_CURRENT_SOURCE_DIR} action/*.action)
+list(SORT _msgs)
+list(SORT _srvs)
+list(SORT _actions)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  ${_msgs} ${_srvs} ${_actions}
+  DEPENDENCIES builtin_interfaces std_msgs geometry_msgs sensor_msgs
+)
+
+# The ROS 2 wheels on PyPI export message targets whose include directories name paths of the
+# machine the wheels were built on; CMake refuses such targets. Drop the include directories that
+# do not exist here (generator expressions are kept). On a normal ROS install every path exists,
+# so this changes nothing there.
+get_directory_property(_imported_targets IMPORTED_TARGETS)
+foreach(_target IN LISTS _imported_targets)
+  get_target_property(_includes ${_target} INTERFACE_INCLUDE_DIRECTORIES)
+  if(_includes)
+    set(_kept "")
+    foreach(_dir IN LISTS _includes)
+      if(_dir MATCHES "^\\$<" OR EXISTS "${_dir}")
+        list(APPEND _kept "${_dir}")
+      endif()
+    endforeach()
+    set_target_properties(${_target} PROPERTIES INTERFACE_INCLUDE_DIRECTORIES "${_kept}")
+  endif()
+endforeach()
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()

@@ -1,0 +1,17 @@
+# One event in the life of a trial, published by a cell's trial runner on /<cell>/trial_events.
+# The bag recorder starts a trial's bag on TRIAL_STARTED and closes it on TRIAL_ENDED.
+
+uint8 TRIAL_STARTED = 0
+uint8 STATE_ENTERED = 1
+uint8 TRIAL_ENDED = 2
+uint8 CAMPAIGN_ENDED = 3
+
+builtin_interfaces/Time stamp
+string cell               # e.g. "regrasp"
+string campaign           # campaign name (folder under the bag root)
+uint64 trial_id           # 0-based, unique within the campaign
+uint8 kind                # one of the constants above
+string state              # FSM state entered (STATE_ENTERED) or the state at the end
+string outcome            # set on TRIAL_ENDED, e.g. "grasped", "dropped_on_platform", "lost"
+string reason             # why: a failure reason or the transition's trigger
+uint64 seed               # the trial's random seed

@@ -1,0 +1,41 @@
+"""Recording and replay of rosbag2 bags with MCAP storage, without rclpy.
+
+Front doors:
+- `BagWriter`: one rosbag2 directory (metadata.yaml version 9 + one MCAP file).
+- `CampaignRecorder`: a campaign folder holding one bag per trial and an append-only index, so a
+  crash loses at most the trial in flight and a restart neither overwrites nor duplicates trials.
+- `read_bag`, `read_campaign`: typed messages and trial records for offline fitting; corrupt or
+  truncated bags are reported and skipped.
+"""
+
+from regrasp_cell.bagio.campaign import CampaignRecorder, TrialIndexRecord, read_index
+from regrasp_cell.bagio.errors import BagError, BagReadError, BagWriteError
+from regrasp_cell.bagio.reader import (
+    BagMessage,
+    CampaignRead,
+    TrialRecord,
+    read_bag,
+    read_campaign,
+)
+from regrasp_cell.bagio.typestore import cell_typestore, message_definition
+from regrasp_cell.bagio.values import QosSpec, TopicSpec
+from regrasp_cell.bagio.writer import BagWriter
+
+__all__ = [
+    "BagError",
+    "BagMessage",
+    "BagReadError",
+    "BagWriteError",
+    "BagWriter",
+    "CampaignRead",
+    "CampaignRecorder",
+    "QosSpec",
+    "TopicSpec",
+    "TrialIndexRecord",
+    "TrialRecord",
+    "cell_typestore",
+    "message_definition",
+    "read_bag",
+    "read_campaign",
+    "read_index",
+]

@@ -1,0 +1,155 @@
+"""Reading bags and campaigns back: typed messages and trial records for offline fitting."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rosbags.highlevel import AnyReader
+
+from regrasp_cell.bagio.campaign import read_index
+from regrasp_cell.bagio.errors import BagReadError
+from regrasp_cell.bagio.typestore import cell_typestore
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    """One decoded message; `msg` is a rosbags dataclass with the ROS field names."""
+
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    msg: Any
+
+
+def read_bag(path: Path | str, topics: Iterable[str] | None = None) -> list[BagMessage]:
+    """All messages of one bag in log-time order, decoded; BagReadError if it is unreadable.
+
+    The whole bag is read before returning so that a truncated bag fails here, not halfway
+    through the caller's loop.
+    """
+    path = Path(path)
+    wanted = set(topics) if topics is not None else None
+    try:
+        with AnyReader([path], default_typestore=cell_typestore()) as reader:
+            connections = [
+                c for c in reader.connections if wanted is None or c.topic in wanted
+            ]
+            return [
+                BagMessage(c.topic, c.msgtype, t, reader.deserialize(raw, c.msgtype))
+                for c, t, raw in reader.messages(connections=connections)
+            ]
+    except Exception as error:  # rosbags raises many kinds on damaged files: report them all
+        raise BagReadError(f"{path}: {type(error).__name__}: {error}") from error
+
+
+@dataclass(frozen=True)
+class TrialRecord:
+    """A recorded trial: its index entry and its messages grouped by topic."""
+
+    trial_id: int
+    outcome: str
+    seed: int
+    bag: Path
+    messages: dict[str, list[BagMessage]]
+
+    def first(self, topic: str) -> Any | None:
+        """The first decoded message on `topic`, or None when the trial has none."""
+        found = self.messages.get(topic)
+        return found[0].msg if found else None
+
+
+@dataclass
+class CampaignRead:
+    """The readable trials of a campaign (by trial id) and a note per skipped bag."""
+
+    trials: list[TrialRecord] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+
+
+def read_campaign(
+    folder: Path | str,
+    topics: Iterable[str] | None = None,
+    on_skip: Callable[[str], None] | None = None,
+) -> CampaignRead:
+    """Read every indexed trial of a campaign folder; corrupt or missing bags are skipped.
+
+    Each skipped bag gets a note in `skipped` (and is passed to `on_skip`, e.g. a logger).
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise BagReadError(f"{folder}: no such campaign folder")
+    index, problems = read_index(folder)
+    result = CampaignRead(skipped=list(problems))
+    topic_list = list(topics) if topics is not None else None
+    for trial_id in sorted(index):
+        entry = index[trial_id]
+        bag = folder / entry.bag
+        try:
+            messages = read_bag(bag, topic_list)
+        except BagReadError as error:
+            result.skipped.append(str(error))
+            continue
+        grouped: dict[str, list[BagMessage]] = {}
+        for message in messages:
+            grouped.setdefault(message.topic, []).append(message)
+        result.trials.append(TrialRecord(trial_id, entry.outcome, entry.seed, bag, grouped))
+    if on_skip is not None:
+        for note in result.skipped:
+            on_skip(note)
+    return result
+
+
+def iter_campaigns(root: Path | str) -> Iterator[Path]:
+    """Campaign folders (those holding an index) directly under a bag root."""
+    for child in sorted(Path(root).iterdir()):
+        if (child / "index.jsonl").exists():
+            yield child
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    """One serialized message with the QoS its topic was recorded with (rosbag2 metadata)."""
+
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    cdr: bytes
+    reliability: str
+    durability: str
+
+
+def read_raw(path: Path | str, topics: Iterable[str] | None = None) -> list[RawMessage]:
+    """All serialized messages of one bag in log-time order, for replay."""
+    path = Path(path)
+    wanted = set(topics) if topics is not None else None
+    try:
+        with AnyReader([path], default_typestore=cell_typestore()) as reader:
+            connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
+            qos = {}
+            for c in connections:
+                offered = getattr(c.ext, "offered_qos_profiles", None) or []
+                first = offered[0] if offered and not isinstance(offered, str) else None
+                qos[c.id] = (
+                    first.reliability.name.lower() if first else "reliable",
+                    first.durability.name.lower() if first else "volatile",
+                )
+            return [
+                RawMessage(c.topic, c.msgtype, t, bytes(raw), *qos[c.id])
+                for c, t, raw in reader.messages(connections=connections)
+            ]
+    except Exception as error:  # rosbags raises many kinds on damaged files: report them all
+        raise BagReadError(f"{path}: {type(error).__name__}: {error}") from error
+
+
+def bag_folders(path: Path | str) -> list[Path]:
+    """The bags at `path`: the bag itself, or a campaign's indexed bags in trial order."""
+    path = Path(path)
+    if (path / "metadata.yaml").exists():
+        return [path]
+    index, _ = read_index(path)
+    if not index:
+        raise BagReadError(f"{path}: neither a bag (metadata.yaml) nor a campaign (index.jsonl)")
+    return [path / index[trial_id].bag for trial_id in sorted(index)]

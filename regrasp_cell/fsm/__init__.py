@@ -1,0 +1,1 @@
+"""Finite-state machines of the trial runners: states and transitions as data (no rclpy)."""

@@ -1,0 +1,221 @@
+"""bag_recorder: records configured topics into a campaign folder, one bag per trial.
+
+Subscribes: the configured `topics` (raw CDR, any type; each once it has a publisher, with QoS
+matching it) and `trial_event_topic` (regrasp_cell_interfaces/msg/TrialEvent), whose
+TRIAL_STARTED opens a trial's bag and TRIAL_ENDED closes it (after late messages, see
+`regrasp_cell.bagio.trial_router`).
+Serves `~/get_index` (regrasp_cell_interfaces/srv/GetCampaignIndex): the recorded trials of a
+campaign and the next trial id, so that a restarted trial runner resumes without losing or
+duplicating trials. Publishes nothing.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from builtin_interfaces.msg import Time
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from regrasp_cell_interfaces.msg import TrialEvent, TrialIndexEntry
+from regrasp_cell_interfaces.srv import GetCampaignIndex
+
+from regrasp_cell.bagio import QosSpec, TopicSpec
+from regrasp_cell.bagio.campaign import read_index, validate_campaign_name
+from regrasp_cell.bagio.errors import BagError
+from regrasp_cell.bagio.trial_router import TrialRouter
+from regrasp_cell.bagio.typestore import leading_stamp_ns
+from regrasp_cell.bagio.values import Durability, Reliability
+from regrasp_cell.ros.main import run_node
+from regrasp_cell.ros.params import declare_config, param
+from regrasp_cell.ros.qos import EVENT_QOS
+from regrasp_cell.ros.services import guarded
+
+TRIAL_EVENT_TYPE = "regrasp_cell_interfaces/msg/TrialEvent"
+
+
+def message_class(msgtype: str) -> type:
+    """The Python message class of `pkg/msg/Type`; ValueError when it is not installed."""
+    package, kind, name = msgtype.split("/")
+    try:
+        return getattr(importlib.import_module(f"{package}.{kind}"), name)
+    except (ImportError, AttributeError) as error:
+        raise ValueError(f"message type {msgtype!r} is not installed") from error
+
+
+def stamp_ns(stamp: Time) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def ns_stamp(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    bag_root: str = param("bags", "folder holding one sub-folder per campaign")
+    topics: list[str] = param(
+        [],
+        "topics to record, each 'name' or 'name:pkg/msg/Type'; each is subscribed once it has "
+        "a publisher, with QoS matching the publishers (a name without a type takes theirs)",
+    )
+    trial_event_topic: str = param("/trial_events", "TrialEvent topic that delimits trials")
+    discovery_period_s: float = param(
+        0.2, "how often publishers of recorded topics are looked up (wall s)"
+    )
+    close_delay_s: float = param(
+        0.5, "wall seconds an ended trial's bag stays open for late messages (or to the next start)"
+    )
+    max_buffered_messages: int = param(
+        10000, "messages held between trials, waiting for the next trial's start"
+    )
+
+    def __post_init__(self) -> None:
+        for entry in self.topics:
+            name, _, msgtype = entry.partition(":")
+            TopicSpec(name, msgtype or "std_msgs/msg/Empty")
+        if self.close_delay_s <= 0 or self.discovery_period_s <= 0:
+            raise ValueError("close_delay_s and discovery_period_s must be > 0")
+
+
+class BagRecorder(Node):
+    """Records raw CDR messages of configured topics into per-trial bags of a campaign."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__("bag_recorder", **node_kwargs)
+        self.config = declare_config(self, RecorderConfig)
+        self.router = TrialRouter(self.config.bag_root, self.config.max_buffered_messages)
+        self._topic_subscriptions: dict[str, tuple[TopicSpec, Any]] = {}
+        self._wanted: dict[str, str] = {}
+        for entry in self.config.topics:
+            name, _, msgtype = entry.partition(":")
+            if name != self.config.trial_event_topic:
+                self._wanted[name] = msgtype
+        self._discover()
+        self._event_spec = TopicSpec(self.config.trial_event_topic, TRIAL_EVENT_TYPE)
+        self.create_subscription(
+            TrialEvent, self.config.trial_event_topic, self._on_event, EVENT_QOS
+        )
+        self.create_service(GetCampaignIndex, "~/get_index", guarded(self, self._on_get_index))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(self.config.discovery_period_s, self._discover, clock=steady)
+        self.create_timer(self.config.close_delay_s / 2, self._flush_due, clock=steady)
+
+    def _subscribe(self, topic: str, msgtype: str, publishers: list[QoSProfile]) -> None:
+        """Subscribe raw with the QoS that matches every current publisher (as rosbag2 does)."""
+        best_effort = any(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in publishers)
+        latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in publishers)
+        spec = TopicSpec(
+            topic,
+            msgtype,
+            QosSpec(
+                Reliability.BEST_EFFORT if best_effort else Reliability.RELIABLE,
+                Durability.TRANSIENT_LOCAL if latched else Durability.VOLATILE,
+                EVENT_QOS.depth,
+            ),
+        )
+        current = self._topic_subscriptions.get(topic)
+        if current is not None:
+            if current[0] == spec:
+                return
+            self.destroy_subscription(current[1])
+        qos = QoSProfile(
+            depth=spec.qos.depth,
+            reliability=(
+                ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE
+            ),
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+        )
+        subscription = self.create_subscription(
+            message_class(msgtype), topic, lambda data, s=spec: self._on_raw(s, data), qos, raw=True
+        )
+        self._topic_subscriptions[topic] = (spec, subscription)
+        if current is None:
+            self.get_logger().info(f"recording {topic} ({msgtype}, {spec.qos.reliability.value})")
+
+    def _discover(self) -> None:
+        """Subscribe to each wanted topic once it has a publisher; follow publishers' QoS."""
+        types = dict(self.get_topic_names_and_types())
+        for topic in sorted(self._wanted):
+            msgtype = self._wanted[topic] or (types.get(topic) or [None])[0]
+            publishers = [info.qos_profile for info in self.get_publishers_info_by_topic(topic)]
+            if msgtype is not None and publishers:
+                self._subscribe(topic, msgtype, publishers)
+
+    def recording(self, topic: str) -> TopicSpec | None:
+        """The spec a topic is being recorded with, or None while it has no publisher."""
+        current = self._topic_subscriptions.get(topic)
+        return None if current is None else current[0]
+
+    def _on_raw(self, spec: TopicSpec, data: bytes) -> None:
+        time_ns = leading_stamp_ns(spec.msgtype, data) or self.get_clock().now().nanoseconds
+        try:
+            self.router.write(spec, time_ns, data)
+        except BagError as error:
+            self.get_logger().error(f"dropped a message on {spec.topic}: {error}")
+
+    def _on_event(self, event: TrialEvent) -> None:
+        stamp = stamp_ns(event.stamp)
+        data = serialize_message(event)
+        try:
+            if event.kind == TrialEvent.TRIAL_STARTED:
+                known = event.campaign in self.router.campaigns
+                self.router.start(event.campaign, event.trial_id, stamp, event.seed)
+                if not known:
+                    for note in self.router.campaign(event.campaign).notes:
+                        self.get_logger().warning(f"{event.campaign}: {note}")
+            self.router.write(self._event_spec, stamp, data)
+            if event.kind == TrialEvent.TRIAL_ENDED and not self.router.end(
+                event.campaign, event.trial_id, event.outcome, stamp, time.monotonic()
+            ):
+                self.get_logger().warning(
+                    f"TRIAL_ENDED for {event.campaign}/{event.trial_id}, which is not open"
+                )
+            if event.kind == TrialEvent.CAMPAIGN_ENDED:
+                self.router.flush()
+        except (BagError, ValueError) as error:
+            self.get_logger().error(f"trial event {event.campaign}/{event.trial_id}: {error}")
+
+    def _flush_due(self) -> None:
+        try:
+            self.router.flush(time.monotonic(), self.config.close_delay_s)
+        except BagError as error:
+            self.get_logger().error(f"closing a trial bag failed: {error}")
+
+    def _on_get_index(
+        self, request: GetCampaignIndex.Request, response: GetCampaignIndex.Response
+    ) -> GetCampaignIndex.Response:
+        name = validate_campaign_name(request.campaign)
+        if name in self.router.campaigns:
+            self.router.flush()
+            records = self.router.campaigns[name].index
+        else:
+            records, _ = read_index(self.router.root / name)
+        response.trials = [
+            TrialIndexEntry(
+                trial_id=r.trial_id,
+                bag=r.bag,
+                outcome=r.outcome,
+                message_count=r.message_count,
+                start=ns_stamp(r.start_ns),
+                end=ns_stamp(r.end_ns),
+            )
+            for r in sorted(records.values(), key=lambda r: r.trial_id)
+        ]
+        response.next_trial_id = max(records, default=-1) + 1
+        response.success = True
+        response.message = f"{len(records)} trials recorded in {name}"
+        return response
+
+    def destroy_node(self) -> None:
+        """Finish the ending trial; an unfinished one is moved to `_incomplete/`."""
+        self.router.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(lambda: BagRecorder(), args)

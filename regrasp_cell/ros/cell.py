@@ -1,0 +1,198 @@
+"""`cell`: start a configured set of nodes in one process (one executor) or one process each.
+
+A cell file (`config/<cell>.cell.yaml`) names the nodes and the parameter files:
+
+    cell: demo
+    nodes:
+      - executable: demo_campaign
+        required: true          # the cell stops when this node finishes
+      - executable: bag_recorder
+    parameters: [demo.yaml]     # ROS parameter files, relative to the cell file
+
+The launch files in launch/ start the same executables with the same files on a full ROS 2
+install.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+SOURCE_CONFIG = Path(__file__).resolve().parents[2] / "config"
+SHUTDOWN_GRACE_S = 10.0
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    executable: str
+    name: str
+    required: bool
+
+
+@dataclass(frozen=True)
+class CellSpec:
+    cell: str
+    nodes: tuple[NodeSpec, ...]
+    parameter_files: tuple[Path, ...]
+
+
+def config_dirs() -> list[Path]:
+    """Where cell and parameter files are looked up: the source tree, then the install."""
+    return [SOURCE_CONFIG, Path(sys.prefix) / "share" / "regrasp_cell" / "config"]
+
+
+def find_cell_file(name_or_path: str) -> Path:
+    path = Path(name_or_path)
+    if path.suffix in {".yaml", ".yml"} and path.exists():
+        return path
+    for folder in config_dirs():
+        candidate = folder / f"{name_or_path}.cell.yaml"
+        if candidate.exists():
+            return candidate
+    raise ValueError(f"no cell file {name_or_path!r} (looked for <name>.cell.yaml in config/)")
+
+
+def load_cell(path: Path) -> CellSpec:
+    """Parse and check a cell file; ValueError names what is wrong."""
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data.get("nodes"), list) or not data["nodes"]:
+        raise ValueError(f"{path}: 'nodes' must be a non-empty list")
+    nodes = []
+    for entry in data["nodes"]:
+        entry = {"executable": entry} if isinstance(entry, str) else dict(entry)
+        if "executable" not in entry:
+            raise ValueError(f"{path}: every node needs an 'executable'")
+        nodes.append(
+            NodeSpec(
+                executable=entry["executable"],
+                name=entry.get("name", entry["executable"]),
+                required=bool(entry.get("required", False)),
+            )
+        )
+    files = []
+    for name in data.get("parameters", []):
+        file = (path.parent / name).resolve()
+        if not file.exists():
+            raise ValueError(f"{path}: parameter file {name} not found")
+        files.append(file)
+    return CellSpec(data.get("cell", path.stem), tuple(nodes), tuple(files))
+
+
+def ros_args(spec: CellSpec, node: NodeSpec, overrides: list[str]) -> list[str]:
+    """The --ros-args of one node: its name, the cell's parameter files, its overrides."""
+    args = ["--ros-args", "-r", f"__node:={node.name}"]
+    for file in spec.parameter_files:
+        args += ["--params-file", str(file)]
+    prefix = f"{node.name}."
+    for item in overrides:
+        target, _, assignment = item.partition(".")
+        if f"{target}." == prefix:
+            args += ["-p", assignment.replace("=", ":=", 1)]
+    return args
+
+
+def run_embedded(spec: CellSpec, overrides: list[str]) -> int:
+    """All nodes in this process on one executor (the embedded default)."""
+    import rclpy
+
+    from regrasp_cell.ros.main import init, spin_nodes
+    from regrasp_cell.ros.registry import node_class
+
+    stop = init()
+    nodes = []
+    try:
+        for node in spec.nodes:
+            cls = node_class(node.executable)
+            nodes.append(cls(cli_args=ros_args(spec, node, overrides)))
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        for created in nodes:
+            created.destroy_node()
+        rclpy.shutdown()
+        return 2
+    spin_nodes(nodes, stop)
+    return 0
+
+
+def _executable(name: str) -> str:
+    local = Path(sys.executable).parent / name
+    found = str(local) if local.exists() else shutil.which(name)
+    if found is None:
+        raise ValueError(f"executable {name!r} not found next to {sys.executable} or on PATH")
+    return found
+
+
+def run_processes(spec: CellSpec, overrides: list[str]) -> int:
+    """Each node in its own process; Ctrl-C or SIGTERM stops all; a required one ends the cell."""
+    children = {
+        node: subprocess.Popen([_executable(node.executable), *ros_args(spec, node, overrides)])
+        for node in spec.nodes
+    }
+    stopping = False
+
+    def request_stop(signum: int, frame: object) -> None:
+        nonlocal stopping
+        stopping = True
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    exit_code = 0
+    while not stopping:
+        for node, child in children.items():
+            code = child.poll()
+            if code is not None and (node.required or code != 0):
+                exit_code = exit_code or code
+                stopping = True
+        if all(child.poll() is not None for child in children.values()):
+            break
+        time.sleep(0.1)
+    for child in children.values():
+        if child.poll() is None:
+            child.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + SHUTDOWN_GRACE_S
+    for child in children.values():
+        try:
+            child.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+    return exit_code
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="cell", description=__doc__.splitlines()[0])
+    parser.add_argument("cell", help="cell name (config/<name>.cell.yaml) or a cell file path")
+    parser.add_argument(
+        "--processes", action="store_true", help="one process per node instead of one in all"
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NODE.PARAM=VALUE",
+        help="override a parameter of one node (repeatable)",
+    )
+    args = parser.parse_args(argv)
+    try:
+        spec = load_cell(find_cell_file(args.cell))
+        for item in args.set:
+            if "." not in item.split("=", 1)[0] or "=" not in item:
+                raise ValueError(f"--set wants NODE.PARAM=VALUE, got {item!r}")
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    return (run_processes if args.processes else run_embedded)(spec, args.set)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

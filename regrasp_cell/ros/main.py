@@ -1,0 +1,69 @@
+"""The standard `main()` of a node: init, spin, clean shutdown on Ctrl-C or SIGTERM.
+
+rclpy's own signal handling raises KeyboardInterrupt wherever the main thread happens to be,
+which can cut a callback in half (say, between closing a bag and indexing it). Here SIGINT and
+SIGTERM only set a flag; the executor finishes the callback it is in, then the nodes are
+destroyed in order, so they can close their files.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Callable, Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+POLL_S = 0.1
+"""Longest time the executor waits before looking at the stop flag again (wall s)."""
+
+
+def init(args: Sequence[str] | None = None) -> threading.Event:
+    """rclpy.init without its signal handlers; returns the flag SIGINT and SIGTERM set."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    return stop
+
+
+def spin_nodes(nodes: Sequence[Node], stop: threading.Event) -> None:
+    """Spin nodes on one executor until `stop` is set or a node ends the context, then destroy
+    them (which closes their files) and shut rclpy down."""
+    executor = SingleThreadedExecutor()
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=POLL_S)
+    except ExternalShutdownException:
+        pass
+    finally:
+        for node in reversed(nodes):
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+    """Entry point body of a node executable; returns the process exit code."""
+    stop = init(args)
+    try:
+        node = factory()
+    except ValueError as error:  # a bad parameter: say which and stop
+        print(f"error: {error}")
+        if rclpy.ok():
+            rclpy.shutdown()
+        return 2
+    spin_nodes([node], stop)
+    return 0
+
+
+def request_shutdown(node: Node) -> None:
+    """End the process's spin from inside a callback (a finished job ends its cell)."""
+    node.context.try_shutdown()

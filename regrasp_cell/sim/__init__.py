@@ -1,0 +1,1 @@
+"""The simulated cell (pybullet, no rclpy): world, arm, grippers, cameras, objects."""

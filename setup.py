@@ -1,0 +1,45 @@
+"""ament_python package `regrasp_cell`: cells, drivers, perception and model servers."""
+
+from pathlib import Path
+
+from setuptools import find_packages, setup
+
+PACKAGE = "regrasp_cell"
+
+# Every node and command-line tool; `make setup` also installs a `lib/regrasp_cell/<name>`
+# wrapper for each so that `ros2 run regrasp_cell <name>` finds it in a pip-installed venv.
+EXECUTABLES = {
+    "cell": "regrasp_cell.ros.cell:main",
+    "bag_recorder": "regrasp_cell.nodes.bag_recorder:main",
+    "bag_replay": "regrasp_cell.nodes.bag_replay:main",
+    "demo_campaign": "regrasp_cell.nodes.demo_campaign:main",
+}
+
+
+def _tree(folder: str) -> list[tuple[str, list[str]]]:
+    """data_files entries installing `folder` under share/<package>/, keeping sub-folders."""
+    entries: dict[str, list[str]] = {}
+    for path in sorted(Path(folder).rglob("*")):
+        if path.is_file() and "__pycache__" not in path.parts:
+            entries.setdefault(f"share/{PACKAGE}/{path.parent}", []).append(str(path))
+    return sorted(entries.items())
+
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=["regrasp_cell*", "grasp_density*", "haptic_explore*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        *_tree("config"),
+        *_tree("launch"),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="Regrasp Cell Engineering",
+    maintainer_email="engineering@regrasp-cell.dev",
+    description="Autonomous grasp data-collection cells on ROS 2",
+    license="Apache-2.0",
+    entry_points={"console_scripts": [f"{name} = {path}" for name, path in EXECUTABLES.items()]},
+)

@@ -1,0 +1,85 @@
+"""Shared fixtures. ROS tests get their own DDS domain, localhost-only discovery, one context
+per test and a harness that spins nodes on one executor with deadlines instead of sleeps."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+# Set before rclpy is first imported (its import re-executes the interpreter with this environment;
+# the pid, and so the domain, stays the same). Each test session gets its own domain.
+os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+
+# The ROS wheels re-execute the interpreter on the first `import rclpy`; do it here, while pytest
+# has only just started, rather than halfway through the run.
+import rclpy  # noqa: E402
+
+
+class RosHarness:
+    """Nodes of one test on one executor, spun until a condition holds or a deadline passes."""
+
+    def __init__(self) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes: list = []
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def node(self, name: str):
+        """A plain helper node in this test's context."""
+        from rclpy.node import Node
+
+        return self.add(Node(name, context=self.context))
+
+    def spin_until(self, condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+        """Spin until `condition()` is true; False when `timeout_s` wall seconds pass first."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.01)
+        return condition()
+
+    def call(self, client, request, timeout_s: float = 10.0):
+        """Wait for the service, call it, spin until the answer arrives."""
+        assert self.spin_until(client.service_is_ready, timeout_s), f"{client.srv_name} not ready"
+        future = client.call_async(request)
+        assert self.spin_until(future.done, timeout_s), f"{client.srv_name} did not answer"
+        return future.result()
+
+    def close(self) -> None:
+        for node in reversed(self.nodes):
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.executor.shutdown()
+        self.context.try_shutdown()
+
+
+@pytest.fixture
+def ros() -> Iterator[RosHarness]:
+    harness = RosHarness()
+    try:
+        yield harness
+    finally:
+        harness.close()
+
+
+@pytest.fixture
+def venv_bin() -> Path:
+    import sys
+
+    return Path(sys.executable).parent

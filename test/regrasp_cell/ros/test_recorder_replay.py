@@ -1,0 +1,188 @@
+"""bag_recorder and bag_replay through ROS: record trials, read them back, replay and compare."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped
+from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
+from regrasp_cell_interfaces.msg import TrialEvent
+from regrasp_cell_interfaces.srv import GetCampaignIndex
+from sensor_msgs.msg import PointCloud2
+
+from regrasp_cell.bagio import read_campaign
+from regrasp_cell.nodes.bag_recorder import BagRecorder
+from regrasp_cell.nodes.bag_replay import BagReplay
+from regrasp_cell.ros.conversions import (
+    cloud_from_points,
+    points_from_cloud,
+    pose_stamped,
+    stamp_from_ns,
+)
+from regrasp_cell.ros.qos import EVENT_QOS, SENSOR_QOS
+
+N_PER_TRIAL = 4
+TRIALS = 2
+
+
+def recorder_node(ros, bag_root: Path) -> BagRecorder:
+    return ros.add(
+        BagRecorder(
+            context=ros.context,
+            parameter_overrides=[
+                Parameter("bag_root", value=str(bag_root)),
+                Parameter(
+                    "topics",
+                    value=["/cam/cloud:sensor_msgs/msg/PointCloud2", "/cube/pose"],
+                ),
+                Parameter("close_delay_s", value=0.2),
+            ],
+        )
+    )
+
+
+def publish_campaign(ros, recorder: BagRecorder) -> list[tuple[PointCloud2, PoseStamped]]:
+    """Publish TRIALS trials of N_PER_TRIAL clouds and poses each; return what was sent."""
+    node = ros.node("runner")
+    events = node.create_publisher(TrialEvent, "/trial_events", EVENT_QOS)
+    clouds = node.create_publisher(PointCloud2, "/cam/cloud", EVENT_QOS)
+    poses = node.create_publisher(PoseStamped, "/cube/pose", EVENT_QOS)
+    assert ros.spin_until(
+        lambda: recorder.recording("/cam/cloud") is not None
+        and recorder.recording("/cube/pose") is not None
+        and all(p.get_subscription_count() > 0 for p in (events, clouds, poses))
+    )
+    rng = np.random.default_rng(3)
+    sent = []
+    t_ns = 5_000_000_000
+    for trial in range(TRIALS):
+        events.publish(
+            TrialEvent(stamp=stamp_from_ns(t_ns), campaign="rt", trial_id=trial, seed=trial,
+                       kind=TrialEvent.TRIAL_STARTED, cell="test")
+        )
+        for _ in range(N_PER_TRIAL):
+            t_ns += 1_000_000
+            T = np.eye(4)
+            T[:3, 3] = rng.normal(size=3)
+            cloud = cloud_from_points(rng.normal(size=(64, 3)), "world", stamp_from_ns(t_ns))
+            pose = pose_stamped(T, "world", stamp_from_ns(t_ns))
+            clouds.publish(cloud)
+            poses.publish(pose)
+            sent.append((cloud, pose))
+            ros.executor.spin_once(timeout_sec=0)
+        t_ns += 1_000_000
+        events.publish(
+            TrialEvent(stamp=stamp_from_ns(t_ns), campaign="rt", trial_id=trial,
+                       kind=TrialEvent.TRIAL_ENDED, outcome="grasped", cell="test")
+        )
+        t_ns += 1_000_000
+    assert ros.spin_until(lambda: len(recorder.router.finished) == TRIALS, timeout_s=10)
+    return sent
+
+
+def test_record_then_read_back_and_replay(ros, tmp_path: Path) -> None:
+    recorder = recorder_node(ros, tmp_path)
+    sent = publish_campaign(ros, recorder)
+
+    read = read_campaign(tmp_path / "rt")
+    assert [t.trial_id for t in read.trials] == list(range(TRIALS))
+    for trial in read.trials:
+        assert len(trial.messages["/cam/cloud"]) == N_PER_TRIAL
+        assert len(trial.messages["/cube/pose"]) == N_PER_TRIAL
+        kinds = [m.msg.kind for m in trial.messages["/trial_events"]]
+        assert kinds == [TrialEvent.TRIAL_STARTED, TrialEvent.TRIAL_ENDED]
+    recorded_clouds = [m for t in read.trials for m in t.messages["/cam/cloud"]]
+    for message, (cloud, _) in zip(recorded_clouds, sent, strict=True):
+        assert bytes(message.msg.data) == bytes(cloud.data)
+
+    # The recorder answers index queries, and names a bad campaign field.
+    client = ros.node("asker").create_client(GetCampaignIndex, "/bag_recorder/get_index")
+    answer = ros.call(client, GetCampaignIndex.Request(campaign="rt"))
+    assert answer.success and answer.next_trial_id == TRIALS
+    assert [e.trial_id for e in answer.trials] == list(range(TRIALS))
+    bad = ros.call(client, GetCampaignIndex.Request(campaign="../etc"))
+    assert not bad.success and "campaign" in bad.message
+
+    # Replay as fast as possible onto the same topics; a subscriber sees every message again.
+    received: dict[str, list] = {"/cam/cloud": [], "/cube/pose": []}
+    listener = ros.node("listener")
+    listener.create_subscription(
+        PointCloud2, "/cam/cloud", lambda m: received["/cam/cloud"].append(m), EVENT_QOS
+    )
+    listener.create_subscription(
+        PoseStamped, "/cube/pose", lambda m: received["/cube/pose"].append(m), EVENT_QOS
+    )
+    replay = ros.add(
+        BagReplay(
+            context=ros.context,
+            parameter_overrides=[
+                Parameter("bag", value=str(tmp_path / "rt")),
+                Parameter("rate", value=0.0),
+                Parameter("topics", value=["/cam/cloud", "/cube/pose"]),
+                Parameter("wait_for_subscribers", value=1),
+            ],
+        )
+    )
+    total = TRIALS * N_PER_TRIAL
+    assert ros.spin_until(
+        lambda: len(received["/cam/cloud"]) == total and len(received["/cube/pose"]) == total
+    )
+    assert replay.done and replay.published == 2 * total
+    for got, (cloud, _) in zip(received["/cam/cloud"], sent, strict=True):
+        assert got.header == cloud.header
+        np.testing.assert_array_equal(points_from_cloud(got), points_from_cloud(cloud))
+    for got, (_, pose) in zip(received["/cube/pose"], sent, strict=True):
+        assert got == pose
+
+
+def test_recorded_cdr_decodes_with_rclpy(ros, tmp_path: Path) -> None:
+    recorder = recorder_node(ros, tmp_path)
+    sent = publish_campaign(ros, recorder)
+    from regrasp_cell.bagio.reader import read_raw
+
+    raw = read_raw(tmp_path / "rt" / "trial_000000", ["/cube/pose"])
+    decoded = [deserialize_message(m.cdr, PoseStamped) for m in raw]
+    assert decoded == [pose for _, pose in sent[:N_PER_TRIAL]]
+
+
+def test_replay_paces_by_recorded_time(ros, tmp_path: Path) -> None:
+    """At rate 1 the replay of 3 trials spanning 12 ms is not published all in one tick."""
+    recorder = recorder_node(ros, tmp_path)
+    publish_campaign(ros, recorder)
+    replay = ros.add(
+        BagReplay(
+            context=ros.context,
+            parameter_overrides=[
+                Parameter("bag", value=str(tmp_path / "rt" / "trial_000000")),
+                Parameter("rate", value=0.001),  # 1000x slower: 6 ms of bag take 6 s
+            ],
+        )
+    )
+    ros.spin_until(lambda: replay.published > 0, timeout_s=5)
+    assert 0 < replay.published < len(replay.messages)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "field"),
+    [
+        ([Parameter("bag", value="")], "bag"),
+        ([Parameter("bag", value="/nonexistent"), Parameter("rate", value=-1.0)], "rate"),
+        ([Parameter("bag", value="/nonexistent")], "bag"),
+    ],
+)
+def test_replay_rejects_bad_parameters(ros, overrides, field: str) -> None:
+    with pytest.raises(ValueError, match=field):
+        BagReplay(context=ros.context, parameter_overrides=overrides)
+
+
+def test_recorder_follows_a_best_effort_publisher(ros, tmp_path: Path) -> None:
+    from regrasp_cell.bagio.values import Reliability
+
+    recorder = recorder_node(ros, tmp_path)
+    ros.node("camera").create_publisher(PointCloud2, "/cam/cloud", SENSOR_QOS)
+    assert ros.spin_until(lambda: recorder.recording("/cam/cloud") is not None)
+    assert recorder.recording("/cam/cloud").qos.reliability == Reliability.BEST_EFFORT
+    assert recorder.recording("/cube/pose") is None
