@@ -1,0 +1,181 @@
+"""The Panda parallel-jaw hand: open, close to a width with a force limit, held-object test.
+
+A JOINT_GEAR constraint (gearRatio -1) couples the two finger joints so they stay symmetric and
+a grasped object does not creep between them for numerical reasons (measured: 0.5 mm slip in
+5 s without it, none with it). The finger motors are position controlled with the force limit
+as their maximum force, so the grip force on an object is the commanded force.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pybullet as p
+
+from regrasp_cell.sim.robot import FINGER_JOINTS
+
+if TYPE_CHECKING:
+    from regrasp_cell.sim.robot import PandaArm
+    from regrasp_cell.sim.world import SimWorld
+
+MAX_WIDTH_M = 0.08
+MAX_FORCE_N = 70.0  # the Panda hand's continuous force
+
+
+class GripperResult(enum.IntEnum):
+    SUCCEEDED = 0
+    INVALID = 1
+    PREEMPTED = 2
+    TIMEOUT = 3
+
+
+@dataclass
+class GripperHandle:
+    """Outcome of one gripper command; ``done`` turns True when ``code`` is final."""
+
+    command: str
+    width_m: float
+    force_N: float
+    code: GripperResult | None = None
+    message: str = ""
+    done: bool = False
+    end_time_ns: int | None = None
+
+    @property
+    def succeeded(self) -> bool:
+        return self.code == GripperResult.SUCCEEDED
+
+    def _finish(self, code: GripperResult, message: str, time_ns: int) -> None:
+        self.code, self.message, self.done, self.end_time_ns = code, message, True, time_ns
+
+
+class PandaGripper:
+    """Finger gap (m), effort (N) and the gap test of paper 001 for "object held"."""
+
+    open_force_N: float = 20.0
+    timeout_s: float = 3.0
+
+    def __init__(self, world: SimWorld, arm: PandaArm) -> None:
+        self.world = world
+        self.arm = arm
+        self._load()
+        self._hook = world.add_step_hook(self._on_step, "panda_gripper")
+
+    def _load(self) -> None:
+        w, b = self.world, self.arm.body_id
+        cid = w.client_id
+        old = getattr(self, "_active", None)
+        if old is not None:
+            old._finish(GripperResult.PREEMPTED, "world reset", w.time_ns)
+        for j in FINGER_JOINTS:
+            p.resetJointState(b, j, MAX_WIDTH_M / 2, 0.0, physicsClientId=cid)
+        self.gear = p.createConstraint(
+            b, FINGER_JOINTS[0], b, FINGER_JOINTS[1], p.JOINT_GEAR, [1, 0, 0], [0, 0, 0],
+            [0, 0, 0], physicsClientId=cid,
+        )
+        p.changeConstraint(self.gear, gearRatio=-1, erp=0.1, maxForce=50, physicsClientId=cid)
+        self._active: GripperHandle | None = None
+        self._last_command = "open"
+        self._target_width = MAX_WIDTH_M
+        self._still_steps = 0
+        self._start_step = w.step_count
+        self._drive(MAX_WIDTH_M, self.open_force_N, 0.1)
+
+    def _drive(self, width: float, force: float, speed: float) -> None:
+        for j in FINGER_JOINTS:
+            p.setJointMotorControl2(
+                self.arm.body_id, j, p.POSITION_CONTROL, targetPosition=width / 2, force=force,
+                maxVelocity=speed / 2, physicsClientId=self.world.client_id,
+            )
+
+    # ----------------------------------------------------------------- state
+    def finger_positions(self) -> np.ndarray:
+        st = p.getJointStates(self.arm.body_id, list(FINGER_JOINTS),
+                              physicsClientId=self.world.client_id)
+        return np.array([s[0] for s in st])
+
+    def gap_m(self) -> float:
+        """Distance between the finger pads (sum of the two finger joint positions)."""
+        return float(np.sum(self.finger_positions()))
+
+    def effort(self) -> float:
+        """Mean magnitude of the two finger motor forces (the grip force when holding)."""
+        st = p.getJointStates(self.arm.body_id, list(FINGER_JOINTS),
+                              physicsClientId=self.world.client_id)
+        return float(np.mean([abs(s[3]) for s in st]))
+
+    @property
+    def busy(self) -> bool:
+        return self._active is not None
+
+    def object_held(self, min_gap_m: float = 0.004, open_margin_m: float = 0.003) -> bool:
+        """Paper 001's closure test: after a close, the gap stays between closed-empty and open.
+
+        False while the fingers are still moving, after an open command, or when the fingers
+        closed on nothing (gap near zero) or stayed at the width they were opened to.
+        """
+        if self._last_command != "close" or self._active is not None:
+            return False
+        g = self.gap_m()
+        return min_gap_m < g < MAX_WIDTH_M - open_margin_m
+
+    # ----------------------------------------------------------------- commands
+    def _command(self, kind: str, width: float, force: float, speed: float) -> GripperHandle:
+        w = self.world
+        h = GripperHandle(kind, float(width) if np.isscalar(width) else math.nan,
+                          float(force) if np.isscalar(force) else math.nan)
+        for nm, v, lo, hi in (("width_m", width, 0.0, MAX_WIDTH_M),
+                              ("force_N", force, 1e-6, MAX_FORCE_N),
+                              ("speed", speed, 1e-6, 1.0)):
+            if not (isinstance(v, int | float) and math.isfinite(v) and lo <= v <= hi):
+                msg = f"{nm} must be in [{lo}, {hi}], got {v!r}"
+                h._finish(GripperResult.INVALID, msg, w.time_ns)
+                return h
+        if self._active is not None:
+            self._active._finish(GripperResult.PREEMPTED, f"preempted by {kind}", w.time_ns)
+        self._active = h
+        self._start_step = w.step_count
+        self._still_steps = 0
+        if w._consume_gripper_ignore():
+            h.message = "ignored"
+            return h
+        self._last_command = kind
+        self._target_width = float(width)
+        self._drive(float(width), float(force) * w.hidden.gripper_force_scale, float(speed))
+        return h
+
+    def open(self, width_m: float = MAX_WIDTH_M, *, speed: float = 0.1) -> GripperHandle:
+        """Open to ``width_m`` (m) at ``speed`` (m/s of gap change)."""
+        return self._command("open", width_m, self.open_force_N, speed)
+
+    def close(
+        self, width_m: float = 0.0, *, force_N: float = 20.0, speed: float = 0.05
+    ) -> GripperHandle:
+        """Close towards ``width_m`` pressing with at most ``force_N`` per finger (a grasp)."""
+        return self._command("close", width_m, force_N, speed)
+
+    def execute(self, handle: GripperHandle, margin_s: float = 10.0) -> GripperHandle:
+        self.world.run_until(lambda: handle.done, margin_s)
+        return handle
+
+    def _on_step(self, world: SimWorld) -> None:
+        h = self._active
+        if h is None:
+            return
+        k = world.step_count - self._start_step
+        st = p.getJointStates(self.arm.body_id, list(FINGER_JOINTS),
+                              physicsClientId=world.client_id)
+        v = max(abs(s[1]) for s in st)
+        self._still_steps = self._still_steps + 1 if v < 2e-3 else 0
+        if k >= 12 and self._still_steps >= 12:
+            self._active = None
+            gap = self.gap_m()
+            msg = h.message or f"stopped at gap {gap * 1e3:.1f} mm"
+            h._finish(GripperResult.SUCCEEDED, msg, world.time_ns)
+        elif k >= self.timeout_s * world.rate_hz:
+            self._active = None
+            h._finish(GripperResult.TIMEOUT, "fingers still moving", world.time_ns)

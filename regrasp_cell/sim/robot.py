@@ -1,0 +1,582 @@
+"""Franka Panda arm of the simulated cell (pybullet_data franka_panda/panda.urdf).
+
+Inverse kinematics runs on a private kinematic twin (a second DIRECT client holding only the
+arm) so that queries never disturb the physics world: pybullet's damped-least-squares IK with
+null space (joint limits, rest pose), seeded from the rest pose and refined from its own answer
+until the forward-kinematics residual is below 0.2 mm (pybullet alone stops near 1 mm).
+Moves are executed by a step hook that tracks an interpolated joint trajectory with position
+control, so they run deterministically inside :meth:`SimWorld.step`.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+
+if TYPE_CHECKING:
+    from regrasp_cell.sim.world import SimWorld
+
+PANDA_URDF = os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf")
+ARM_JOINTS = tuple(range(7))
+FINGER_JOINTS = (9, 10)
+TOOL_LINK = 11  # panda_grasptarget: between the fingertips, 105 mm below the hand flange
+REST_Q = (0.0, -0.35, 0.0, -2.3, 0.0, 1.95, math.pi / 4)
+ARM_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINT_NAMES = ("panda_finger_joint1", "panda_finger_joint2")
+SHOULDER = np.array([0.0, 0.0, 0.333])
+MAX_REACH_M = 0.87
+TOP_DOWN_XYZW = (1.0, 0.0, 0.0, 0.0)  # tool z pointing down, fingers closing along world y
+
+
+class MoveResult(enum.IntEnum):
+    """Result codes of a move (as a move action would report them)."""
+
+    SUCCEEDED = 0
+    UNREACHABLE = 1
+    IK_FAILED = 2
+    COLLISION = 3
+    TIMEOUT = 4
+    BUSY = 5
+    INVALID = 6
+    CANCELED = 7
+
+
+@dataclass
+class MoveHandle:
+    """Progress and outcome of one move; ``done`` turns True when ``code`` is final."""
+
+    code: MoveResult | None = None
+    message: str = ""
+    done: bool = False
+    target_q: np.ndarray | None = None
+    start_time_ns: int = 0
+    end_time_ns: int | None = None
+    final_position_error_m: float = math.nan
+
+    @property
+    def succeeded(self) -> bool:
+        return self.code == MoveResult.SUCCEEDED
+
+    def _finish(self, code: MoveResult, message: str, time_ns: int) -> None:
+        self.code, self.message, self.done, self.end_time_ns = code, message, True, time_ns
+
+
+@dataclass
+class IKSolution:
+    q: np.ndarray
+    position_error_m: float
+    orientation_error_rad: float
+    within_limits: bool
+
+
+@dataclass
+class ReachabilityResult:
+    """Per-pose answers of :meth:`PandaArm.reachability`."""
+
+    reachable: np.ndarray
+    position_error_m: np.ndarray
+    orientation_error_rad: np.ndarray
+    within_limits: np.ndarray
+    q: np.ndarray
+
+
+@dataclass
+class JointStateSample:
+    names: tuple[str, ...]
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
+@dataclass
+class _Trajectory:
+    times: np.ndarray  # s from start, waypoint times
+    qs: np.ndarray  # (K, 7)
+    handle: MoveHandle
+    start_step: int
+    deadline_step: int
+    goal_position: np.ndarray | None = None
+    goal_orientation: np.ndarray | None = None
+    settle_steps: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+def quat_angle(q1: np.ndarray, q2: np.ndarray) -> float:
+    """Rotation angle between two unit quaternions (treats q and -q as the same)."""
+    a = np.asarray(q1, float)
+    b = np.asarray(q2, float)
+    if float(np.dot(a, b)) < 0:
+        b = -b
+    return 4.0 * math.atan2(float(np.linalg.norm(a - b)), float(np.linalg.norm(a + b)))
+
+
+def _quintic(s: np.ndarray) -> np.ndarray:
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
+    d = float(np.dot(q0, q1))
+    if d < 0:
+        q1, d = -q1, -d
+    if d > 0.9995:
+        q = q0 + s * (q1 - q0)
+        return q / np.linalg.norm(q)
+    th = math.acos(d)
+    return (math.sin((1 - s) * th) * q0 + math.sin(s * th) * q1) / math.sin(th)
+
+
+class PandaArm:
+    """The arm: joint states, tool pose, IK, reachability, and moves run as a step hook."""
+
+    collision_force_N: float = 30.0
+    position_tolerance_m: float = 0.0015
+    orientation_tolerance_rad: float = math.radians(1.0)
+    waypoint_rate_hz: float = 30.0
+    settle_limit_s: float = 1.5
+
+    def __init__(self, world: SimWorld) -> None:
+        self.world = world
+        self._twin = p.connect(p.DIRECT)
+        self._twin_body = p.loadURDF(
+            PANDA_URDF, basePosition=list(world.config.robot_base_xyz), useFixedBase=True,
+            flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=self._twin,
+        )
+        info = [p.getJointInfo(self._twin_body, j, physicsClientId=self._twin) for j in range(9)]
+        self.lower = np.array([info[j][8] for j in ARM_JOINTS])
+        self.upper = np.array([info[j][9] for j in ARM_JOINTS])
+        self.max_force = np.array([info[j][10] for j in ARM_JOINTS])
+        self.max_velocity = np.array([info[j][11] for j in ARM_JOINTS])
+        self.rest_q = np.array(REST_Q)
+        self._load()
+        self._hook = world.add_step_hook(self._on_step, "panda_arm")
+
+    def _load(self) -> None:
+        w = self.world
+        old = getattr(self, "_traj", None)
+        if old is not None:
+            old.handle._finish(MoveResult.CANCELED, "world reset", w.time_ns)
+        base = w.config.robot_base_xyz
+        self.body_id = p.loadURDF(
+            PANDA_URDF, basePosition=list(base), useFixedBase=True,
+            flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=w.client_id,
+        )
+        for j, q in zip(ARM_JOINTS, self.rest_q, strict=True):
+            p.resetJointState(self.body_id, j, q, 0.0, physicsClientId=w.client_id)
+        self._hold(self.rest_q)
+        self._traj: _Trajectory | None = None
+
+    def _close(self) -> None:
+        if self._twin >= 0:
+            p.disconnect(physicsClientId=self._twin)
+            self._twin = -1
+
+    # ----------------------------------------------------------------- state
+    def joint_positions(self) -> np.ndarray:
+        st = p.getJointStates(self.body_id, list(ARM_JOINTS), physicsClientId=self.world.client_id)
+        return np.array([s[0] for s in st])
+
+    def joint_state(self, include_fingers: bool = False) -> JointStateSample:
+        """Positions (rad, m), velocities and efforts (N m, N) as a JointState message has them."""
+        joints = list(ARM_JOINTS) + (list(FINGER_JOINTS) if include_fingers else [])
+        names = ARM_JOINT_NAMES + (FINGER_JOINT_NAMES if include_fingers else ())
+        st = p.getJointStates(self.body_id, joints, physicsClientId=self.world.client_id)
+        return JointStateSample(
+            names=names,
+            position=np.array([s[0] for s in st]),
+            velocity=np.array([s[1] for s in st]),
+            effort=np.array([s[3] for s in st]),
+        )
+
+    def tool_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World pose (position m, quaternion x y z w) of the grasp target between the fingers."""
+        ls = p.getLinkState(self.body_id, TOOL_LINK, computeForwardKinematics=True,
+                            physicsClientId=self.world.client_id)
+        return np.array(ls[4]), np.array(ls[5])
+
+    @property
+    def busy(self) -> bool:
+        return self._traj is not None
+
+    # ----------------------------------------------------------------- kinematics
+    def _twin_set(self, q: np.ndarray) -> None:
+        for j, v in zip(ARM_JOINTS, q, strict=True):
+            p.resetJointState(self._twin_body, j, float(v), physicsClientId=self._twin)
+
+    def forward_kinematics(self, q: Iterable[float]) -> tuple[np.ndarray, np.ndarray]:
+        qa = np.asarray(q, float).reshape(-1)
+        if qa.shape != (7,) or not np.all(np.isfinite(qa)):
+            raise ValueError(f"q must be 7 finite joint angles, got {q!r}")
+        self._twin_set(qa)
+        ls = p.getLinkState(self._twin_body, TOOL_LINK, computeForwardKinematics=True,
+                            physicsClientId=self._twin)
+        return np.array(ls[4]), np.array(ls[5])
+
+    def inverse_kinematics(
+        self,
+        position: Iterable[float],
+        orientation_xyzw: Iterable[float],
+        *,
+        seed_q: Iterable[float] | None = None,
+        max_rounds: int = 6,
+    ) -> IKSolution:
+        """IK of the tool link with null space, seeded from ``seed_q`` (default: rest pose)."""
+        pos = np.asarray(position, float).reshape(3)
+        orn = np.asarray(orientation_xyzw, float).reshape(4)
+        orn = orn / np.linalg.norm(orn)
+        q = self.rest_q.copy() if seed_q is None else np.asarray(seed_q, float).reshape(7).copy()
+        ll = [*self.lower, 0.0, 0.0]
+        ul = [*self.upper, 0.04, 0.04]
+        jr = [u - lo for u, lo in zip(ul, ll, strict=True)]
+        rp = [*self.rest_q, 0.02, 0.02]
+        best = None
+        if seed_q is not None:
+            # near a known solution (path waypoints) Jacobian steps alone converge, and keep
+            # the path continuous; pybullet's null-space IK is the fallback
+            qr = self._refine(q, pos, orn, iters=8)
+            fp, fq = self.forward_kinematics(qr)
+            e_p, e_r = float(np.linalg.norm(fp - pos)), quat_angle(fq, orn)
+            if e_p < 2e-4 and e_r < 1e-3:
+                return IKSolution(qr, e_p, e_r, True)
+            best = (qr, e_p, e_r)
+        for _ in range(max_rounds):
+            self._twin_set(q)
+            sol = p.calculateInverseKinematics(
+                self._twin_body, TOOL_LINK, pos.tolist(), orn.tolist(),
+                lowerLimits=ll, upperLimits=ul, jointRanges=jr, restPoses=rp,
+                maxNumIterations=100, residualThreshold=1e-6,
+                physicsClientId=self._twin,
+            )
+            q = self._refine(np.clip(np.array(sol[:7]), self.lower, self.upper), pos, orn)
+            fp, fq = self.forward_kinematics(q)
+            e_p = float(np.linalg.norm(fp - pos))
+            e_r = quat_angle(fq, orn)
+            if best is None or e_p + 0.05 * e_r < best[1] + 0.05 * best[2]:
+                best = (q.copy(), e_p, e_r)
+            if e_p < 2e-4 and e_r < 1e-3:
+                break
+        qb, e_p, e_r = best
+        if seed_q is None and (e_p > 2e-4 or e_r > 1e-3):
+            # second seed: the rest pose turned to face the target
+            alt = self.rest_q.copy()
+            base = np.asarray(self.world.config.robot_base_xyz, float)
+            alt[0] = float(np.clip(math.atan2(pos[1] - base[1], pos[0] - base[0]),
+                                   self.lower[0], self.upper[0]))
+            other = self.inverse_kinematics(pos, orn, seed_q=alt, max_rounds=max_rounds)
+            if other.position_error_m + 0.05 * other.orientation_error_rad < e_p + 0.05 * e_r:
+                return other
+        within = bool(np.all(qb >= self.lower - 1e-9) and np.all(qb <= self.upper + 1e-9))
+        return IKSolution(qb, e_p, e_r, within)
+
+    def _refine(
+        self, q: np.ndarray, pos: np.ndarray, orn: np.ndarray, iters: int = 4
+    ) -> np.ndarray:
+        """Damped Gauss-Newton steps on the tool pose residual, within joint limits.
+
+        Hand-written: pybullet's null-space IK stalls about 1 mm off; a few Jacobian steps from
+        its answer bring the residual to micrometres.
+        """
+        zeros = [0.0] * 9
+        for _ in range(iters):
+            fp, fq = self.forward_kinematics(q)
+            e_p = pos - fp
+            dq_rot = p.getDifferenceQuaternion(fq.tolist(), orn.tolist())
+            axis, angle = p.getAxisAngleFromQuaternion(dq_rot)
+            if angle > math.pi:
+                angle -= 2 * math.pi
+            e_r = np.asarray(axis) * angle
+            if np.linalg.norm(e_p) < 2e-5 and abs(angle) < 1e-4:
+                break
+            lin, ang = p.calculateJacobian(
+                self._twin_body, TOOL_LINK, [0.0, 0.0, 0.0], [*q.tolist(), 0.0, 0.0], zeros, zeros,
+                physicsClientId=self._twin,
+            )
+            J = np.vstack([np.asarray(lin)[:, :7], np.asarray(ang)[:, :7]])
+            e = np.concatenate([e_p, e_r])
+            dq = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), e)
+            q = np.clip(q + dq, self.lower, self.upper)
+        return q
+
+    def reachability(
+        self,
+        positions: np.ndarray,
+        orientations_xyzw: np.ndarray,
+        *,
+        position_tolerance_m: float | None = None,
+        orientation_tolerance_rad: float | None = None,
+    ) -> ReachabilityResult:
+        """Batch IK feasibility: per pose, reachable = IK error within tolerance and limits."""
+        P = np.asarray(positions, float)
+        Q = np.asarray(orientations_xyzw, float)
+        if P.ndim != 2 or P.shape[1] != 3:
+            raise ValueError(f"positions must be (N, 3), got shape {P.shape}")
+        if Q.shape != (P.shape[0], 4):
+            raise ValueError(f"orientations_xyzw must be ({P.shape[0]}, 4), got shape {Q.shape}")
+        tol_p = self.position_tolerance_m if position_tolerance_m is None else position_tolerance_m
+        tol_r = (self.orientation_tolerance_rad if orientation_tolerance_rad is None
+                 else orientation_tolerance_rad)
+        n = P.shape[0]
+        out = ReachabilityResult(
+            reachable=np.zeros(n, bool),
+            position_error_m=np.full(n, np.inf),
+            orientation_error_rad=np.full(n, np.inf),
+            within_limits=np.zeros(n, bool),
+            q=np.full((n, 7), np.nan),
+        )
+        for i in range(n):
+            bad = self._validate_pose(P[i], Q[i])
+            if bad:
+                continue
+            if np.linalg.norm(P[i] - self._shoulder()) > MAX_REACH_M + 0.05:
+                continue
+            sol = self.inverse_kinematics(P[i], Q[i])
+            out.position_error_m[i] = sol.position_error_m
+            out.orientation_error_rad[i] = sol.orientation_error_rad
+            out.within_limits[i] = sol.within_limits
+            out.q[i] = sol.q
+            out.reachable[i] = (
+                sol.within_limits
+                and sol.position_error_m <= tol_p
+                and sol.orientation_error_rad <= tol_r
+            )
+        return out
+
+    def _shoulder(self) -> np.ndarray:
+        return SHOULDER + np.asarray(self.world.config.robot_base_xyz, float)
+
+    @staticmethod
+    def _validate_pose(pos: np.ndarray, orn: np.ndarray) -> str:
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            return f"position must be 3 finite numbers, got {pos.tolist()!r}"
+        if orn.shape != (4,) or not np.all(np.isfinite(orn)):
+            return f"orientation must be 4 finite numbers (x, y, z, w), got {orn.tolist()!r}"
+        if abs(float(np.linalg.norm(orn)) - 1.0) > 1e-3:
+            return f"orientation must be a unit quaternion, norm is {np.linalg.norm(orn):.6g}"
+        return ""
+
+    # ----------------------------------------------------------------- motion
+    def _hold(self, q: np.ndarray) -> None:
+        p.setJointMotorControlArray(
+            self.body_id, list(ARM_JOINTS), p.POSITION_CONTROL,
+            targetPositions=list(map(float, q)), targetVelocities=[0.0] * 7,
+            forces=list(self.max_force), physicsClientId=self.world.client_id,
+        )
+
+    def set_joint_positions(self, q: Iterable[float]) -> None:
+        """Teleport the arm (setup only; no physics in between) and hold there."""
+        qa = np.asarray(q, float).reshape(-1)
+        if qa.shape != (7,) or not np.all(np.isfinite(qa)):
+            raise ValueError(f"q must be 7 finite joint angles, got {q!r}")
+        if self._traj is not None:
+            self.cancel()
+        for j, v in zip(ARM_JOINTS, qa, strict=True):
+            p.resetJointState(self.body_id, j, float(v), 0.0, physicsClientId=self.world.client_id)
+        self._hold(qa)
+
+    def cancel(self) -> None:
+        if self._traj is not None:
+            self._traj.handle._finish(MoveResult.CANCELED, "canceled", self.world.time_ns)
+            self._traj = None
+            self._hold(self.joint_positions())
+
+    def _reject(self, code: MoveResult, message: str) -> MoveHandle:
+        h = MoveHandle(start_time_ns=self.world.time_ns)
+        h._finish(code, message, self.world.time_ns)
+        return h
+
+    def move_to_pose(
+        self,
+        position: Iterable[float],
+        orientation_xyzw: Iterable[float] = TOP_DOWN_XYZW,
+        *,
+        speed: float = 0.2,
+        angular_speed: float = 1.0,
+        cartesian: bool = True,
+        timeout_s: float | None = None,
+    ) -> MoveHandle:
+        """Move the tool to a world pose at peak ``speed`` (m/s); returns at once.
+
+        ``cartesian`` follows a straight line (slerp in orientation); otherwise the path is a
+        straight line in joint space to the IK goal. The trial's actuation noise offsets the
+        reached pose (a real arm's repeatability).
+        """
+        try:
+            pos = np.asarray(position, float).reshape(-1)
+            orn = np.asarray(orientation_xyzw, float).reshape(-1)
+        except (TypeError, ValueError):
+            return self._reject(MoveResult.INVALID, "target must be numeric")
+        bad = self._validate_pose(pos, orn)
+        if bad:
+            return self._reject(MoveResult.INVALID, bad)
+        orn = orn / np.linalg.norm(orn)
+        for nm, v in (("speed", speed), ("angular_speed", angular_speed)):
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                return self._reject(MoveResult.INVALID, f"{nm} must be positive, got {v!r}")
+        if timeout_s is not None and not (math.isfinite(timeout_s) and timeout_s > 0):
+            return self._reject(MoveResult.INVALID, f"timeout_s must be > 0, got {timeout_s!r}")
+        if self._traj is not None:
+            return self._reject(MoveResult.BUSY, "another move is running")
+        if pos[2] < -0.005:
+            msg = f"target z={pos[2]:.3f} m is under the table"
+            return self._reject(MoveResult.UNREACHABLE, msg)
+        reach = float(np.linalg.norm(pos - self._shoulder()))
+        if reach > MAX_REACH_M:
+            return self._reject(
+                MoveResult.UNREACHABLE,
+                f"target is {reach:.3f} m from the shoulder (max {MAX_REACH_M})",
+            )
+        sigma = self.world.hidden.actuation_sigma_m
+        goal = pos + (self.world.rng.normal(0.0, sigma, 3) if sigma > 0 else 0.0)
+        q0 = self.joint_positions()
+        final = self.inverse_kinematics(goal, orn)
+        if final.position_error_m > 0.01:
+            return self._reject(
+                MoveResult.UNREACHABLE,
+                f"no joint solution closer than {final.position_error_m * 1e3:.1f} mm",
+            )
+        if (not final.within_limits or final.position_error_m > self.position_tolerance_m
+                or final.orientation_error_rad > self.orientation_tolerance_rad):
+            return self._reject(
+                MoveResult.IK_FAILED,
+                f"IK residual {final.position_error_m * 1e3:.2f} mm / "
+                f"{math.degrees(final.orientation_error_rad):.2f} deg",
+            )
+        p0, r0 = self.tool_pose()
+        dist = float(np.linalg.norm(goal - p0))
+        ang = quat_angle(r0, orn)
+        T = max(1.875 * dist / speed, 1.875 * ang / angular_speed, 0.1)
+        K = max(2, math.ceil(T * self.waypoint_rate_hz) + 1)
+        times = np.linspace(0.0, T, K)
+        s = _quintic(times / T)
+        if cartesian:
+            qs = np.empty((K, 7))
+            qs[0] = q0
+            prev = q0
+            for k in range(1, K):
+                wp = p0 + s[k] * (goal - p0)
+                wq = _slerp(r0, orn, float(s[k]))
+                sol = self.inverse_kinematics(wp, wq, seed_q=prev, max_rounds=3)
+                if sol.position_error_m > 0.003 or not sol.within_limits:
+                    return self._reject(
+                        MoveResult.IK_FAILED,
+                        f"straight-line path has no IK solution at {s[k] * 100:.0f}% "
+                        f"({sol.position_error_m * 1e3:.1f} mm off)",
+                    )
+                if np.max(np.abs(sol.q - prev)) > 0.5:
+                    return self._reject(
+                        MoveResult.IK_FAILED, "straight-line path needs a joint-space jump"
+                    )
+                qs[k] = prev = sol.q
+            q_goal = qs[-1]
+        else:
+            q_goal = final.q
+            qs = q0[None, :] + s[:, None] * (q_goal - q0)[None, :]
+        return self._start(qs, times, q_goal, goal, orn, timeout_s)
+
+    def move_to_joints(
+        self, q: Iterable[float], *, speed: float = 0.5, timeout_s: float | None = None
+    ) -> MoveHandle:
+        """Move to joint angles at peak joint speed ``speed`` (rad/s); returns at once."""
+        try:
+            qa = np.asarray(q, float).reshape(-1)
+        except (TypeError, ValueError):
+            return self._reject(MoveResult.INVALID, "joint target must be numeric")
+        if qa.shape != (7,) or not np.all(np.isfinite(qa)):
+            msg = f"joint target must be 7 finite angles, got {q!r}"
+            return self._reject(MoveResult.INVALID, msg)
+        if not (isinstance(speed, int | float) and math.isfinite(speed) and speed > 0):
+            return self._reject(MoveResult.INVALID, f"speed must be positive, got {speed!r}")
+        if timeout_s is not None and not (math.isfinite(timeout_s) and timeout_s > 0):
+            return self._reject(MoveResult.INVALID, f"timeout_s must be > 0, got {timeout_s!r}")
+        if np.any(qa < self.lower) or np.any(qa > self.upper):
+            return self._reject(MoveResult.UNREACHABLE, "joint target outside the joint limits")
+        if self._traj is not None:
+            return self._reject(MoveResult.BUSY, "another move is running")
+        q0 = self.joint_positions()
+        T = max(1.875 * float(np.max(np.abs(qa - q0))) / speed, 0.1)
+        K = max(2, math.ceil(T * self.waypoint_rate_hz) + 1)
+        times = np.linspace(0.0, T, K)
+        s = _quintic(times / T)
+        qs = q0[None, :] + s[:, None] * (qa - q0)[None, :]
+        return self._start(qs, times, qa, None, None, timeout_s)
+
+    def _start(self, qs, times, q_goal, goal_pos, goal_orn, timeout_s) -> MoveHandle:
+        w = self.world
+        T = float(times[-1])
+        limit = T + self.settle_limit_s if timeout_s is None else timeout_s
+        h = MoveHandle(target_q=q_goal.copy(), start_time_ns=w.time_ns)
+        self._traj = _Trajectory(
+            times=times, qs=qs, handle=h, start_step=w.step_count,
+            deadline_step=w.step_count + math.ceil(limit * w.rate_hz),
+            goal_position=goal_pos, goal_orientation=goal_orn,
+        )
+        return h
+
+    def execute(self, handle: MoveHandle, margin_s: float = 30.0) -> MoveHandle:
+        """Step the world until ``handle`` is done (a blocking call for scripts and tests)."""
+        self.world.run_until(lambda: handle.done, margin_s)
+        return handle
+
+    def _in_collision(self) -> str:
+        cid = self.world.client_id
+        for b in self.world.static_body_ids():
+            cps = p.getContactPoints(bodyA=self.body_id, bodyB=b, physicsClientId=cid)
+            f = sum(c[9] for c in cps)
+            if f > self.collision_force_N:
+                return f"{f:.0f} N contact with {self.world.name_of_body(b)}"
+        return ""
+
+    def _on_step(self, world: SimWorld) -> None:
+        tr = self._traj
+        if tr is None:
+            return
+        k = world.step_count - tr.start_step
+        t = (k + 1) * world.dt
+        what = self._in_collision() if k % 2 == 0 else ""
+        if what:
+            self._traj = None
+            self._hold(self.joint_positions())
+            tr.handle._finish(MoveResult.COLLISION, what, world.time_ns)
+            return
+        if world.step_count >= tr.deadline_step:
+            self._traj = None
+            self._hold(self.joint_positions())
+            tr.handle._finish(MoveResult.TIMEOUT, "time limit reached before the target",
+                              world.time_ns)
+            return
+        T = float(tr.times[-1])
+        if t <= T:
+            i = min(int(np.searchsorted(tr.times, t)), len(tr.times) - 1)
+            i = max(i, 1)
+            t0, t1 = tr.times[i - 1], tr.times[i]
+            a = (t - t0) / (t1 - t0)
+            q = tr.qs[i - 1] + a * (tr.qs[i] - tr.qs[i - 1])
+            v = (tr.qs[i] - tr.qs[i - 1]) / (t1 - t0)
+            p.setJointMotorControlArray(
+                self.body_id, list(ARM_JOINTS), p.POSITION_CONTROL,
+                targetPositions=q.tolist(), targetVelocities=v.tolist(),
+                forces=list(self.max_force), physicsClientId=world.client_id,
+            )
+            return
+        if k == math.ceil(T * world.rate_hz):
+            self._hold(tr.qs[-1])
+        st = self.joint_state()
+        err = float(np.max(np.abs(st.position - tr.qs[-1])))
+        if err < 2e-4 and float(np.max(np.abs(st.velocity))) < 5e-3:
+            tr.settle_steps += 1
+        else:
+            tr.settle_steps = 0
+        if tr.settle_steps >= 3:
+            self._traj = None
+            h = tr.handle
+            if tr.goal_position is not None:
+                pos, _ = self.tool_pose()
+                h.final_position_error_m = float(np.linalg.norm(pos - tr.goal_position))
+            h._finish(MoveResult.SUCCEEDED, "reached", world.time_ns)

@@ -1,0 +1,527 @@
+"""The simulated cell: a pybullet DIRECT world stepped at a fixed rate with step hooks.
+
+Every pybullet call carries this world's ``physicsClientId`` so several worlds can live in one
+process without interfering. Controllers (the arm's trajectory tracker, the gripper) register
+step hooks that run before each physics step, so motions are executed deterministically inside
+the step loop and sim time advances only through :meth:`SimWorld.step`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pybullet as p
+
+from regrasp_cell.sim.errors import SimError, UnknownObjectError
+from regrasp_cell.sim.randomization import (
+    HiddenParams,
+    nominal_hidden_params,
+    sample_hidden_params,
+)
+from regrasp_cell.sim.scene import SceneConfig
+
+StepHook = Callable[["SimWorld"], None]
+BASIC_KINDS = ("cube",)
+WOOD_RGBA = (0.80, 0.62, 0.40, 1.0)
+
+
+@dataclass
+class ObjectRecord:
+    """One body the world tracks by name (the robot is not one of them)."""
+
+    name: str
+    kind: str
+    body_id: int
+    static: bool
+
+
+@dataclass
+class FaultState:
+    """One-shot faults armed by :meth:`SimWorld.inject_camera_drop` and friends."""
+
+    camera_drop_all: bool = False
+    camera_drop: set[str] = dataclasses.field(default_factory=set)
+    gripper_ignore: int = 0
+
+
+def _vec(name: str, value: Iterable[float], n: int) -> np.ndarray:
+    a = np.asarray(value, dtype=float).reshape(-1)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be {n} finite numbers, got {value!r}")
+    return a
+
+
+def _quat(name: str, value: Iterable[float]) -> np.ndarray:
+    q = _vec(name, value, 4)
+    norm = float(np.linalg.norm(q))
+    if norm < 1e-6:
+        raise ValueError(f"{name} must be a non-zero quaternion (x, y, z, w), got {value!r}")
+    return q / norm
+
+
+def build_box(
+    client_id: int,
+    half_extents: Iterable[float],
+    position: Iterable[float],
+    orientation_xyzw: Iterable[float] = (0.0, 0.0, 0.0, 1.0),
+    *,
+    mass_kg: float = 0.0,
+    lateral_friction: float = 0.6,
+    spinning_friction: float = 0.0,
+    rgba: Iterable[float] = (0.6, 0.6, 0.6, 1.0),
+) -> int:
+    """A single-link box body (static when ``mass_kg`` is 0)."""
+    he = [float(v) for v in half_extents]
+    col = p.createCollisionShape(p.GEOM_BOX, halfExtents=he, physicsClientId=client_id)
+    vis = p.createVisualShape(
+        p.GEOM_BOX, halfExtents=he, rgbaColor=list(rgba), physicsClientId=client_id
+    )
+    body = p.createMultiBody(
+        baseMass=float(mass_kg),
+        baseCollisionShapeIndex=col,
+        baseVisualShapeIndex=vis,
+        basePosition=[float(v) for v in position],
+        baseOrientation=[float(v) for v in orientation_xyzw],
+        physicsClientId=client_id,
+    )
+    p.changeDynamics(
+        body,
+        -1,
+        lateralFriction=float(lateral_friction),
+        spinningFriction=float(spinning_friction),
+        rollingFriction=0.0,
+        restitution=0.0,
+        physicsClientId=client_id,
+    )
+    return body
+
+
+class SimWorld:
+    """A simulated grasp cell: table, edged platform, cube queue, Panda arm and hand, cameras.
+
+    ``seed`` draws the hidden "real world" parameters (:mod:`regrasp_cell.sim.randomization`);
+    ``nominal=True`` builds the same scene with the config's nominal values (simulator
+    baseline); ``hidden`` rebuilds a recorded world exactly.
+    """
+
+    def __init__(
+        self,
+        config: SceneConfig | None = None,
+        *,
+        seed: int | None = 0,
+        nominal: bool = False,
+        hidden: HiddenParams | None = None,
+    ) -> None:
+        self.config = config if config is not None else SceneConfig()
+        self.config.validate()
+        self._nominal = bool(nominal)
+        self._seed = seed
+        self._fixed_hidden = hidden
+        self.client_id: int = p.connect(p.DIRECT)
+        if self.client_id < 0:
+            raise SimError("pybullet could not open a DIRECT client")
+        self._hooks: dict[int, tuple[str, StepHook]] = {}
+        self._next_hook = 0
+        self.robot: Any = None
+        self.gripper: Any = None
+        self.cameras: Any = None
+        self._build()
+
+    # ----------------------------------------------------------------- lifecycle
+    def _draw_hidden(self) -> HiddenParams:
+        if self._fixed_hidden is not None:
+            return self._fixed_hidden
+        if self._nominal or self._seed is None:
+            return nominal_hidden_params(self.config, noise_seed=self._seed or 0)
+        return sample_hidden_params(self.config, int(self._seed))
+
+    def _build(self) -> None:
+        cid = self.client_id
+        cfg = self.config
+        self.hidden: HiddenParams = self._draw_hidden()
+        self.rng = np.random.default_rng(self.hidden.noise_seed)
+        p.resetSimulation(physicsClientId=cid)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=1.0 / cfg.time_step_hz,
+            numSolverIterations=cfg.solver_iterations,
+            numSubSteps=0,
+            deterministicOverlappingPairs=1,
+            physicsClientId=cid,
+        )
+        p.setGravity(0.0, 0.0, cfg.gravity, physicsClientId=cid)
+        self._steps = 0
+        self._objects: dict[str, ObjectRecord] = {}
+        self.faults = FaultState()
+        t = cfg.table
+        hx, hy, hz = (0.5 * s for s in t.size)
+        body = build_box(
+            cid,
+            (hx, hy, hz),
+            (t.center_xy[0], t.center_xy[1], -hz),
+            lateral_friction=self.hidden.table_lateral_friction,
+            rgba=(0.55, 0.45, 0.35, 1.0),
+        )
+        self._objects["table"] = ObjectRecord("table", "table", body, True)
+        if cfg.platform is not None:
+            pl = cfg.platform
+            he = tuple(0.5 * s for s in pl.size)
+            body = build_box(
+                cid,
+                he,
+                (pl.center_xy[0], pl.center_xy[1], he[2]),
+                lateral_friction=self.hidden.platform_lateral_friction,
+                rgba=(0.7, 0.72, 0.75, 1.0),
+            )
+            self._objects["platform"] = ObjectRecord("platform", "platform", body, True)
+        s = self.hidden.object_size_m
+        yaw = cfg.cubes.yaw_rad
+        q = (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+        for k, (x, y) in enumerate(cfg.cubes.positions()):
+            self.spawn("cube", (x, y, 0.5 * s), q, name=f"cube_{k}")
+        if cfg.with_robot:
+            from regrasp_cell.sim.gripper import PandaGripper
+            from regrasp_cell.sim.robot import PandaArm
+
+            if self.robot is None:
+                self.robot = PandaArm(self)
+                self.gripper = PandaGripper(self, self.robot)
+            else:
+                self.robot._load()
+                self.gripper._load()
+        if self.config.cameras:
+            from regrasp_cell.sim.camera import CameraRig
+
+            if self.cameras is None:
+                self.cameras = CameraRig(self, self.config.cameras)
+            else:
+                self.cameras._reset()
+
+    def reset(self, seed: int | None = None) -> HiddenParams:
+        """Rebuild the scene at t = 0; a new ``seed`` draws new hidden parameters."""
+        if seed is not None:
+            if not isinstance(seed, int | np.integer) or isinstance(seed, bool) or seed < 0:
+                raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+            self._seed = int(seed)
+            self._fixed_hidden = None
+        self._build()
+        return self.hidden
+
+    def nominal_copy(self) -> SimWorld:
+        """A new world with the nominal parameters, in this world's current state.
+
+        Same config, objects (by name and kind) at the same poses, arm and fingers at the same
+        joint angles, at rest: the simulator baseline that does not know the hidden parameters.
+        """
+        twin = SimWorld(self.config, nominal=True)
+        for name in list(twin.object_names):
+            if name not in self._objects:
+                twin.remove(name)
+        for name, rec in self._objects.items():
+            pos, q = self.pose(name)
+            if name not in twin._objects:
+                twin.spawn(rec.kind, pos, q, name=name)
+            twin.set_pose(name, pos, q)
+        if self.robot is not None and twin.robot is not None:
+            twin.robot.set_joint_positions(self.robot.joint_positions())
+            g = self.gripper.finger_positions()
+            for j, v in zip((9, 10), g, strict=True):
+                p.resetJointState(twin.robot.body_id, j, float(v), 0.0,
+                                  physicsClientId=twin.client_id)
+            twin.gripper._drive(float(np.sum(g)), self.gripper.open_force_N, 0.1)
+        return twin
+
+    def set_seed(self, seed: int) -> HiddenParams:
+        """Set the random seed and reset (the ``set_seed`` service)."""
+        return self.reset(seed)
+
+    def close(self) -> None:
+        if self.client_id >= 0:
+            if self.robot is not None:
+                self.robot._close()
+            p.disconnect(physicsClientId=self.client_id)
+            self.client_id = -1
+
+    def __enter__(self) -> SimWorld:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ----------------------------------------------------------------- time
+    @property
+    def rate_hz(self) -> int:
+        return self.config.time_step_hz
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.config.time_step_hz
+
+    @property
+    def step_count(self) -> int:
+        return self._steps
+
+    @property
+    def time_ns(self) -> int:
+        """Sim time in integer nanoseconds, computed from the step count (no drift)."""
+        return self._steps * 1_000_000_000 // self.config.time_step_hz
+
+    @property
+    def time_s(self) -> float:
+        return self._steps / self.config.time_step_hz
+
+    def add_step_hook(self, hook: StepHook, name: str = "") -> int:
+        """Register ``hook(world)``, called before every physics step; returns a handle."""
+        if not callable(hook):
+            raise ValueError(f"hook must be callable, got {hook!r}")
+        h = self._next_hook
+        self._next_hook += 1
+        self._hooks[h] = (name, hook)
+        return h
+
+    def remove_step_hook(self, handle: int) -> None:
+        self._hooks.pop(handle, None)
+
+    def step(self, n: int = 1) -> int:
+        """Advance ``n`` fixed physics steps (hooks first in each); returns the step count."""
+        if not isinstance(n, int | np.integer) or n < 0:
+            raise ValueError(f"n must be a non-negative int, got {n!r}")
+        cid = self.client_id
+        for _ in range(int(n)):
+            for _name, hook in list(self._hooks.values()):
+                hook(self)
+            p.stepSimulation(physicsClientId=cid)
+            self._steps += 1
+        return self._steps
+
+    def step_for(self, seconds: float) -> int:
+        return self.step(round(seconds * self.config.time_step_hz))
+
+    def run_until(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Step until ``predicate()`` holds (True) or ``timeout_s`` of sim time passed (False)."""
+        end = self._steps + math.ceil(timeout_s * self.config.time_step_hz)
+        while not predicate():
+            if self._steps >= end:
+                return False
+            self.step()
+        return True
+
+    # ----------------------------------------------------------------- objects
+    @property
+    def object_names(self) -> list[str]:
+        return list(self._objects)
+
+    def body_id(self, name: str) -> int:
+        try:
+            return self._objects[name].body_id
+        except KeyError:
+            raise UnknownObjectError(f"no object named {name!r} in the world") from None
+
+    def object_record(self, name: str) -> ObjectRecord:
+        try:
+            return self._objects[name]
+        except KeyError:
+            raise UnknownObjectError(f"no object named {name!r} in the world") from None
+
+    def name_of_body(self, body_id: int) -> str | None:
+        if self.robot is not None and body_id == self.robot.body_id:
+            return "robot"
+        for rec in self._objects.values():
+            if rec.body_id == body_id:
+                return rec.name
+        return None
+
+    def static_body_ids(self) -> list[int]:
+        return [r.body_id for r in self._objects.values() if r.static]
+
+    def spawn(
+        self,
+        kind: str,
+        position: Iterable[float],
+        orientation_xyzw: Iterable[float] = (0.0, 0.0, 0.0, 1.0),
+        *,
+        name: str | None = None,
+        **overrides: Any,
+    ) -> str:
+        """Add an object of catalog ``kind`` and return its instance name.
+
+        ``"cube"`` is the 50 mm wooden cube with this trial's hidden size, mass and friction
+        (``size_m``, ``mass_kg``, ``lateral_friction`` override them); every other kind is built
+        by ``regrasp_cell.sim.objects.build_object``.
+        """
+        pos = _vec("position", position, 3)
+        q = _quat("orientation_xyzw", orientation_xyzw)
+        if not isinstance(kind, str) or not kind:
+            raise ValueError(f"kind must be a non-empty string, got {kind!r}")
+        if name is None:
+            k = 0
+            while f"{kind}_{k}" in self._objects:
+                k += 1
+            name = f"{kind}_{k}"
+        elif name in self._objects:
+            raise ValueError(f"name {name!r} is already used in the world")
+        if kind == "cube":
+            h = self.hidden
+            size = float(overrides.pop("size_m", h.object_size_m))
+            mass = float(overrides.pop("mass_kg", h.object_mass_kg))
+            mu = float(overrides.pop("lateral_friction", h.object_lateral_friction))
+            if overrides:
+                raise ValueError(f"unknown cube overrides {sorted(overrides)!r}")
+            if not (size > 0 and mass > 0 and mu >= 0):
+                raise ValueError(
+                    f"cube needs size_m > 0, mass_kg > 0, lateral_friction >= 0; "
+                    f"got {size}, {mass}, {mu}"
+                )
+            body = build_box(
+                self.client_id,
+                (0.5 * size,) * 3,
+                pos,
+                q,
+                mass_kg=mass,
+                lateral_friction=mu,
+                spinning_friction=h.object_spinning_friction,
+                rgba=WOOD_RGBA,
+            )
+            static = False
+        else:
+            try:
+                from regrasp_cell.sim.objects import build_object
+            except ImportError as exc:
+                raise UnknownObjectError(
+                    f"object kind {kind!r} needs regrasp_cell.sim.objects, which is missing"
+                ) from exc
+            h = self.hidden
+            kw = dict(overrides)
+            kw.setdefault("scale", h.object_size_scale)
+            try:
+                body = int(build_object(self.client_id, kind, tuple(pos), tuple(q), **kw))
+            except KeyError as exc:
+                raise UnknownObjectError(f"unknown object kind {kind!r}: {exc}") from exc
+            self._randomize_body(body, "mass_kg" not in overrides,
+                                 "lateral_friction" not in overrides)
+            static = p.getDynamicsInfo(body, -1, physicsClientId=self.client_id)[0] == 0.0
+            static = static and p.getNumJoints(body, physicsClientId=self.client_id) == 0
+        self._objects[name] = ObjectRecord(name, kind, body, static)
+        if self.cameras is not None:
+            self.cameras._invalidate()
+        return name
+
+    def _randomize_body(self, body: int, mass: bool, friction: bool) -> None:
+        """Apply this trial's mass and friction scales to every link of a catalog body."""
+        h, cid = self.hidden, self.client_id
+        for link in range(-1, p.getNumJoints(body, physicsClientId=cid)):
+            info = p.getDynamicsInfo(body, link, physicsClientId=cid)
+            kw: dict[str, object] = {}
+            if mass and info[0] > 0 and h.object_mass_scale != 1.0:
+                # Scale the inertia with the mass: changeDynamics(mass=...) alone would recompute
+                # a compound body's inertia from its bounding box.
+                kw["mass"] = info[0] * h.object_mass_scale
+                kw["localInertiaDiagonal"] = [v * h.object_mass_scale for v in info[2]]
+            if friction and h.object_friction_scale != 1.0:
+                kw["lateralFriction"] = info[1] * h.object_friction_scale
+            if kw:
+                p.changeDynamics(body, link, physicsClientId=cid, **kw)
+
+    def remove(self, name: str) -> None:
+        rec = self.object_record(name)
+        p.removeBody(rec.body_id, physicsClientId=self.client_id)
+        del self._objects[name]
+        if self.cameras is not None:
+            self.cameras._invalidate()
+
+    def pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Ground-truth (position m, quaternion x y z w) of the object's base frame."""
+        b = self.body_id(name)
+        cid = self.client_id
+        pos, q = p.getBasePositionAndOrientation(b, physicsClientId=cid)
+        li_pos, li_q = p.getDynamicsInfo(b, -1, physicsClientId=cid)[3:5]
+        inv_p, inv_q = p.invertTransform(li_pos, li_q)
+        pos, q = p.multiplyTransforms(pos, q, inv_p, inv_q)
+        return np.array(pos), np.array(q)
+
+    def set_pose(
+        self, name: str, position: Iterable[float], orientation_xyzw: Iterable[float]
+    ) -> None:
+        """Teleport an object (velocity zeroed); setup and fault injection only."""
+        pos = _vec("position", position, 3)
+        q = _quat("orientation_xyzw", orientation_xyzw)
+        b = self.body_id(name)
+        self._reset_frame_pose(b, pos, q)
+        p.resetBaseVelocity(b, [0, 0, 0], [0, 0, 0], physicsClientId=self.client_id)
+
+    def _reset_frame_pose(self, body: int, pos: np.ndarray, q: np.ndarray) -> None:
+        """Place the body's model frame (not its centre of mass) at ``pos``, ``q``."""
+        li_pos, li_q = p.getDynamicsInfo(body, -1, physicsClientId=self.client_id)[3:5]
+        cp, cq = p.multiplyTransforms(pos.tolist(), q.tolist(), li_pos, li_q)
+        p.resetBasePositionAndOrientation(body, cp, cq, physicsClientId=self.client_id)
+
+    def ground_truth_poses(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Poses of all tracked objects; for evaluation and recording, never for decisions."""
+        return {name: self.pose(name) for name in self._objects}
+
+    def platform_edge(self) -> tuple[np.ndarray, np.ndarray]:
+        """End points (world, m) of the platform's straight top edge used for the regrasp."""
+        pl = self.config.platform
+        if pl is None:
+            raise UnknownObjectError("this scene has no platform")
+        cx, cy = pl.center_xy
+        hx, hy, h = 0.5 * pl.size[0], 0.5 * pl.size[1], pl.size[2]
+        sign = -1.0 if pl.edge_side[0] == "-" else 1.0
+        if pl.edge_side[1] == "x":
+            a = np.array([cx + sign * hx, cy - hy, h])
+            b = np.array([cx + sign * hx, cy + hy, h])
+        else:
+            a = np.array([cx - hx, cy + sign * hy, h])
+            b = np.array([cx + hx, cy + sign * hy, h])
+        return a, b
+
+    # ----------------------------------------------------------------- faults
+    def inject_camera_drop(self, camera: str | None = None) -> None:
+        """Drop the next frame of ``camera`` (or of every camera when None)."""
+        if camera is None:
+            self.faults.camera_drop_all = True
+            return
+        if self.cameras is None or camera not in self.cameras.names:
+            raise UnknownObjectError(f"no camera named {camera!r}")
+        self.faults.camera_drop.add(camera)
+
+    def inject_gripper_ignore(self, count: int = 1) -> None:
+        """The next ``count`` gripper commands are silently ignored by the hand."""
+        if not isinstance(count, int) or count < 1:
+            raise ValueError(f"count must be a positive int, got {count!r}")
+        self.faults.gripper_ignore += count
+
+    def nudge(
+        self,
+        name: str,
+        displacement_m: Iterable[float],
+        rotation_xyzw: Iterable[float] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Displace an object by ``displacement_m`` (world frame) and optionally rotate it."""
+        d = _vec("displacement_m", displacement_m, 3)
+        pos, q = self.pose(name)
+        if rotation_xyzw is not None:
+            r = _quat("rotation_xyzw", rotation_xyzw)
+            _, q = p.multiplyTransforms([0, 0, 0], r.tolist(), [0, 0, 0], q.tolist())
+        b = self.body_id(name)
+        lin, ang = p.getBaseVelocity(b, physicsClientId=self.client_id)
+        self._reset_frame_pose(b, pos + d, np.asarray(q, float))
+        p.resetBaseVelocity(b, lin, ang, physicsClientId=self.client_id)
+        return self.pose(name)
+
+    def _consume_camera_drop(self, camera: str) -> bool:
+        f = self.faults
+        if camera in f.camera_drop:
+            f.camera_drop.discard(camera)
+            return True
+        return bool(f.camera_drop_all)
+
+    def _consume_gripper_ignore(self) -> bool:
+        if self.faults.gripper_ignore > 0:
+            self.faults.gripper_ignore -= 1
+            return True
+        return False
