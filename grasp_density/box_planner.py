@@ -1,0 +1,271 @@
+"""Algorithms 1 and 3 of paper 002 as one pure function: clouds -> ranked grasps and the choice.
+
+Algorithm 1: MVBB(PointCloud, t) -> BoxSorting (Alg. 2) -> for each box in rank order:
+DTRPrediction (48 grasps) -> GraspSelection (Alg. 3) until a grasp is found; the paper's
+recovery, "restart from line 2 with a different value of the parameter t", is tried last with
+each value of `PlannerConfig.t_recovery`.
+
+Algorithm 3: discard grasps with more than a threshold of object-cloud or environment-cloud
+points inside the hand boxes (and, for the parallel jaw, grasps whose jaw span is below the box
+width); CandGraspSelection takes "the one with the thumb aligned with the longest side of
+BoxCand": the order is |x_h . longest box axis| decreasing (x_h is the thumb axis, see
+box_candidates), then fewer colliding points, then approach closest to straight down (our
+tie-breaks; the paper names none); KinFeasibility is the `feasible` callback.  The paper calls it
+on one grasp at a time and removes rejected ones; we pass all remaining grasps of the box in
+selection order in one call and take the first accepted one - the same choice with one
+reachability request per box.
+
+Clouds are (n, 3) in metres in one frame with `up` its vertical (world z).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from grasp_density.box_candidates import FACES, SIDES, PosePredictor, candidate_grasps
+from grasp_density.box_sorting import sort_boxes
+from grasp_density.hand_collision import HandCollisionChecker, HandModel
+from grasp_density.mvbb import Box, SplitRule, decompose
+
+__all__ = [
+    "PlanResult",
+    "PlannerConfig",
+    "RankedGrasp",
+    "baseline_center_grasps",
+    "plan_grasp",
+    "pose7_from_matrix",
+]
+
+FeasibilityFn = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Parameters of the planner; `rule.t` is the paper's t (5e-5, see mvbb.SplitRule)."""
+
+    rule: SplitRule = field(default_factory=SplitRule)
+    t_recovery: tuple[float, ...] = (2.5e-5, 1e-4)
+    hand: HandModel = field(default_factory=HandModel.panda)
+    max_object_hits: int = 5
+    max_env_hits: int = 5
+    max_object_points: int = 6000
+    max_env_points: int = 30000
+    min_object_points: int = 20
+    max_boxes: int = 16
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    seed: int = 0
+
+    def validate(self) -> None:
+        self.rule.validate()
+        for t in self.t_recovery:
+            replace(self.rule, t=t).validate()
+        for name in ("max_object_hits", "max_env_hits"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"PlannerConfig.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("max_object_points", "max_env_points", "min_object_points", "max_boxes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"PlannerConfig.{name} must be >= 1, got {getattr(self, name)}")
+        up = np.asarray(self.up, dtype=float)
+        if up.shape != (3,) or not np.isfinite(up).all() or np.linalg.norm(up) == 0:
+            raise ValueError(f"PlannerConfig.up must be a non-zero 3-vector, got {self.up!r}")
+
+
+@dataclass(frozen=True)
+class RankedGrasp:
+    """A collision-free grasp in the cloud frame, with its box and why it ranks where it does."""
+
+    T_world_hand: np.ndarray
+    box_rank: int
+    face: str
+    side: str
+    image: int
+    thumb_alignment: float
+    object_hits: int
+    env_hits: int
+    kin_feasible: bool | None
+
+
+@dataclass
+class PlanResult:
+    """Outcome: `ok` with `chosen`, or a `reason`; `ranked` are the collision-free grasps of the
+    box the search ended on, in selection order; `boxes` the Alg. 2 order of the last
+    decomposition, `box_scores` their P."""
+
+    ok: bool
+    reason: str
+    chosen: RankedGrasp | None = None
+    ranked: list[RankedGrasp] = field(default_factory=list)
+    boxes: list[Box] = field(default_factory=list)
+    box_scores: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    t_used: float | None = None
+    attempts: list[dict] = field(default_factory=list)
+    n_dropped_nonfinite: int = 0
+    timings_ms: dict = field(default_factory=dict)
+
+
+def _cloud(points: object, name: str) -> tuple[np.ndarray, int]:
+    arr = np.asarray(points, dtype=float)
+    if arr.size == 0:
+        return np.zeros((0, 3)), 0
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (n, 3), got {arr.shape}")
+    finite = np.isfinite(arr).all(axis=1)
+    return arr[finite], int((~finite).sum())
+
+
+def _cap(points: np.ndarray, cap: int, rng: np.random.Generator) -> np.ndarray:
+    if len(points) <= cap:
+        return points
+    return points[np.sort(rng.choice(len(points), cap, replace=False))]
+
+
+def _select_box_grasps(
+    box: Box, rank: int, obj: HandCollisionChecker, env: HandCollisionChecker,
+    predictor: PosePredictor | None, cfg: PlannerConfig,
+) -> tuple[list[RankedGrasp], np.ndarray, dict]:
+    cands = candidate_grasps(box, predictor)
+    T = cands.T_world_hand
+    obj_hits = obj.count(T, cap=cfg.max_object_hits)
+    env_hits = env.count(T, cap=cfg.max_env_hits)
+    # jaw span: the box's extent along the closing axis y_h must fit the opening
+    span = np.abs(np.einsum("nj,jk->nk", T[:, :3, 1], box.R)) @ box.extent
+    fits = span <= cfg.hand.max_opening_m
+    free = (obj_hits <= cfg.max_object_hits) & (env_hits <= cfg.max_env_hits) & fits
+    align = np.abs(T[:, :3, 0] @ box.R[:, 0])
+    down = -(T[:, :3, 2] @ (np.asarray(cfg.up, float) / np.linalg.norm(cfg.up)))
+    idx = np.flatnonzero(free)
+    order = idx[np.lexsort((-down[idx], (obj_hits + env_hits)[idx], -np.round(align[idx], 9)))]
+    ranked = [
+        RankedGrasp(T[i], rank, FACES[cands.face[i]], SIDES[cands.side[i]], int(cands.image[i]),
+                    float(align[i]), int(obj_hits[i]), int(env_hits[i]), None)
+        for i in order
+    ]
+    stats = {"n_candidates": len(cands), "n_too_wide": int((~fits).sum()),
+             "n_object_collision": int((obj_hits > cfg.max_object_hits).sum()),
+             "n_env_collision": int((env_hits > cfg.max_env_hits).sum()),
+             "n_collision_free": len(ranked)}
+    return ranked, T[order], stats
+
+
+def plan_grasp(
+    object_points: np.ndarray,
+    env_points: np.ndarray | None,
+    feasible: FeasibilityFn | None = None,
+    *,
+    predictor: PosePredictor | None = None,
+    config: PlannerConfig | None = None,
+) -> PlanResult:
+    """Algorithm 1 with Algorithm 3 on an object cloud and an environment (table) cloud.
+
+    feasible(poses (n, 4, 4)) -> bool (n,): kinematic feasibility (the robot driver's
+    reachability service); None accepts every pose.  predictor: the expert tree (anything with
+    predict(X (n, 3) mm) -> (n, 6)); None uses box_candidates.CenteredPredictor.
+    Bad clouds (wrong shape) raise ValueError; empty or too small clouds, and no feasible
+    grasp, return ok=False with a reason.  Non-finite rows are dropped and counted; clouds above
+    the caps are randomly subsampled (seeded).
+    """
+    t0 = time.perf_counter()
+    cfg = config or PlannerConfig()
+    cfg.validate()
+    rng = np.random.default_rng(cfg.seed)
+    obj, dropped = _cloud(object_points, "object_points")
+    env, dropped_env = _cloud(np.zeros((0, 3)) if env_points is None else env_points,
+                              "env_points")
+    dropped += dropped_env
+    if len(obj) < cfg.min_object_points:
+        return PlanResult(False, f"object cloud has {len(obj)} finite points "
+                          f"(< {cfg.min_object_points})", n_dropped_nonfinite=dropped)
+    obj = _cap(obj, cfg.max_object_points, rng)
+    if len(env):
+        c = obj.mean(axis=0)
+        reach = np.linalg.norm(obj - c, axis=1).max() + cfg.hand.radius_m
+        env = env[np.einsum("ij,ij->i", env - c, env - c) <= reach * reach]
+        env = _cap(env, cfg.max_env_points, rng)
+    timings = {"decompose_ms": 0.0, "select_ms": 0.0, "feasibility_ms": 0.0}
+    attempts: list[dict] = []
+    result = PlanResult(False, "", n_dropped_nonfinite=dropped)
+    obj_checker = HandCollisionChecker(obj, cfg.hand)
+    env_checker = HandCollisionChecker(env, cfg.hand)
+    for t in (cfg.rule.t, *cfg.t_recovery):
+        td = time.perf_counter()
+        boxes = decompose(obj, rule=replace(cfg.rule, t=t), max_boxes=cfg.max_boxes)
+        ranking = sort_boxes(obj, boxes)
+        timings["decompose_ms"] += 1e3 * (time.perf_counter() - td)
+        result.boxes, result.box_scores, result.t_used = ranking.sorted(boxes), ranking.P[
+            ranking.order], t
+        for rank, box in enumerate(result.boxes):
+            ts = time.perf_counter()
+            ranked, poses, stats = _select_box_grasps(box, rank, obj_checker, env_checker,
+                                                      predictor, cfg)
+            timings["select_ms"] += 1e3 * (time.perf_counter() - ts)
+            stats.update(t=t, box_rank=rank, n_kin_feasible=0)
+            attempts.append(stats)
+            if not ranked:
+                continue
+            ok = np.ones(len(ranked), dtype=bool)
+            if feasible is not None:
+                tf = time.perf_counter()
+                try:
+                    ok = np.asarray(feasible(poses.copy()))
+                except Exception as exc:  # the node must keep serving: report, do not raise
+                    return replace(result, reason=f"feasibility callback failed: {exc!r}",
+                                   attempts=attempts, timings_ms=timings)
+                timings["feasibility_ms"] += 1e3 * (time.perf_counter() - tf)
+                if ok.shape != (len(ranked),):
+                    return replace(result, reason=f"feasibility callback returned shape "
+                                   f"{ok.shape}, expected ({len(ranked)},)",
+                                   attempts=attempts, timings_ms=timings)
+                ok = ok.astype(bool)
+            ranked = [replace(g, kin_feasible=bool(k)) for g, k in zip(ranked, ok, strict=True)]
+            stats["n_kin_feasible"] = int(ok.sum())
+            result.ranked = ranked
+            if ok.any():
+                result.ok, result.chosen = True, ranked[int(np.argmax(ok))]
+                result.reason = ""
+                result.attempts, result.timings_ms = attempts, timings
+                timings["plan_ms"] = 1e3 * (time.perf_counter() - t0)
+                return result
+    n_free = sum(a["n_collision_free"] for a in attempts)
+    ts = ", ".join(f"{t:g}" for t in (cfg.rule.t, *cfg.t_recovery))
+    if n_free == 0:
+        why = "no collision-free grasp"
+    else:
+        why = f"{n_free} collision-free grasps, none kinematically feasible"
+    result.reason = (f"{why} on any box (t = {ts}; {len(attempts)} boxes, "
+                     f"{sum(a['n_candidates'] for a in attempts)} candidates)")
+    result.attempts = attempts
+    timings["plan_ms"] = 1e3 * (time.perf_counter() - t0)
+    result.timings_ms = timings
+    return result
+
+
+def pose7_from_matrix(T: np.ndarray) -> np.ndarray:
+    """(x, y, z, qx, qy, qz, qw) of a 4x4 pose (or (n, 7) of (n, 4, 4)), for PoseStamped."""
+    T = np.asarray(T, dtype=float)
+    flat = T.reshape(-1, 4, 4)
+    out = np.concatenate([flat[:, :3, 3], Rotation.from_matrix(flat[:, :3, :3]).as_quat()], 1)
+    return out.reshape((*T.shape[:-2], 7))
+
+
+def baseline_center_grasps(box: Box, up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+                           ) -> np.ndarray:
+    """Geometric baseline in the spirit of the paper's [20]: TCP at the box centre, jaws closing
+    across the box's shortest side; approach along the other axes' four directions, the one
+    closest to straight down first, each also turned 180 deg about the approach (8 poses)."""
+    up = np.asarray(up, dtype=float) / np.linalg.norm(up)
+    close = box.R[:, 2]
+    approaches = [s * box.R[:, k] for k in (0, 1) for s in (1.0, -1.0)]
+    approaches.sort(key=lambda a: -float(a @ -up))
+    poses = []
+    for z in approaches:
+        for y in (close, -close):
+            T = np.eye(4)
+            T[:3, :3] = np.column_stack([np.cross(y, z), y, z])
+            T[:3, 3] = box.center
+            poses.append(T)
+    return np.stack(poses)
