@@ -7,7 +7,12 @@ A cell file (`config/<cell>.cell.yaml`) names the nodes and the parameter files:
       - executable: demo_campaign
         required: true          # the cell stops when this node finishes
       - executable: bag_recorder
+      - executable: robot_driver
+        group: sim              # with --processes, nodes of one group share a process
     parameters: [demo.yaml]     # ROS parameter files, relative to the cell file
+
+Simulated drivers share their simulator's process, the way simulator plugins do: give them the
+group of their `sim_world` node.
 
 The launch files in launch/ start the same executables with the same files on a full ROS 2
 install.
@@ -36,6 +41,7 @@ class NodeSpec:
     executable: str
     name: str
     required: bool
+    group: str
 
 
 @dataclass(frozen=True)
@@ -43,6 +49,7 @@ class CellSpec:
     cell: str
     nodes: tuple[NodeSpec, ...]
     parameter_files: tuple[Path, ...]
+    path: Path
 
 
 def config_dirs() -> list[Path]:
@@ -71,11 +78,13 @@ def load_cell(path: Path) -> CellSpec:
         entry = {"executable": entry} if isinstance(entry, str) else dict(entry)
         if "executable" not in entry:
             raise ValueError(f"{path}: every node needs an 'executable'")
+        name = entry.get("name", entry["executable"])
         nodes.append(
             NodeSpec(
                 executable=entry["executable"],
-                name=entry.get("name", entry["executable"]),
+                name=name,
                 required=bool(entry.get("required", False)),
+                group=str(entry.get("group", name)),
             )
         )
     files = []
@@ -84,7 +93,7 @@ def load_cell(path: Path) -> CellSpec:
         if not file.exists():
             raise ValueError(f"{path}: parameter file {name} not found")
         files.append(file)
-    return CellSpec(data.get("cell", path.stem), tuple(nodes), tuple(files))
+    return CellSpec(data.get("cell", path.stem), tuple(nodes), tuple(files), path.resolve())
 
 
 def ros_args(spec: CellSpec, node: NodeSpec, overrides: list[str]) -> list[str]:
@@ -101,7 +110,7 @@ def ros_args(spec: CellSpec, node: NodeSpec, overrides: list[str]) -> list[str]:
 
 
 def run_embedded(spec: CellSpec, overrides: list[str]) -> int:
-    """All nodes in this process on one executor (the embedded default)."""
+    """All nodes of the cell in this process on one executor (the embedded default)."""
     import rclpy
 
     from regrasp_cell.ros.main import init, spin_nodes
@@ -115,12 +124,23 @@ def run_embedded(spec: CellSpec, overrides: list[str]) -> int:
             nodes.append(cls(cli_args=ros_args(spec, node, overrides)))
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
-        for created in nodes:
+        for created in reversed(nodes):
             created.destroy_node()
         rclpy.shutdown()
         return 2
     spin_nodes(nodes, stop)
     return 0
+
+
+def group_command(spec: CellSpec, group: list[NodeSpec], overrides: list[str]) -> list[str]:
+    """The command that runs one group: its executable for a lone node, else `cell --group`."""
+    if len(group) == 1 and group[0].group == group[0].name:
+        node = group[0]
+        return [_executable(node.executable), *ros_args(spec, node, overrides)]
+    command = [_executable("cell"), str(spec.path), "--group", group[0].group]
+    for item in overrides:
+        command += ["--set", item]
+    return command
 
 
 def _executable(name: str) -> str:
@@ -132,10 +152,18 @@ def _executable(name: str) -> str:
 
 
 def run_processes(spec: CellSpec, overrides: list[str]) -> int:
-    """Each node in its own process; Ctrl-C or SIGTERM stops all; a required one ends the cell."""
+    """Each group in its own process; Ctrl-C or SIGTERM stops all; a required one ends the cell."""
+    groups: dict[str, list[NodeSpec]] = {}
+    for node in spec.nodes:
+        groups.setdefault(node.group, []).append(node)
     children = {
-        node: subprocess.Popen([_executable(node.executable), *ros_args(spec, node, overrides)])
-        for node in spec.nodes
+        NodeSpec(
+            executable=members[0].executable,
+            name=name,
+            required=any(m.required for m in members),
+            group=name,
+        ): subprocess.Popen(group_command(spec, members, overrides))
+        for name, members in groups.items()
     }
     stopping = False
 
@@ -175,6 +203,9 @@ def main(argv: list[str] | None = None) -> int:
         "--processes", action="store_true", help="one process per node instead of one in all"
     )
     parser.add_argument(
+        "--group", help="run only the nodes of this group, in this process (used by --processes)"
+    )
+    parser.add_argument(
         "--set",
         action="append",
         default=[],
@@ -184,6 +215,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         spec = load_cell(find_cell_file(args.cell))
+        if args.group is not None:
+            members = tuple(n for n in spec.nodes if n.group == args.group)
+            if not members:
+                raise ValueError(f"cell {spec.cell} has no group {args.group!r}")
+            spec = CellSpec(spec.cell, members, spec.parameter_files, spec.path)
         for item in args.set:
             if "." not in item.split("=", 1)[0] or "=" not in item:
                 raise ValueError(f"--set wants NODE.PARAM=VALUE, got {item!r}")
@@ -191,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
-    return (run_processes if args.processes else run_embedded)(spec, args.set)
+    run = run_processes if args.processes and args.group is None else run_embedded
+    return run(spec, args.set)
 
 
 if __name__ == "__main__":

@@ -131,3 +131,25 @@ def test_node_exits_with_a_message_on_a_bad_parameter() -> None:
     )
     assert done.returncode == 2
     assert "rate" in done.stdout
+
+
+@pytest.mark.timeout(90)
+def test_processes_mode_runs_a_group_of_nodes_in_one_process(tmp_path: Path) -> None:
+    cell_file = tmp_path / "pair.cell.yaml"
+    cell_file.write_text(
+        "cell: pair\n"
+        "nodes:\n"
+        "  - {executable: bag_recorder, group: both}\n"
+        "  - {executable: demo_campaign, group: both, required: true}\n"
+        f"parameters: [{REPO / 'config' / 'demo.yaml'}]\n"
+    )
+    args = demo_args(tmp_path, 4, "--processes")
+    args[1] = str(cell_file)
+    done = subprocess.run(args, env=env(), capture_output=True, text=True, timeout=80)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert [t.trial_id for t in read_campaign(tmp_path / "demo").trials] == [0, 1, 2, 3]
+    bad = subprocess.run(
+        [str(BIN / "cell"), str(cell_file), "--group", "nope"], env=env(),
+        capture_output=True, text=True, timeout=30,
+    )
+    assert bad.returncode == 2 and "nope" in bad.stderr
