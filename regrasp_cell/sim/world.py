@@ -211,6 +211,65 @@ class SimWorld:
         self._build()
         return self.hidden
 
+    def rerandomize(self, seed: int) -> HiddenParams:
+        """Draw the next trial's hidden parameters and apply them in place, moving nothing.
+
+        Friction, mass, gripper force, actuation and camera noise change at once; every cube
+        keeps its size (a property of that physical cube), and ``object_size_m`` applies to
+        cubes spawned from now on. A nominal world stays nominal.
+        """
+        if not isinstance(seed, int | np.integer) or isinstance(seed, bool) or seed < 0:
+            raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+        old = self.hidden
+        if self._nominal:
+            new = nominal_hidden_params(self.config, noise_seed=int(seed))
+        else:
+            new = sample_hidden_params(self.config, int(seed))
+        cid = self.client_id
+        for record in self._objects.values():
+            if record.kind == "table":
+                p.changeDynamics(
+                    record.body_id, -1, lateralFriction=new.table_lateral_friction,
+                    physicsClientId=cid,
+                )
+            elif record.kind == "platform":
+                p.changeDynamics(
+                    record.body_id, -1, lateralFriction=new.platform_lateral_friction,
+                    physicsClientId=cid,
+                )
+            elif record.kind == "cube":
+                info = p.getDynamicsInfo(record.body_id, -1, physicsClientId=cid)
+                ratio = new.object_mass_kg / info[0]
+                p.changeDynamics(
+                    record.body_id, -1,
+                    mass=new.object_mass_kg,
+                    localInertiaDiagonal=[v * ratio for v in info[2]],
+                    lateralFriction=new.object_lateral_friction,
+                    spinningFriction=new.object_spinning_friction,
+                    physicsClientId=cid,
+                )
+            elif not record.static:
+                mass_ratio = new.object_mass_scale / old.object_mass_scale
+                friction_ratio = new.object_friction_scale / old.object_friction_scale
+                for link in range(-1, p.getNumJoints(record.body_id, physicsClientId=cid)):
+                    info = p.getDynamicsInfo(record.body_id, link, physicsClientId=cid)
+                    p.changeDynamics(
+                        record.body_id, link,
+                        mass=info[0] * mass_ratio,
+                        localInertiaDiagonal=[v * mass_ratio for v in info[2]],
+                        lateralFriction=info[1] * friction_ratio,
+                        physicsClientId=cid,
+                    )
+        self.hidden = new
+        self._seed = int(seed)
+        self.rng = np.random.default_rng(new.noise_seed)
+        if self.cameras is not None:
+            self.cameras._rngs = {
+                n: np.random.default_rng([new.noise_seed, k])
+                for k, n in enumerate(self.cameras.configs)
+            }
+        return new
+
     def nominal_copy(self) -> SimWorld:
         """A new world with the nominal parameters, in this world's current state.
 

@@ -210,3 +210,34 @@ def test_nominal_copy_has_the_same_state_and_nominal_physics():
     n.step(10)
     w.close()
     n.close()
+
+
+def test_rerandomize_changes_parameters_in_place_without_moving_anything() -> None:
+
+
+    world = SimWorld(seed=1)
+    try:
+        world.step(24)
+        before = {name: world.pose(name)[0].copy() for name in world.object_names}
+        size_before = p.getCollisionShapeData(world.body_id("cube_0"), -1,
+                                              physicsClientId=world.client_id)[0][3]
+        hidden = world.rerandomize(7)
+        assert hidden == world.hidden and hidden.seed == 7
+        info = p.getDynamicsInfo(world.body_id("cube_0"), -1, physicsClientId=world.client_id)
+        assert info[0] == pytest.approx(hidden.object_mass_kg)
+        assert info[1] == pytest.approx(hidden.object_lateral_friction)
+        # a solid cube's inertia: m s^2 / 6 about each axis, with the cube's own size
+        side = size_before[0]
+        assert info[2][0] == pytest.approx(hidden.object_mass_kg * side**2 / 6, rel=1e-6)
+        for name, position in before.items():
+            np.testing.assert_allclose(world.pose(name)[0], position, atol=1e-9)
+        again = SimWorld(seed=1)
+        try:
+            again.step(24)
+            assert again.rerandomize(7) == hidden
+        finally:
+            again.close()
+        with pytest.raises(ValueError, match="seed"):
+            world.rerandomize(-1)
+    finally:
+        world.close()
