@@ -1,0 +1,291 @@
+"""Cross-validation objectives of paper 000 and their optimisation.
+
+- LooLikelihood: leave-one-out negative log-likelihood of one class density (III.B).  The
+  paper's formula omits the log; we minimise the mean negative *log* LOO density.
+- ConditionalLooLikelihood: LOO negative log conditional density (cv_ml of the conditional KDE).
+- ConditionalLSCV: least-squares cross-validation of Hall, Racine & Li (2004) for
+  P(s'|s,a) (III.C), with the integral over s' in closed form (kernels.log_conv_parts).
+
+All objectives take log-bandwidths u = log h (one per kernel group), return (value, gradient)
+with analytic gradients, and reuse pair-distance matrices computed once per data set (no library
+computes these CV objectives with reusable pair matrices or gradients, hence hand-written).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize
+
+from .kernels import (
+    KernelGroup,
+    column_slices,
+    conv_parts,
+    log_conv_from_parts,
+    log_norm,
+    sqdist,
+    total_dim,
+)
+
+
+def _pair_matrices(groups: Sequence[KernelGroup], X: np.ndarray) -> list[np.ndarray]:
+    return [sqdist(g, X[:, sl], X[:, sl]) for g, sl in zip(groups, column_slices(groups),
+                                                            strict=True)]
+
+
+class LooLikelihood:
+    """Mean negative log of the leave-one-out KDE density at each sample.
+
+    NLL(h) = -(1/N) sum_j log( (1/(N-1)) sum_{k != j} prod_g K_{h_g}(X_j, X_k) ).
+    statsmodels' KDEMultivariate.loo_likelihood(bw, np.log) equals N * NLL - N log(N - 1).
+    """
+
+    def __init__(self, groups: Sequence[KernelGroup], X: np.ndarray, *, block_rows: int = 512):
+        self.groups = tuple(groups)
+        self.n = X.shape[0]
+        if self.n < 2:
+            raise ValueError(f"X: leave-one-out needs at least 2 samples, got {self.n}")
+        self.D = _pair_matrices(self.groups, X)
+        self.block_rows = int(block_rows)
+        self.nfev = 0
+
+    def __call__(self, u: np.ndarray, with_grad: bool = True):
+        self.nfev += 1
+        h = np.exp(np.asarray(u, dtype=np.float64))
+        inv = 1.0 / (2.0 * h * h)
+        norms = [log_norm(g, hg) for g, hg in zip(self.groups, h, strict=True)]
+        n = self.n
+        total = 0.0
+        grad = np.zeros(len(self.groups))
+        for start in range(0, n, self.block_rows):
+            stop = min(start + self.block_rows, n)
+            E = np.zeros((stop - start, n))
+            for Dg, ig in zip(self.D, inv, strict=True):
+                E -= Dg[start:stop] * ig
+            rows = np.arange(stop - start)
+            E[rows, rows + start] = -np.inf
+            mx = E.max(axis=1, keepdims=True)
+            P = np.exp(E - mx)
+            s = P.sum(axis=1)
+            total += float(np.sum(np.log(s) + mx[:, 0]))
+            if with_grad:
+                for gi, Dg in enumerate(self.D):
+                    grad[gi] += float(np.sum((P * Dg[start:stop]).sum(axis=1) / s)) \
+                        * (2.0 * inv[gi])
+        log_norm_sum = sum(v for v, _ in norms)
+        nll = -(total / n - math.log(n - 1) - log_norm_sum)
+        if not with_grad:
+            return nll
+        grad = -(grad / n) + np.array([d for _, d in norms])
+        return nll, grad
+
+
+class ConditionalLooLikelihood:
+    """Mean negative log leave-one-out conditional density of Y given X (cv_ml objective).
+
+    statsmodels' KDEMultivariateConditional.loo_likelihood(bw, np.log) equals N * value.
+    u = log h for y_groups then x_groups.  Rows are processed in blocks (bounded memory).
+    """
+
+    def __init__(self, y_groups: Sequence[KernelGroup], x_groups: Sequence[KernelGroup],
+                 Y: np.ndarray, X: np.ndarray, *, block_rows: int = 512):
+        self.y_groups, self.x_groups = tuple(y_groups), tuple(x_groups)
+        self.n = X.shape[0]
+        if self.n < 2:
+            raise ValueError(f"X: leave-one-out needs at least 2 samples, got {self.n}")
+        self.Dy = _pair_matrices(self.y_groups, Y)
+        self.Dx = _pair_matrices(self.x_groups, X)
+        self.block_rows = int(block_rows)
+        self.nfev = 0
+
+    def __call__(self, u: np.ndarray, with_grad: bool = True):
+        self.nfev += 1
+        h = np.exp(np.asarray(u, dtype=np.float64))
+        ny = len(self.y_groups)
+        hy, hx = h[:ny], h[ny:]
+        n = self.n
+        ynorm = [log_norm(g, hg) for g, hg in zip(self.y_groups, hy, strict=True)]
+        total = 0.0
+        grad = np.zeros(len(h))
+        for start in range(0, n, self.block_rows):
+            stop = min(start + self.block_rows, n)
+            rows = np.arange(stop - start)
+            Ex = np.zeros((stop - start, n))
+            for Dg, hg in zip(self.Dx, hx, strict=True):
+                Ex -= Dg[start:stop] / (2.0 * hg * hg)
+            Ex[rows, rows + start] = -np.inf
+            Exy = Ex.copy()
+            for Dg, hg in zip(self.Dy, hy, strict=True):
+                Exy -= Dg[start:stop] / (2.0 * hg * hg)
+            mx = Ex.max(axis=1, keepdims=True)
+            Q = np.exp(Ex - mx)
+            q = Q.sum(axis=1)
+            mxy = Exy.max(axis=1, keepdims=True)
+            R = np.exp(Exy - mxy)
+            r = R.sum(axis=1)
+            total += float(np.sum((np.log(r) + mxy[:, 0]) - (np.log(q) + mx[:, 0])))
+            if with_grad:
+                R /= r[:, None]
+                Q /= q[:, None]
+                for gi, (Dg, hg) in enumerate(zip(self.Dy, hy, strict=True)):
+                    grad[gi] -= float(np.sum(R * Dg[start:stop])) / (hg * hg)
+                R -= Q
+                for gi, (Dg, hg) in enumerate(zip(self.Dx, hx, strict=True)):
+                    grad[ny + gi] -= float(np.sum(R * Dg[start:stop])) / (hg * hg)
+        val = -(total / n - sum(v for v, _ in ynorm))
+        if not with_grad:
+            return val
+        grad /= n
+        grad[:ny] += np.array([d for _, d in ynorm])
+        return val, grad
+
+
+class ConditionalLSCV:
+    """Hall-Racine-Li least-squares CV of the conditional density f(y|x) (III.C, ISE).
+
+    CV(h) = (1/N) sum_l [ int f_{-l}(y|X_l)^2 dy - 2 f_{-l}(Y_l|X_l) ]
+          = (1/N) sum_l [ w_l^T C w_l - 2 sum_i w_li K_y(Y_l, Y_i) ],
+    w_li = K_x(X_l, X_i) / sum_{i' != l} K_x(X_l, X_i') (w_ll = 0), C_ij = int K_y(y, Y_i)
+    K_y(y, Y_j) dy in closed form.  This is statsmodels' KDEMultivariateConditional.imse.
+    The quadratic term sum_l w_l^T C w_l = <C, W^T W> needs one SYRK (half a GEMM); the
+    x-gradient one GEMM W C, done in row blocks.  Full N x N arrays held per evaluation: W, C,
+    W^T W (and dC/dlog h with gradients); everything else is row-blocked.
+    u = log h for y_groups then x_groups.
+    """
+
+    def __init__(self, y_groups: Sequence[KernelGroup], x_groups: Sequence[KernelGroup],
+                 Y: np.ndarray, X: np.ndarray, *, block_rows: int = 512):
+        self.y_groups, self.x_groups = tuple(y_groups), tuple(x_groups)
+        self.n = X.shape[0]
+        if self.n < 3:
+            raise ValueError(f"X: least-squares CV needs at least 3 samples, got {self.n}")
+        self.Dy = _pair_matrices(self.y_groups, Y)
+        self.Dx = _pair_matrices(self.x_groups, X)
+        # C is symmetric: its special functions (i0e, i1e) are evaluated on the upper triangle
+        iu, ju = np.triu_indices(self.n)
+        self._up = iu * self.n + ju
+        self._lo = ju * self.n + iu
+        self._tri_w = np.where(iu == ju, 1.0, 2.0)
+        self.Cparts = []
+        for g, sl in zip(self.y_groups, column_slices(self.y_groups), strict=True):
+            full = conv_parts(g, Y[:, sl], Y[:, sl])
+            self.Cparts.append({"lin": full["lin"][iu, ju],
+                                "ang": [(rho, cc[iu, ju]) for rho, cc in full["ang"]]})
+            del full
+        self.block_rows = int(block_rows)
+        self.nfev = 0
+
+    def weights(self, hx: np.ndarray) -> np.ndarray:
+        """Leave-one-out conditioning weights w_li (rows sum to 1, zero diagonal)."""
+        n = self.n
+        E = np.zeros((n, n))
+        for Dg, hg in zip(self.Dx, hx, strict=True):
+            E -= Dg / (2.0 * hg * hg)
+        np.fill_diagonal(E, -np.inf)
+        E -= E.max(axis=1, keepdims=True)
+        np.exp(E, out=E)
+        E /= E.sum(axis=1, keepdims=True)
+        return E
+
+    def __call__(self, u: np.ndarray, with_grad: bool = True):
+        self.nfev += 1
+        h = np.exp(np.asarray(u, dtype=np.float64))
+        ny = len(self.y_groups)
+        hy, hx = h[:ny], h[ny:]
+        n = self.n
+        W = self.weights(hx)
+        c_tri = np.zeros(self._up.shape[0])
+        dlogC = []
+        ynorm = []
+        for g, parts, hg in zip(self.y_groups, self.Cparts, hy, strict=True):
+            ynorm.append(log_norm(g, hg))
+            lc, dlc = log_conv_from_parts(g, parts, hg, with_grad=with_grad)
+            c_tri += lc
+            dlogC.append(dlc)
+        np.exp(c_tri, out=c_tri)
+        C = np.empty((n, n))
+        Cf = C.reshape(-1)
+        Cf[self._up] = c_tri
+        Cf[self._lo] = c_tri
+        S = W.T @ W
+        s_tri = S.reshape(-1)[self._up]
+        s_tri *= self._tri_w
+        del S
+        quad = float(c_tri @ s_tri)
+        grad = np.zeros(len(h))
+        if with_grad:
+            for gi, dlc in enumerate(dlogC):
+                dlc *= c_tri
+                grad[gi] = float(dlc @ s_tri)
+        del s_tri, dlogC, c_tri
+        lnorm = sum(v for v, _ in ynorm)
+        bsum = 0.0
+        for start in range(0, n, self.block_rows):
+            sl = slice(start, min(start + self.block_rows, n))
+            Wb = W[sl]
+            K = np.full((Wb.shape[0], n), -lnorm)
+            for Dg, hg in zip(self.Dy, hy, strict=True):
+                K -= Dg[sl] / (2.0 * hg * hg)
+            np.exp(K, out=K)
+            K *= Wb
+            bsum += float(K.sum())
+            if not with_grad:
+                continue
+            for gi, (Dg, hg) in enumerate(zip(self.Dy, hy, strict=True)):
+                db = float(np.sum(K * Dg[sl])) / (hg * hg) - ynorm[gi][1] * float(K.sum())
+                grad[gi] -= 2.0 * db
+            PW = Wb @ C
+            PW *= Wb
+            pw_rows = PW.sum(axis=1)
+            k_rows = K.sum(axis=1)
+            for gi, (Dg, hg) in enumerate(zip(self.Dx, hx, strict=True)):
+                G = Dg[sl] / (hg * hg)
+                gbar = (Wb * G).sum(axis=1)
+                dq = 2.0 * (float(np.sum(PW * G)) - float(gbar @ pw_rows))
+                db = float(np.sum(K * G)) - float(gbar @ k_rows)
+                grad[ny + gi] += dq - 2.0 * db
+        val = (quad - 2.0 * bsum) / n
+        if not with_grad:
+            return val
+        return val, grad / n
+
+
+@dataclass
+class BandwidthResult:
+    """Outcome of a bandwidth search."""
+
+    bandwidth: np.ndarray
+    objective: float
+    nfev: int
+    success: bool
+    message: str
+
+
+def minimize_bandwidth(objective: Callable, h0: np.ndarray, *, factor: float = 1e3,
+                       max_iter: int = 100, tol: float = 1e-9) -> BandwidthResult:
+    """Minimise objective(log h) with L-BFGS-B and analytic gradients, h in [h0/f, h0*f].
+
+    log-bandwidth parametrisation keeps h positive and makes the problem scale-free.
+    """
+    u0 = np.log(np.asarray(h0, dtype=np.float64))
+    lf = math.log(factor)
+    bounds = [(v - lf, v + lf) for v in u0]
+    nfev0 = getattr(objective, "nfev", 0)
+    res = minimize(objective, u0, jac=True, method="L-BFGS-B", bounds=bounds,
+                   options={"maxiter": max_iter, "ftol": tol, "gtol": 1e-7})
+    nfev = getattr(objective, "nfev", nfev0) - nfev0
+    return BandwidthResult(bandwidth=np.exp(res.x), objective=float(res.fun), nfev=int(nfev),
+                           success=bool(res.success), message=str(res.message))
+
+
+def start_bandwidths(groups: Sequence[KernelGroup], X: np.ndarray,
+                     d_total: int | None = None) -> np.ndarray:
+    """Rule-of-thumb starting bandwidths, one per group."""
+    from .kernels import rule_of_thumb
+
+    d = total_dim(groups) if d_total is None else d_total
+    return np.array([rule_of_thumb(g, X[:, sl], X.shape[0], d)
+                     for g, sl in zip(groups, column_slices(groups), strict=True)])

@@ -1,0 +1,219 @@
+"""P(grasped | s, a) by kernel density estimation with Bayes' discriminant rule (III.B).
+
+Two class densities P(s, a | pi_i) = (1/N_i) sum_j K^s_{h1}(s, s_j) K^a_{h2}(a, a_j), priors
+p_i = N_i / N, P(pi_1 | s, a) = p_1 P(s,a|pi_1) / sum_j p_j P(s,a|pi_j).  Bandwidths (h1, h2)
+per class by minimising the leave-one-out negative log-likelihood of that class's samples (the
+paper's NLL is defined per class; it omits the log, we use it).  With shared_bandwidth=True one
+(h1, h2) minimises the sum of both classes' NLL weighted by N_i.
+
+The same class serves the platform condition: pass the platform-pose and pick-action groups.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.special import expit, logsumexp
+
+from .bandwidth import LooLikelihood, minimize_bandwidth, start_bandwidths
+from .errors import FitError, NotFittedError, as_labels, as_matrix, check_ranges
+from .kernels import (
+    RHO_MM,
+    KernelGroup,
+    action_group,
+    column_slices,
+    log_norm,
+    plain_gaussian,
+    sqdist,
+    state_group,
+)
+
+
+def groups_ranges(groups: Sequence[KernelGroup]):
+    names = [c.name for g in groups for c in g.coords]
+    return names, [c.low for g in groups for c in g.coords], [c.high for g in groups
+                                                               for c in g.coords]
+
+
+def validate_block(field: str, value: object, group: KernelGroup) -> np.ndarray:
+    arr = as_matrix(field, value, group.dim)
+    check_ranges(field, arr, *groups_ranges([group]))
+    return arr
+
+
+class KDEBayesClassifier:
+    """KDE Bayes classifier P(grasped | s, a) of paper 000, III.B.
+
+    state/action: kernel groups (default D_s and D_a with rho = cube radius of gyration).
+    plain_gaussian: one Gaussian per coordinate with its own bandwidth (statsmodels' kernel).
+    bandwidth: fixed bandwidths (shape (n_groups,) or (2, n_groups)) instead of the CV search.
+    """
+
+    def __init__(self, *, state: KernelGroup | None = None, action: KernelGroup | None = None,
+                 rho_mm: float = RHO_MM, plain_gaussian: bool = False,
+                 shared_bandwidth: bool = False, bandwidth: Sequence[float] | None = None,
+                 block_rows: int = 512, max_iter: int = 100) -> None:
+        self.state = state
+        self.action = action
+        self.rho_mm = rho_mm
+        self.plain_gaussian = plain_gaussian
+        self.shared_bandwidth = shared_bandwidth
+        self.bandwidth = bandwidth
+        self.block_rows = block_rows
+        self.max_iter = max_iter
+
+    # -- configuration -------------------------------------------------------------------------
+    def _blocks(self) -> tuple[KernelGroup, KernelGroup]:
+        st = self.state if self.state is not None else state_group(self.rho_mm)
+        ac = self.action if self.action is not None else action_group(self.rho_mm)
+        return st, ac
+
+    def _groups(self) -> tuple[KernelGroup, ...]:
+        st, ac = self._blocks()
+        return plain_gaussian([st, ac]) if self.plain_gaussian else (st, ac)
+
+    def _stack(self, s: object, a: object) -> np.ndarray:
+        st, ac = self._blocks()
+        S = validate_block("s", s, st)
+        A = validate_block("a", a, ac)
+        if S.shape[0] != A.shape[0]:
+            raise ValueError(f"a: expected {S.shape[0]} rows like s, got {A.shape[0]}")
+        return np.hstack([S, A])
+
+    # -- fitting -------------------------------------------------------------------------------
+    def fit(self, s: object, a: object, grasped: object) -> KDEBayesClassifier:
+        """Fit both class densities and their bandwidths; returns self."""
+        t0 = time.perf_counter()
+        if np.asarray(s, dtype=object).size == 0:
+            raise FitError("fit: no data")
+        X = self._stack(s, a)
+        y = as_labels("grasped", grasped, X.shape[0])
+        groups = self._groups()
+        counts = np.array([np.sum(~y), np.sum(y)])
+        if np.any(counts < 2):
+            raise FitError(f"fit: need at least 2 samples of each class, got counts "
+                           f"(not grasped, grasped) = {tuple(int(c) for c in counts)}")
+        Xc = [X[~y], X[y]]
+        G = len(groups)
+        info = {"nfev": [0, 0], "objective": [math.nan, math.nan], "success": [True, True]}
+        if self.bandwidth is not None:
+            bw = np.asarray(self.bandwidth, dtype=np.float64)
+            if bw.shape == (G,):
+                bw = np.vstack([bw, bw])
+            if bw.shape != (2, G) or not np.all(np.isfinite(bw)) or np.any(bw <= 0):
+                raise ValueError(f"bandwidth: expected {G} (or 2 x {G}) positive values, "
+                                 f"got {np.asarray(self.bandwidth).tolist()}")
+            objs = [LooLikelihood(groups, Xi, block_rows=self.block_rows) for Xi in Xc]
+            info["objective"] = [float(o(np.log(b), False)) for o, b in zip(objs, bw,
+                                                                             strict=True)]
+        elif self.shared_bandwidth:
+            objs = [LooLikelihood(groups, Xi, block_rows=self.block_rows) for Xi in Xc]
+            w = counts / counts.sum()
+
+            def joint(u, with_grad=True):
+                parts = [o(u, with_grad) for o in objs]
+                if not with_grad:
+                    return float(sum(wi * p for wi, p in zip(w, parts, strict=True)))
+                return (float(sum(wi * p[0] for wi, p in zip(w, parts, strict=True))),
+                        sum(wi * p[1] for wi, p in zip(w, parts, strict=True)))
+
+            res = minimize_bandwidth(joint, start_bandwidths(groups, X), max_iter=self.max_iter)
+            bw = np.vstack([res.bandwidth, res.bandwidth])
+            info["nfev"] = [objs[0].nfev, objs[1].nfev]
+            info["objective"] = [float(o(np.log(res.bandwidth), False)) for o in objs]
+            info["success"] = [res.success, res.success]
+        else:
+            bws = []
+            for k, Xi in enumerate(Xc):
+                obj = LooLikelihood(groups, Xi, block_rows=self.block_rows)
+                res = minimize_bandwidth(obj, start_bandwidths(groups, Xi),
+                                         max_iter=self.max_iter)
+                bws.append(res.bandwidth)
+                info["nfev"][k] = res.nfev
+                info["objective"][k] = res.objective
+                info["success"][k] = res.success
+            bw = np.vstack(bws)
+        self.groups_ = groups
+        self.bandwidth_ = bw
+        self.X_ = [Xc[0].copy(), Xc[1].copy()]
+        self.class_counts_ = counts.astype(np.int64)
+        self.priors_ = counts / counts.sum()
+        self.cv_nll_ = np.asarray(info["objective"], dtype=np.float64)
+        self.n_evaluations_ = np.asarray(info["nfev"], dtype=np.int64)
+        self.converged_ = np.asarray(info["success"], dtype=bool)
+        self.fit_time_s_ = time.perf_counter() - t0
+        return self
+
+    # -- queries -------------------------------------------------------------------------------
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "bandwidth_"):
+            raise NotFittedError("KDEBayesClassifier: call fit() or load() first")
+
+    def class_log_density(self, s: object, a: object) -> np.ndarray:
+        """log P(s, a | pi_i) for both classes, shape (n, 2) (column 1 = grasped)."""
+        self._check_fitted()
+        X = self._stack(s, a)
+        out = np.empty((X.shape[0], 2))
+        sl = column_slices(self.groups_)
+        for k in range(2):
+            Xk, h = self.X_[k], self.bandwidth_[k]
+            lnorm = sum(log_norm(g, hg)[0] for g, hg in zip(self.groups_, h, strict=True))
+            for start in range(0, X.shape[0], self.block_rows):
+                Q = X[start:start + self.block_rows]
+                E = np.zeros((Q.shape[0], Xk.shape[0]))
+                for g, sg, hg in zip(self.groups_, sl, h, strict=True):
+                    E -= sqdist(g, Q[:, sg], Xk[:, sg]) / (2.0 * hg * hg)
+                out[start:start + Q.shape[0], k] = (logsumexp(E, axis=1)
+                                                    - math.log(Xk.shape[0]) - lnorm)
+        return out
+
+    def decision_function(self, s: object, a: object) -> np.ndarray:
+        """log-odds log(p_1 P(s,a|grasped)) - log(p_0 P(s,a|not grasped))."""
+        L = self.class_log_density(s, a)
+        lp = np.log(self.priors_)
+        return (L[:, 1] + lp[1]) - (L[:, 0] + lp[0])
+
+    def predict_proba(self, s: object, a: object) -> np.ndarray:
+        """P(grasped | s, a), shape (n,)."""
+        return expit(self.decision_function(s, a))
+
+    def predict(self, s: object, a: object, threshold: float = 0.5) -> np.ndarray:
+        """Bayes discriminant rule (threshold 0.5 picks the larger posterior)."""
+        return self.predict_proba(s, a) >= threshold
+
+    # -- persistence ---------------------------------------------------------------------------
+    def to_state(self) -> tuple[dict, dict]:
+        """(json-able metadata, arrays) for model_io."""
+        self._check_fitted()
+        st, ac = self._blocks()
+        meta = {"type": "KDEBayesClassifier",
+                "params": {"rho_mm": self.rho_mm, "plain_gaussian": self.plain_gaussian,
+                           "shared_bandwidth": self.shared_bandwidth,
+                           "block_rows": self.block_rows, "max_iter": self.max_iter,
+                           "state": st.to_dict(), "action": ac.to_dict()},
+                "fit_time_s": self.fit_time_s_}
+        arrays = {"bandwidth": self.bandwidth_, "X0": self.X_[0], "X1": self.X_[1],
+                  "class_counts": self.class_counts_, "cv_nll": self.cv_nll_,
+                  "n_evaluations": self.n_evaluations_, "converged": self.converged_}
+        return meta, arrays
+
+    @classmethod
+    def from_state(cls, meta: dict, arrays: dict) -> KDEBayesClassifier:
+        p = meta["params"]
+        m = cls(state=KernelGroup.from_dict(p["state"]),
+                action=KernelGroup.from_dict(p["action"]), rho_mm=p["rho_mm"],
+                plain_gaussian=p["plain_gaussian"], shared_bandwidth=p["shared_bandwidth"],
+                block_rows=p["block_rows"], max_iter=p["max_iter"])
+        m.groups_ = m._groups()
+        m.bandwidth_ = np.asarray(arrays["bandwidth"], dtype=np.float64)
+        m.X_ = [np.asarray(arrays["X0"]), np.asarray(arrays["X1"])]
+        m.class_counts_ = np.asarray(arrays["class_counts"])
+        m.priors_ = m.class_counts_ / m.class_counts_.sum()
+        m.cv_nll_ = np.asarray(arrays["cv_nll"])
+        m.n_evaluations_ = np.asarray(arrays["n_evaluations"])
+        m.converged_ = np.asarray(arrays["converged"])
+        m.fit_time_s_ = float(meta.get("fit_time_s", math.nan))
+        return m

@@ -1,0 +1,186 @@
+"""Validation report of paper 000 (Tables I-II, Figs. 5-9) as PNG figures + Markdown + JSON.
+
+Inputs are arrays per condition ("in hand", "platform"): outcomes, each model's P(grasped),
+and for grasped trials the true and each model's predicted final pose.  Deterministic models
+(geometric, simulator) give 0/1 probabilities.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from . import evaluation as ev
+from .kernels import RHO_MM
+
+
+@dataclass
+class ConditionResult:
+    """Hold-out predictions of one condition; s_pred rows align with s_true rows."""
+
+    name: str
+    grasped: np.ndarray
+    p_grasped: dict[str, np.ndarray]
+    s_true: np.ndarray | None = None
+    s_pred: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass
+class DensityExample:
+    """Fig. 9: s' density on a grid (x_mm, y_mm, theta_rad) with the true and predicted pose."""
+
+    axes: tuple[np.ndarray, np.ndarray, np.ndarray]
+    density: np.ndarray
+    s_true: np.ndarray
+    s_pred: np.ndarray
+
+
+def density_example(model, s, a, s_true, *, n_grid: int = 80, n_theta: int = 64,
+                    margin_mm: float = 15.0) -> DensityExample:
+    """Grid the conditional model's density around its data for one (s, a)."""
+    w = model.weights(s, a)[0]
+    keep = w >= 1e-6 * w.max()
+    Y = model.Y_[keep]
+    lo = Y[:, :2].min(axis=0) - margin_mm
+    hi = Y[:, :2].max(axis=0) + margin_mm
+    axes = (np.linspace(lo[0], hi[0], n_grid), np.linspace(lo[1], hi[1], n_grid),
+            np.linspace(-math.pi, math.pi, n_theta, endpoint=False))
+    dens = model.pdf_grid(s, a, axes)
+    return DensityExample(axes, dens, np.asarray(s_true, dtype=float).reshape(3),
+                          model.predict(s, a)[0])
+
+
+def summarize(conditions: list[ConditionResult], *, rho_mm: float = RHO_MM,
+              n_bins: int = 10) -> dict:
+    """Numbers of Tables I-II and Figs. 5-8 for each condition and model."""
+    out: dict = {"table_i_accuracy": {}, "table_ii_mean_pose_error_mm": {}, "calibration": {},
+                 "precision_recall": {}, "pose_error_histogram": {}, "counts": {}}
+    for c in conditions:
+        y = np.asarray(c.grasped, dtype=bool)
+        out["counts"][c.name] = {"trials": int(y.size), "grasped": int(y.sum())}
+        out["table_i_accuracy"][c.name] = {m: ev.accuracy(y, p) for m, p in c.p_grasped.items()}
+        out["calibration"][c.name] = {}
+        out["precision_recall"][c.name] = {}
+        for m, p in c.p_grasped.items():
+            cal = ev.calibration_bins(y, p, n_bins)
+            out["calibration"][c.name][m] = {
+                "mean_predicted": _nan_list(cal.mean_predicted),
+                "fraction_grasped": _nan_list(cal.fraction_grasped),
+                "counts": cal.counts.tolist(), "ece": cal.expected_calibration_error()}
+            out["precision_recall"][c.name][m] = {
+                "average_precision": ev.precision_recall(y, p).average_precision}
+        if c.s_true is not None and c.s_pred:
+            out["table_ii_mean_pose_error_mm"][c.name] = {}
+            out["pose_error_histogram"][c.name] = {}
+            for m, sp in c.s_pred.items():
+                e = ev.pose_errors(sp, c.s_true, rho_mm)
+                h = ev.error_histogram(e, 2.0, max_mm=40.0)
+                out["table_ii_mean_pose_error_mm"][c.name][m] = float(e.mean())
+                out["pose_error_histogram"][c.name][m] = {
+                    "edges_mm": h.edges.tolist(), "counts": h.counts.tolist(),
+                    "fraction_below_10mm": float(np.mean(e < 10.0))}
+    return out
+
+
+def _nan_list(a: np.ndarray) -> list:
+    return [None if not np.isfinite(v) else float(v) for v in a]
+
+
+def _table(rows: dict, fmt: str) -> list[str]:
+    models = sorted({m for r in rows.values() for m in r})
+    lines = ["| | " + " | ".join(models) + " |", "|---" * (len(models) + 1) + "|"]
+    for cond, r in rows.items():
+        cells = [fmt.format(r[m]) if m in r else "-" for m in models]
+        lines.append(f"| {cond} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def write_report(conditions: list[ConditionResult], out_dir: str | Path, *,
+                 density: DensityExample | None = None, title: str = "Regrasp validation",
+                 rho_mm: float = RHO_MM) -> Path:
+    """Write fig5..fig9 PNGs, summary.json and report.md into out_dir; returns report.md."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summ = summarize(conditions, rho_mm=rho_mm)
+    figs = []
+
+    fig, ax = plt.subplots(figsize=(5, 5))
+    ax.plot([0, 1], [0, 1], "k--", lw=1, label="ideal")
+    for c in conditions:
+        for m, p in c.p_grasped.items():
+            cal = ev.calibration_bins(c.grasped, p, 10)
+            ok = cal.counts > 0
+            ax.plot(cal.mean_predicted[ok], cal.fraction_grasped[ok], "o-", label=f"{c.name}: {m}")
+    ax.set(xlabel="predicted P(grasped)", ylabel="observed fraction grasped",
+           title="Fig. 5 calibration")
+    ax.legend(fontsize=7)
+    figs.append(_save(fig, out / "fig5_calibration.png"))
+
+    fig, ax = plt.subplots(figsize=(5, 5))
+    for c in conditions:
+        for m, p in c.p_grasped.items():
+            pr = ev.precision_recall(c.grasped, p)
+            ax.plot(pr.recall, pr.precision, label=f"{c.name}: {m} (AP {pr.average_precision:.2f})")
+    ax.set(xlabel="recall", ylabel="precision", title="Fig. 6 precision-recall")
+    ax.legend(fontsize=7)
+    figs.append(_save(fig, out / "fig6_precision_recall.png"))
+
+    pose_conds = [c for c in conditions if c.s_true is not None and c.s_pred]
+    if pose_conds:
+        for name, cumulative in (("fig7_error_histogram.png", False),
+                                 ("fig8_error_cumulative.png", True)):
+            fig, ax = plt.subplots(figsize=(6, 4))
+            for c in pose_conds:
+                for m, sp in c.s_pred.items():
+                    e = ev.pose_errors(sp, c.s_true, rho_mm)
+                    h = ev.error_histogram(e, 2.0, max_mm=40.0)
+                    yv = h.cumulative_fraction if cumulative else h.counts / e.size
+                    ax.step(h.edges[1:], yv, where="pre", label=f"{c.name}: {m}")
+            ax.set(xlabel="pose error sqrt(D_s) (mm)",
+                   ylabel="cumulative fraction" if cumulative else "fraction",
+                   title="Fig. 8 cumulative error" if cumulative else "Fig. 7 error histogram")
+            ax.legend(fontsize=7)
+            figs.append(_save(fig, out / name))
+
+    if density is not None:
+        xs, ys, th = density.axes
+        marg = density.density.sum(axis=2) * (2 * math.pi / th.size)
+        fig, ax = plt.subplots(figsize=(5, 5))
+        ax.imshow(marg.T, origin="lower", extent=(xs[0], xs[-1], ys[0], ys[-1]), aspect="auto",
+                  cmap="viridis")
+        ax.plot(*density.s_pred[:2], "D", color="w", ms=6, label="predicted")
+        ax.plot(*density.s_true[:2], "*", color="r", ms=14, label="true")
+        ax.set(xlabel="x' (mm)", ylabel="y' (mm)", title="Fig. 9 P(s'|s,a) (theta marginal)")
+        ax.legend(fontsize=7)
+        figs.append(_save(fig, out / "fig9_density.png"))
+
+    (out / "summary.json").write_text(json.dumps(summ, indent=2))
+    md = [f"# {title}", "", "Hold-out counts: " + ", ".join(
+        f"{k}: {v['trials']} trials, {v['grasped']} grasped" for k, v in summ["counts"].items()),
+        "", "## Table I: classification accuracy", ""]
+    md += _table(summ["table_i_accuracy"], "{:.1%}")
+    if summ["table_ii_mean_pose_error_mm"]:
+        md += ["", "## Table II: mean pose error sqrt(D_s) (mm)", ""]
+        md += _table(summ["table_ii_mean_pose_error_mm"], "{:.1f}")
+    md += ["", "## Calibration (expected calibration error, 10 bins)", ""]
+    md += _table({c: {m: v["ece"] for m, v in r.items()}
+                  for c, r in summ["calibration"].items()}, "{:.3f}")
+    md += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figs]
+    path = out / "report.md"
+    path.write_text("\n".join(md) + "\n")
+    return path
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

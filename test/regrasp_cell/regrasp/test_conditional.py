@@ -1,0 +1,162 @@
+"""Kernel conditional density P(s'|s,a,grasped) (paper 000 III.C)."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy import integrate, stats
+
+from regrasp_cell.regrasp import RHO_MM, ConditionalKDE, FitError, NotFittedError
+from regrasp_cell.regrasp.bandwidth import ConditionalLSCV
+from regrasp_cell.regrasp.synthetic import make_regrasp_data
+
+TH = np.linspace(-math.pi, math.pi, 256, endpoint=False)
+
+
+@pytest.fixture(scope="module")
+def data():
+    d = make_regrasp_data(900, seed=21)
+    g = d.grasped
+    return d.s[g], d.a[g], d.s_next[g]
+
+
+@pytest.fixture(scope="module")
+def fitted(data):
+    s, a, sn = data
+    return ConditionalKDE().fit(s[:400], a[:400], sn[:400])
+
+
+def _grid_integral(m, s, a):
+    h3 = m.bandwidth_[0]
+    lo, hi = m.Y_[:, :2].min(axis=0) - 8 * h3, m.Y_[:, :2].max(axis=0) + 8 * h3
+    xs = np.linspace(lo[0], hi[0], 241)
+    ys = np.linspace(lo[1], hi[1], 241)
+    f = m.pdf_grid(s, a, (xs, ys, TH))
+    return integrate.trapezoid(integrate.trapezoid(f.sum(axis=2) * (2 * math.pi / TH.size),
+                                                   ys, axis=1), xs), f, (xs, ys)
+
+
+def test_fit_is_a_local_minimum_of_lscv(fitted, data):
+    s, a, sn = data
+    assert fitted.converged_
+    h = fitted.bandwidth_
+    assert h.shape == (3,) and np.all((h > 0.2) & (h < 50))
+    obj = ConditionalLSCV(fitted.y_groups_, fitted.x_groups_, sn[:400],
+                          np.hstack([s[:400], a[:400]]))
+    best = obj(np.log(h), False)
+    assert best == pytest.approx(fitted.cv_score_, rel=1e-9)
+    for j in range(3):
+        for f in (0.8, 1.25):
+            hh = h.copy()
+            hh[j] *= f
+            assert obj(np.log(hh), False) > best
+
+
+def test_density_integrates_to_one_over_s_next(fitted, data):
+    s, a, _ = data
+    for i in (400, 430):
+        total, _, _ = _grid_integral(fitted, s[i], a[i])
+        assert total == pytest.approx(1.0, rel=1e-5)
+
+
+def test_pdf_matches_brute_force_formula(data):
+    s, a, sn = data
+    h3, h4, h5 = 2.0, 3.0, 6.0
+    m = ConditionalKDE(bandwidth=[h3, h4, h5]).fit(s[:30], a[:30], sn[:30])
+
+    def ks(u, v, h):
+        return (stats.norm.pdf(u[0], v[0], h) * stats.norm.pdf(u[1], v[1], h)
+                * stats.vonmises.pdf(u[2], RHO_MM**2 / h**2, loc=v[2]))
+
+    def ka(u, v, h):
+        return (stats.norm.pdf(u[0], v[0], h) * stats.norm.pdf(u[1], v[1], h)
+                * stats.norm.pdf(u[2], v[2], h / RHO_MM))
+
+    q = sn[40] + np.array([1.0, -0.5, 0.05])
+    num = sum(ks(q, sn[i], h3) * ks(s[40], s[i], h4) * ka(a[40], a[i], h5) for i in range(30))
+    den = sum(ks(s[40], s[i], h4) * ka(a[40], a[i], h5) for i in range(30))
+    assert m.pdf(q, s[40], a[40])[0] == pytest.approx(num / den, rel=1e-9)
+
+
+def test_pdf_grid_agrees_with_pdf(fitted, data):
+    s, a, _ = data
+    xs, ys, th = np.array([-3.0, 0.0, 4.0]), np.array([-2.0, 5.0]), np.array([-0.3, 0.1])
+    g = fitted.pdf_grid(s[401], a[401], (xs, ys, th))
+    X, Y, T = np.meshgrid(xs, ys, th, indexing="ij")
+    pts = np.column_stack([X.ravel(), Y.ravel(), T.ravel()])
+    np.testing.assert_allclose(g.ravel(), fitted.pdf(pts, s[401], a[401]), rtol=1e-9)
+
+
+def test_samples_mean_and_modes(fitted, data):
+    s, a, _ = data
+    c_s, c_a = s[410], a[410]
+    rng = np.random.default_rng(0)
+    draws = fitted.sample(c_s, c_a, 40000, rng)
+    mean = fitted.mean(c_s, c_a)[0]
+    np.testing.assert_allclose(draws[:, :2].mean(axis=0), mean[:2], atol=0.15)
+    circ = math.atan2(np.sin(draws[:, 2]).mean(), np.cos(draws[:, 2]).mean())
+    assert circ == pytest.approx(mean[2], abs=0.01)
+    # sample histogram in x vs the marginal density from the grid
+    _, f, (xs, ys) = _grid_integral(fitted, c_s, c_a)
+    fx = integrate.trapezoid(f.sum(axis=2) * (2 * math.pi / TH.size), ys, axis=1)
+    cdf_grid = integrate.cumulative_trapezoid(fx, xs, initial=0.0)
+    for q in (0.25, 0.5, 0.75):
+        assert np.quantile(draws[:, 0], q) == pytest.approx(np.interp(q, cdf_grid, xs), abs=0.2)
+    modes, dens = fitted.modes(c_s, c_a)
+    assert np.all(np.diff(dens) <= 0)
+    top = modes[0]
+    np.testing.assert_allclose(dens[0], fitted.pdf(top, c_s, c_a)[0], rtol=1e-9)
+    assert dens[0] >= f.max() * (1 - 1e-6)
+    eps = np.array([1e-4, 1e-4, 1e-5])
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = eps[j]
+        lp = fitted.log_pdf(np.vstack([top + e, top - e]), c_s, c_a)
+        assert abs(lp[0] - lp[1]) / (2 * eps[j]) < 1e-3
+    np.testing.assert_allclose(fitted.mode(s[410:411], a[410:411])[0], top)
+    np.testing.assert_allclose(fitted.predict(s[410:412], a[410:412], kind="mean"),
+                               fitted.mean(s[410:412], a[410:412]))
+
+
+def test_warm_start_reaches_the_same_optimum(data):
+    s, a, sn = data
+    n = 350
+    cold = ConditionalKDE(warm_start_n=None).fit(s[:n], a[:n], sn[:n])
+    warm = ConditionalKDE(warm_start_n=150, seed=1).fit(s[:n], a[:n], sn[:n])
+    np.testing.assert_allclose(warm.bandwidth_, cold.bandwidth_, rtol=0.02)
+    assert warm.cv_score_ == pytest.approx(cold.cv_score_, rel=1e-4)
+
+
+def test_plain_mode_and_ml_method(data):
+    s, a, sn = data
+    m = ConditionalKDE(plain_gaussian=True, method="ml").fit(s[:200], a[:200], sn[:200])
+    assert m.bandwidth_.shape == (9,)
+    xs = np.linspace(-60, 60, 241)
+    f = m.pdf_grid(s[300], a[300], (xs, xs, np.linspace(-3, 3, 241)))
+    total = integrate.trapezoid(integrate.trapezoid(integrate.trapezoid(
+        f, np.linspace(-3, 3, 241), axis=2), xs, axis=1), xs)
+    assert total == pytest.approx(1.0, rel=1e-4)
+
+
+def test_bad_inputs(fitted, data):
+    s, a, sn = data
+    with pytest.raises(ValueError, match="s_next: non-finite"):
+        fitted.pdf(np.array([[0.0, np.nan, 0.0]]), s[0], a[0])
+    with pytest.raises(ValueError, match=r"s_next: expected shape \(n, 3\)"):
+        fitted.pdf(np.zeros((2, 4)), s[0], a[0])
+    with pytest.raises(ValueError, match="s_next: expected 2 rows"):
+        fitted.pdf(np.zeros((3, 3)), s[:2], a[:2])
+    with pytest.raises(ValueError, match="theta_rad"):
+        ConditionalKDE().fit(s[:5], a[:5], sn[:5] + np.array([0.0, 0.0, 2.0]))
+    with pytest.raises(ValueError, match="n: expected a positive integer"):
+        fitted.sample(s[0], a[0], 0, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="rng"):
+        fitted.sample(s[0], a[0], 5, 42)
+    with pytest.raises(ValueError, match="method"):
+        ConditionalKDE(method="x").fit(s[:5], a[:5], sn[:5])
+    with pytest.raises(NotFittedError):
+        ConditionalKDE().mean(s[:1], a[:1])
+    with pytest.raises(FitError, match="no data"):
+        ConditionalKDE().fit([], [], [])
+    with pytest.raises(FitError, match="at least 3"):
+        ConditionalKDE().fit(s[:2], a[:2], sn[:2])
