@@ -13,6 +13,7 @@ EXECUTABLES = {
     "bag_recorder": "regrasp_cell.nodes.bag_recorder:main",
     "bag_replay": "regrasp_cell.nodes.bag_replay:main",
     "demo_campaign": "regrasp_cell.nodes.demo_campaign:main",
+    "pose_estimator": "regrasp_cell.nodes.pose_estimator:main",
 }
 
 

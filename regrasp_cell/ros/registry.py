@@ -10,6 +10,7 @@ NODE_CLASSES = {
     "bag_recorder": "regrasp_cell.nodes.bag_recorder:BagRecorder",
     "bag_replay": "regrasp_cell.nodes.bag_replay:BagReplay",
     "demo_campaign": "regrasp_cell.nodes.demo_campaign:DemoCampaign",
+    "pose_estimator": "regrasp_cell.nodes.pose_estimator:PoseEstimatorNode",
 }
 
 

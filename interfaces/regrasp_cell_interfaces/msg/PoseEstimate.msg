@@ -2,7 +2,7 @@
 std_msgs/Header header
 string object
 bool success
-uint8 failure              # EstimatePose.Response constants
+uint8 failure              # EstimatePose.Response constants (NONE, NO_POINTS, ...)
 string message
 geometry_msgs/Pose pose
 float64 fitness

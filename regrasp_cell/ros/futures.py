@@ -1,0 +1,48 @@
+"""Awaiting rclpy futures with a deadline inside `async def` callbacks.
+
+A client (or action client) awaited inside a callback must be in a callback group other than the
+awaiting callback's: a node's default group is mutually exclusive, so the answer could never be
+handled while the callback waits (a deadlock). Create such clients with
+`callback_group=ReentrantCallbackGroup()`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Generator
+from typing import Any
+
+from rclpy.node import Node
+from rclpy.task import Future
+
+
+class _NextSpin:
+    """Awaiting this yields once: the executor resumes the task on its next iteration."""
+
+    def __await__(self) -> Generator[None, None, None]:
+        yield
+
+
+async def wait_for(node: Node, future: Future, timeout_s: float, *, steady: bool = False) -> Any:
+    """The future's result, or None when `timeout_s` passes first.
+
+    The deadline is in the node's clock (simulated seconds under use_sim_time) unless `steady`
+    (wall seconds). The executor keeps running other callbacks while this waits.
+    """
+    if steady:
+        deadline = time.monotonic() + timeout_s
+
+        def expired() -> bool:
+            return time.monotonic() > deadline
+    else:
+        clock = node.get_clock()
+        deadline_ns = clock.now().nanoseconds + int(timeout_s * 1e9)
+
+        def expired() -> bool:
+            return clock.now().nanoseconds > deadline_ns
+
+    while not future.done():
+        if expired():
+            return None
+        await _NextSpin()
+    return future.result()
