@@ -14,6 +14,7 @@ EXECUTABLES = {
     "bag_replay": "regrasp_cell.nodes.bag_replay:main",
     "demo_campaign": "regrasp_cell.nodes.demo_campaign:main",
     "pose_estimator": "regrasp_cell.nodes.pose_estimator:main",
+    "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:main",
 }
 
 

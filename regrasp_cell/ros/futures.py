@@ -9,7 +9,7 @@ handled while the callback waits (a deadlock). Create such clients with
 from __future__ import annotations
 
 import time
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 from typing import Any
 
 from rclpy.node import Node
@@ -46,3 +46,9 @@ async def wait_for(node: Node, future: Future, timeout_s: float, *, steady: bool
             return None
         await _NextSpin()
     return future.result()
+
+
+async def wait_until(condition: Callable[[], bool]) -> None:
+    """Yield to the executor until `condition()` holds (e.g. a worker thread finished)."""
+    while not condition():
+        await _NextSpin()

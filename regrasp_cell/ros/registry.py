@@ -11,6 +11,7 @@ NODE_CLASSES = {
     "bag_replay": "regrasp_cell.nodes.bag_replay:BagReplay",
     "demo_campaign": "regrasp_cell.nodes.demo_campaign:DemoCampaign",
     "pose_estimator": "regrasp_cell.nodes.pose_estimator:PoseEstimatorNode",
+    "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:RegraspModelServer",
 }
 
 

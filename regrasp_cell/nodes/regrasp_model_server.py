@@ -1,0 +1,225 @@
+"""regrasp_model_server: fits the regrasp models (paper 000) from bags and answers queries.
+
+Serves `~/predict` (regrasp_cell_interfaces/srv/PredictRegrasp: batches of (s, a) ->
+p_grasped, mean and mode of s', optionally a density grid and samples), `~/fit`
+(regrasp_cell_interfaces/srv/FitRegrasp: campaigns under `bag_root` -> bandwidths, CV scores,
+counts) and `~/status` (std_srvs/srv/Trigger: the serving model's summary as JSON). A fit runs
+in a worker thread: queries keep being answered by the previous model, and a failed fit keeps
+it. The fit service reads only campaign folders directly under `bag_root`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from regrasp_cell_interfaces.srv import FitRegrasp, PredictRegrasp
+from std_srvs.srv import Trigger
+
+from regrasp_cell.bagio.campaign import validate_campaign_name
+from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, read_campaigns
+from regrasp_cell.regrasp.errors import FitError, NotFittedError, RegraspModelError
+from regrasp_cell.regrasp.evaluation import holdout_split
+from regrasp_cell.regrasp.kernels import RHO_MM
+from regrasp_cell.regrasp.models import RegraspModels
+from regrasp_cell.ros.futures import wait_until
+from regrasp_cell.ros.main import run_node
+from regrasp_cell.ros.params import declare_config, param
+from regrasp_cell.ros.services import guarded, guarded_async
+
+
+@dataclass(frozen=True)
+class ModelServerConfig:
+    bag_root: str = param("bags", "folder whose campaign sub-folders the fit service may read")
+    model_path: str = param("bags/models/regrasp", "folder the fitted model is saved in")
+    load_at_start: bool = param(True, "load the saved model at start when it exists")
+    rho_mm: float = param(RHO_MM, "radius of gyration of the cube (mm), the kernels' rho")
+    max_batch: int = param(100_000, "largest query batch")
+    max_grid_size: int = param(64, "largest density grid per axis")
+    max_samples: int = param(10_000, "largest number of s' samples per query")
+    grid_half_width_mm: float = param(30.0, "density grid: x and y span +- this around 0 (mm)")
+    seed: int = param(0, "seed of fitting and sampling")
+
+    def __post_init__(self) -> None:
+        if self.rho_mm <= 0 or self.max_batch < 1 or self.grid_half_width_mm <= 0:
+            raise ValueError("rho_mm, max_batch and grid_half_width_mm must be > 0")
+
+
+def _rows(values: Any, field: str, n_max: int) -> np.ndarray:
+    array = np.asarray(values, dtype=float)
+    if array.size == 0 or array.size % 3:
+        raise ValueError(
+            f"{field}: expected a non-empty N x 3 row-major array, got {array.size} values"
+        )
+    rows = array.reshape(-1, 3)
+    if len(rows) > n_max:
+        raise ValueError(f"{field}: {len(rows)} rows exceed max_batch {n_max}")
+    bad = ~np.all(np.isfinite(rows), axis=1)
+    if bad.any():
+        raise ValueError(f"{field}: row {int(np.flatnonzero(bad)[0])} is not finite")
+    return rows
+
+
+class RegraspModelServer(Node):
+    """Serves the regrasp models; fits from recorded campaigns without blocking queries."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__("regrasp_model_server", **node_kwargs)
+        self.config = declare_config(self, ModelServerConfig)
+        self.models: RegraspModels | None = None
+        self._fit_lock = threading.Lock()
+        self._rng = np.random.default_rng(self.config.seed)
+        path = Path(self.config.model_path)
+        if self.config.load_at_start and (path / "bundle.json").exists():
+            try:
+                self.models = RegraspModels.load(path)
+                self.get_logger().info(f"loaded the regrasp model from {path}")
+            except (RegraspModelError, OSError, KeyError, ValueError) as error:
+                self.get_logger().error(f"cannot load {path}: {error}")
+        self.create_service(PredictRegrasp, "~/predict", guarded(self, self._on_predict))
+        # its own callback group, so that queries are served while a fit runs
+        self.create_service(
+            FitRegrasp, "~/fit", guarded_async(self, self._on_fit),
+            callback_group=MutuallyExclusiveCallbackGroup(),
+        )
+        self.create_service(Trigger, "~/status", self._on_status)
+
+    def _on_predict(
+        self, request: PredictRegrasp.Request, response: PredictRegrasp.Response
+    ) -> PredictRegrasp.Response:
+        models = self.models  # one reference for the whole query, even if a fit swaps it
+        if models is None:
+            raise ValueError("no model is loaded: call ~/fit first")
+        if request.condition not in (IN_HAND, PLATFORM):
+            raise ValueError(
+                f"condition: expected 0 (in hand) or 1 (platform), got {request.condition}"
+            )
+        s = _rows(request.states, "states", self.config.max_batch)
+        a = _rows(request.actions, "actions", self.config.max_batch)
+        if len(s) != len(a):
+            raise ValueError(f"states and actions: {len(s)} and {len(a)} rows differ")
+        if np.any(np.abs(s[:, 2]) > math.pi / 4 + 1e-9):
+            raise ValueError("states: theta must lie in [-pi/4, pi/4] (the cube's symmetry)")
+        if request.grid_size > self.config.max_grid_size:
+            raise ValueError(f"grid_size: at most {self.config.max_grid_size}")
+        if request.n_samples > self.config.max_samples:
+            raise ValueError(f"n_samples: at most {self.config.max_samples}")
+        try:
+            response.p_grasped = models.p_grasped(request.condition, s, a).tolist()
+        except NotFittedError as error:
+            raise ValueError(str(error)) from error
+        if request.condition == IN_HAND:
+            mean, mode = models.s_next(s, a)
+            response.s_next_mean = mean.ravel().tolist()
+            response.s_next_mode = mode.ravel().tolist()
+            if request.grid_size:
+                n = int(request.grid_size)
+                half = self.config.grid_half_width_mm
+                axes = (
+                    np.linspace(-half, half, n),
+                    np.linspace(-half, half, n),
+                    np.linspace(-math.pi / 4, math.pi / 4, n),
+                )
+                response.grid_x_mm, response.grid_y_mm, response.grid_theta_rad = (
+                    ax.tolist() for ax in axes
+                )
+                grids = [
+                    models.conditional.pdf_grid(s[i : i + 1], a[i : i + 1], axes).ravel()
+                    for i in range(len(s))
+                ]
+                response.grid_density = np.concatenate(grids).tolist()
+            if request.n_samples:
+                samples = [
+                    models.conditional.sample(s[i : i + 1], a[i : i + 1], int(request.n_samples),
+                                              self._rng)
+                    for i in range(len(s))
+                ]
+                response.samples = np.concatenate(samples).ravel().tolist()
+        response.success = True
+        response.message = f"{len(s)} queries"
+        return response
+
+    async def _on_fit(
+        self, request: FitRegrasp.Request, response: FitRegrasp.Response
+    ) -> FitRegrasp.Response:
+        if not request.campaigns:
+            raise ValueError("campaigns: name at least one campaign under the bag root")
+        root = Path(self.config.bag_root).resolve()
+        folders = []
+        for name in request.campaigns:
+            validate_campaign_name(name)
+            folder = (root / name).resolve()
+            if folder.parent != root or not folder.is_dir():
+                raise ValueError(f"campaigns: {name!r} is not a campaign folder under {root}")
+            folders.append(folder)
+        if not 0.0 <= request.holdout_fraction < 1.0:
+            raise ValueError("holdout_fraction: expected a value in [0, 1)")
+        if not self._fit_lock.acquire(blocking=False):
+            raise ValueError("a fit is already running")
+        done = threading.Event()
+        outcome: dict[str, Any] = {}
+
+        def work() -> None:
+            try:
+                data, skipped = read_campaigns(folders)
+                if request.holdout_fraction > 0 and len(data) > 1:
+                    train, _ = holdout_split(
+                        len(data), test_fraction=request.holdout_fraction,
+                        rng=np.random.default_rng(request.seed),
+                    )
+                    data = data.subset(train)
+                models = RegraspModels(rho_mm=self.config.rho_mm, seed=self.config.seed).fit(data)
+                models.save(self.config.model_path)
+                outcome["models"], outcome["skipped"] = models, skipped
+            except (FitError, ValueError, RegraspModelError, OSError) as error:
+                outcome["error"] = error
+            finally:
+                done.set()
+
+        # The fit runs in a worker thread while this callback yields to the executor, which keeps
+        # answering queries with the previous model (swapped only when the fit succeeded).
+        threading.Thread(target=work, daemon=True).start()
+        try:
+            await wait_until(done.is_set)
+        finally:
+            self._fit_lock.release()
+        if "error" in outcome:
+            response.success = False
+            response.message = f"fit failed, previous model kept: {outcome['error']}"
+            return response
+        models = outcome["models"]
+        self.models = models
+        summary = models.summary
+        response.success = True
+        response.message = f"fitted on {summary.trials_used} trials" + (
+            f"; skipped {len(outcome['skipped'])} unreadable bags" if outcome["skipped"] else ""
+        )
+        response.trials_used = summary.trials_used
+        response.n_grasped = summary.n_grasped
+        response.n_dropped = summary.n_dropped
+        response.n_platform = summary.n_platform
+        response.classifier_bandwidths_mm = summary.classifier_bandwidths_mm
+        response.conditional_bandwidths_mm = summary.conditional_bandwidths_mm
+        response.cv_scores = summary.cv_scores
+        response.model_path = str(Path(self.config.model_path))
+        return response
+
+    def _on_status(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        models = self.models
+        response.success = models is not None
+        response.message = json.dumps(
+            {"loaded": False} if models is None
+            else {"loaded": True, **models.summary.__dict__}
+        )
+        return response
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(lambda: RegraspModelServer(), args)

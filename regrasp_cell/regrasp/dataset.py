@@ -1,0 +1,111 @@
+"""Regrasp trials as arrays for fitting, read from recorded campaigns (RegraspTrial messages)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from regrasp_cell.bagio import read_campaign
+
+TRIALS_TOPIC = "/regrasp/trials"
+IN_HAND = 0
+PLATFORM = 1
+
+
+@dataclass
+class RegraspDataset:
+    """Trials of both conditions; units of paper 000 (mm, rad)."""
+
+    condition: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    s: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    a: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    grasped: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    s_next: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    s_next_valid: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    s_true: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    s_next_true: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    s_next_true_valid: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    trial_id: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    campaign: list[str] = field(default_factory=list)
+    outcome: list[str] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.condition)
+
+    def subset(self, rows: np.ndarray) -> RegraspDataset:
+        """The trials at `rows` (indices or a boolean mask)."""
+        idx = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else np.asarray(rows)
+        return RegraspDataset(
+            **{
+                name: (
+                    [getattr(self, name)[i] for i in idx]
+                    if isinstance(getattr(self, name), list)
+                    else getattr(self, name)[idx]
+                )
+                for name in self.__dataclass_fields__
+            }
+        )
+
+    def condition_rows(self, condition: int) -> np.ndarray:
+        return self.condition == condition
+
+
+def dataset_from_records(records: Iterable[object], campaign: str = "") -> RegraspDataset:
+    """Arrays from RegraspTrial messages (rclpy or rosbags objects with the same fields)."""
+    rows = list(records)
+    if not rows:
+        return RegraspDataset()
+
+    def vec(name: str) -> np.ndarray:
+        return np.array([np.asarray(getattr(r, name), dtype=float) for r in rows]).reshape(-1, 3)
+
+    return RegraspDataset(
+        condition=np.array([int(r.condition) for r in rows]),
+        s=vec("s"),
+        a=vec("a"),
+        grasped=np.array([bool(r.grasped) for r in rows]),
+        s_next=vec("s_next"),
+        s_next_valid=np.array([bool(r.s_next_valid) for r in rows]),
+        s_true=vec("s_true"),
+        s_next_true=vec("s_next_true"),
+        s_next_true_valid=np.array([bool(r.s_next_true_valid) for r in rows]),
+        trial_id=np.array([int(r.trial_id) for r in rows]),
+        campaign=[str(getattr(r, "campaign", "") or campaign) for r in rows],
+        outcome=[str(r.outcome) for r in rows],
+    )
+
+
+def concatenate(parts: Iterable[RegraspDataset]) -> RegraspDataset:
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        return RegraspDataset()
+    out = {}
+    for name in RegraspDataset.__dataclass_fields__:
+        values = [getattr(p, name) for p in parts]
+        out[name] = (
+            [v for part in values for v in part]
+            if isinstance(values[0], list)
+            else np.concatenate(values)
+        )
+    return RegraspDataset(**out)
+
+
+def read_campaigns(folders: Iterable[Path | str]) -> tuple[RegraspDataset, list[str]]:
+    """All recorded regrasp trials of the campaign folders, and a note per skipped bag.
+
+    Trials whose measured state is unusable (perception failures: not finite) are left out.
+    """
+    parts, skipped = [], []
+    for folder in folders:
+        read = read_campaign(folder, topics=[TRIALS_TOPIC])
+        skipped += read.skipped
+        records = [m.msg for t in read.trials for m in t.messages.get(TRIALS_TOPIC, [])]
+        parts.append(dataset_from_records(records, Path(folder).name))
+    data = concatenate(parts)
+    if len(data):
+        usable = np.all(np.isfinite(data.s), axis=1) & np.all(np.isfinite(data.a), axis=1)
+        data = data.subset(usable)
+    return data, skipped

@@ -1,0 +1,128 @@
+"""The regrasp model bundle a server fits, saves and queries: both classifiers and P(s'|s,a)."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .classifier import KDEBayesClassifier
+from .conditional import ConditionalKDE
+from .dataset import IN_HAND, PLATFORM, RegraspDataset
+from .errors import FitError, NotFittedError
+from .kernels import RHO_MM, platform_pose_group
+from .model_io import load_model, save_model
+
+BUNDLE_FILE = "bundle.json"
+
+
+@dataclass
+class FitSummary:
+    """What a fit used and found (bandwidths in mm, CV scores of III.B and III.C)."""
+
+    trials_used: int
+    n_grasped: int
+    n_dropped: int
+    n_platform: int
+    classifier_bandwidths_mm: list[float]
+    conditional_bandwidths_mm: list[float]
+    cv_scores: list[float]
+    fit_time_s: float
+    platform_fitted: bool
+    extra: dict = field(default_factory=dict)
+
+
+class RegraspModels:
+    """P(grasped | s, a) in hand and on the platform, and P(s' | s, a, grasped)."""
+
+    def __init__(self, *, rho_mm: float = RHO_MM, seed: int = 0) -> None:
+        self.rho_mm = rho_mm
+        self.seed = seed
+        self.in_hand: KDEBayesClassifier | None = None
+        self.platform: KDEBayesClassifier | None = None
+        self.conditional: ConditionalKDE | None = None
+        self.summary: FitSummary | None = None
+
+    def fit(self, data: RegraspDataset) -> RegraspModels:
+        """Fit from recorded trials; FitError when a condition lacks data or has one class."""
+        started = time.perf_counter()
+        hand = data.subset(data.condition_rows(IN_HAND))
+        if len(hand) == 0:
+            raise FitError("no in-hand trials to fit")
+        if hand.grasped.all() or not hand.grasped.any():
+            raise FitError(f"in-hand trials have one class only ({len(hand)} trials)")
+        in_hand = KDEBayesClassifier(rho_mm=self.rho_mm).fit(hand.s, hand.a, hand.grasped)
+        keep = hand.grasped & hand.s_next_valid & np.all(np.isfinite(hand.s_next), axis=1)
+        if keep.sum() < 3:
+            raise FitError(f"only {int(keep.sum())} grasped trials with a measured s'")
+        conditional = ConditionalKDE(rho_mm=self.rho_mm, seed=self.seed).fit(
+            hand.s[keep], hand.a[keep], hand.s_next[keep]
+        )
+        plat = data.subset(data.condition_rows(PLATFORM))
+        platform = None
+        if len(plat) and plat.grasped.any() and not plat.grasped.all():
+            platform = KDEBayesClassifier(
+                state=platform_pose_group(self.rho_mm), rho_mm=self.rho_mm
+            ).fit(plat.s, plat.a, plat.grasped)
+        self.in_hand, self.platform, self.conditional = in_hand, platform, conditional
+        self.summary = FitSummary(
+            trials_used=len(hand) + len(plat),
+            n_grasped=int(hand.grasped.sum()),
+            n_dropped=int((~hand.grasped).sum()),
+            n_platform=len(plat),
+            classifier_bandwidths_mm=[float(v) for v in np.ravel(in_hand.bandwidth_)],
+            conditional_bandwidths_mm=[float(v) for v in np.ravel(conditional.bandwidth_)],
+            cv_scores=[
+                *(float(v) for v in np.ravel(in_hand.cv_nll_)), float(conditional.cv_score_)
+            ],
+            fit_time_s=time.perf_counter() - started,
+            platform_fitted=platform is not None,
+        )
+        return self
+
+    def _require(self, condition: int) -> KDEBayesClassifier:
+        model = self.in_hand if condition == IN_HAND else self.platform
+        if model is None:
+            which = "in-hand" if condition == IN_HAND else "platform"
+            raise NotFittedError(f"condition: no fitted {which} model")
+        return model
+
+    def p_grasped(self, condition: int, s: np.ndarray, a: np.ndarray) -> np.ndarray:
+        return self._require(condition).predict_proba(s, a)
+
+    def s_next(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and mode of s' for each (s, a) row."""
+        if self.conditional is None:
+            raise NotFittedError("no fitted conditional model")
+        mean = self.conditional.mean(s, a)
+        mode = np.array([self.conditional.mode(s[i : i + 1], a[i : i + 1]) for i in range(len(s))])
+        return mean, mode.reshape(-1, 3)
+
+    def save(self, folder: Path | str) -> Path:
+        """Write the bundle to a folder (npz + json per model, bundle.json), no pickle."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        if self.in_hand is None or self.conditional is None or self.summary is None:
+            raise NotFittedError("nothing fitted to save")
+        save_model(self.in_hand, folder / "in_hand")
+        save_model(self.conditional, folder / "conditional")
+        if self.platform is not None:
+            save_model(self.platform, folder / "platform")
+        meta = {"rho_mm": self.rho_mm, "seed": self.seed, "summary": self.summary.__dict__}
+        (folder / BUNDLE_FILE).write_text(json.dumps(meta, indent=2))
+        return folder
+
+    @classmethod
+    def load(cls, folder: Path | str) -> RegraspModels:
+        folder = Path(folder)
+        meta = json.loads((folder / BUNDLE_FILE).read_text())
+        models = cls(rho_mm=meta["rho_mm"], seed=meta["seed"])
+        models.in_hand = load_model(folder / "in_hand")
+        models.conditional = load_model(folder / "conditional")
+        if (folder / "platform.json").exists():
+            models.platform = load_model(folder / "platform")
+        models.summary = FitSummary(**meta["summary"])
+        return models

@@ -1,0 +1,168 @@
+"""regrasp_model_server through ROS: fit from bags, predict, status, and its refusals."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from regrasp_cell_interfaces.srv import FitRegrasp, PredictRegrasp
+from std_srvs.srv import Trigger
+
+from regrasp_cell.nodes.regrasp_model_server import RegraspModelServer
+from regrasp_cell.regrasp.dataset import read_campaigns
+from regrasp_cell.regrasp.models import RegraspModels
+from regrasp_cell.regrasp.synthetic import make_regrasp_data
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "regrasp"))
+from regrasp_bags import write_regrasp_campaign
+
+
+def server(ros, root: Path, model_path: Path | None = None) -> RegraspModelServer:
+    model = model_path if model_path is not None else root / "models" / "regrasp"
+    return ros.add(
+        RegraspModelServer(
+            context=ros.context,
+            parameter_overrides=[
+                Parameter("bag_root", value=str(root)),
+                Parameter("model_path", value=str(model)),
+            ],
+        )
+    )
+
+
+@pytest.fixture(scope="module")
+def fitted_model(tmp_path_factory) -> Path:
+    """A model fitted once (without ROS) for the query tests."""
+    root = tmp_path_factory.mktemp("fitted")
+    write_regrasp_campaign(root, "camp", 60, seed=5)
+    data, _ = read_campaigns([root / "camp"])
+    return RegraspModels().fit(data).save(root / "model")
+
+
+def clients(ros):
+    node = ros.node("user")
+    return (
+        node.create_client(FitRegrasp, "/regrasp_model_server/fit"),
+        node.create_client(PredictRegrasp, "/regrasp_model_server/predict"),
+        node.create_client(Trigger, "/regrasp_model_server/status"),
+    )
+
+
+def predict_request(n: int, seed: int = 7, **fields) -> PredictRegrasp.Request:
+    probe = make_regrasp_data(n, seed=seed)
+    return PredictRegrasp.Request(
+        condition=PredictRegrasp.Request.IN_HAND,
+        states=probe.s.ravel().tolist(),
+        actions=probe.a.ravel().tolist(),
+        **fields,
+    )
+
+
+@pytest.mark.timeout(120)
+def test_fit_predict_status_and_reload(ros, tmp_path: Path) -> None:
+    write_regrasp_campaign(tmp_path, "camp", 200, seed=1, n_platform=40)
+    server(ros, tmp_path)
+    fit, predict, status = clients(ros)
+    assert not ros.call(predict, predict_request(3)).success  # nothing loaded yet
+    answer = ros.call(fit, FitRegrasp.Request(campaigns=["camp"]), timeout_s=90)
+    assert answer.success, answer.message
+    assert answer.trials_used == 240 and answer.n_platform == 40
+    assert answer.n_grasped + answer.n_dropped == 200
+    assert len(answer.conditional_bandwidths_mm) == 3
+    assert all(h > 0 for h in answer.conditional_bandwidths_mm)
+
+    result = ros.call(predict, predict_request(5, grid_size=8, n_samples=16))
+    assert result.success, result.message
+    assert len(result.p_grasped) == 5 and all(0 <= p <= 1 for p in result.p_grasped)
+    assert len(result.s_next_mean) == len(result.s_next_mode) == 15
+    assert len(result.grid_density) == 5 * 8**3 and min(result.grid_density) >= 0
+    assert len(result.samples) == 5 * 16 * 3
+    platform = predict_request(4)
+    platform.condition = PredictRegrasp.Request.PLATFORM
+    assert ros.call(predict, platform).success
+
+    info = json.loads(ros.call(status, Trigger.Request()).message)
+    assert info["loaded"] and info["trials_used"] == 240
+
+    # a new server loads the saved model at start and answers the same
+    ros.executor.remove_node(ros.nodes[0])
+    ros.nodes[0].destroy_node()
+    ros.nodes.pop(0)
+    server(ros, tmp_path)
+    again = ros.call(predict, predict_request(5, grid_size=8, n_samples=16))
+    np.testing.assert_allclose(again.p_grasped, result.p_grasped)
+
+
+@pytest.mark.timeout(120)
+def test_queries_are_answered_while_a_fit_runs_and_a_failed_fit_keeps_the_model(
+    ros, tmp_path: Path
+) -> None:
+    write_regrasp_campaign(tmp_path, "small", 80, seed=2)
+    write_regrasp_campaign(tmp_path, "big", 500, seed=3)
+    server(ros, tmp_path)
+    fit, predict, _ = clients(ros)
+    assert ros.call(fit, FitRegrasp.Request(campaigns=["small"]), timeout_s=60).success
+    before = ros.call(predict, predict_request(4)).p_grasped
+
+    pending = fit.call_async(FitRegrasp.Request(campaigns=["big"]))
+    query = predict.call_async(predict_request(4))
+    assert ros.spin_until(query.done, timeout_s=60)
+    assert not pending.done(), "the fit finished before the query: the test shows nothing"
+    np.testing.assert_allclose(query.result().p_grasped, before)
+    assert ros.spin_until(pending.done, timeout_s=100) and pending.result().success
+
+    failed = ros.call(fit, FitRegrasp.Request(campaigns=["small"], holdout_fraction=1.5))
+    assert not failed.success and "holdout_fraction" in failed.message
+    assert ros.call(predict, predict_request(4)).success
+
+
+@pytest.mark.parametrize(
+    ("campaigns", "text"),
+    [([], "campaigns"), (["../etc"], "campaign"), (["missing"], "not a campaign folder")],
+)
+def test_fit_refuses_paths_outside_the_bag_root(ros, tmp_path: Path, campaigns, text) -> None:
+    server(ros, tmp_path / "root")
+    (tmp_path / "root").mkdir()
+    fit, _, _ = clients(ros)
+    answer = ros.call(fit, FitRegrasp.Request(campaigns=campaigns))
+    assert not answer.success and text in answer.message
+
+
+def test_fit_on_one_class_fails_and_says_why(ros, tmp_path: Path) -> None:
+    from regrasp_cell.bagio import CampaignRecorder
+
+    CampaignRecorder(tmp_path, "empty")
+    server(ros, tmp_path)
+    fit, _, _ = clients(ros)
+    answer = ros.call(fit, FitRegrasp.Request(campaigns=["empty"]))
+    assert not answer.success and "no in-hand trials" in answer.message
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"states": [0.0, float("nan"), 0.1]}, "states"),
+        ({"states": [0.0, 1.0]}, "states"),
+        ({"actions": [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]}, "states and actions"),
+        ({"states": [0.0, 0.0, math.pi / 2]}, "theta"),
+        ({"condition": 7}, "condition"),
+        ({"grid_size": 1000}, "grid_size"),
+    ],
+)
+def test_bad_queries_name_the_field(
+    ros, tmp_path: Path, fitted_model: Path, change: dict, field: str
+) -> None:
+    server(ros, tmp_path, fitted_model)
+    _, predict, _ = clients(ros)
+    request = predict_request(1)
+    for key, value in change.items():
+        setattr(request, key, value)
+    answer = ros.call(predict, request)
+    assert not answer.success and field in answer.message
+    assert ros.call(predict, predict_request(1)).success

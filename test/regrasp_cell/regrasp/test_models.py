@@ -1,0 +1,59 @@
+"""The model bundle: trials read from bags, fitted, saved, loaded, queried."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, read_campaigns
+from regrasp_cell.regrasp.errors import FitError, NotFittedError
+from regrasp_cell.regrasp.models import RegraspModels
+from regrasp_cell.regrasp.synthetic import make_regrasp_data
+
+from .regrasp_bags import write_regrasp_campaign
+
+
+def test_dataset_reads_every_trial_of_the_campaigns(tmp_path: Path) -> None:
+    write_regrasp_campaign(tmp_path, "a", 30, seed=1, n_platform=10)
+    write_regrasp_campaign(tmp_path, "b", 20, seed=2)
+    data, skipped = read_campaigns([tmp_path / "a", tmp_path / "b"])
+    assert skipped == []
+    assert len(data) == 60
+    assert int(data.condition_rows(PLATFORM).sum()) == 10
+    expected = make_regrasp_data(30, seed=1)
+    hand = data.subset(data.condition_rows(IN_HAND) & (np.array(data.campaign) == "a"))
+    np.testing.assert_allclose(hand.s, expected.s)
+    np.testing.assert_array_equal(hand.grasped, expected.grasped)
+
+
+def test_bundle_fits_saves_and_loads_with_identical_answers(tmp_path: Path) -> None:
+    write_regrasp_campaign(tmp_path, "c", 200, seed=3, n_platform=60)
+    data, _ = read_campaigns([tmp_path / "c"])
+    models = RegraspModels(seed=0).fit(data)
+    assert models.summary.trials_used == 260 and models.summary.platform_fitted
+    assert len(models.summary.conditional_bandwidths_mm) == 3
+    probe = make_regrasp_data(20, seed=99)
+    p = models.p_grasped(IN_HAND, probe.s, probe.a)
+    assert p.shape == (20,) and np.all((p >= 0) & (p <= 1))
+    # informative: higher predicted probability where the true probability is higher
+    assert np.corrcoef(p, probe.p_true)[0, 1] > 0.5
+    mean, mode = models.s_next(probe.s, probe.a)
+    assert mean.shape == mode.shape == (20, 3)
+    loaded = RegraspModels.load(models.save(tmp_path / "model"))
+    np.testing.assert_allclose(loaded.p_grasped(IN_HAND, probe.s, probe.a), p)
+    np.testing.assert_allclose(loaded.s_next(probe.s, probe.a)[0], mean)
+    assert loaded.p_grasped(PLATFORM, probe.s, probe.a).shape == (20,)
+
+
+def test_fit_refuses_data_without_both_classes(tmp_path: Path) -> None:
+    write_regrasp_campaign(tmp_path, "d", 40, seed=4)
+    data, _ = read_campaigns([tmp_path / "d"])
+    with pytest.raises(FitError, match="one class"):
+        RegraspModels().fit(data.subset(data.grasped))
+    with pytest.raises(FitError, match="no in-hand"):
+        RegraspModels().fit(data.subset(np.zeros(len(data), dtype=bool)))
+    models = RegraspModels().fit(data)
+    with pytest.raises(NotFittedError, match="platform"):
+        models.p_grasped(PLATFORM, data.s[:2], data.a[:2])
