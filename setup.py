@@ -10,6 +10,7 @@ PACKAGE = "regrasp_cell"
 # wrapper for each so that `ros2 run regrasp_cell <name>` finds it in a pip-installed venv.
 EXECUTABLES = {
     "cell": "regrasp_cell.ros.cell:main",
+    "regrasp_report": "regrasp_cell.regrasp.report_cli:main",
     "bag_recorder": "regrasp_cell.nodes.bag_recorder:main",
     "bag_replay": "regrasp_cell.nodes.bag_replay:main",
     "demo_campaign": "regrasp_cell.nodes.demo_campaign:main",

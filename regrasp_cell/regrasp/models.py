@@ -44,6 +44,7 @@ class RegraspModels:
         self.in_hand: KDEBayesClassifier | None = None
         self.platform: KDEBayesClassifier | None = None
         self.conditional: ConditionalKDE | None = None
+        self.platform_conditional: ConditionalKDE | None = None
         self.summary: FitSummary | None = None
 
     def fit(self, data: RegraspDataset) -> RegraspModels:
@@ -62,12 +63,19 @@ class RegraspModels:
             hand.s[keep], hand.a[keep], hand.s_next[keep]
         )
         plat = data.subset(data.condition_rows(PLATFORM))
-        platform = None
+        platform = platform_conditional = None
         if len(plat) and plat.grasped.any() and not plat.grasped.all():
             platform = KDEBayesClassifier(
                 state=platform_pose_group(self.rho_mm), rho_mm=self.rho_mm
             ).fit(plat.s, plat.a, plat.grasped)
+        plat_keep = plat.grasped & plat.s_next_valid & np.all(np.isfinite(plat.s_next), axis=1)
+        if plat_keep.sum() >= 3:
+            # the platform pose and s' are both planar poses with the D_s kernel of III.B
+            platform_conditional = ConditionalKDE(rho_mm=self.rho_mm, seed=self.seed).fit(
+                plat.s[plat_keep], plat.a[plat_keep], plat.s_next[plat_keep]
+            )
         self.in_hand, self.platform, self.conditional = in_hand, platform, conditional
+        self.platform_conditional = platform_conditional
         self.summary = FitSummary(
             trials_used=len(hand) + len(plat),
             n_grasped=int(hand.grasped.sum()),
@@ -93,12 +101,20 @@ class RegraspModels:
     def p_grasped(self, condition: int, s: np.ndarray, a: np.ndarray) -> np.ndarray:
         return self._require(condition).predict_proba(s, a)
 
-    def s_next(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def conditional_for(self, condition: int) -> ConditionalKDE:
+        model = self.conditional if condition == IN_HAND else self.platform_conditional
+        if model is None:
+            which = "in-hand" if condition == IN_HAND else "platform"
+            raise NotFittedError(f"condition: no fitted {which} model of s'")
+        return model
+
+    def s_next(
+        self, s: np.ndarray, a: np.ndarray, condition: int = IN_HAND
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Mean and mode of s' for each (s, a) row."""
-        if self.conditional is None:
-            raise NotFittedError("no fitted conditional model")
-        mean = self.conditional.mean(s, a)
-        mode = np.array([self.conditional.mode(s[i : i + 1], a[i : i + 1]) for i in range(len(s))])
+        model = self.conditional_for(condition)
+        mean = model.mean(s, a)
+        mode = np.array([model.mode(s[i : i + 1], a[i : i + 1]) for i in range(len(s))])
         return mean, mode.reshape(-1, 3)
 
     def save(self, folder: Path | str) -> Path:
@@ -111,6 +127,8 @@ class RegraspModels:
         save_model(self.conditional, folder / "conditional")
         if self.platform is not None:
             save_model(self.platform, folder / "platform")
+        if self.platform_conditional is not None:
+            save_model(self.platform_conditional, folder / "platform_conditional")
         meta = {"rho_mm": self.rho_mm, "seed": self.seed, "summary": self.summary.__dict__}
         (folder / BUNDLE_FILE).write_text(json.dumps(meta, indent=2))
         return folder
@@ -124,5 +142,7 @@ class RegraspModels:
         models.conditional = load_model(folder / "conditional")
         if (folder / "platform.json").exists():
             models.platform = load_model(folder / "platform")
+        if (folder / "platform_conditional.json").exists():
+            models.platform_conditional = load_model(folder / "platform_conditional")
         models.summary = FitSummary(**meta["summary"])
         return models

@@ -30,7 +30,10 @@ def write_regrasp_campaign(
             s = np.array([rng.normal(0, 4), rng.normal(30, 4), rng.uniform(-0.7, 0.7)])
             a = np.array([rng.uniform(0, 40), rng.uniform(10, 40), rng.uniform(0, 1.5)])
             grasped = bool(abs(a[0] - s[1]) < 12)
-            s_next, valid = np.zeros(3), False
+            s_next = np.array([s[1] - a[0], a[1] - 25.0, 0.2 * a[2]]) + rng.normal(0, 1, 3) * [
+                1.0, 1.0, 0.02
+            ]
+            valid = grasped
         else:
             s, a, grasped = data.s[k], data.a[k], bool(data.grasped[k])
             s_next, valid = data.s_next[k], grasped

@@ -45,6 +45,9 @@ def test_bundle_fits_saves_and_loads_with_identical_answers(tmp_path: Path) -> N
     np.testing.assert_allclose(loaded.p_grasped(IN_HAND, probe.s, probe.a), p)
     np.testing.assert_allclose(loaded.s_next(probe.s, probe.a)[0], mean)
     assert loaded.p_grasped(PLATFORM, probe.s, probe.a).shape == (20,)
+    np.testing.assert_allclose(
+        loaded.s_next(probe.s, probe.a, PLATFORM)[0], models.s_next(probe.s, probe.a, PLATFORM)[0]
+    )
 
 
 def test_fit_refuses_data_without_both_classes(tmp_path: Path) -> None:

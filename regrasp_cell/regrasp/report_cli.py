@@ -1,0 +1,93 @@
+"""`regrasp_report`: paper 000's validation (Tables I-II, Figs. 5-9) of recorded campaigns.
+
+    regrasp_report CAMPAIGN [CAMPAIGN ...] [--bag-root bags] [--out DIR] [--config FILE]
+                   [--simulator]
+
+Reads the campaigns' RegraspTrial records (corrupt bags are reported and skipped), makes a random
+hold-out (1000 trials as in the paper when there are enough, else a fraction), fits the
+data-driven models on the rest, and compares them with the geometric baseline (and, with
+--simulator, the nominal-simulator baseline) on the held-out trials. Writes report.md,
+summary.json and the figures to DIR (default <bag-root>/<first campaign>/report/).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import yaml
+
+from regrasp_cell.bagio.campaign import validate_campaign_name
+from regrasp_cell.bagio.errors import BagReadError
+from regrasp_cell.regrasp.dataset import IN_HAND, read_campaigns
+from regrasp_cell.regrasp.errors import FitError
+from regrasp_cell.regrasp.report import write_report
+from regrasp_cell.regrasp.validation import ValidationConfig, validate
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "regrasp_validation.yaml"
+
+
+def load_config(path: Path | None) -> ValidationConfig:
+    path = path or DEFAULT_CONFIG
+    if not path.exists():
+        return ValidationConfig()
+    values = (yaml.safe_load(path.read_text()) or {}).get("validation", {})
+    return ValidationConfig(**values)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="regrasp_report", description=__doc__.splitlines()[0])
+    parser.add_argument("campaigns", nargs="+", help="campaign folder names under the bag root")
+    parser.add_argument("--bag-root", type=Path, default=Path("bags"))
+    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--config", type=Path, default=None, help="validation YAML file")
+    parser.add_argument(
+        "--simulator", action="store_true", help="also replay the test trials in the nominal sim"
+    )
+    args = parser.parse_args(argv)
+    try:
+        names = [validate_campaign_name(c) for c in args.campaigns]
+        config = load_config(args.config)
+    except (ValueError, TypeError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    try:
+        data, skipped = read_campaigns([args.bag_root / n for n in names])
+    except BagReadError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+    for note in skipped:
+        print(f"skipped: {note}", file=sys.stderr)
+    simulator = None
+    if args.simulator:
+        from regrasp_cell.regrasp.simulator_baseline import SimulatorBaseline
+
+        simulator = SimulatorBaseline().predict
+    try:
+        result = validate(data, config, simulator)
+    except (FitError, ValueError) as error:
+        print(f"error: cannot validate {', '.join(names)}: {error}", file=sys.stderr)
+        return 1
+    out = args.out or args.bag_root / names[0] / "report"
+    report = write_report(
+        result.conditions, out, density=result.density,
+        title=f"Regrasp validation: {', '.join(names)}",
+    )
+    summary = json.loads((out / "summary.json").read_text())
+    hand = data.subset(data.condition_rows(IN_HAND))
+    print(f"trials: {len(data)} ({len(hand)} in hand, {len(data) - len(hand)} on the platform); "
+          f"trained on {result.n_train}, tested on {result.n_test}")
+    for condition, row in summary["table_i_accuracy"].items():
+        cells = ", ".join(f"{m} {100 * v:.1f} %" for m, v in row.items())
+        print(f"Table I  {condition:9s}: {cells}")
+    for condition, row in summary["table_ii_mean_pose_error_mm"].items():
+        cells = ", ".join(f"{m} {v:.1f} mm" for m, v in row.items())
+        print(f"Table II {condition:9s}: {cells}")
+    print(f"report: {report}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

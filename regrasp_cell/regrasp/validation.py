@@ -1,0 +1,97 @@
+"""Paper 000, section V: random hold-out, data-driven vs geometric (vs simulator) models."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .dataset import IN_HAND, PLATFORM, RegraspDataset
+from .errors import NotFittedError
+from .evaluation import holdout_split
+from .geometric import GeometricModel
+from .models import RegraspModels
+from .report import ConditionResult, DensityExample, density_example
+
+SimulatorPredict = Callable[[int, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+"""(condition, s, a) -> (grasped 0/1, s' prediction) of a simulator baseline."""
+
+
+@dataclass(frozen=True)
+class ValidationConfig:
+    """Hold-out and geometric-baseline settings (mm); see config/regrasp_validation.yaml."""
+
+    n_test: int = 1000
+    test_fraction: float = 0.3
+    seed: int = 0
+    c_mm: float = 25.0
+    w_mm: float = 50.0
+    g_mm: float = 15.0
+
+
+@dataclass
+class Validation:
+    conditions: list[ConditionResult]
+    density: DensityExample | None
+    models: RegraspModels
+    n_train: int
+    n_test: int
+
+
+def split(data: RegraspDataset, config: ValidationConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's 1000 test trials when there are more than twice as many, else a fraction."""
+    rng = np.random.default_rng(config.seed)
+    if len(data) > 2 * config.n_test:
+        return holdout_split(len(data), n_test=config.n_test, rng=rng)
+    return holdout_split(len(data), n_test=None, test_fraction=config.test_fraction, rng=rng)
+
+
+def validate(
+    data: RegraspDataset,
+    config: ValidationConfig,
+    simulator: SimulatorPredict | None = None,
+) -> Validation:
+    """Fit on the training trials; predict the test trials with every model, per condition."""
+    train, test = split(data, config)
+    models = RegraspModels(seed=config.seed).fit(data.subset(train))
+    held = data.subset(test)
+    geometric = GeometricModel(c_mm=config.c_mm, w_mm=config.w_mm, g_mm=config.g_mm)
+    conditions = []
+    density = None
+    for condition, name in ((IN_HAND, "in hand"), (PLATFORM, "platform")):
+        rows = held.subset(held.condition_rows(condition))
+        if len(rows) == 0 or (condition == PLATFORM and models.platform is None):
+            continue
+        s, a = rows.s, rows.a
+        p = {"data-driven": models.p_grasped(condition, s, a)}
+        if condition == IN_HAND:
+            p["geometric"] = geometric.predict_proba(s, a).astype(float)
+            s_geo = geometric.predict_s_next(s, a)
+        else:  # the platform pose's x is the distance q of the cube centre from the edge
+            p["geometric"] = geometric.grasped_from_q(s[:, 0], a).astype(float)
+            s_geo = geometric.s_next_from_q(s[:, 0], a)
+        s_pred = {"geometric": s_geo}
+        if simulator is not None and condition == IN_HAND:
+            sim_grasped, sim_s = simulator(condition, s, a)
+            p["simulation"] = np.asarray(sim_grasped, dtype=float)
+            s_pred["simulation"] = sim_s
+        measured = rows.grasped & rows.s_next_valid & np.all(np.isfinite(rows.s_next), axis=1)
+        s_pred = {k: v[measured] for k, v in s_pred.items()}
+        with contextlib.suppress(NotFittedError):
+            s_pred["data-driven"] = models.s_next(s[measured], a[measured], condition)[1]
+        s_true = rows.s_next[measured]
+        conditions.append(
+            ConditionResult(
+                name, rows.grasped, p,
+                s_true=s_true if measured.any() else None,
+                s_pred=s_pred if measured.any() else {},
+            )
+        )
+        if condition == IN_HAND and measured.any():
+            k = int(np.flatnonzero(measured)[0])
+            density = density_example(
+                models.conditional, s[k : k + 1], a[k : k + 1], rows.s_next[k]
+            )
+    return Validation(conditions, density, models, len(train), len(test))

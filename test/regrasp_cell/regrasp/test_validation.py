@@ -1,0 +1,67 @@
+"""Paper 000's validation from recorded campaigns: hold-out, baselines, report files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from regrasp_cell.regrasp.dataset import read_campaigns
+from regrasp_cell.regrasp.report_cli import main
+from regrasp_cell.regrasp.validation import ValidationConfig, split, validate
+
+from .regrasp_bags import write_regrasp_campaign
+
+
+def test_holdout_uses_1000_trials_when_there_are_enough() -> None:
+    from regrasp_cell.regrasp.dataset import RegraspDataset
+
+    big = RegraspDataset(condition=np.zeros(2500, dtype=int))
+    train, test = split(big, ValidationConfig())
+    assert len(test) == 1000 and len(train) == 1500 and not set(train) & set(test)
+    small = RegraspDataset(condition=np.zeros(100, dtype=int))
+    assert len(split(small, ValidationConfig(test_fraction=0.25))[1]) == 25
+
+
+def test_validation_compares_models_on_held_out_trials(tmp_path: Path) -> None:
+    write_regrasp_campaign(tmp_path, "v", 300, seed=2, n_platform=80)
+    data, _ = read_campaigns([tmp_path / "v"])
+    result = validate(data, ValidationConfig(c_mm=20.0, g_mm=14.0))
+    names = [c.name for c in result.conditions]
+    assert names == ["in hand", "platform"]
+    hand = result.conditions[0]
+    assert set(hand.p_grasped) == {"data-driven", "geometric"}
+    accuracy = float(np.mean((hand.p_grasped["data-driven"] > 0.5) == hand.grasped))
+    prior_only = max(hand.grasped.mean(), 1 - hand.grasped.mean())
+    assert accuracy > prior_only  # the model learned something beyond the class prior
+    # the synthetic data follows the geometric model with c = 20, g = 14: it must do well too
+    geometric = float(np.mean((hand.p_grasped["geometric"] > 0.5) == hand.grasped))
+    assert geometric > prior_only
+    assert len(hand.s_true) == len(hand.s_pred["data-driven"]) == len(hand.s_pred["geometric"])
+    assert result.density is not None and result.density.density.min() >= 0
+
+
+def test_report_command_writes_tables_and_figures(tmp_path: Path, capsys) -> None:
+    write_regrasp_campaign(tmp_path, "r", 200, seed=3, n_platform=50)
+    (mcap,) = (tmp_path / "r" / "trial_000007").glob("*.mcap")
+    mcap.write_bytes(mcap.read_bytes()[:30])
+    assert main(["r", "--bag-root", str(tmp_path)]) == 0
+    out = tmp_path / "r" / "report"
+    for name in ("report.md", "summary.json", "fig5_calibration.png", "fig6_precision_recall.png",
+                 "fig7_error_histogram.png", "fig8_error_cumulative.png", "fig9_density.png"):
+        assert (out / name).stat().st_size > 0, name
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["table_i_accuracy"]) == {"in hand", "platform"}
+    printed = capsys.readouterr()
+    assert "trials: 249" in printed.out and "trial_000007" in printed.err
+    assert "Table I" in printed.out
+
+
+def test_report_command_fails_clearly_without_data(tmp_path: Path, capsys) -> None:
+    assert main(["../x", "--bag-root", str(tmp_path)]) == 2
+    (tmp_path / "empty").mkdir()
+    assert main(["empty", "--bag-root", str(tmp_path)]) == 1
+    assert "cannot validate" in capsys.readouterr().err
+    assert main(["absent", "--bag-root", str(tmp_path)]) == 1
+    assert "no such campaign" in capsys.readouterr().err
