@@ -14,6 +14,12 @@ EXECUTABLES = {
     "bag_recorder": "regrasp_cell.nodes.bag_recorder:main",
     "bag_replay": "regrasp_cell.nodes.bag_replay:main",
     "demo_campaign": "regrasp_cell.nodes.demo_campaign:main",
+    "sim_world": "regrasp_cell.nodes.sim_world:main",
+    "robot_driver": "regrasp_cell.nodes.robot_driver:main",
+    "gripper_driver": "regrasp_cell.nodes.gripper_driver:main",
+    "depth_camera": "regrasp_cell.nodes.depth_camera:main",
+    "tactile_hand_driver": "regrasp_cell.nodes.tactile_hand_driver:main",
+    "pick_demo": "regrasp_cell.nodes.pick_demo:main",
     "pose_estimator": "regrasp_cell.nodes.pose_estimator:main",
     "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:main",
 }

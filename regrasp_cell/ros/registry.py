@@ -10,6 +10,12 @@ NODE_CLASSES = {
     "bag_recorder": "regrasp_cell.nodes.bag_recorder:BagRecorder",
     "bag_replay": "regrasp_cell.nodes.bag_replay:BagReplay",
     "demo_campaign": "regrasp_cell.nodes.demo_campaign:DemoCampaign",
+    "sim_world": "regrasp_cell.nodes.sim_world:SimWorldNode",
+    "robot_driver": "regrasp_cell.nodes.robot_driver:RobotDriver",
+    "gripper_driver": "regrasp_cell.nodes.gripper_driver:GripperDriver",
+    "depth_camera": "regrasp_cell.nodes.depth_camera:DepthCamera",
+    "tactile_hand_driver": "regrasp_cell.nodes.tactile_hand_driver:TactileHandDriver",
+    "pick_demo": "regrasp_cell.nodes.pick_demo:PickDemo",
     "pose_estimator": "regrasp_cell.nodes.pose_estimator:PoseEstimatorNode",
     "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:RegraspModelServer",
 }

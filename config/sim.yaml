@@ -1,0 +1,78 @@
+# Parameters of the simulated cell hardware (config/sim.cell.yaml, config/pick_demo.cell.yaml).
+# Every parameter is declared by its node with a description (docs/sim_nodes.md lists them).
+# All nodes run on the simulated clock that sim_world publishes on /clock (use_sim_time is set
+# per node: with a `/**` section, rcl lets a file's node section beat `cell --set` overrides).
+
+sim_world:
+  ros__parameters:
+    use_sim_time: true
+    world_name: cell
+    scene: ""                 # "" = SceneConfig defaults; or a YAML mapping / a YAML file path
+    seed: 0
+    randomize: true
+    tick_period_s: 0.0        # wall s between physics ticks; 0 = as fast as possible
+    steps_per_tick: 12
+    real_time_factor: 0.0     # 0 = unlimited
+    ground_truth_rate_hz: 10.0
+    # the four-finger tactile hand, parked away from the arm's work area (x y z qx qy qz qw)
+    tactile_hand_pose: [0.30, 0.45, 0.35, 1.0, 0.0, 0.0, 0.0]
+
+robot_driver:
+  ros__parameters:
+    use_sim_time: true
+    world_name: cell
+    joint_state_rate_hz: 10.0
+    tool_pose_rate_hz: 10.0
+    include_fingers: false
+    default_speed_m_s: 0.2
+    default_joint_speed_rad_s: 0.5
+    feedback_period_s: 0.1
+
+gripper_driver:
+  ros__parameters:
+    use_sim_time: true
+    world_name: cell
+    state_rate_hz: 10.0
+    default_force_N: 20.0
+    default_speed_m_s: 0.05
+
+depth_camera:
+  ros__parameters:
+    use_sim_time: true
+    world_name: cell
+    topic_prefix: /cameras
+    fused_name: fused
+
+tactile_hand_driver:
+  ros__parameters:
+    use_sim_time: true
+    world_name: cell
+    state_rate_hz: 10.0
+    default_timeout_s: 10.0
+
+# Used by the pick demo (config/pick_demo.cell.yaml).
+bag_recorder:
+  ros__parameters:
+    use_sim_time: true
+    bag_root: bags
+    trial_event_topic: /trial_events
+    topics:
+      - /joint_states:sensor_msgs/msg/JointState
+      - /robot/tool_pose:geometry_msgs/msg/PoseStamped
+      - /gripper/state:regrasp_cell_interfaces/msg/GripperState
+      - /cameras/fused/points:sensor_msgs/msg/PointCloud2
+      - /cameras/cam0/points:sensor_msgs/msg/PointCloud2
+      - /cameras/cam1/points:sensor_msgs/msg/PointCloud2
+      - /cameras/cam2/points:sensor_msgs/msg/PointCloud2
+      - /cameras/cam3/points:sensor_msgs/msg/PointCloud2
+      - /sim/ground_truth:regrasp_cell_interfaces/msg/ObjectPoses
+      - /sim/world_info:regrasp_cell_interfaces/msg/WorldInfo
+    close_delay_s: 2.0
+    discovery_period_s: 0.2
+
+pick_demo:
+  ros__parameters:
+    use_sim_time: true
+    campaign: pick_demo
+    cell: sim
+    timeout_s: 120.0

@@ -1,0 +1,344 @@
+"""sim_world: owns the simulated cell (a pybullet SimWorld), steps it and publishes sim time.
+
+Physics advances in a steady-clock timer callback (`steps_per_tick` fixed steps every
+`tick_period_s`, 0 = as fast as the executor allows, optionally throttled to
+`real_time_factor`); after every tick the world's time is published on /clock, so every node
+with `use_sim_time` runs on simulated time. The world is registered in-process
+(`regrasp_cell.nodes.sim_hardware`) under `world_name` for the driver nodes, which must run in
+this process.
+
+Publishes: `/clock` (rosgraph_msgs/msg/Clock, after every tick),
+`/sim/ground_truth` (regrasp_cell_interfaces/msg/ObjectPoses, every `ground_truth_period` of
+sim time; for evaluation and recording only), `/sim/world_info`
+(regrasp_cell_interfaces/msg/WorldInfo, latched, republished after every reset).
+Serves: `~/reset` (ResetWorld), `~/spawn` (SpawnObject), `~/remove` (RemoveObject),
+`~/inject_fault` (InjectFault), `~/get_object_poses` (GetObjectPoses).
+Subscribes: nothing (besides /clock through use_sim_time).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from rclpy.clock import Clock as RclpyClock
+from rclpy.clock import ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from regrasp_cell_interfaces.msg import ObjectPoses, WorldInfo
+from regrasp_cell_interfaces.srv import (
+    GetObjectPoses,
+    InjectFault,
+    RemoveObject,
+    ResetWorld,
+    SpawnObject,
+)
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Header
+
+from regrasp_cell.nodes.sim_hardware import (
+    SimHardware,
+    SimRateHook,
+    pose_arrays,
+    pose_msg,
+    positive_or_default,
+    rate_period_ns,
+    register_world,
+    unregister_world,
+)
+from regrasp_cell.ros.conversions import stamp_from_ns
+from regrasp_cell.ros.main import run_node
+from regrasp_cell.ros.params import declare_config, param
+from regrasp_cell.ros.qos import COMMAND_QOS, LATCHED_QOS
+from regrasp_cell.ros.services import guarded
+from regrasp_cell.sim.errors import SimError
+from regrasp_cell.sim.scene import SceneConfig, scene_config_from_dict
+from regrasp_cell.sim.tactile_hand import TactileHand
+from regrasp_cell.sim.world import SimWorld
+
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""Reliable depth 1: matches rclpy's best-effort TimeSource subscription and reliable ones."""
+
+
+@dataclass(frozen=True)
+class SimWorldConfig:
+    world_name: str = param("cell", "registry name the driver nodes look the world up by")
+    scene: str = param(
+        "",
+        "scene config: a YAML mapping (string) or the path of a YAML file, read with "
+        "scene_config_from_dict; empty = SceneConfig defaults",
+    )
+    seed: int = param(0, "seed of the hidden 'real world' parameters at start")
+    randomize: bool = param(True, "draw hidden parameters from the seed (false: nominal world)")
+    tick_period_s: float = param(
+        0.0, "steady-clock period of the physics timer (wall s); 0 = as fast as possible"
+    )
+    steps_per_tick: int = param(12, "fixed physics steps per timer tick")
+    real_time_factor: float = param(
+        0.0, "upper bound on sim seconds per wall second; 0 = unlimited"
+    )
+    ground_truth_rate_hz: float = param(10.0, "rate of /sim/ground_truth in sim time (Hz)")
+    tactile_hand_pose: list[float] = param(
+        [],
+        "add the four-finger tactile hand at this world pose: x y z qx qy qz qw (m); "
+        "empty = no hand",
+    )
+
+    def __post_init__(self) -> None:
+        if not self.world_name:
+            raise ValueError("parameter 'world_name' must be non-empty")
+        if self.seed < 0:
+            raise ValueError(f"parameter 'seed' must be >= 0, got {self.seed}")
+        if not (math.isfinite(self.tick_period_s) and self.tick_period_s >= 0):
+            raise ValueError(f"parameter 'tick_period_s' must be >= 0, got {self.tick_period_s}")
+        if self.steps_per_tick < 1:
+            raise ValueError(f"parameter 'steps_per_tick' must be >= 1, got {self.steps_per_tick}")
+        if not (math.isfinite(self.real_time_factor) and self.real_time_factor >= 0):
+            raise ValueError(
+                f"parameter 'real_time_factor' must be >= 0, got {self.real_time_factor}"
+            )
+        rate_period_ns(self.ground_truth_rate_hz, "ground_truth_rate_hz")
+        if self.tactile_hand_pose:
+            v = np.asarray(self.tactile_hand_pose, float)
+            if v.shape != (7,) or not np.all(np.isfinite(v)) or np.linalg.norm(v[3:]) < 1e-9:
+                raise ValueError(
+                    "parameter 'tactile_hand_pose' must be 7 finite numbers x y z qx qy qz qw "
+                    f"with a non-zero quaternion, got {self.tactile_hand_pose!r}"
+                )
+
+
+def load_scene(text: str) -> SceneConfig:
+    """Scene config from a YAML string or file path ('' = defaults); ValueError names 'scene'."""
+    if not text.strip():
+        return SceneConfig()
+    data: Any
+    candidate = text.strip()
+    if "\n" not in candidate and candidate.endswith((".yaml", ".yml")):
+        path = Path(candidate)
+        if not path.is_absolute() and not path.exists():
+            from regrasp_cell.ros.cell import config_dirs
+
+            for folder in config_dirs():
+                if (folder / path).exists():
+                    path = folder / path
+                    break
+        if not path.exists():
+            raise ValueError(f"parameter 'scene': file {candidate!r} not found")
+        data = yaml.safe_load(path.read_text())
+    else:
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as error:
+            raise ValueError(f"parameter 'scene' is not valid YAML: {error}") from None
+    try:
+        return scene_config_from_dict(data or {})
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"parameter 'scene': {error}") from None
+
+
+class SimWorldNode(Node):
+    """The simulator process's world: physics ticks, /clock, ground truth and world services."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__("sim_world", **node_kwargs)
+        self.config = declare_config(self, SimWorldConfig)
+        cfg = self.config
+        scene = load_scene(cfg.scene)
+        self._seed = int(cfg.seed)
+        self._randomized = bool(cfg.randomize)
+        self.world = SimWorld(scene, seed=self._seed, nominal=not self._randomized)
+        try:
+            self.hardware: SimHardware = register_world(
+                cfg.world_name, self.world, tactile_hand=self._make_hand()
+            )
+        except ValueError:
+            self.world.close()
+            raise
+        self._clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS)
+        self._truth_pub = self.create_publisher(ObjectPoses, "/sim/ground_truth", COMMAND_QOS)
+        self._info_pub = self.create_publisher(WorldInfo, "/sim/world_info", LATCHED_QOS)
+        self._truth_hook = SimRateHook(
+            self.world, rate_period_ns(cfg.ground_truth_rate_hz, "ground_truth_rate_hz"),
+            self._publish_ground_truth, "sim_world_ground_truth",
+        )
+        self.create_service(ResetWorld, "~/reset", guarded(self, self._on_reset))
+        self.create_service(SpawnObject, "~/spawn", guarded(self, self._on_spawn))
+        self.create_service(RemoveObject, "~/remove", guarded(self, self._on_remove))
+        self.create_service(InjectFault, "~/inject_fault", guarded(self, self._on_fault))
+        self.create_service(
+            GetObjectPoses, "~/get_object_poses", guarded(self, self._on_get_poses)
+        )
+        self._anchor()
+        self._publish_clock()
+        self._publish_world_info()
+        steady = RclpyClock(clock_type=ClockType.STEADY_TIME)
+        self._timer = self.create_timer(cfg.tick_period_s, self._tick, clock=steady)
+        self.get_logger().info(
+            f"world {cfg.world_name!r}: seed {self._seed}, "
+            f"{'randomized' if self._randomized else 'nominal'}, objects {self.world.object_names}"
+        )
+
+    # ------------------------------------------------------------------------- stepping
+    def _anchor(self) -> None:
+        self._wall0 = time.monotonic()
+        self._sim0 = self.world.time_s
+
+    def _make_hand(self) -> TactileHand | None:
+        pose = self.config.tactile_hand_pose
+        if not pose:
+            return None
+        return TactileHand(self.world.client_id, pose[:3], pose[3:])
+
+    def _tick(self) -> None:
+        rtf = self.config.real_time_factor
+        if rtf > 0:
+            ahead = (self.world.time_s - self._sim0) - rtf * (time.monotonic() - self._wall0)
+            if ahead > 0:
+                return
+            if ahead < -self.config.steps_per_tick * self.world.dt:
+                self._anchor()  # fell behind (a long callback): go on at rtf, do not catch up
+        self.world.step(self.config.steps_per_tick)
+        self._publish_clock()
+
+    def time_ns(self) -> int:
+        return self.hardware.time_ns()
+
+    def _stamp(self) -> Any:
+        return stamp_from_ns(self.hardware.time_ns())
+
+    def _publish_clock(self) -> None:
+        self._clock_pub.publish(Clock(clock=self._stamp()))
+
+    def _publish_ground_truth(self) -> None:
+        names, poses = [], []
+        for name, (pos, q) in self.world.ground_truth_poses().items():
+            names.append(name)
+            poses.append(pose_msg(pos, q))
+        self._truth_pub.publish(
+            ObjectPoses(header=Header(stamp=self._stamp(), frame_id="world"), names=names,
+                        poses=poses)
+        )
+
+    def hidden_params_json(self) -> str:
+        return json.dumps(self.world.hidden.to_dict(), sort_keys=True)
+
+    def _publish_world_info(self) -> None:
+        self._info_pub.publish(
+            WorldInfo(
+                header=Header(stamp=self._stamp(), frame_id="world"),
+                seed=self._seed,
+                randomized=self._randomized,
+                hidden_params_json=self.hidden_params_json(),
+            )
+        )
+
+    # ------------------------------------------------------------------------- services
+    def _on_reset(self, request: ResetWorld.Request, response: ResetWorld.Response) -> Any:
+        seed = int(request.seed)
+        if seed >= 2**63:
+            raise ValueError(f"seed must be < 2**63, got {seed}")
+        hw = self.hardware
+        hw.advance_epoch()
+        self.world._nominal = not request.randomize  # the core's nominal flag, read by reset
+        self.world.reset(seed)
+        self._seed, self._randomized = seed, bool(request.randomize)
+        hw.tactile_hand = self._make_hand()
+        hw.notify_reset()
+        self._anchor()
+        self._publish_clock()
+        self._publish_world_info()
+        response.success = True
+        response.message = f"reset with seed {seed}"
+        response.hidden_params_json = self.hidden_params_json()
+        return response
+
+    def _on_spawn(self, request: SpawnObject.Request, response: SpawnObject.Response) -> Any:
+        pos, q = pose_arrays(request.pose, "pose")
+        scale = positive_or_default(request.scale, 1.0, "scale")
+        kind = request.kind
+        if not kind:
+            raise ValueError("kind must be a catalog object name, got ''")
+        overrides: dict[str, float] = {}
+        if scale != 1.0:
+            if kind == "cube":
+                overrides["size_m"] = self.world.hidden.object_size_m * scale
+            else:
+                overrides["scale"] = self.world.hidden.object_size_scale * scale
+        try:
+            name = self.world.spawn(kind, pos, q, name=request.name or None, **overrides)
+        except SimError as error:
+            raise ValueError(f"kind {kind!r}: {error}") from None
+        response.success, response.name = True, name
+        response.message = f"spawned {kind} as {name}"
+        return response
+
+    def _on_remove(self, request: RemoveObject.Request, response: RemoveObject.Response) -> Any:
+        try:
+            self.world.remove(request.name)
+        except SimError as error:
+            raise ValueError(f"name: {error}") from None
+        response.success, response.message = True, f"removed {request.name}"
+        return response
+
+    def _on_fault(self, request: InjectFault.Request, response: InjectFault.Response) -> Any:
+        try:
+            if request.kind == InjectFault.Request.CAMERA_DROP:
+                self.world.inject_camera_drop(request.target or None)
+                what = f"next frame of {request.target or 'every camera'} dropped"
+            elif request.kind == InjectFault.Request.GRIPPER_IGNORE:
+                count = int(request.count) or 1
+                self.world.inject_gripper_ignore(count)
+                what = f"next {count} gripper command(s) ignored"
+            elif request.kind == InjectFault.Request.NUDGE:
+                d = request.displacement_m
+                disp = np.array([d.x, d.y, d.z], float)
+                if not np.all(np.isfinite(disp)):
+                    raise ValueError(f"displacement_m must be finite, got {disp.tolist()}")
+                if not request.target:
+                    raise ValueError("target must name the object to nudge, got ''")
+                self.world.nudge(request.target, disp)
+                what = f"{request.target} nudged by {disp.tolist()} m"
+            else:
+                raise ValueError(f"kind must be CAMERA_DROP, GRIPPER_IGNORE or NUDGE, got "
+                                 f"{request.kind}")
+        except SimError as error:
+            raise ValueError(f"target: {error}") from None
+        response.success, response.message = True, what
+        return response
+
+    def _on_get_poses(
+        self, request: GetObjectPoses.Request, response: GetObjectPoses.Response
+    ) -> Any:
+        names = list(request.names) or self.world.object_names
+        poses = []
+        for name in names:
+            try:
+                pos, q = self.world.pose(name)
+            except SimError as error:
+                raise ValueError(f"names: {error}") from None
+            poses.append(pose_msg(pos, q))
+        response.success = True
+        response.header = Header(stamp=self._stamp(), frame_id="world")
+        response.names, response.poses = names, poses
+        return response
+
+    def destroy_node(self) -> None:
+        self._truth_hook.remove()
+        unregister_world(self.config.world_name)
+        self.world.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(lambda: SimWorldNode(), args)
