@@ -11,7 +11,8 @@ Publishes: `/clock` (rosgraph_msgs/msg/Clock, after every tick),
 `/sim/ground_truth` (regrasp_cell_interfaces/msg/ObjectPoses, every `ground_truth_period` of
 sim time; for evaluation and recording only), `/sim/world_info`
 (regrasp_cell_interfaces/msg/WorldInfo, latched, republished after every reset).
-Serves: `~/reset` (ResetWorld), `~/spawn` (SpawnObject), `~/remove` (RemoveObject),
+Serves: `~/reset` (ResetWorld), `~/randomize` (RandomizeWorld: a trial's hidden parameters, in
+place), `~/spawn` (SpawnObject), `~/remove` (RemoveObject),
 `~/inject_fault` (InjectFault), `~/get_object_poses` (GetObjectPoses).
 Subscribes: nothing (besides /clock through use_sim_time).
 """
@@ -35,6 +36,7 @@ from regrasp_cell_interfaces.msg import ObjectPoses, WorldInfo
 from regrasp_cell_interfaces.srv import (
     GetObjectPoses,
     InjectFault,
+    RandomizeWorld,
     RemoveObject,
     ResetWorld,
     SpawnObject,
@@ -173,6 +175,7 @@ class SimWorldNode(Node):
             self._publish_ground_truth, "sim_world_ground_truth",
         )
         self.create_service(ResetWorld, "~/reset", guarded(self, self._on_reset))
+        self.create_service(RandomizeWorld, "~/randomize", guarded(self, self._on_randomize))
         self.create_service(SpawnObject, "~/spawn", guarded(self, self._on_spawn))
         self.create_service(RemoveObject, "~/remove", guarded(self, self._on_remove))
         self.create_service(InjectFault, "~/inject_fault", guarded(self, self._on_fault))
@@ -260,6 +263,20 @@ class SimWorldNode(Node):
         self._publish_world_info()
         response.success = True
         response.message = f"reset with seed {seed}"
+        response.hidden_params_json = self.hidden_params_json()
+        return response
+
+    def _on_randomize(
+        self, request: RandomizeWorld.Request, response: RandomizeWorld.Response
+    ) -> Any:
+        seed = int(request.seed)
+        if seed >= 2**63:
+            raise ValueError(f"seed must be < 2**63, got {seed}")
+        self.world.rerandomize(seed)
+        self._seed = seed
+        self._publish_world_info()
+        response.success = True
+        response.message = f"hidden parameters drawn from seed {seed}"
         response.hidden_params_json = self.hidden_params_json()
         return response
 

@@ -25,6 +25,7 @@ from regrasp_cell_interfaces.srv import (
     CheckReachability,
     GetObjectPoses,
     InjectFault,
+    RandomizeWorld,
     RemoveObject,
     ResetWorld,
     SpawnObject,
@@ -492,3 +493,23 @@ def test_capture_clouds_lie_on_the_cube_and_a_dropped_frame_is_listed(ros):
     bad = ros.call(fault, InjectFault.Request(kind=InjectFault.Request.CAMERA_DROP,
                                               target="kinect9"))
     assert not bad.success and "kinect9" in bad.message
+
+
+def test_randomize_draws_a_trials_hidden_parameters_without_moving_anything(ros):
+    make_world(ros)
+    helper = ros.node("helper")
+    randomize = helper.create_client(RandomizeWorld, "/sim_world/randomize")
+    infos: list[WorldInfo] = []
+    helper.create_subscription(WorldInfo, "/sim/world_info", infos.append, LATCHED_QOS)
+    before, _ = ground_truth(ros, helper, "cube_1")
+    a = ros.call(randomize, RandomizeWorld.Request(seed=11))
+    b = ros.call(randomize, RandomizeWorld.Request(seed=12))
+    c = ros.call(randomize, RandomizeWorld.Request(seed=11))
+    assert a.success and b.success and c.success
+    assert a.hidden_params_json == c.hidden_params_json != b.hidden_params_json
+    assert json.loads(a.hidden_params_json)["seed"] == 11
+    assert ros.spin_until(lambda: bool(infos) and infos[-1].seed == 11, 5)
+    after, _ = ground_truth(ros, helper, "cube_1")
+    np.testing.assert_allclose(after, before, atol=1e-4)
+    bad = ros.call(randomize, RandomizeWorld.Request(seed=2**63))
+    assert not bad.success and "seed" in bad.message
