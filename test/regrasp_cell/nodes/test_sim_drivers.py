@@ -501,7 +501,7 @@ def test_randomize_draws_a_trials_hidden_parameters_without_moving_anything(ros)
     randomize = helper.create_client(RandomizeWorld, "/sim_world/randomize")
     infos: list[WorldInfo] = []
     helper.create_subscription(WorldInfo, "/sim/world_info", infos.append, LATCHED_QOS)
-    before, _ = ground_truth(ros, helper, "cube_1")
+    before, _ = ground_truth(ros, helper, "cube_0")
     a = ros.call(randomize, RandomizeWorld.Request(seed=11))
     b = ros.call(randomize, RandomizeWorld.Request(seed=12))
     c = ros.call(randomize, RandomizeWorld.Request(seed=11))
@@ -509,7 +509,7 @@ def test_randomize_draws_a_trials_hidden_parameters_without_moving_anything(ros)
     assert a.hidden_params_json == c.hidden_params_json != b.hidden_params_json
     assert json.loads(a.hidden_params_json)["seed"] == 11
     assert ros.spin_until(lambda: bool(infos) and infos[-1].seed == 11, 5)
-    after, _ = ground_truth(ros, helper, "cube_1")
+    after, _ = ground_truth(ros, helper, "cube_0")
     np.testing.assert_allclose(after, before, atol=1e-4)
     bad = ros.call(randomize, RandomizeWorld.Request(seed=2**63))
     assert not bad.success and "seed" in bad.message
