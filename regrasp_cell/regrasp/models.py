@@ -113,9 +113,7 @@ class RegraspModels:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Mean and mode of s' for each (s, a) row."""
         model = self.conditional_for(condition)
-        mean = model.mean(s, a)
-        mode = np.array([model.mode(s[i : i + 1], a[i : i + 1]) for i in range(len(s))])
-        return mean, mode.reshape(-1, 3)
+        return model.mean(s, a), model.mode_batch(s, a)
 
     def save(self, folder: Path | str) -> Path:
         """Write the bundle to a folder (npz + json per model, bundle.json), no pickle."""

@@ -160,3 +160,18 @@ def test_bad_inputs(fitted, data):
         ConditionalKDE().fit([], [], [])
     with pytest.raises(FitError, match="at least 3"):
         ConditionalKDE().fit(s[:2], a[:2], sn[:2])
+
+
+def test_batched_modes_reach_the_density_of_the_exact_modes() -> None:
+    from regrasp_cell.regrasp.conditional import ConditionalKDE
+    from regrasp_cell.regrasp.synthetic import make_regrasp_data
+
+    data = make_regrasp_data(800, seed=4)
+    g = data.grasped
+    model = ConditionalKDE().fit(data.s[g], data.a[g], data.s_next[g])
+    probe = make_regrasp_data(25, seed=5)
+    batch = model.mode_batch(probe.s, probe.a)
+    for i in range(25):
+        exact = model.mode(probe.s[i : i + 1], probe.a[i : i + 1]).reshape(1, 3)
+        row = (probe.s[i : i + 1], probe.a[i : i + 1])
+        assert model.pdf(batch[i : i + 1], *row)[0] >= 0.99 * model.pdf(exact, *row)[0]
