@@ -10,29 +10,28 @@ from typing import Any
 from rclpy.node import Node
 
 
-def guarded(node: Node, callback: Callable[[Any, Any], Any]) -> Callable[[Any, Any], Any]:
-    """Wrap a service callback so that exceptions become a failed response.
+def _failed(node: Node, name: str, response: Any, error: Exception) -> Any:
+    """Fill a failed response: a ValueError's message as is, anything else as an internal error
+    (logged with its traceback). The response type must have `success` and `message`."""
+    response.success = False
+    if isinstance(error, ValueError):
+        response.message = str(error)
+        node.get_logger().warning(f"{name}: rejected request: {error}")
+    else:
+        response.message = f"internal error: {type(error).__name__}: {error}"
+        node.get_logger().error(f"{name}: internal error\n{traceback.format_exc()}")
+    return response
 
-    ValueError (bad input) is answered with its message as is; any other exception is answered
-    with its type and message and logged with a traceback. The response type must have the
-    `success` and `message` fields.
-    """
+
+def guarded(node: Node, callback: Callable[[Any, Any], Any]) -> Callable[[Any, Any], Any]:
+    """Wrap a service callback so that exceptions become a failed response."""
 
     @functools.wraps(callback)
     def wrapper(request: Any, response: Any) -> Any:
         try:
             return callback(request, response)
-        except ValueError as error:
-            response.success = False
-            response.message = str(error)
-            node.get_logger().warning(f"{callback.__name__}: rejected request: {error}")
         except Exception as error:  # a node never dies of a request
-            response.success = False
-            response.message = f"internal error: {type(error).__name__}: {error}"
-            node.get_logger().error(
-                f"{callback.__name__}: internal error\n{traceback.format_exc()}"
-            )
-        return response
+            return _failed(node, callback.__name__, response, error)
 
     return wrapper
 
@@ -46,16 +45,7 @@ def guarded_async(
     async def wrapper(request: Any, response: Any) -> Any:
         try:
             return await callback(request, response)
-        except ValueError as error:
-            response.success = False
-            response.message = str(error)
-            node.get_logger().warning(f"{callback.__name__}: rejected request: {error}")
         except Exception as error:  # a node never dies of a request
-            response.success = False
-            response.message = f"internal error: {type(error).__name__}: {error}"
-            node.get_logger().error(
-                f"{callback.__name__}: internal error\n{traceback.format_exc()}"
-            )
-        return response
+            return _failed(node, callback.__name__, response, error)
 
     return wrapper
