@@ -87,3 +87,17 @@ def test_custom_action_round_trip_with_feedback(ros) -> None:
     assert result.final_pose.header.frame_id == "world"
     assert ros.spin_until(lambda: len(feedback) == 3, timeout_s=5)
     assert feedback == [1 / 3, 2 / 3, 1.0]
+
+
+def test_an_unexpected_exception_is_an_internal_error_answer(ros) -> None:
+    server = ros.node("broken_server")
+
+    def broken(request, response):
+        raise RuntimeError("disk on fire")
+
+    server.create_service(CheckReachability, "broken", guarded(server, broken))
+    client = ros.node("asker").create_client(CheckReachability, "broken")
+    answer = ros.call(client, CheckReachability.Request())
+    assert not answer.success
+    assert answer.message == "internal error: RuntimeError: disk on fire"
+    assert not ros.call(client, CheckReachability.Request()).success  # still serving
