@@ -22,6 +22,8 @@ EXECUTABLES = {
     "pick_demo": "regrasp_cell.nodes.pick_demo:main",
     "pose_estimator": "regrasp_cell.nodes.pose_estimator:main",
     "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:main",
+    "regrasp_runner": "regrasp_cell.nodes.regrasp_runner:main",
+    "regrasp_fake_cell": "regrasp_cell.testing.fake_cell:main",
 }
 
 

@@ -11,6 +11,9 @@ import numpy as np
 from regrasp_cell.bagio import read_campaign
 
 TRIALS_TOPIC = "/regrasp/trials"
+USABLE_OUTCOMES = frozenset({"grasped", "on_platform", "lost", "out_of_plane", "dropped"})
+"""Outcomes of trials that measured what the models learn; failed trials (perception, motion,
+gripper) are recorded for audit but not fitted."""
 IN_HAND = 0
 PLATFORM = 1
 
@@ -96,7 +99,8 @@ def concatenate(parts: Iterable[RegraspDataset]) -> RegraspDataset:
 def read_campaigns(folders: Iterable[Path | str]) -> tuple[RegraspDataset, list[str]]:
     """All recorded regrasp trials of the campaign folders, and a note per skipped bag.
 
-    Trials whose measured state is unusable (perception failures: not finite) are left out.
+    Trials with an outcome outside USABLE_OUTCOMES, or whose measured state is not finite, are
+    left out.
     """
     parts, skipped = [], []
     for folder in folders:
@@ -106,6 +110,10 @@ def read_campaigns(folders: Iterable[Path | str]) -> tuple[RegraspDataset, list[
         parts.append(dataset_from_records(records, Path(folder).name))
     data = concatenate(parts)
     if len(data):
-        usable = np.all(np.isfinite(data.s), axis=1) & np.all(np.isfinite(data.a), axis=1)
+        usable = (
+            np.all(np.isfinite(data.s), axis=1)
+            & np.all(np.isfinite(data.a), axis=1)
+            & np.array([o in USABLE_OUTCOMES for o in data.outcome])
+        )
         data = data.subset(usable)
     return data, skipped

@@ -18,6 +18,8 @@ NODE_CLASSES = {
     "pick_demo": "regrasp_cell.nodes.pick_demo:PickDemo",
     "pose_estimator": "regrasp_cell.nodes.pose_estimator:PoseEstimatorNode",
     "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:RegraspModelServer",
+    "regrasp_runner": "regrasp_cell.nodes.regrasp_runner:RegraspRunner",
+    "regrasp_fake_cell": "regrasp_cell.testing.fake_cell:FakeCellNode",
 }
 
 

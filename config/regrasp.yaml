@@ -1,0 +1,62 @@
+# Parameters of the regrasp cell's trial runner (paper 000) and of its bag recorder.
+# Use with the simulated hardware (config/sim.yaml) or config/regrasp_runner_fake.cell.yaml.
+# Every parameter is declared by its node with a description (docs/regrasp_runner.md).
+# Units: the paper's quantities in mm and rad; timeouts in the node clock's seconds
+# (simulated seconds under use_sim_time).
+
+regrasp_runner:
+  ros__parameters:
+    use_sim_time: true
+    cell: regrasp
+    campaign: regrasp
+    trials: 300
+    seed: 0
+    scene: ""                     # same value as sim_world's: the cell's static calibration
+    object: cube
+    randomize_world: true         # simulated cell: /sim_world/randomize with each trial's seed
+    # a = (d, z, alpha) relative to the platform edge, sampled uniformly over these ranges
+    action_d_mm: [0.0, 60.0]
+    action_z_mm: [15.0, 60.0]
+    action_alpha_rad: [0.0, 1.5707963267948966]
+    # the place of Fig. 1: hand centre 30 mm from the edge (the geometric model's c), at a fixed
+    # height of 60 mm above the platform, state-y axis horizontal (alpha = pi/2)
+    place_d_mm: 30.0
+    place_height_mm: 60.0
+    place_alpha_rad: 1.5707963267948966
+    place_along_edge_mm: 0.0
+    platform_pick_d_spread_mm: 30.0
+    approach_mm: 60.0
+    lift_mm: 80.0
+    speed_m_s: 0.0                # 0 = the arm driver's default
+    home_xyz_m: [0.40, 0.0, 0.35]
+    tilt_tolerance_deg: 10.0
+    perception_retries: 2
+    view_yaw_deg: 30.0            # in-hand retries look from a hand turned by +- this
+    pick_retries: 2
+    refill_count: 0               # 0 = the scene's queue size
+    runner_captures: true
+    move_timeout_s: 30.0
+    gripper_timeout_s: 10.0
+    service_timeout_s: 20.0
+    state_timeout_s: 2.0
+    recorder_timeout_s: 30.0      # wall s (the simulated clock may not run yet at start)
+    max_consecutive_failures: 20
+    status_period_s: 1.0
+    show_progress: true
+    exit_when_done: true
+    wait_for_recorder_topics: true
+
+bag_recorder:
+  ros__parameters:
+    bag_root: bags
+    trial_event_topic: /trial_events
+    topics:
+      - /regrasp/trials:regrasp_cell_interfaces/msg/RegraspTrial
+      - /regrasp/status:regrasp_cell_interfaces/msg/CellStatus
+      - /sim/world_info:regrasp_cell_interfaces/msg/WorldInfo
+      - /pose_estimator/estimates:regrasp_cell_interfaces/msg/PoseEstimate
+      - /gripper/state:regrasp_cell_interfaces/msg/GripperState
+      - /robot/tool_pose:geometry_msgs/msg/PoseStamped
+    close_delay_s: 0.5
+    discovery_period_s: 0.5
+    max_buffered_messages: 20000

@@ -1,0 +1,313 @@
+"""regrasp_runner through ROS against the scripted fake cell, recorded by the real bag_recorder.
+
+Each test runs a short campaign (a few trials, about a second) and reads the bags back.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from rclpy.parameter import Parameter
+from regrasp_cell_interfaces.msg import CellStatus, RegraspTrial, TrialEvent
+
+from regrasp_cell.bagio import read_campaign
+from regrasp_cell.nodes.bag_recorder import BagRecorder
+from regrasp_cell.nodes.regrasp_runner import RegraspRunner, RunnerConfig, State, load_scene
+from regrasp_cell.ros.qos import LATCHED_QOS
+from regrasp_cell.sim.scene import SceneConfig
+from regrasp_cell.testing.fake_cell import FakeCell, FakeWorld
+
+REPO = Path(__file__).resolve().parents[3]
+TRIALS_TOPIC = "/regrasp/trials"
+EVENTS_TOPIC = "/trial_events"
+RECORD_TYPE = "regrasp_cell_interfaces/msg/RegraspTrial"
+
+
+def start_cell(ros, bag_root: Path, world: FakeWorld, *, publish_clock: bool = False) -> FakeCell:
+    cell = ros.add(FakeCell(world, publish_clock=publish_clock, context=ros.context))
+    ros.add(
+        BagRecorder(
+            context=ros.context,
+            parameter_overrides=[
+                Parameter("bag_root", value=str(bag_root)),
+                Parameter("topics", value=[f"{TRIALS_TOPIC}:{RECORD_TYPE}"]),
+                Parameter("close_delay_s", value=0.1),
+                Parameter("discovery_period_s", value=0.1),
+            ],
+        )
+    )
+    return cell
+
+
+def start_runner(ros, trials: int, campaign: str = "c", **params) -> RegraspRunner:
+    overrides = [
+        Parameter("campaign", value=campaign),
+        Parameter("trials", value=trials),
+        Parameter("seed", value=100),
+        Parameter("show_progress", value=False),
+        Parameter("exit_when_done", value=False),
+        *(Parameter(k, value=v) for k, v in params.items()),
+    ]
+    return ros.add(RegraspRunner(context=ros.context, parameter_overrides=overrides))
+
+
+def _stack(ros) -> str:
+    lines = []
+    for task, _, _ in ros.executor._tasks:
+        coro = getattr(task, "_handler", None)
+        while coro is not None:
+            frame = getattr(coro, "cr_frame", None) or getattr(coro, "gi_frame", None)
+            if frame is not None:
+                lines.append(f"{frame.f_code.co_name}:{frame.f_lineno}")
+            coro = getattr(coro, "cr_await", None) or getattr(coro, "gi_yieldfrom", None)
+        lines.append("--")
+    return " ".join(lines)
+
+
+def finish(ros, runner: RegraspRunner, timeout_s: float = 20.0) -> None:
+    ok = ros.spin_until(lambda: runner.finished, timeout_s)
+    assert ok, (runner.machine.snapshot, _stack(ros))
+    ros.spin_until(lambda: False, 0.3)  # the recorder closes the last bag
+
+
+def read_trials(ros, bag_root: Path, campaign: str = "c"):
+    ros.close()  # destroys the recorder: every bag closed
+    ros.close = lambda: None
+    read = read_campaign(bag_root / campaign)
+    assert not read.skipped
+    trials = sorted(read.trials, key=lambda t: t.trial_id)
+    records = []
+    for t in trials:
+        found = t.messages.get(TRIALS_TOPIC, [])
+        assert len(found) == 1, f"trial {t.trial_id}: {len(found)} RegraspTrial messages"
+        records.append(found[0].msg)
+    return trials, records
+
+
+def states_of(trial) -> list[str]:
+    return [m.msg.state for m in trial.messages[EVENTS_TOPIC]
+            if m.msg.kind == TrialEvent.STATE_ENTERED]
+
+
+def test_in_hand_sequence_is_recorded(ros, tmp_path: Path) -> None:
+    world = FakeWorld(seed=1)
+    world.regrasp_script.extend(["grasp"] * 4)
+    cell = start_cell(ros, tmp_path, world, publish_clock=True)  # sim time from 1000 s on
+    statuses: list[CellStatus] = []
+    probe = ros.node("probe")
+    probe.create_subscription(CellStatus, "/regrasp/status", statuses.append, LATCHED_QOS)
+    ranges = {"action_d_mm": [40.0, 80.0], "action_z_mm": [20.0, 40.0]}
+    # placed 60 mm from the edge, the cube stays on the platform in this short sequence
+    runner = start_runner(ros, 4, status_period_s=0.05, place_d_mm=60.0, use_sim_time=True,
+                          **ranges)
+    finish(ros, runner)
+    assert runner.outcomes == {"grasped": 4}
+    trials, records = read_trials(ros, tmp_path)
+    assert [t.trial_id for t in trials] == [0, 1, 2, 3]
+    space = RunnerConfig(action_d_mm=ranges["action_d_mm"],
+                         action_z_mm=ranges["action_z_mm"]).action_space()
+    for k, (trial, rec) in enumerate(zip(trials, records, strict=True)):
+        assert rec.trial_id == k and rec.seed == trial.seed == 100 + k
+        assert rec.condition == RegraspTrial.IN_HAND and rec.grasped and rec.s_next_valid
+        assert trial.outcome == rec.outcome == "grasped"
+        # a comes from the trial's own seed, uniform over the configured ranges
+        np.testing.assert_array_equal(rec.a, space.sample(np.random.default_rng(100 + k)))
+        assert space.contains(rec.a)
+        # measured from the cameras (noisy), not copied from ground truth
+        assert np.all(np.abs(rec.s[:2] - rec.s_true[:2]) < 3.0)
+        assert np.any(rec.s != rec.s_true)
+        assert np.all(np.abs(rec.s_next[:2] - rec.s_next_true[:2]) < 3.0)
+        assert abs(rec.s_next[2]) <= math.pi / 4 and rec.s_next_true_valid
+        assert 0.0 < rec.fitness_before <= 1.0 and 0.0 < rec.fitness_after <= 1.0
+        assert rec.wall_duration_s > 0 and rec.duration_s > 0
+        assert json.loads(rec.hidden_params_json) == {"fake": True, "seed": 100 + k}
+        events = trial.messages[EVENTS_TOPIC]
+        assert events[0].msg.kind == TrialEvent.TRIAL_STARTED and events[0].msg.seed == 100 + k
+        assert events[-1].msg.kind == TrialEvent.TRIAL_ENDED
+        # stamped in simulated time (the fake clock starts at 1000 s), not wall time
+        assert all(1000 <= m.msg.stamp.sec < 10_000 for m in events)
+        assert 1000 <= rec.header.stamp.sec < 10_000
+        assert all(m.msg.reason for m in events)
+    # the next trial's s is the previous s' (the cube stayed in hand)
+    for before, after in itertools.pairwise(records):
+        np.testing.assert_array_equal(after.s, before.s_next)
+    assert states_of(trials[0])[:4] == ["BEGIN_TRIAL", "CHECK_HAND", "LOCATE_PLATFORM",
+                                        "LOCATE_QUEUE"]
+    assert states_of(trials[1]) == ["BEGIN_TRIAL", "PLACE", "REGRASP", "CHECK_GRASPED",
+                                    "MEASURE_AFTER", "RECORD"]
+    assert cell.randomized_seeds == [100, 101, 102, 103]  # each trial's world from its seed
+    assert statuses and statuses[-1].campaign == "c" and statuses[-1].trials_target == 4
+    assert {s.state for s in statuses} >= {State.FINISHED.name}
+
+
+def test_cube_dropped_on_the_platform_gives_a_platform_trial(ros, tmp_path: Path) -> None:
+    world = FakeWorld(seed=2)
+    world.regrasp_script.extend(["drop", "grasp", "grasp"])
+    start_cell(ros, tmp_path, world)
+    runner = start_runner(ros, 3, platform_pick_d_spread_mm=25.0)
+    finish(ros, runner)
+    trials, records = read_trials(ros, tmp_path)
+    dropped, pick, again = records
+    assert dropped.outcome == "on_platform" and not dropped.grasped
+    assert not dropped.s_next_valid and np.all(np.isnan(dropped.s_next))
+    assert pick.condition == RegraspTrial.PLATFORM and pick.grasped and pick.s_next_valid
+    # s of a platform trial: the measured pose on the platform relative to the edge
+    assert pick.s_true[0] == pytest.approx(pick.s[0], abs=3.0)
+    assert 0.0 < pick.s[0] < 160.0 and abs(pick.s[2]) <= math.pi / 4
+    assert abs(pick.a[0] - pick.s[0]) <= 25.0  # sampled around the measured distance
+    assert again.condition == RegraspTrial.IN_HAND
+    np.testing.assert_array_equal(again.s, pick.s_next)
+    assert "REGRASP" in states_of(trials[1]) and "PLACE" not in states_of(trials[1])
+
+
+def test_cube_fallen_off_is_lost_and_replaced_from_the_queue(ros, tmp_path: Path) -> None:
+    world = FakeWorld(seed=3)
+    world.regrasp_script.extend(["fall", "grasp"])
+    start_cell(ros, tmp_path, world)
+    runner = start_runner(ros, 2)
+    finish(ros, runner)
+    first_cube = "cube_0" if not world.cube_on_platform("cube_0") else None
+    assert runner.lost == 1
+    trials, records = read_trials(ros, tmp_path)
+    assert records[0].outcome == "lost" and not records[0].grasped
+    assert records[1].condition == RegraspTrial.IN_HAND and records[1].grasped
+    assert states_of(trials[1])[:4] == ["BEGIN_TRIAL", "LOCATE_QUEUE", "PICK_QUEUE",
+                                        "MEASURE_BEFORE"]
+    # two different cubes: the lost one lies on the table off the platform, another is held
+    held = world.held
+    assert held is not None and held != first_cube
+    lost = [n for n in world.cubes if n != held and not world.cube_on_platform(n)
+            and world.cube_pose(n)[2, 3] < 0.03 and
+            np.linalg.norm(world.cube_pose(n)[:2, 3] - [0.45, -0.2]) > 0.05]
+    assert len(lost) == 1
+    assert world.spawned == 3  # no refill needed
+
+
+def test_empty_queue_is_refilled(ros, tmp_path: Path) -> None:
+    world = FakeWorld(seed=4, initial_cubes=1)
+    world.regrasp_script.extend(["fall", "grasp"])
+    start_cell(ros, tmp_path, world)
+    runner = start_runner(ros, 2)
+    finish(ros, runner)
+    assert runner.lost == 1
+    assert world.spawned == 1 + SceneConfig().cubes.count
+    trials, records = read_trials(ros, tmp_path)
+    assert "REFILL_QUEUE" not in states_of(trials[0])
+    states = states_of(trials[1])
+    assert states[:5] == ["BEGIN_TRIAL", "LOCATE_QUEUE", "REFILL_QUEUE", "LOCATE_QUEUE",
+                          "PICK_QUEUE"]
+    assert records[1].grasped
+
+
+def test_out_of_plane_grasp_counts_as_not_grasped(ros, tmp_path: Path) -> None:
+    world = FakeWorld(seed=7)
+    world.regrasp_script.extend(["tilt", "grasp"])
+    start_cell(ros, tmp_path, world)
+    runner = start_runner(ros, 2)
+    finish(ros, runner)
+    trials, records = read_trials(ros, tmp_path)
+    assert records[0].outcome == "out_of_plane" and not records[0].grasped
+    assert not records[0].s_next_valid and records[0].fitness_after > 0
+    # the tilted cube is put down on the platform and picked up there (a platform trial)
+    assert states_of(trials[1])[:5] == ["BEGIN_TRIAL", "MEASURE_BEFORE", "RELEASE",
+                                        "LOCATE_PLATFORM", "REGRASP"]
+    assert records[1].condition == RegraspTrial.PLATFORM and records[1].grasped
+
+
+def test_runner_parameters_are_checked() -> None:
+    with pytest.raises(ValueError, match="'trials'"):
+        RunnerConfig(trials=-1)
+    with pytest.raises(ValueError, match="'action_z_mm'"):
+        RunnerConfig(action_z_mm=[60.0, 10.0])
+    with pytest.raises(ValueError, match="'home_xyz_m'"):
+        RunnerConfig(home_xyz_m=[0.0, 0.0])
+    scene = load_scene("platform: {center_xy: [0.5, 0.2], edge_side: '+x'}")
+    assert scene.platform.edge_side == "+x" and scene.platform.center_xy == (0.5, 0.2)
+    with pytest.raises(ValueError, match=r"'scene'.*edge_side"):
+        load_scene("platform: {edge_side: 'z'}")
+
+
+@pytest.mark.parametrize("failures", [2, 3])
+def test_perception_failure_is_retried_then_ends_the_trial(ros, tmp_path: Path,
+                                                           failures: int) -> None:
+    world = FakeWorld(seed=5)
+    world.regrasp_script.extend(["grasp", "grasp"])
+    world.estimate_failures["hand"] = failures
+    start_cell(ros, tmp_path, world)
+    runner = start_runner(ros, 2, perception_retries=2)
+    finish(ros, runner)
+    trials, records = read_trials(ros, tmp_path)
+    hand_estimates = world.estimate_log[: world.estimate_log.index("hand") + 3]
+    if failures == 2:  # the third attempt succeeds
+        assert records[0].outcome == "grasped"
+        assert hand_estimates.count("hand") == 3
+        return
+    # each retry looked from another side: the hand turned by +-30 deg about the vertical
+    first = world.estimate_log.index("hand")
+    hands = world.estimate_hands[first:first + 3]
+    assert world.estimate_log[first:first + 3] == ["hand"] * 3
+    turns = [math.degrees(math.atan2(*(h[:3, :3] @ hands[0][:3, :3].T)[[1, 0], 0]))
+             for h in hands]
+    assert turns == pytest.approx([0.0, 30.0, -30.0], abs=1e-6)
+    np.testing.assert_allclose([h[:3, 3] for h in hands], [hands[0][:3, 3]] * 3, atol=1e-12)
+    rec = records[0]
+    assert rec.outcome == "perception_failed" and not rec.grasped
+    assert "failed 3 times" in rec.reason and "scripted failure" in rec.reason
+    ended = trials[0].messages[EVENTS_TOPIC][-1].msg
+    assert ended.kind == TrialEvent.TRIAL_ENDED and ended.outcome == "perception_failed"
+    assert "failed 3 times" in ended.reason
+    # recovery: the cube was put on the platform, the next trial picks it up there
+    assert "RECOVER" in states_of(trials[0])
+    assert records[1].condition == RegraspTrial.PLATFORM
+    assert states_of(trials[1])[:3] == ["BEGIN_TRIAL", "CHECK_HAND", "LOCATE_PLATFORM"]
+
+
+def test_killed_campaign_resumes_without_losing_or_duplicating(ros, tmp_path: Path) -> None:
+    world = FakeWorld(seed=6)
+    start_cell(ros, tmp_path, world)
+    first = start_runner(ros, 6)
+    # kill it in the middle of trial 3, after the place, before the record
+    assert ros.spin_until(
+        lambda: first.trial is not None and first.trial.trial_id == 3
+        and first.machine.state is State.REGRASP, 20.0
+    )
+    ros.nodes.remove(first)
+    ros.executor.remove_node(first)
+    first.destroy_node()
+    ros.spin_until(lambda: False, 0.3)
+    second = start_runner(ros, 6)
+    finish(ros, second)
+    assert second.trials_done == 3  # trials 3, 4, 5
+    trials, records = read_trials(ros, tmp_path)
+    assert [t.trial_id for t in trials] == list(range(6))
+    assert [r.trial_id for r in records] == list(range(6))
+    assert [r.seed for r in records] == [100 + k for k in range(6)]
+    # the trial in flight was set aside, not indexed twice
+    incomplete = tmp_path / "c" / "_incomplete"
+    assert incomplete.is_dir() and any(incomplete.iterdir())
+    # the resumed runner started without knowing where the cube was
+    assert states_of(trials[3])[:2] == ["BEGIN_TRIAL", "CHECK_HAND"]
+
+
+def test_docs_show_the_current_machine_and_every_parameter() -> None:
+    import dataclasses
+
+    from regrasp_cell.nodes.regrasp_runner import regrasp_machine
+
+    doc = (REPO / "docs" / "regrasp_runner.md").read_text()
+    block = doc.split("```mermaid\n", 1)[1].split("```", 1)[0]
+    assert block == regrasp_machine().to_mermaid()
+    for f in dataclasses.fields(RunnerConfig):
+        assert f"| `{f.name}` |" in doc, f.name
+    # the cell's parameter file sets every parameter, each to a value the config accepts
+    config = yaml.safe_load((REPO / "config" / "regrasp.yaml").read_text())
+    values = config["regrasp_runner"]["ros__parameters"]
+    assert set(values) == {f.name for f in dataclasses.fields(RunnerConfig)} | {"use_sim_time"}
+    values.pop("use_sim_time")
+    RunnerConfig(**values)
