@@ -24,6 +24,7 @@ EXECUTABLES = {
     "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:main",
     "regrasp_runner": "regrasp_cell.nodes.regrasp_runner:main",
     "regrasp_fake_cell": "regrasp_cell.testing.fake_cell:main",
+    "haptic_explorer": "regrasp_cell.nodes.haptic_explorer:main",
 }
 
 

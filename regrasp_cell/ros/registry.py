@@ -20,6 +20,7 @@ NODE_CLASSES = {
     "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:RegraspModelServer",
     "regrasp_runner": "regrasp_cell.nodes.regrasp_runner:RegraspRunner",
     "regrasp_fake_cell": "regrasp_cell.testing.fake_cell:FakeCellNode",
+    "haptic_explorer": "regrasp_cell.nodes.haptic_explorer:HapticExplorer",
 }
 
 
