@@ -1,14 +1,18 @@
 # One-command setup, main job and tests. Every target is idempotent: a re-run with nothing
 # changed only checks stamps (seconds).
-#   make demo   the main job: a recorded campaign of the cell, with a report at the end
+#   make demo   the main job: a recorded regrasp campaign in the simulated cell, the models
+#               fitted on it and the validation report (resumes a campaign that was stopped)
 #   make test   the test suite
 #   make setup  only the environment (.venv, pinned wheels, interface build, this package)
+# The paper-sized campaign: make demo CAMPAIGN=regrasp_paper TRIALS=3304
 
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMPS := .stamps
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
+CAMPAIGN ?= regrasp_demo
+TRIALS ?= 200
 
 INTERFACE_SRC := $(shell find interfaces -type f -not -path '*/build/*' 2>/dev/null)
 PACKAGE_SRC := setup.py setup.cfg package.xml $(wildcard resource/*) \
@@ -43,7 +47,9 @@ $(STAMPS)/package: $(PACKAGE_SRC) $(STAMPS)/interfaces
 	@touch $@
 
 demo: setup
-	$(VENV)/bin/cell demo $(ARGS)
+	$(VENV)/bin/cell regrasp --set regrasp_runner.campaign=$(CAMPAIGN) \
+	  --set regrasp_runner.trials=$(TRIALS) $(ARGS)
+	$(VENV)/bin/regrasp_report $(CAMPAIGN) --simulator --save-model bags/models/regrasp
 
 test: setup
 	$(PY) -m pytest $(PYTEST_ARGS)

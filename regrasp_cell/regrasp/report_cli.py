@@ -1,13 +1,14 @@
 """`regrasp_report`: paper 000's validation (Tables I-II, Figs. 5-9) of recorded campaigns.
 
     regrasp_report CAMPAIGN [CAMPAIGN ...] [--bag-root bags] [--out DIR] [--config FILE]
-                   [--simulator]
+                   [--simulator] [--save-model DIR]
 
 Reads the campaigns' RegraspTrial records (corrupt bags are reported and skipped), makes a random
 hold-out (1000 trials as in the paper when there are enough, else a fraction), fits the
 data-driven models on the rest, and compares them with the geometric baseline (and, with
 --simulator, the nominal-simulator baseline) on the held-out trials. Writes report.md,
-summary.json and the figures to DIR (default <bag-root>/<first campaign>/report/).
+summary.json and the figures to DIR (default <bag-root>/<first campaign>/report/). With
+--save-model, models fitted on all the trials are saved for regrasp_model_server.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from regrasp_cell.bagio.campaign import validate_campaign_name
 from regrasp_cell.bagio.errors import BagReadError
 from regrasp_cell.regrasp.dataset import IN_HAND, read_campaigns
 from regrasp_cell.regrasp.errors import FitError
+from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.report import write_report
 from regrasp_cell.regrasp.validation import ValidationConfig, validate
 
@@ -45,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", type=Path, default=None, help="validation YAML file")
     parser.add_argument(
         "--simulator", action="store_true", help="also replay the test trials in the nominal sim"
+    )
+    parser.add_argument(
+        "--save-model", type=Path, default=None, help="save models fitted on all trials here"
     )
     args = parser.parse_args(argv)
     try:
@@ -86,6 +91,9 @@ def main(argv: list[str] | None = None) -> int:
         cells = ", ".join(f"{m} {v:.1f} mm" for m, v in row.items())
         print(f"Table II {condition:9s}: {cells}")
     print(f"report: {report}")
+    if args.save_model is not None:
+        RegraspModels(seed=config.seed).fit(data).save(args.save_model)
+        print(f"model (all {len(data)} trials): {args.save_model}")
     return 0
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from regrasp_cell.regrasp.dataset import read_campaigns
+from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.report_cli import main
 from regrasp_cell.regrasp.validation import ValidationConfig, split, validate
 
@@ -46,7 +47,8 @@ def test_report_command_writes_tables_and_figures(tmp_path: Path, capsys) -> Non
     write_regrasp_campaign(tmp_path, "r", 200, seed=3, n_platform=50)
     (mcap,) = (tmp_path / "r" / "trial_000007").glob("*.mcap")
     mcap.write_bytes(mcap.read_bytes()[:30])
-    assert main(["r", "--bag-root", str(tmp_path)]) == 0
+    assert main(["r", "--bag-root", str(tmp_path), "--save-model", str(tmp_path / "m")]) == 0
+    assert RegraspModels.load(tmp_path / "m").summary.trials_used == 249
     out = tmp_path / "r" / "report"
     for name in ("report.md", "summary.json", "fig5_calibration.png", "fig6_precision_recall.png",
                  "fig7_error_histogram.png", "fig8_error_cumulative.png", "fig9_density.png"):
