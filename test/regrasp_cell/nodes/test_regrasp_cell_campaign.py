@@ -1,0 +1,47 @@
+"""End to end: the regrasp cell (simulated hardware, perception, recorder, runner) records a
+small campaign that reads back with a RegraspTrial per trial, measured from the cameras."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from regrasp_cell.bagio import read_campaign
+from regrasp_cell.regrasp.dataset import TRIALS_TOPIC
+
+REPO = Path(__file__).resolve().parents[3]
+
+
+@pytest.mark.campaign
+@pytest.mark.timeout(240)
+def test_small_regrasp_campaign_end_to_end(tmp_path: Path) -> None:
+    command = [str(Path(sys.executable).parent / "cell"), "regrasp"]
+    for key, value in {
+        "regrasp_runner.campaign": "e2e", "regrasp_runner.trials": 5,
+        "regrasp_runner.show_progress": "false", "bag_recorder.bag_root": tmp_path,
+    }.items():
+        command += ["--set", f"{key}={value}"]
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=220, cwd=REPO)
+    assert done.returncode == 0, done.stderr[-3000:]
+    read = read_campaign(tmp_path / "e2e", topics=[TRIALS_TOPIC, "/trial_events"])
+    assert read.skipped == []
+    assert [t.trial_id for t in read.trials] == list(range(5))
+    records = [t.first(TRIALS_TOPIC) for t in read.trials]
+    assert all(r is not None for r in records)
+    assert all(r.trial_id == t.trial_id for r, t in zip(records, read.trials, strict=True))
+    measured = [r for r in records if r.outcome != "perception_failed"]
+    assert measured, "no trial measured its state"
+    for r in measured:
+        # s comes from the cameras; the simulator's ground truth is recorded beside it
+        error = np.hypot(r.s[0] - r.s_true[0], r.s[1] - r.s_true[1])
+        assert error < 5.0, (r.s, r.s_true)
+        assert len(r.hidden_params_json) > 10
+    for trial in read.trials:
+        kinds = [m.msg.kind for m in trial.messages["/trial_events"]]
+        assert kinds[0] == 0 and kinds[-1] == 2  # TRIAL_STARTED ... TRIAL_ENDED
