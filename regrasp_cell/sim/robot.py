@@ -106,6 +106,7 @@ class _Trajectory:
     goal_position: np.ndarray | None = None
     goal_orientation: np.ndarray | None = None
     settle_steps: int = 0
+    free_q: np.ndarray | None = None  # last joint positions checked free of collisions
     extra: dict = field(default_factory=dict)
 
 
@@ -541,10 +542,14 @@ class PandaArm:
         t = (k + 1) * world.dt
         what = self._in_collision() if k % 2 == 0 else ""
         if what:
+            # a reflex like a real arm's: stop and back off to the last collision-free joint
+            # positions, so that the arm does not stay pressed against the obstacle
             self._traj = None
-            self._hold(self.joint_positions())
+            self._hold(tr.free_q if tr.free_q is not None else self.joint_positions())
             tr.handle._finish(MoveResult.COLLISION, what, world.time_ns)
             return
+        if k % 2 == 0:
+            tr.free_q = self.joint_positions()
         if world.step_count >= tr.deadline_step:
             self._traj = None
             self._hold(self.joint_positions())

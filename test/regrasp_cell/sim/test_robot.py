@@ -153,6 +153,9 @@ def test_move_into_the_platform_reports_collision(world):
     world.step(120)
     pos, _ = arm.tool_pose()
     assert pos[2] > pl.size[2] - 0.01  # it stopped on the platform instead of pushing through
+    # it backed off instead of staying pressed on the platform, so the next move away works
+    assert arm._in_collision() == ""
+    assert arm.execute(arm.move_to_pose((x, y, pl.size[2] + 0.12), speed=0.1)).succeeded
 
 
 def test_timeout_when_the_target_cannot_be_tracked(world):
