@@ -21,10 +21,12 @@ EXECUTABLES = {
     "tactile_hand_driver": "regrasp_cell.nodes.tactile_hand_driver:main",
     "pick_demo": "regrasp_cell.nodes.pick_demo:main",
     "pose_estimator": "regrasp_cell.nodes.pose_estimator:main",
+    "grasp_density_server": "regrasp_cell.nodes.grasp_density_server:main",
     "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:main",
+    "box_grasp_planner": "regrasp_cell.nodes.box_grasp_planner:main",
+    "haptic_explorer": "regrasp_cell.nodes.haptic_explorer:main",
     "regrasp_runner": "regrasp_cell.nodes.regrasp_runner:main",
     "regrasp_fake_cell": "regrasp_cell.testing.fake_cell:main",
-    "haptic_explorer": "regrasp_cell.nodes.haptic_explorer:main",
 }
 
 

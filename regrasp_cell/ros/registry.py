@@ -17,10 +17,12 @@ NODE_CLASSES = {
     "tactile_hand_driver": "regrasp_cell.nodes.tactile_hand_driver:TactileHandDriver",
     "pick_demo": "regrasp_cell.nodes.pick_demo:PickDemo",
     "pose_estimator": "regrasp_cell.nodes.pose_estimator:PoseEstimatorNode",
+    "grasp_density_server": "regrasp_cell.nodes.grasp_density_server:GraspDensityServer",
     "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:RegraspModelServer",
+    "box_grasp_planner": "regrasp_cell.nodes.box_grasp_planner:BoxGraspPlanner",
+    "haptic_explorer": "regrasp_cell.nodes.haptic_explorer:HapticExplorer",
     "regrasp_runner": "regrasp_cell.nodes.regrasp_runner:RegraspRunner",
     "regrasp_fake_cell": "regrasp_cell.testing.fake_cell:FakeCellNode",
-    "haptic_explorer": "regrasp_cell.nodes.haptic_explorer:HapticExplorer",
 }
 
 
