@@ -81,13 +81,21 @@ def summarize(conditions: list[ConditionResult], *, rho_mm: float = RHO_MM,
             out["table_ii_mean_pose_error_mm"][c.name] = {}
             out["pose_error_histogram"][c.name] = {}
             for m, sp in c.s_pred.items():
-                e = ev.pose_errors(sp, c.s_true, rho_mm)
+                e = _pose_errors(sp, c.s_true, rho_mm)
                 h = ev.error_histogram(e, 2.0, max_mm=40.0)
                 out["table_ii_mean_pose_error_mm"][c.name][m] = float(e.mean())
                 out["pose_error_histogram"][c.name][m] = {
                     "edges_mm": h.edges.tolist(), "counts": h.counts.tolist(),
                     "fraction_below_10mm": float(np.mean(e < 10.0))}
     return out
+
+
+def _pose_errors(s_pred: np.ndarray, s_true: np.ndarray, rho_mm: float) -> np.ndarray:
+    """sqrt(D_s) errors over the trials the model predicted an s' for (a simulator that drops
+    the cube predicts none)."""
+    s_pred = np.asarray(s_pred, dtype=float)
+    known = np.all(np.isfinite(s_pred), axis=1)
+    return ev.pose_errors(s_pred[known], np.asarray(s_true, dtype=float)[known], rho_mm)
 
 
 def _nan_list(a: np.ndarray) -> list:
@@ -140,7 +148,7 @@ def write_report(conditions: list[ConditionResult], out_dir: str | Path, *,
             fig, ax = plt.subplots(figsize=(6, 4))
             for c in pose_conds:
                 for m, sp in c.s_pred.items():
-                    e = ev.pose_errors(sp, c.s_true, rho_mm)
+                    e = _pose_errors(sp, c.s_true, rho_mm)
                     h = ev.error_histogram(e, 2.0, max_mm=40.0)
                     yv = h.cumulative_fraction if cumulative else h.counts / e.size
                     ax.step(h.edges[1:], yv, where="pre", label=f"{c.name}: {m}")

@@ -67,3 +67,21 @@ def test_report_command_fails_clearly_without_data(tmp_path: Path, capsys) -> No
     assert "cannot validate" in capsys.readouterr().err
     assert main(["absent", "--bag-root", str(tmp_path)]) == 1
     assert "no such campaign" in capsys.readouterr().err
+
+
+def test_a_simulator_that_drops_cubes_is_scored_on_the_trials_it_predicts(tmp_path: Path) -> None:
+    from regrasp_cell.regrasp.report import summarize
+
+    write_regrasp_campaign(tmp_path, "sim", 150, seed=6)
+    data, _ = read_campaigns([tmp_path / "sim"])
+
+    def simulator(condition, s, a):
+        grasped = (np.arange(len(s)) % 2).astype(float)
+        s_next = np.where(grasped[:, None] > 0, s, np.nan)  # no s' where it dropped the cube
+        return grasped, s_next
+
+    result = validate(data, ValidationConfig(c_mm=20.0, g_mm=14.0), simulator)
+    hand = result.conditions[0]
+    assert "simulation" in hand.p_grasped and "simulation" in hand.s_pred
+    table = summarize(result.conditions)["table_ii_mean_pose_error_mm"]["in hand"]
+    assert np.isfinite(table["simulation"]) and table["simulation"] > 0
