@@ -22,15 +22,27 @@ os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
 # has only just started, rather than halfway through the run.
 import rclpy  # noqa: E402
 
+_FIRST_DOMAIN = int(os.environ["ROS_DOMAIN_ID"])
+_harnesses = 0
+
 
 class RosHarness:
-    """Nodes of one test on one executor, spun until a condition holds or a deadline passes."""
+    """Nodes of one test on one executor, spun until a condition holds or a deadline passes.
+
+    Each harness gets its own DDS domain (and sets ROS_DOMAIN_ID for the processes the test
+    starts): participants of earlier tests, destroyed but still in peers' discovery caches, then
+    cannot confuse this test's discovery.
+    """
 
     def __init__(self) -> None:
         from rclpy.executors import SingleThreadedExecutor
 
+        global _harnesses
+        self.domain_id = 1 + (_FIRST_DOMAIN + _harnesses) % 100
+        _harnesses += 1
+        os.environ["ROS_DOMAIN_ID"] = str(self.domain_id)
         self.context = rclpy.Context()
-        rclpy.init(context=self.context)
+        rclpy.init(context=self.context, domain_id=self.domain_id)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.nodes: list = []
 

@@ -536,7 +536,12 @@ class RegraspRunner(Node):
     async def _gripper(self, command: int, what: str) -> GripperCommand.Result:
         goal = GripperCommand.Goal(command=command, width_m=0.0 if command else 0.08)
         result = await self._action(self._grip, goal, what, self.config.gripper_timeout_s)
-        if result.code != GripperCommand.Result.SUCCEEDED:
+        # a close whose fingers were still creeping at the driver's time limit (pushing the cube
+        # along the platform) is not a failure: lifting and the held test decide
+        timed_out_closing = (
+            command == GripperCommand.Goal.CLOSE and result.code == GripperCommand.Result.TIMEOUT
+        )
+        if result.code != GripperCommand.Result.SUCCEEDED and not timed_out_closing:
             raise StepFailed(f"{what}: code {result.code} {result.message}".strip(),
                              "gripper_failed")
         return result

@@ -89,6 +89,7 @@ class FakeWorld:
         self.T_world_hand[:3, 3] = [0.4, 0.0, 0.4]
         self.gap_m = 0.08
         self.regrasp_script: deque[str] = deque()
+        self.close_timeouts = 0  # the next n closes report TIMEOUT (fingers still creeping)
         self.estimate_failures: dict[str, int] = {"hand": 0, "platform": 0, "queue": 0}
         self.spawned = 0
         self.estimate_log: list[str] = []
@@ -349,6 +350,10 @@ class FakeCell(Node):
             return result
         goal_handle.succeed()
         result.code = GripperCommand.Result.SUCCEEDED
+        if command == GripperCommand.Goal.CLOSE and self.world.close_timeouts > 0:
+            self.world.close_timeouts -= 1
+            result.code = GripperCommand.Result.TIMEOUT
+            result.message = "fingers still moving"
         result.gap_m = self.world.gap_m
         result.object_held = self.world.held is not None
         self._publish_state()

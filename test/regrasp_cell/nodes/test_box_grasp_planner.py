@@ -90,7 +90,8 @@ def client(ros):
 
 def plan(ros, asker, obj, env, **kwargs) -> BoxGraspPlan.Response:
     request = BoxGraspPlan.Request(object_cloud=cloud(obj, **kwargs), environment_cloud=cloud(env))
-    return ros.call(asker, request)
+    # a deadline, not a sleep: planning against the simulated arm's IK can take seconds
+    return ros.call(asker, request, timeout_s=60.0)
 
 
 def assert_matches(answer: BoxGraspPlan.Response, direct) -> None:

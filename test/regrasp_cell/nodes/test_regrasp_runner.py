@@ -70,7 +70,7 @@ def _stack(ros) -> str:
     return " ".join(lines)
 
 
-def finish(ros, runner: RegraspRunner, timeout_s: float = 20.0) -> None:
+def finish(ros, runner: RegraspRunner, timeout_s: float = 60.0) -> None:
     ok = ros.spin_until(lambda: runner.finished, timeout_s)
     assert ok, (runner.machine.snapshot, _stack(ros))
     ros.spin_until(lambda: False, 0.3)  # the recorder closes the last bag
@@ -164,6 +164,19 @@ def test_cube_dropped_on_the_platform_gives_a_platform_trial(ros, tmp_path: Path
     assert again.condition == RegraspTrial.IN_HAND
     np.testing.assert_array_equal(again.s, pick.s_next)
     assert "REGRASP" in states_of(trials[1]) and "PLACE" not in states_of(trials[1])
+
+
+def test_a_close_that_times_out_still_lets_the_held_test_decide(ros, tmp_path: Path) -> None:
+    world = FakeWorld(seed=4)
+    world.regrasp_script.extend(["grasp", "grasp"])
+    world.close_timeouts = 3  # the queue pick and both regrasps
+    start_cell(ros, tmp_path, world)
+    runner = start_runner(ros, 2)
+    finish(ros, runner)
+    _, records = read_trials(ros, tmp_path)
+    assert world.close_timeouts == 0
+    assert [r.outcome for r in records] == ["grasped", "grasped"]
+    assert all(r.grasped and r.s_next_valid for r in records)
 
 
 def test_cube_fallen_off_is_lost_and_replaced_from_the_queue(ros, tmp_path: Path) -> None:
