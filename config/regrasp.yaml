@@ -30,6 +30,7 @@ regrasp_runner:
     speed_m_s: 0.0                # 0 = the arm driver's default
     home_xyz_m: [0.40, 0.0, 0.35]
     tilt_tolerance_deg: 10.0
+    max_in_hand_offset_mm: 60.0   # in-hand estimates farther from the hand centre are rejected
     perception_retries: 2
     view_yaw_deg: 30.0            # in-hand retries look from a hand turned by +- this
     pick_retries: 2

@@ -238,6 +238,9 @@ class RunnerConfig:
     speed_m_s: float = param(0.0, "Cartesian speed of arm moves (m/s); 0 = the driver's default")
     home_xyz_m: list[float] = param([0.40, 0.0, 0.35], "top-down hand home position (m)")
     tilt_tolerance_deg: float = param(10.0, "beyond this tilt a grasp is out of plane")
+    max_in_hand_offset_mm: float = param(
+        60.0, "an in-hand estimate farther than this from the hand centre is rejected (mm)"
+    )
     perception_retries: int = param(2, "recaptures after a failed pose estimate")
     view_yaw_deg: float = param(
         30.0, "in-hand retries turn the hand about the vertical by +- this first (0: same view)"
@@ -673,12 +676,18 @@ class RegraspRunner(Node):
             T_hand = self._hand()
             estimate, why = await self._estimate_once(hand_roi(T_hand), what, in_hand=True)
             if estimate is not None:
-                break
+                state = regrasp_state(T_hand, estimate.T_world_cube,
+                                      tilt_tolerance_rad=self.tilt_tolerance)
+                offset_mm = math.hypot(state.x_mm, state.y_mm, state.offset_closing_mm)
+                if offset_mm <= self.config.max_in_hand_offset_mm:
+                    break
+                # a held cube sits between the fingers: this fit is of something else
+                why = (f"estimate {offset_mm:.0f} mm from the hand centre, more than "
+                       f"max_in_hand_offset_mm {self.config.max_in_hand_offset_mm:g}")
+                estimate = None
             reasons.append(why)
         if estimate is None:
             raise self._perception_failed(what, reasons)
-        state = regrasp_state(T_hand, estimate.T_world_cube,
-                              tilt_tolerance_rad=self.tilt_tolerance)
         truth = await self._true_cube(estimate.T_world_cube)
         s_true = np.full(3, np.nan) if truth is None else regrasp_state(T_hand, truth).as_array()
         return state.as_array(), state.in_plane, estimate.fitness, s_true

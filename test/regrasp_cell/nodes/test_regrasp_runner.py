@@ -179,6 +179,18 @@ def test_a_close_that_times_out_still_lets_the_held_test_decide(ros, tmp_path: P
     assert all(r.grasped and r.s_next_valid for r in records)
 
 
+def test_an_in_hand_estimate_away_from_the_fingers_is_rejected(ros, tmp_path: Path) -> None:
+    world = FakeWorld(seed=7)
+    world.regrasp_script.extend(["grasp", "grasp"])
+    start_cell(ros, tmp_path, world)
+    # the fake's estimates sit within a few mm of the hand centre: a 0.5 mm limit rejects them
+    runner = start_runner(ros, 1, max_in_hand_offset_mm=0.5)
+    finish(ros, runner)
+    _, records = read_trials(ros, tmp_path)
+    assert records[0].outcome == "perception_failed"
+    assert "max_in_hand_offset_mm" in records[0].reason
+
+
 def test_cube_fallen_off_is_lost_and_replaced_from_the_queue(ros, tmp_path: Path) -> None:
     world = FakeWorld(seed=3)
     world.regrasp_script.extend(["fall", "grasp"])
