@@ -23,12 +23,11 @@ from .errors import FitError, NotFittedError, as_labels, as_matrix, check_ranges
 from .kernels import (
     RHO_MM,
     KernelGroup,
-    action_group,
     column_slices,
     log_norm,
     plain_gaussian,
     sqdist,
-    state_group,
+    state_action_groups,
 )
 
 
@@ -67,9 +66,7 @@ class KDEBayesClassifier:
 
     # -- configuration -------------------------------------------------------------------------
     def _blocks(self) -> tuple[KernelGroup, KernelGroup]:
-        st = self.state if self.state is not None else state_group(self.rho_mm)
-        ac = self.action if self.action is not None else action_group(self.rho_mm)
-        return st, ac
+        return state_action_groups(self.state, self.action, self.rho_mm)
 
     def _groups(self) -> tuple[KernelGroup, ...]:
         st, ac = self._blocks()

@@ -31,12 +31,11 @@ from .errors import FitError, NotFittedError, as_matrix
 from .kernels import (
     RHO_MM,
     KernelGroup,
-    action_group,
     column_slices,
     log_norm,
     plain_gaussian,
     sqdist,
-    state_group,
+    state_action_groups,
     total_dim,
 )
 
@@ -64,9 +63,7 @@ class ConditionalKDE:
         self.block_rows = block_rows
 
     def _blocks(self) -> tuple[KernelGroup, KernelGroup]:
-        st = self.state if self.state is not None else state_group(self.rho_mm)
-        ac = self.action if self.action is not None else action_group(self.rho_mm)
-        return st, ac
+        return state_action_groups(self.state, self.action, self.rho_mm)
 
     def _groups(self):
         st, ac = self._blocks()

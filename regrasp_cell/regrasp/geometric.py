@@ -43,8 +43,8 @@ class GeometricModel:
         neg = self.c_mm + y + half * (np.sin(th) + np.cos(th) - 1.0)
         return np.where(th >= 0.0, pos, neg)
 
-    def grasped_from_q(self, q_mm: object, a: object) -> np.ndarray:
-        """|d - q| <= g for given q (also the platform condition, q measured on the platform)."""
+    def _q_and_actions(self, q_mm: object, a: object) -> tuple[np.ndarray, np.ndarray]:
+        """Checked q (one per action row, or one for all) and actions."""
         self._check()
         A = as_matrix("a", a, 3)
         q = as_matrix("q_mm", np.asarray(q_mm, dtype=np.float64).reshape(-1, 1), 1)[:, 0]
@@ -52,17 +52,16 @@ class GeometricModel:
             q = np.repeat(q, A.shape[0])
         if q.shape[0] != A.shape[0]:
             raise ValueError(f"q_mm: expected {A.shape[0]} values like a, got {q.shape[0]}")
+        return q, A
+
+    def grasped_from_q(self, q_mm: object, a: object) -> np.ndarray:
+        """|d - q| <= g for given q (also the platform condition, q measured on the platform)."""
+        q, A = self._q_and_actions(q_mm, a)
         return np.abs(A[:, 0] - q) <= self.g_mm
 
     def s_next_from_q(self, q_mm: object, a: object) -> np.ndarray:
         """Final pose s' = ((q-d) cos a + (z - w/2) sin a, (q-d) sin a - (z - w/2) cos a, gamma)."""
-        self._check()
-        A = as_matrix("a", a, 3)
-        q = as_matrix("q_mm", np.asarray(q_mm, dtype=np.float64).reshape(-1, 1), 1)[:, 0]
-        if q.shape[0] == 1 and A.shape[0] > 1:
-            q = np.repeat(q, A.shape[0])
-        if q.shape[0] != A.shape[0]:
-            raise ValueError(f"q_mm: expected {A.shape[0]} values like a, got {q.shape[0]}")
+        q, A = self._q_and_actions(q_mm, a)
         d, z, al = A[:, 0], A[:, 1], A[:, 2]
         u, v = q - d, z - self.w_mm / 2.0
         gamma = np.mod(al + math.pi / 4.0, math.pi / 2.0) - math.pi / 4.0

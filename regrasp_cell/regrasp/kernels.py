@@ -105,6 +105,13 @@ def action_group(rho_mm: float = RHO_MM, *, name: str = "action",
     ))
 
 
+def state_action_groups(state: KernelGroup | None, action: KernelGroup | None,
+                        rho_mm: float) -> tuple[KernelGroup, KernelGroup]:
+    """The given state and action kernel groups, or the paper's D_s and D_a with radius rho."""
+    return (state if state is not None else state_group(rho_mm),
+            action if action is not None else action_group(rho_mm))
+
+
 def platform_pose_group(rho_mm: float = RHO_MM, *, name: str = "platform_pose",
                         theta_range: tuple[float, float] = (-math.pi / 4, math.pi / 4)
                         ) -> KernelGroup:
