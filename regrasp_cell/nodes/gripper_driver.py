@@ -32,6 +32,7 @@ from std_msgs.msg import Header
 from regrasp_cell.nodes.sim_hardware import (
     SimRateHook,
     StepWaiter,
+    check_result_codes,
     positive_or_default,
     rate_period_ns,
     require_node_world,
@@ -42,9 +43,7 @@ from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import SENSOR_QOS
 from regrasp_cell.sim.gripper import MAX_FORCE_N, MAX_WIDTH_M, GripperHandle, GripperResult
 
-for _code in GripperResult:
-    if getattr(GripperCommand.Result, _code.name) != int(_code):
-        raise ImportError(f"GripperCommand.Result.{_code.name} differs from the sim's code")
+check_result_codes(GripperCommand.Result, GripperResult)
 
 
 @dataclass(frozen=True)

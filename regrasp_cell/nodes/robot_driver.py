@@ -33,6 +33,7 @@ from regrasp_cell.nodes.sim_hardware import (
     SimRateHook,
     StepWaiter,
     check_frame,
+    check_result_codes,
     pose_arrays,
     pose_msg,
     positive_or_default,
@@ -47,9 +48,7 @@ from regrasp_cell.ros.services import guarded
 from regrasp_cell.sim.robot import MoveHandle, MoveResult
 
 # The sim's codes are the action's codes, one to one; checked at import so a change shows.
-for _code in MoveResult:
-    if getattr(MoveArm.Result, _code.name) != int(_code):
-        raise ImportError(f"MoveArm.Result.{_code.name} differs from the sim's MoveResult")
+check_result_codes(MoveArm.Result, MoveResult)
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ Publishes, subscribes and serves nothing (not a node).
 
 from __future__ import annotations
 
+import enum
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -113,6 +114,14 @@ def registered_worlds() -> list[str]:
 
 
 # --------------------------------------------------------------------------------- helpers
+def check_result_codes(result_type: type, codes: type[enum.IntEnum]) -> None:
+    """Raise ImportError unless every sim result code equals the action's constant of its name
+    (the driver passes the sim's codes through unchanged)."""
+    for code in codes:
+        if getattr(result_type, code.name) != int(code):
+            raise ImportError(f"{result_type.__name__}.{code.name} differs from {codes.__name__}")
+
+
 def check_frame(frame_id: str, field_name: str) -> None:
     """Poses come in the world frame; '' is taken as world. ValueError names the field."""
     if frame_id not in ("", "world"):
