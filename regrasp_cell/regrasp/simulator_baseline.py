@@ -1,6 +1,8 @@
 """Paper 000, V.B: the simulator baseline. The nominal (non-randomized) pybullet world replays a
 trial: the cube is put in the hand at state s, placed from the fixed place pose, regrasped with
-action a and lifted; grasped and s' are read from the simulator's own state.
+action a and lifted; grasped and s' are read from the simulator's own state. A platform trial
+(Table I, second row) is replayed from the measured platform pose: the cube is put flat on the
+platform there and picked with the trial's action.
 
 It shares the cell's geometry (regrasp_cell.regrasp.task) and motion sequence with the trial
 runner, but not the hidden "real world" parameters: like the paper's VREP model, it only knows
@@ -20,7 +22,7 @@ from regrasp_cell.sim.robot import FINGER_JOINTS
 from regrasp_cell.sim.scene import SceneConfig
 from regrasp_cell.sim.world import SimWorld
 
-from .dataset import IN_HAND
+from .dataset import IN_HAND, PLATFORM
 from .task import PlacePose, hand_pose, lifted, platform_edge, retreat
 
 MM = 1e-3
@@ -99,7 +101,36 @@ class SimulatorBaseline:
         if not self._move(retreat(T_place, self.approach_mm)):
             return False, np.full(3, np.nan)
         T_grasp = hand_pose(self.edge, a, along_edge_mm=self.place.along_edge_mm)
-        if not (self._move(retreat(T_grasp, self.approach_mm)) and self._move(T_grasp)):
+        if not self._move(retreat(T_grasp, self.approach_mm)):
+            return False, np.full(3, np.nan)
+        return self._grasp_and_lift(T_grasp)
+
+    def replay_platform(self, s: np.ndarray, a: np.ndarray) -> tuple[bool, np.ndarray]:
+        """(grasped, s') of a platform trial: platform state s = (x_mm from the edge, y_mm
+        along it, theta_rad yaw), the cube flat on the platform; the hand comes from the
+        approach pose of action a (at the cube's y along the edge, as the runner does)."""
+        world, robot = self.world, self.world.robot
+        robot.cancel()
+        p.restoreState(self._initial_state, physicsClientId=world.client_id)
+        x_mm, y_mm, theta = (float(v) for v in s)
+        T_edge_cube = np.eye(4)
+        T_edge_cube[:3, :3] = Rotation.from_rotvec([0.0, 0.0, theta]).as_matrix()
+        T_edge_cube[:3, 3] = [x_mm * MM, y_mm * MM, 0.5 * self.scene.cubes.size_m]
+        T_cube = self.edge.T_world_edge @ T_edge_cube
+        world.set_pose(self.cube, T_cube[:3, 3], Rotation.from_matrix(T_cube[:3, :3]).as_quat())
+        T_grasp = hand_pose(self.edge, a, along_edge_mm=y_mm)
+        T_approach = retreat(T_grasp, self.approach_mm)
+        solution = robot.inverse_kinematics(
+            T_approach[:3, 3], Rotation.from_matrix(T_approach[:3, :3]).as_quat()
+        )
+        robot.set_joint_positions(solution.q)
+        self._gripper(close=False)
+        world.step_for(self.settle_s)
+        return self._grasp_and_lift(T_grasp)
+
+    def _grasp_and_lift(self, T_grasp: np.ndarray) -> tuple[bool, np.ndarray]:
+        world, robot = self.world, self.world.robot
+        if not self._move(T_grasp):
             return False, np.full(3, np.nan)
         self._gripper(close=True)
         self._move(lifted(T_grasp, self.lift_mm))
@@ -115,13 +146,15 @@ class SimulatorBaseline:
     def predict(
         self, condition: int, s: np.ndarray, a: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Grasped (0/1) and s' for each in-hand (s, a) row."""
-        if condition != IN_HAND:
-            raise ValueError("condition: the simulator baseline replays in-hand trials only")
+        """Grasped (0/1) and s' for each (s, a) row of the condition (in hand or platform)."""
+        if condition not in (IN_HAND, PLATFORM):
+            raise ValueError(f"condition: expected {IN_HAND} (in hand) or {PLATFORM} (platform), "
+                             f"got {condition!r}")
+        replay = self.replay if condition == IN_HAND else self.replay_platform
         grasped = np.zeros(len(s))
         s_next = np.full((len(s), 3), np.nan)
         for k in range(len(s)):
-            ok, state = self.replay(s[k], a[k])
+            ok, state = replay(s[k], a[k])
             grasped[k] = float(ok)
             s_next[k] = state
         return grasped, s_next

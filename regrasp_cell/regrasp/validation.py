@@ -73,7 +73,7 @@ def validate(
             p["geometric"] = geometric.grasped_from_q(s[:, 0], a).astype(float)
             s_geo = geometric.s_next_from_q(s[:, 0], a)
         s_pred = {"geometric": s_geo}
-        if simulator is not None and condition == IN_HAND:
+        if simulator is not None:
             sim_grasped, sim_s = simulator(condition, s, a)
             p["simulation"] = np.asarray(sim_grasped, dtype=float)
             s_pred["simulation"] = sim_s

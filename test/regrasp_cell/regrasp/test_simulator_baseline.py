@@ -46,4 +46,23 @@ def test_a_grasp_beside_the_cube_misses(baseline) -> None:
     grasped, s_next = baseline.replay(np.zeros(3), np.array([95.0, 25.0, 0.0]))
     assert not grasped and np.all(np.isnan(s_next))
     with pytest.raises(ValueError, match="condition"):
-        baseline.predict(PLATFORM, np.zeros((1, 3)), np.zeros((1, 3)))
+        baseline.predict(7, np.zeros((1, 3)), np.zeros((1, 3)))
+
+
+@pytest.mark.parametrize("q_mm", [30.0, 45.0])
+def test_platform_picks_agree_with_the_geometric_model(baseline, q_mm: float) -> None:
+    # a cube lying flat q mm from the edge, picked top-down at d = q + 5 mm, z = 20 mm:
+    # grasped, with s' = (q - d, -(z - w/2), 0) as V.A predicts
+    geometric = GeometricModel(c_mm=30.0, w_mm=50.0, g_mm=15.0)
+    s = np.array([q_mm, 10.0, 0.0])
+    a = np.array([q_mm + 5.0, 20.0, 0.0])
+    grasped, s_next = baseline.predict(PLATFORM, s[None], a[None])
+    assert grasped[0] == 1.0
+    expected = geometric.s_next_from_q(np.array([q_mm]), a[None])[0]
+    np.testing.assert_allclose(s_next[0, :2], expected[:2], atol=3.0)
+
+
+def test_a_platform_pick_beside_the_cube_misses(baseline) -> None:
+    grasped, s_next = baseline.predict(PLATFORM, np.array([[30.0, 0.0, 0.0]]),
+                                       np.array([[95.0, 25.0, 0.0]]))
+    assert grasped[0] == 0.0 and np.all(np.isnan(s_next))
