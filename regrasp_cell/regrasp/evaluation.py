@@ -128,3 +128,65 @@ def error_histogram(errors_mm: object, bin_width_mm: float = 2.0,
     edges = np.arange(0.0, top + 0.5 * bin_width_mm, bin_width_mm)
     counts, _ = np.histogram(np.minimum(e, top), bins=edges)
     return ErrorHistogram(edges, counts, np.cumsum(counts) / e.shape[0])
+
+
+@dataclass
+class PairedDifference:
+    """Accuracy of model A minus model B on the same test trials, with a paired bootstrap
+    confidence interval (trials resampled together, so both models see the same draws)."""
+
+    difference: float
+    low: float
+    high: float
+    level: float
+
+
+def paired_accuracy_difference(
+    grasped: object, p_a: object, p_b: object, *, rng: np.random.Generator,
+    n_boot: int = 2000, level: float = 0.95, threshold: float = 0.5,
+) -> PairedDifference:
+    """Paired bootstrap of acc(A) - acc(B) (the evidence that one model is at least as
+    accurate as another: the interval's lower end)."""
+    a = _probs("p_a", p_a)
+    b = _probs("p_b", p_b, a.shape[0])
+    y = as_labels("grasped", grasped, a.shape[0])
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level: expected in (0, 1), got {level}")
+    delta = ((a >= threshold) == y).astype(float) - ((b >= threshold) == y).astype(float)
+    idx = rng.integers(0, delta.size, size=(n_boot, delta.size))
+    boot = delta[idx].mean(axis=1)
+    tail = 0.5 * (1.0 - level)
+    lo, hi = np.quantile(boot, [tail, 1.0 - tail])
+    return PairedDifference(float(delta.mean()), float(lo), float(hi), level)
+
+
+@dataclass
+class CalibrationTest:
+    """Consistency-resampling test of calibration (Broecker & Smith 2007): the observed ECE
+    against the ECEs of outcomes drawn from the predicted probabilities themselves."""
+
+    ece: float
+    ece_if_calibrated_p95: float
+    p_value: float
+
+
+def calibration_test(
+    grasped: object, p_grasped: object, *, rng: np.random.Generator,
+    n_bins: int = 10, n_resamples: int = 2000,
+) -> CalibrationTest:
+    """p_value = fraction of resamples (y* ~ Bernoulli(p)) whose ECE is at least the observed
+    one; a small p_value means the probabilities are not calibrated."""
+    p = _probs("p_grasped", p_grasped)
+    ece = calibration_bins(grasped, p, n_bins).expected_calibration_error()
+    edges = np.linspace(0.0, 1.0, n_bins + 1)
+    idx = np.clip(np.digitize(p, edges[1:-1], right=False), 0, n_bins - 1)
+    sum_p = np.bincount(idx, weights=p, minlength=n_bins)
+    y_star = rng.random((n_resamples, p.size)) < p
+    # per-resample grasp counts per bin, by one matrix product with the bin indicator
+    onehot = np.zeros((p.size, n_bins))
+    onehot[np.arange(p.size), idx] = 1.0
+    sum_y = y_star.astype(float) @ onehot
+    ece_star = np.abs(sum_p - sum_y).sum(axis=1) / p.size
+    return CalibrationTest(
+        ece, float(np.quantile(ece_star, 0.95)), float(np.mean(ece_star >= ece - 1e-12))
+    )

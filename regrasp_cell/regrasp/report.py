@@ -58,14 +58,38 @@ def density_example(model, s, a, s_true, *, n_grid: int = 80, n_theta: int = 64,
                           model.predict(s, a)[0])
 
 
+DATA_DRIVEN = "data-driven"
+
+
+def _evidence(y: np.ndarray, p_grasped: dict[str, np.ndarray], seed: int) -> dict:
+    """Data-driven vs each baseline (paired bootstrap of the accuracy difference) and the
+    calibration test of the data-driven probabilities."""
+    if DATA_DRIVEN not in p_grasped:
+        return {}
+    rng = np.random.default_rng(seed)
+    out: dict = {"accuracy_difference": {}}
+    for m, p in p_grasped.items():
+        if m != DATA_DRIVEN:
+            d = ev.paired_accuracy_difference(y, p_grasped[DATA_DRIVEN], p, rng=rng)
+            out["accuracy_difference"][m] = {"difference": d.difference, "low": d.low,
+                                             "high": d.high, "level": d.level}
+    t = ev.calibration_test(y, p_grasped[DATA_DRIVEN], rng=rng)
+    out["calibration_test"] = {"ece": t.ece, "ece_if_calibrated_p95": t.ece_if_calibrated_p95,
+                               "p_value": t.p_value}
+    return out
+
+
 def summarize(conditions: list[ConditionResult], *, rho_mm: float = RHO_MM,
-              n_bins: int = 10) -> dict:
-    """Numbers of Tables I-II and Figs. 5-8 for each condition and model."""
+              n_bins: int = 10, seed: int = 0) -> dict:
+    """Numbers of Tables I-II and Figs. 5-8 for each condition and model, and the evidence
+    (data-driven vs the baselines, calibration test); `seed` drives the resampling."""
     out: dict = {"table_i_accuracy": {}, "table_ii_mean_pose_error_mm": {}, "calibration": {},
-                 "precision_recall": {}, "pose_error_histogram": {}, "counts": {}}
+                 "precision_recall": {}, "pose_error_histogram": {}, "counts": {},
+                 "evidence": {}}
     for c in conditions:
         y = np.asarray(c.grasped, dtype=bool)
         out["counts"][c.name] = {"trials": int(y.size), "grasped": int(y.sum())}
+        out["evidence"][c.name] = _evidence(y, c.p_grasped, seed)
         out["table_i_accuracy"][c.name] = {m: ev.accuracy(y, p) for m, p in c.p_grasped.items()}
         out["calibration"][c.name] = {}
         out["precision_recall"][c.name] = {}
@@ -181,10 +205,44 @@ def write_report(conditions: list[ConditionResult], out_dir: str | Path, *,
     md += ["", "## Calibration (expected calibration error, 10 bins)", ""]
     md += _table({c: {m: v["ece"] for m, v in r.items()}
                   for c, r in summ["calibration"].items()}, "{:.3f}")
+    md += _evidence_lines(summ["evidence"])
     md += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figs]
     path = out / "report.md"
     path.write_text("\n".join(md) + "\n")
     return path
+
+
+def _verdict(d: dict) -> str:
+    if d["low"] > 0:
+        return "better"
+    if d["high"] < 0:
+        return "worse"
+    return "no significant difference"
+
+
+def _evidence_lines(evidence: dict) -> list[str]:
+    """The evidence section: is the data-driven model at least as accurate as each baseline,
+    and are its probabilities calibrated?"""
+    rows = [(c, e) for c, e in evidence.items() if e]
+    if not rows:
+        return []
+    md = ["", "## Evidence", "",
+          "Accuracy of the data-driven model minus each baseline's on the same held-out trials "
+          "(paired bootstrap, 95 % interval); calibration by consistency resampling (p-value "
+          "of the observed ECE among ECEs of outcomes drawn from the predicted probabilities; "
+          "p >= 0.05: consistent with calibrated).", "",
+          "| condition | versus | difference | 95 % interval | verdict |", "|---|---|---|---|---|"]
+    for c, e in rows:
+        for m, d in e["accuracy_difference"].items():
+            md.append(f"| {c} | {m} | {d['difference']:+.1%} | [{d['low']:+.1%}, "
+                      f"{d['high']:+.1%}] | {_verdict(d)} |")
+    md += ["", "| condition | ECE | 95 % of ECE if calibrated | p-value | calibrated |",
+           "|---|---|---|---|---|"]
+    for c, e in rows:
+        t = e["calibration_test"]
+        md.append(f"| {c} | {t['ece']:.3f} | {t['ece_if_calibrated_p95']:.3f} | "
+                  f"{t['p_value']:.2f} | {'yes' if t['p_value'] >= 0.05 else 'no'} |")
+    return md
 
 
 def _save(fig, path: Path) -> Path:

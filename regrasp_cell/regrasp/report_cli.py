@@ -90,6 +90,14 @@ def main(argv: list[str] | None = None) -> int:
     for condition, row in summary["table_ii_mean_pose_error_mm"].items():
         cells = ", ".join(f"{m} {v:.1f} mm" for m, v in row.items())
         print(f"Table II {condition:9s}: {cells}")
+    for condition, evidence in summary["evidence"].items():
+        if evidence:
+            cells = ", ".join(f"vs {m} {100 * d['difference']:+.1f} % "
+                              f"[{100 * d['low']:+.1f}, {100 * d['high']:+.1f}]"
+                              for m, d in evidence["accuracy_difference"].items())
+            t = evidence["calibration_test"]
+            print(f"Evidence {condition:9s}: data-driven {cells}; ECE {t['ece']:.3f} "
+                  f"(calibration p = {t['p_value']:.2f})")
     print(f"report: {report}")
     if args.save_model is not None:
         RegraspModels(seed=config.seed).fit(data).save(args.save_model)

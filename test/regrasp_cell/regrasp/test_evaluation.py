@@ -9,9 +9,11 @@ from regrasp_cell.regrasp import RHO_MM
 from regrasp_cell.regrasp.evaluation import (
     accuracy,
     calibration_bins,
+    calibration_test,
     error_histogram,
     holdout_split,
     mean_pose_error,
+    paired_accuracy_difference,
     pose_errors,
     precision_recall,
 )
@@ -66,3 +68,46 @@ def test_error_histogram_and_split():
         accuracy([True], [1.5])
     with pytest.raises(ValueError, match="n_test"):
         holdout_split(10, n_test=10, rng=np.random.default_rng(0))
+
+
+def test_paired_difference_of_a_model_with_itself_is_exactly_zero():
+    rng = np.random.default_rng(0)
+    y = rng.random(300) < 0.6
+    p = rng.random(300)
+    d = paired_accuracy_difference(y, p, p, rng=rng)
+    assert d.difference == d.low == d.high == 0.0
+
+
+def test_paired_difference_interval_covers_a_known_gap():
+    # A is right on 90 % of 1000 trials, B on 80 %: the difference is 0.10 and the 95 %
+    # interval (paired bootstrap) is about +- 2 sqrt(var/n) around it
+    rng = np.random.default_rng(1)
+    y = np.ones(1000, dtype=bool)
+    a = (np.arange(1000) % 10 != 0).astype(float)       # 900 right
+    b = (np.arange(1000) % 5 != 0).astype(float)        # 800 right, wrong where A is too
+    d = paired_accuracy_difference(y, a, b, rng=rng)
+    assert d.difference == pytest.approx(0.10)
+    half = 1.96 * np.sqrt(0.1 * 0.9 / 1000)             # delta is 0/1 with mean 0.1
+    assert d.low == pytest.approx(0.10 - half, abs=0.006)
+    assert d.high == pytest.approx(0.10 + half, abs=0.006)
+    with pytest.raises(ValueError, match="p_b"):
+        paired_accuracy_difference(y, a, b[:10], rng=rng)
+
+
+def test_calibration_test_separates_calibrated_from_overconfident():
+    rng = np.random.default_rng(2)
+    p = rng.random(2000)
+    y_calibrated = rng.random(2000) < p
+    y_coin = rng.random(2000) < 0.5                      # p says more than the coin knows
+    ok = calibration_test(y_calibrated, p, rng=rng)
+    bad = calibration_test(y_coin, p, rng=rng)
+    assert ok.p_value > 0.05 and ok.ece < ok.ece_if_calibrated_p95
+    assert bad.p_value < 0.001 and bad.ece > 0.2
+
+
+def test_calibration_test_ece_equals_the_binned_one():
+    rng = np.random.default_rng(3)
+    p = rng.random(500)
+    y = rng.random(500) < p ** 2
+    t = calibration_test(y, p, rng=rng, n_bins=7)
+    assert t.ece == pytest.approx(calibration_bins(y, p, 7).expected_calibration_error())

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from regrasp_cell.regrasp import ConditionalKDE, GeometricModel, KDEBayesClassifier
 from regrasp_cell.regrasp.evaluation import accuracy, mean_pose_error
@@ -39,3 +40,11 @@ def test_report_files_and_numbers(tmp_path):
     assert summ["table_ii_mean_pose_error_mm"]["in hand"]["geometric"] == mean_pose_error(
         geo.predict_s_next(s[y], a[y]), d.s_next[te][y])
     assert "Table I" in md.read_text()
+    evidence = summ["evidence"]["in hand"]
+    diff = evidence["accuracy_difference"]["geometric"]
+    expected = accuracy(y, p) - accuracy(y, geo.predict_proba(s, a))
+    assert diff["difference"] == pytest.approx(expected)
+    assert diff["low"] <= diff["difference"] <= diff["high"]
+    assert 0.0 <= evidence["calibration_test"]["p_value"] <= 1.0
+    text = md.read_text()
+    assert "## Evidence" in text and "| in hand | geometric |" in text
