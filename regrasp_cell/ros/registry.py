@@ -20,6 +20,8 @@ NODE_CLASSES = {
     "grasp_density_server": "regrasp_cell.nodes.grasp_density_server:GraspDensityServer",
     "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:RegraspModelServer",
     "box_grasp_planner": "regrasp_cell.nodes.box_grasp_planner:BoxGraspPlanner",
+    "expert_grasp_runner": "regrasp_cell.nodes.expert_grasp_runner:ExpertGraspRunner",
+    "demonstration_recorder": "regrasp_cell.nodes.demonstration_recorder:DemonstrationRecorder",
     "haptic_explorer": "regrasp_cell.nodes.haptic_explorer:HapticExplorer",
     "regrasp_runner": "regrasp_cell.nodes.regrasp_runner:RegraspRunner",
     "regrasp_fake_cell": "regrasp_cell.testing.fake_cell:FakeCellNode",

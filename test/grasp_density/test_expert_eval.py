@@ -1,0 +1,102 @@
+"""Sec. IV helpers: placements, schedule, object/table split, baseline grasps; report math."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from grasp_density.expert_eval import (
+    SplitConfig,
+    baseline_grasps,
+    placements,
+    spawn_height_m,
+    split_object_environment,
+    trial_schedule,
+)
+from grasp_density.expert_report import TrialRow, summarize, wilson_interval
+from regrasp_cell.sim.objects import object_names
+
+
+def test_placements_are_seeded_in_range_and_independent_of_the_object_list_length():
+    names = object_names("expert")
+    assert len(names) == 21
+    a = placements(names, 5, 0, (0.42, 0.58), (-0.12, 0.12))
+    b = placements(names[:3], 5, 0, (0.42, 0.58), (-0.12, 0.12))
+    assert len(a) == 105 and a[:15] == b
+    xy = np.array([[p.x_m, p.y_m, p.yaw_rad] for p in a])
+    assert (xy[:, 0] >= 0.42).all() and (xy[:, 0] <= 0.58).all()
+    assert (np.abs(xy[:, 1]) <= 0.12).all() and (np.abs(xy[:, 2]) <= np.pi).all()
+    assert np.ptp(xy[:, 2]) > 5.0  # yaw spans the circle
+    assert placements(names, 5, 1, (0.42, 0.58), (-0.12, 0.12)) != a
+    with pytest.raises(ValueError, match="x_range_m"):
+        placements(names, 5, 0, (0.6, 0.4), (-0.1, 0.1))
+
+
+def test_schedule_gives_both_methods_the_same_placement():
+    methods = ["expert", "baseline"]
+    got = [trial_schedule(t, 105, methods) for t in range(210)]
+    assert got[:4] == [(0, "expert"), (0, "baseline"), (1, "expert"), (1, "baseline")]
+    assert sorted(k for k, m in got if m == "baseline") == list(range(105))
+    with pytest.raises(ValueError):
+        trial_schedule(210, 105, methods)
+
+
+def test_spawn_height_puts_the_lowest_point_on_the_table():
+    assert spawn_height_m("tennis_ball", clearance_m=0.0) == pytest.approx(0.0355, abs=2e-3)
+
+
+def _scene(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    table = np.column_stack([rng.uniform(0.2, 0.8, 20000), rng.uniform(-0.4, 0.4, 20000),
+                             rng.normal(0.0, 0.0005, 20000)])
+    cube = rng.uniform([0.475, -0.025, 0.0], [0.525, 0.025, 0.05], (3000, 3))
+    arm = rng.uniform([0.36, -0.04, 0.25], [0.44, 0.04, 0.4], (5000, 3))
+    return table, cube, arm
+
+
+def test_split_keeps_the_object_on_the_table_not_the_bigger_arm_above_it():
+    rng = np.random.default_rng(0)
+    table, cube, arm = _scene(rng)
+    nan = np.full((100, 3), np.nan)
+    obj, env, note = split_object_environment(np.vstack([table, cube, arm, nan]), SplitConfig())
+    cube_kept = cube[cube[:, 2] > 0.006]
+    assert abs(len(obj) - len(cube_kept)) < 20, note
+    assert obj[:, 2].max() < 0.051 and np.abs(obj[:, :2].mean(axis=0) - [0.5, 0]).max() < 0.005
+    assert len(env) > 0.95 * len(table) and np.abs(env[:, 2]).max() < 0.0045  # plane fit
+    empty, _, why = split_object_environment(np.vstack([table, arm]), SplitConfig())
+    assert len(empty) == 0 and "stands on the table" in why
+    none, _, why = split_object_environment(cube, SplitConfig())
+    assert len(none) == 0 and ("no table" in why or "points in the workspace" in why)
+
+
+def test_baseline_grasp_closes_across_the_shortest_side_at_the_centre():
+    R = np.eye(3)
+    poses = baseline_grasps(np.array([0.5, 0.0, 0.03]), R, np.array([0.12, 0.06, 0.03]))
+    assert poses.shape == (8, 4, 4)
+    np.testing.assert_allclose(poses[:, :3, 3], np.tile([0.5, 0.0, 0.03], (8, 1)))
+    assert np.allclose(np.abs(poses[:, :3, 1] @ R[:, 2]), 1.0)  # closing axis = shortest side
+    assert all(np.allclose(np.linalg.det(T[:3, :3]), 1.0) for T in poses)
+
+
+def _row(i: int, method: str, obj: str, ok: bool, rise: float = np.nan,
+         outcome: str | None = None, reason: str = "") -> TrialRow:
+    return TrialRow(i, method, obj, 0, outcome or ("success" if ok else "dropped"), reason, ok,
+                    rise, 100.0 + i, 2.0, 10.0)
+
+
+def test_report_rates_intervals_and_audit():
+    rows = [_row(0, "expert", "mug", True, 0.15), _row(1, "expert", "mug", False, 0.0),
+            _row(2, "expert", "cup", True, 0.02),  # held per gripper, not per ground truth
+            _row(3, "baseline", "mug", False, np.nan, "plan_failed",
+                 "planner: no collision-free grasp on any box (t = 5e-05)"),
+            _row(4, "baseline", "cup", True, 0.15)]
+    s = summarize(rows)
+    e, b = s["methods"]["expert"], s["methods"]["baseline"]
+    assert (e["successes"], e["n"]) == (2, 3) and e["rate"] == pytest.approx(2 / 3)
+    assert e["per_object"]["mug"] == {"successes": 1, "n": 2, "rate": 0.5}
+    assert e["audit_agreement"] == pytest.approx(2 / 3) and e["n_audited"] == 3
+    assert b["plan_failures"] == {"planner: no collision-free grasp on any box": 1}
+    assert b["n_audited"] == 1 and b["audit_agreement"] == 1.0
+    assert s["trials_per_wall_s"] == pytest.approx(0.5)
+    lo, hi = wilson_interval(91, 105)  # the paper's 86.7%
+    assert lo == pytest.approx(0.790, abs=2e-3) and hi == pytest.approx(0.918, abs=2e-3)
+    assert wilson_interval(0, 0) == (0.0, 1.0)

@@ -1,0 +1,60 @@
+"""The scripted sim demonstrator keeps only demonstrations whose grasp lifts the box."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from grasp_density.box_candidates import face_frame
+from grasp_density.demonstrations import DemoSpec, load_demonstrations, save_demonstrations
+from grasp_density.expert_demo_cli import main as demo_cli
+from grasp_density.sim_demonstrator import DemonstratorConfig, SimDemonstrator
+
+FITS = DemoSpec((60, 45, 30), "+z", "other")      # jaws close across 45 mm
+TOO_WIDE = DemoSpec((90, 90, 90), "+z", "short")  # 90 mm across the 80 mm opening
+THIN = DemoSpec((90, 30, 15), "+x", "short")      # jaws across 30 mm, 90 mm deep
+
+
+@pytest.fixture(scope="module")
+def run():
+    cfg = DemonstratorConfig(seed=3, max_attempts=2)
+    with SimDemonstrator(cfg) as sim:
+        yield sim.run([FITS, TOO_WIDE, THIN])
+
+
+def test_keeps_only_lifting_demonstrations(run):
+    kept, log = run
+    assert {(d.box_dims_m, d.face) for d in kept} == {((0.06, 0.045, 0.03), "+z"),
+                                                       ((0.09, 0.03, 0.015), "+x")}
+    assert all(d.success and d.source == "synthetic_sim" for d in kept)
+    assert all(d.meta["rise_m"] >= 0.8 * 0.15 for d in kept)
+    wide = [e for e in log if e.spec == TOO_WIDE]
+    assert len(wide) == 2 and not any(e.success for e in wide)
+    assert all("approach blocked" in e.reason or "forced open" in e.reason for e in wide)
+
+
+def test_recorded_pose_is_the_achieved_grasp(run):
+    kept, _ = run
+    for d in kept:
+        T_face_hand = np.linalg.inv(face_frame(np.asarray(d.box_dims_m), d.face, d.side)) @ d.T
+        aimed_depth_mm = d.meta["aimed_y"][2]
+        # the tracked TCP is where the hand ended up: on the face normal within the noise,
+        # at the aimed depth within a few mm (contacts settle the hand)
+        assert np.abs(1000 * T_face_hand[:2, 3]).max() < 10.0
+        assert abs(1000 * T_face_hand[2, 3] - aimed_depth_mm) < 5.0
+        assert abs(abs(T_face_hand[2, 2]) - 1.0) < 0.02  # approach along the normal
+
+
+def test_cli_trains_the_tree_from_a_demonstrations_file(tmp_path, run):
+    kept, _ = run
+    rng = np.random.default_rng(0)
+    demos = []
+    for k in range(8):  # replicate with jitter to get enough boxes for a hold-out split
+        for d in kept:
+            dims = tuple(np.asarray(d.box_dims_m) * (1 + 0.1 * k))
+            demos.append(type(d)(dims, d.face, d.side, d.T, True, d.source, k,
+                                 {"jitter": float(rng.normal())}))
+    save_demonstrations(tmp_path / "demos.json", demos)
+    assert demo_cli(["--demos", str(tmp_path / "demos.json"), "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "expert_tree.npz").exists()
+    assert len(load_demonstrations(tmp_path / "demos.json")) == 16
