@@ -107,6 +107,9 @@ class _Trajectory:
     goal_orientation: np.ndarray | None = None
     settle_steps: int = 0
     free_q: np.ndarray | None = None  # last joint positions checked free of collisions
+    # contact force (N) per static body the move started in and may leave: the reflex fires on
+    # a body only above collision_force_N plus this, which shrinks to the least force seen
+    tolerated_N: dict[int, float] = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
 
 
@@ -513,10 +516,13 @@ class PandaArm:
         T = float(times[-1])
         limit = T + self.settle_limit_s if timeout_s is None else timeout_s
         h = MoveHandle(target_q=q_goal.copy(), start_time_ns=w.time_ns)
+        # an arm left pressed on an obstacle (a real arm after a reflex stop, too) must be able
+        # to move off it: the contact it starts in is tolerated while it does not grow
+        pressed = {b: f for b, f in self._contact_forces().items() if f > 0.0}
         self._traj = _Trajectory(
             times=times, qs=qs, handle=h, start_step=w.step_count,
             deadline_step=w.step_count + math.ceil(limit * w.rate_hz),
-            goal_position=goal_pos, goal_orientation=goal_orn,
+            goal_position=goal_pos, goal_orientation=goal_orn, tolerated_N=pressed,
         )
         return h
 
@@ -525,12 +531,23 @@ class PandaArm:
         self.world.run_until(lambda: handle.done, margin_s)
         return handle
 
-    def _in_collision(self) -> str:
+    def _contact_forces(self) -> dict[int, float]:
+        """Total normal force (N) of the arm's contacts with each static body."""
         cid = self.world.client_id
-        for b in self.world.static_body_ids():
-            cps = p.getContactPoints(bodyA=self.body_id, bodyB=b, physicsClientId=cid)
-            f = sum(c[9] for c in cps)
-            if f > self.collision_force_N:
+        return {
+            b: sum(c[9] for c in p.getContactPoints(bodyA=self.body_id, bodyB=b,
+                                                    physicsClientId=cid))
+            for b in self.world.static_body_ids()
+        }
+
+    def _in_collision(self, tolerated_N: dict[int, float] | None = None) -> str:
+        """The first static body pressed harder than the reflex threshold (plus the force the
+        move started with on it, still tolerated), as a message; "" when free."""
+        for b, f in self._contact_forces().items():
+            extra = 0.0
+            if tolerated_N is not None and b in tolerated_N:
+                tolerated_N[b] = extra = min(tolerated_N[b], f)
+            if f > self.collision_force_N + extra:
                 return f"{f:.0f} N contact with {self.world.name_of_body(b)}"
         return ""
 
@@ -540,7 +557,7 @@ class PandaArm:
             return
         k = world.step_count - tr.start_step
         t = (k + 1) * world.dt
-        what = self._in_collision() if k % 2 == 0 else ""
+        what = self._in_collision(tr.tolerated_N) if k % 2 == 0 else ""
         if what:
             # a reflex like a real arm's: stop and back off to the last collision-free joint
             # positions, so that the arm does not stay pressed against the obstacle

@@ -158,6 +158,26 @@ def test_move_into_the_platform_reports_collision(world):
     assert arm.execute(arm.move_to_pose((x, y, pl.size[2] + 0.12), speed=0.1)).succeeded
 
 
+def test_an_arm_left_pressed_on_the_platform_can_move_off_it(world):
+    # a campaign once ended with every move failing: the arm held pressed on the platform
+    # (42 N) and each new move, home included, tripped the reflex at its first step
+    arm = world.robot
+    pl = world.config.platform
+    x, y = pl.center_xy
+    assert arm.execute(arm.move_to_pose((x, y, pl.size[2] + 0.12), speed=0.3)).succeeded
+    arm.collision_force_N = 1e9  # no reflex: push into the platform and stay there
+    arm.execute(arm.move_to_pose((x, y, pl.size[2] - 0.03), speed=0.1, timeout_s=2.0))
+    arm.collision_force_N = 30.0
+    assert "platform" in arm._in_collision()
+    # further into it the arm cannot get (its motors already saturate): not a success
+    deeper = arm.execute(arm.move_to_pose((x + 0.02, y, pl.size[2] - 0.05), speed=0.1))
+    assert deeper.code in (MoveResult.COLLISION, MoveResult.TIMEOUT), deeper.message
+    assert "platform" in arm._in_collision()
+    away = arm.execute(arm.move_to_pose((x, y, pl.size[2] + 0.12), speed=0.1))
+    assert away.succeeded, away.message
+    assert arm._in_collision() == ""
+
+
 def test_timeout_when_the_target_cannot_be_tracked(world):
     arm = world.robot
     h = arm.move_to_pose((0.5, 0.0, 0.2), speed=0.3, timeout_s=0.2)
