@@ -388,6 +388,9 @@ class RegraspRunner(Node):
         self.s_in_hand_true: np.ndarray | None = None
         self.s_in_hand_fitness = 0.0
         self.platform_estimate: Estimate | None = None
+        # the cube on the platform could not be measured (every capture failed): counted lost,
+        # so that the next trial takes a cube from the queue instead of looking again
+        self._platform_cube_abandoned = False
         self.trial: TrialData | None = None
         self.next_trial_id: int | None = None
         self.trials_done = 0
@@ -922,9 +925,21 @@ class RegraspRunner(Node):
         trial = self._need_trial()
         estimate = self.platform_estimate
         reason = "pose measured at the end of the last trial"
+        if self._platform_cube_abandoned:
+            self._platform_cube_abandoned = False
+            self.cube = Cube.NONE
+            return Trigger.NOT_FOUND, ("the cube on the platform could not be measured: "
+                                       "counted lost, take one from the queue")
         if estimate is None:
             roi = platform_roi(self.edge, cube_size_m=self.cube_size_m)
-            estimate = await self._estimate_cube(roi, "cube on the platform")
+            try:
+                estimate = await self._estimate_cube(roi, "cube on the platform")
+            except StepFailed as error:
+                # the cameras are fixed: another trial would see the same thing (e.g. a cube
+                # hanging over the edge); without this the campaign looped on it to its end
+                self.lost += 1
+                self._platform_cube_abandoned = True
+                raise StepFailed(f"{error} (cube counted lost)", error.outcome) from error
             reason = "pose measured on the platform"
         self.platform_estimate = None
         if estimate is None:

@@ -293,6 +293,29 @@ def test_perception_failure_is_retried_then_ends_the_trial(ros, tmp_path: Path,
     assert states_of(trials[1])[:3] == ["BEGIN_TRIAL", "CHECK_HAND", "LOCATE_PLATFORM"]
 
 
+def test_a_cube_that_cannot_be_measured_on_the_platform_is_given_up(ros, tmp_path: Path) -> None:
+    # every capture of the platform fails (the first trial looks there first): without giving
+    # that cube up the runner looked at the platform again in every trial (a campaign ended
+    # after 20 such trials in a row)
+    world = FakeWorld(seed=8)
+    world.regrasp_script.extend(["drop", "grasp"])
+    world.estimate_failures["platform"] = 3
+    start_cell(ros, tmp_path, world)
+    runner = start_runner(ros, 3, perception_retries=2)
+    finish(ros, runner)
+    assert runner.lost == 1
+    trials, records = read_trials(ros, tmp_path)
+    assert [r.outcome for r in records] == ["perception_failed", "on_platform", "grasped"]
+    assert "failed 3 times" in records[0].reason and "counted lost" in records[0].reason
+    assert world.estimate_log[:3] == ["platform"] * 3
+    # the next trial does not look again: straight to the queue
+    assert states_of(trials[1])[:5] == ["BEGIN_TRIAL", "CHECK_HAND", "LOCATE_PLATFORM",
+                                        "LOCATE_QUEUE", "PICK_QUEUE"]
+    assert world.estimate_log[3] == "queue"
+    # a cube that can be measured there again is picked up as before (a platform trial)
+    assert records[2].condition == RegraspTrial.PLATFORM
+
+
 def test_killed_campaign_resumes_without_losing_or_duplicating(ros, tmp_path: Path) -> None:
     world = FakeWorld(seed=6)
     start_cell(ros, tmp_path, world)
