@@ -30,6 +30,8 @@ EXECUTABLES = {
     "expert_demos_from_bags": "grasp_density.expert_demo_bags:main",
     "expert_grasp_report": "grasp_density.expert_report:main",
     "haptic_explorer": "regrasp_cell.nodes.haptic_explorer:main",
+    "haptic_runner": "regrasp_cell.nodes.haptic_runner:main",
+    "haptic_report": "haptic_explore.report_cli:main",
     "regrasp_runner": "regrasp_cell.nodes.regrasp_runner:main",
     "regrasp_fake_cell": "regrasp_cell.testing.fake_cell:main",
 }

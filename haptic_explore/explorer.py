@@ -18,9 +18,11 @@ around the incumbent, and polish the best ``n_polish`` candidates with L-BFGS-B 
 analytic acquisition gradient. EI's margin ``xi`` (standardized units) decays linearly from
 ``xi`` after the initial design to 0 at the last probe: explore first, refine at the end of the
 known budget. GP hyperparameters are refitted every step, warm-started from the previous step's
-plus ``n_restarts`` screened random restarts. ``ask()``/``best_point()`` run with BLAS pools
-pinned to one thread. While every observed metric is equal (e.g. all 0, no grasp yet) the GP
-is uninformative and the explorer continues a space-filling Sobol sequence instead.
+plus ``n_restarts`` screened random restarts; ``best_point()`` fits without moving that warm
+start, so asking for the best never changes later suggestions. ``ask()``/``best_point()``
+run with BLAS pools pinned to one thread. While every observed metric is equal (e.g. all 0, no
+grasp yet) the GP is uninformative and the explorer continues a space-filling Sobol sequence
+instead.
 
 A run's whole state is JSON (``to_dict`` / ``from_dict``, ``save`` / ``load``), and ``RunStore``
 keeps runs by id on disk so a server restart loses nothing; a restored run makes exactly the
@@ -337,7 +339,7 @@ class BayesOpt(Explorer):
         self._sobol_u = qmc.Sobol(d=d, scramble=True, seed=self.seed + 1).random(m)
         self.theta_: np.ndarray | None = None
         self._gp: GaussianProcess | None = None
-        self._gp_n = -1
+        self._gp_key: tuple[int, tuple[float, ...] | None] | None = None
 
     def _extra_state(self) -> dict[str, Any]:
         return {"theta": None if self.theta_ is None else self.theta_.tolist()}
@@ -346,15 +348,23 @@ class BayesOpt(Explorer):
         t = state.get("theta")
         self.theta_ = None if t is None else np.asarray(t, dtype=float)
 
-    def _fitted_gp(self) -> GaussianProcess:
-        """GP on the current observations, hyperparameters warm-started from the last fit."""
-        n = self.n_observed
-        if self._gp is not None and self._gp_n == n:
-            return self._gp
-        gp = GaussianProcess(x_bounds=self.bounds_, n_restarts=self.n_restarts, seed=self.seed)
-        gp.fit(self.X_, self.y_, warm_start=self.theta_)
-        self.theta_ = gp.theta_
-        self._gp, self._gp_n = gp, n
+    def _fitted_gp(self, *, commit: bool) -> GaussianProcess:
+        """GP on the current observations, hyperparameters warm-started from the last
+        suggestion's fit (``theta_``).
+
+        Only suggestions ``commit`` the fit as the next warm start: ``best_point()`` and
+        ``posterior()`` fit the same GP but leave ``theta_`` alone, so asking for the best never
+        changes later suggestions. The fit is cached by (n, warm start), so a suggestion after a
+        best at the same n reuses it instead of refitting."""
+        key = (self.n_observed, None if self.theta_ is None else tuple(self.theta_.tolist()))
+        gp = self._gp if self._gp is not None and self._gp_key == key else None
+        if gp is None:
+            gp = GaussianProcess(x_bounds=self.bounds_, n_restarts=self.n_restarts,
+                                 seed=self.seed)
+            gp.fit(self.X_, self.y_, warm_start=self.theta_)
+            self._gp, self._gp_key = gp, key
+        if commit:
+            self.theta_ = gp.theta_
         return gp
 
     def _xi_now(self) -> float:
@@ -377,7 +387,7 @@ class BayesOpt(Explorer):
             # all metrics equal (typically all 0: no grasp yet): the GP says nothing about
             # where the metric is larger, so keep filling the box (scrambled Sobol sequence)
             return lo + self._sobol_u[n % self._sobol_u.shape[0]] * w
-        gp = self._fitted_gp()
+        gp = self._fitted_gp(commit=True)
         acq = self._acquisition(gp)
         rng = np.random.default_rng([self.seed, n])
         shift = rng.random(lo.shape[0])
@@ -423,7 +433,7 @@ class BayesOpt(Explorer):
         if self.n_observed < 2:
             return super().best_point()
         with _one_thread():
-            scores = self._scores(self._fitted_gp())
+            scores = self._scores(self._fitted_gp(commit=False))
         i = int(np.argmax(scores))
         return BestPoint(self.X_[i].copy(), float(scores[i]), float(self.y_[i]), i,
                          self._criterion)
@@ -433,7 +443,7 @@ class BayesOpt(Explorer):
         self._ensure_setup()
         if self.n_observed < 1:
             raise HapticExploreError("no observation yet: tell() at least one probe first")
-        return self._fitted_gp().predict(X, return_std=True)
+        return self._fitted_gp(commit=False).predict(X, return_std=True)
 
 
 class UnscentedBayesOpt(BayesOpt):

@@ -41,7 +41,7 @@ from regrasp_cell_interfaces.srv import (
 )
 
 from haptic_explore.errors import HapticExploreError, UnknownRunError
-from haptic_explore.explorer import BestPoint, Explorer, RunStore, explorer_class
+from haptic_explore.explorer import Explorer, RunStore, explorer_class
 from haptic_explore.wrench_space import (
     active_contacts,
     force_wrench_space_volume,
@@ -140,13 +140,6 @@ class HapticExplorer(Node):
         except UnknownRunError as error:
             raise ValueError(f"run_id: unknown run id {run_id!r}") from error
 
-    @staticmethod
-    def _best(explorer: Explorer) -> BestPoint:
-        """best_point() of a copy: on BO/UBO it refits the GP, whose hyperparameters warm-start
-        the next suggestion, so asking for the best on the run itself would change its later
-        probes (and make them differ from a run nobody asked)."""
-        return Explorer.from_dict(explorer.to_dict()).best_point()
-
     def _explorer_params(self, method: str, request: HapticCreateRun.Request) -> dict[str, Any]:
         bounds = np.asarray(request.bounds, dtype=float)
         if bounds.shape != (4,):
@@ -224,7 +217,7 @@ class HapticExplorer(Node):
             self.store.tell(request.run_id, x, metric)
         except ValueError as error:
             raise _field_error("x", error) from error
-        best = self._best(explorer)
+        best = explorer.best_point()
         response.success = response.accepted = True
         response.n_observed = explorer.n_observed
         response.n_probes = int(explorer.n_probes)
@@ -239,7 +232,7 @@ class HapticExplorer(Node):
                  response: HapticBest.Response) -> HapticBest.Response:
         explorer = self._run(request.run_id)
         try:
-            best = self._best(explorer)
+            best = explorer.best_point()
         except HapticExploreError as error:
             raise ValueError(f"run_id: {error}") from error
         response.success = True

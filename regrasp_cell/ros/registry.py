@@ -23,6 +23,7 @@ NODE_CLASSES = {
     "expert_grasp_runner": "regrasp_cell.nodes.expert_grasp_runner:ExpertGraspRunner",
     "demonstration_recorder": "regrasp_cell.nodes.demonstration_recorder:DemonstrationRecorder",
     "haptic_explorer": "regrasp_cell.nodes.haptic_explorer:HapticExplorer",
+    "haptic_runner": "regrasp_cell.nodes.haptic_runner:HapticRunner",
     "regrasp_runner": "regrasp_cell.nodes.regrasp_runner:RegraspRunner",
     "regrasp_fake_cell": "regrasp_cell.testing.fake_cell:FakeCellNode",
 }

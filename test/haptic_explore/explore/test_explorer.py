@@ -201,3 +201,25 @@ def test_bad_input_is_rejected_and_the_run_keeps_going():
         UnscentedBayesOpt(bounds=UNIT, input_noise_cov=np.eye(3)).ask()
     with pytest.raises(ValueError, match="n_probes"):
         UniformGrid(bounds=UNIT, n_probes=0).ask()
+
+
+@pytest.mark.parametrize("method", ["bo", "ubo"])
+def test_best_point_does_not_change_later_suggestions(method):
+    """Asking for the best after every tell (also during the initial design, where no
+    suggestion fits a GP) leaves every later probe exactly as in a run nobody asked."""
+    params = {"bounds": UNIT, "n_probes": 18, "n_initial": 5, "seed": 7}
+    if method == "ubo":
+        params["input_noise_cov"] = S_X
+    quiet, asked = make_explorer(method, **params), make_explorer(method, **params)
+    bests = []
+    for _ in range(18):
+        xq, xa = quiet.ask(), asked.ask()
+        np.testing.assert_array_equal(xq, xa)
+        quiet.tell(xq, float(two_peaks(xq)))
+        asked.tell(xa, float(two_peaks(xa)))
+        bests.append(asked.best_point())
+    # and the best itself is the same as the quiet run's (computed last, on its own fit)
+    final = quiet.best_point()
+    np.testing.assert_array_equal(final.x, bests[-1].x)
+    assert final.score == pytest.approx(bests[-1].score, rel=1e-12)
+    assert quiet.to_dict() == asked.to_dict()
