@@ -22,6 +22,8 @@ EXECUTABLES = {
     "pick_demo": "regrasp_cell.nodes.pick_demo:main",
     "pose_estimator": "regrasp_cell.nodes.pose_estimator:main",
     "grasp_density_server": "regrasp_cell.nodes.grasp_density_server:main",
+    "grasp_drop_runner": "regrasp_cell.nodes.grasp_drop_runner:main",
+    "grasp_drop_report": "grasp_density.grasp_drop_report:main",
     "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:main",
     "box_grasp_planner": "regrasp_cell.nodes.box_grasp_planner:main",
     "expert_grasp_runner": "regrasp_cell.nodes.expert_grasp_runner:main",

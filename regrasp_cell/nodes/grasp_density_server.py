@@ -12,6 +12,8 @@ Serves (all regrasp_cell_interfaces/srv unless said otherwise):
   of `reachability_batch`); answers the first reachable grasp and how many were rejected;
 - `~/set_density` (GraspDensitySet): load an npz under `model_folder`, or build the initial
   density (section 4.3, `grasp_density.visual_cues.initial_density`) from a PointCloud2;
+- `~/set_particles` (GraspDropSetParticles): a density whose particles are given grasps
+  (demonstrations, an expert planner's grasps; paper 001, 6.1), kept in the object frame;
 - `~/fit` (GraspDensityFit): empirical density of successful grasps with importance weights
   (eq. 14-15, `grasp_density.importance`), saved under `model_folder`;
 - `~/status` (std_srvs/srv/Trigger): the held densities as JSON.
@@ -40,6 +42,7 @@ from regrasp_cell_interfaces.srv import (
     GraspDensityFit,
     GraspDensitySample,
     GraspDensitySet,
+    GraspDropSetParticles,
 )
 from std_srvs.srv import Trigger
 
@@ -171,6 +174,9 @@ class GraspDensityServer(Node):
             guarded_async(self, self._on_best_achievable),
         )
         self.create_service(GraspDensitySet, "~/set_density", guarded(self, self._on_set))
+        self.create_service(
+            GraspDropSetParticles, "~/set_particles", guarded(self, self._on_set_particles)
+        )
         self.create_service(GraspDensityFit, "~/fit", guarded(self, self._on_fit))
         self.create_service(Trigger, "~/status", guarded(self, self._on_status))
 
@@ -346,6 +352,38 @@ class GraspDensityServer(Node):
         response.n_particles = int(density.n_particles_)
         response.success = True
         response.message = f"{request.object!r}: {source}, {density.n_particles_} particles"
+        return response
+
+    def _on_set_particles(
+        self, request: GraspDropSetParticles.Request, response: GraspDropSetParticles.Response
+    ) -> GraspDropSetParticles.Response:
+        if not _NAME.match(request.object):
+            raise ValueError(
+                f"object: expected a plain name (letters, digits, _ and -), got {request.object!r}"
+            )
+        self._check_frame(request.grasps.header.frame_id, "grasps")
+        self._check_frame(request.object_pose.header.frame_id, "object_pose")
+        k = len(request.grasps.poses)
+        if k == 0:
+            raise ValueError("grasps.poses: empty, give at least one grasp")
+        if k > self.config.max_particles:
+            raise ValueError(f"grasps.poses: more than max_particles={self.config.max_particles}")
+        p, q = poses_to_arrays(request.grasps.poses, "grasps.poses")
+        p, q = to_object_frame(transform_mm(request.object_pose.pose, "object_pose.pose"), p, q)
+        bandwidths = {}
+        for name in ("sigma_t_mm", "sigma_r_rad"):
+            value = getattr(request, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}: expected a finite value >= 0 (0 = the server's), "
+                                 f"got {value}")
+            bandwidths[name] = value or getattr(self.config, name)
+        density = SE3Density(**bandwidths).fit(p, q)
+        self._hold(request.object, density, f"{k} given grasps as particles")
+        if request.save:
+            response.saved_path = self._save(request.object, density)
+        response.n_particles = k
+        response.success = True
+        response.message = f"{request.object!r}: {k} grasps as particles"
         return response
 
     def _initial_density(self, request: GraspDensitySet.Request) -> SE3Density:

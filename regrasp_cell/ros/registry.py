@@ -18,6 +18,7 @@ NODE_CLASSES = {
     "pick_demo": "regrasp_cell.nodes.pick_demo:PickDemo",
     "pose_estimator": "regrasp_cell.nodes.pose_estimator:PoseEstimatorNode",
     "grasp_density_server": "regrasp_cell.nodes.grasp_density_server:GraspDensityServer",
+    "grasp_drop_runner": "regrasp_cell.nodes.grasp_drop_runner:GraspDropRunner",
     "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:RegraspModelServer",
     "box_grasp_planner": "regrasp_cell.nodes.box_grasp_planner:BoxGraspPlanner",
     "expert_grasp_runner": "regrasp_cell.nodes.expert_grasp_runner:ExpertGraspRunner",

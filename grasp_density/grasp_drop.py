@@ -1,0 +1,375 @@
+"""Grasp-and-drop trials of paper 001, section 5.1: FSM table, error accounting, protocol.
+
+Core, no ROS. The trial runner node (`regrasp_cell.nodes.grasp_drop_runner`) executes the
+transition table `GRASP_DROP_TRANSITIONS` with `regrasp_cell.fsm.Machine` and decides with the
+functions here:
+
+- error accounting (5.1-5.2): every trial ends with an outcome; `error_class` maps it to
+  s (success), e_r (E_r: collision on approach or close, empty gripper, drop during the lift),
+  e_p (E_p: planner-predicted collision with the floor or the object), or "" for the trials
+  the paper ignores (pose-estimation failures, grasps without an inverse-kinematics solution,
+  respawns of an object that left the workspace, infrastructure failures);
+- rates: r_rp = s / (s + e_r + e_p) (eq. 17) and r_r = s / (s + e_r) (eq. 18);
+- the learning protocol (section 5): per object, phases initial -> [demo] -> empirical -> best,
+  each running until it has `target` counted trials (or `max_attempts` trials); `locate`
+  replays the recorded outcomes to find where a resumed campaign stands, so nothing else
+  needs to be remembered across a kill;
+- the planner's collision check (E_p): the hand's cuboids at the grasp and pre-grasp poses
+  against the aligned object model and a floor plane defined below the real floor (the paper's
+  planner floor "a few centimeters below the foam surface").
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from grasp_density.hand_collision import HandCollisionChecker, HandModel
+from regrasp_cell.fsm.machine import Machine, Transition
+
+# ----------------------------------------------------------------------------- outcomes
+SUCCESS = "success"
+EMPTY = "empty"
+COLLISION = "collision"
+DROPPED = "dropped"
+PLANNER_COLLISION = "planner_collision"
+UNREACHABLE = "unreachable"
+NO_PATH = "no_path"
+POSE_FAILED = "pose_failed"
+RESPAWNED = "respawned"
+FAILED = "failed"
+
+ERROR_CLASS = {
+    SUCCESS: "s",
+    EMPTY: "e_r",
+    COLLISION: "e_r",
+    DROPPED: "e_r",
+    PLANNER_COLLISION: "e_p",
+}
+"""Outcome -> counted class; outcomes not listed are logged but not counted (section 5.1)."""
+
+OUTCOMES = (SUCCESS, EMPTY, COLLISION, DROPPED, PLANNER_COLLISION, UNREACHABLE, NO_PATH,
+            POSE_FAILED, RESPAWNED, FAILED)
+MODES = ("initial", "demo", "empirical", "best")
+"""Density a trial's grasp comes from: edge-based initial h, demonstration-based initial,
+empirical (random samples), best achievable (5.2)."""
+
+
+def error_class(outcome: str) -> str:
+    """s, e_r, e_p or "" (not counted) of a trial outcome; ValueError for an unknown one."""
+    if outcome not in OUTCOMES:
+        raise ValueError(f"outcome: expected one of {', '.join(OUTCOMES)}, got {outcome!r}")
+    return ERROR_CLASS.get(outcome, "")
+
+
+@dataclass(frozen=True)
+class Counts:
+    """s, e_r, e_p of a set of trials (Fig. 15) and the uncounted ones."""
+
+    s: int = 0
+    e_r: int = 0
+    e_p: int = 0
+    uncounted: int = 0
+
+    @property
+    def counted(self) -> int:
+        return self.s + self.e_r + self.e_p
+
+    @property
+    def r_rp(self) -> float:
+        """Eq. 17: success rate of the grasps the density suggests (NaN without trials)."""
+        return self.s / self.counted if self.counted else math.nan
+
+    @property
+    def r_r(self) -> float:
+        """Eq. 18: success rate of the grasps physically executed (NaN without any)."""
+        return self.s / (self.s + self.e_r) if self.s + self.e_r else math.nan
+
+    def add(self, outcome: str) -> Counts:
+        cls = error_class(outcome)
+        return Counts(
+            self.s + (cls == "s"), self.e_r + (cls == "e_r"), self.e_p + (cls == "e_p"),
+            self.uncounted + (cls == ""),
+        )
+
+
+def count(outcomes: Iterable[str]) -> Counts:
+    """Counts of a sequence of outcomes."""
+    total = Counts()
+    for outcome in outcomes:
+        total = total.add(outcome)
+    return total
+
+
+# ----------------------------------------------------------------------------- protocol
+@dataclass(frozen=True)
+class Phase:
+    """One block of trials: grasps of `object` from its `mode` density until `target` counted
+    trials (s + e_r + e_p), or `max_attempts` trials of any outcome, are recorded."""
+
+    object: str
+    mode: str
+    target: int
+    max_attempts: int
+
+    def done(self, counts: Counts) -> bool:
+        return counts.counted >= self.target or counts.counted + counts.uncounted >= (
+            self.max_attempts
+        )
+
+
+def protocol(
+    objects: Sequence[str],
+    trials: dict[str, int],
+    *,
+    with_demo: bool,
+    attempts_factor: float,
+) -> list[Phase]:
+    """The phases of section 5 for each object in turn: initial, [demo], empirical, best.
+
+    `trials` maps mode -> counted trials of its phase (0 skips the phase); each phase stops at
+    `attempts_factor * target` trials whatever their outcomes (a density whose grasps are
+    never reachable must not stall the campaign).
+    """
+    if not objects:
+        raise ValueError("objects: expected at least one object")
+    if attempts_factor < 1:
+        raise ValueError(f"attempts_factor: expected >= 1, got {attempts_factor}")
+    modes = [m for m in MODES if with_demo or m != "demo"]
+    phases = []
+    for name in objects:
+        for mode in modes:
+            target = int(trials.get(mode, 0))
+            if target < 0:
+                raise ValueError(f"trials[{mode!r}]: expected >= 0, got {target}")
+            if target:
+                phases.append(Phase(name, mode, target, max(target, math.ceil(
+                    attempts_factor * target))))
+    if not phases:
+        raise ValueError("trials: every phase has 0 trials")
+    return phases
+
+
+@dataclass(frozen=True)
+class Position:
+    """Where a campaign stands: the current phase (len(phases) when done) and its counts."""
+
+    phase: int
+    counts: Counts
+    successes_in_source: int  # successes of the object's initial phase (the fit's grasps)
+
+
+def locate(phases: Sequence[Phase], outcomes: Sequence[str]) -> Position:
+    """Replay recorded outcomes (in trial order) through the phases.
+
+    An empirical or best phase of an object whose initial phase had no success is skipped (no
+    empirical density can be fitted), as the runner does.
+    """
+    k, counts = 0, Counts()
+    initial_s: dict[str, int] = {}
+
+    def settle() -> None:
+        nonlocal k, counts
+        while k < len(phases) and (phases[k].done(counts) or _unfittable(phases[k], initial_s)):
+            if phases[k].mode == "initial":
+                initial_s[phases[k].object] = counts.s
+            k, counts = k + 1, Counts()
+
+    settle()
+    for outcome in outcomes:
+        if k >= len(phases):
+            break
+        counts = counts.add(outcome)
+        settle()
+    name = phases[k].object if k < len(phases) else ""
+    return Position(k, counts, initial_s.get(name, 0))
+
+
+def _unfittable(phase: Phase, initial_s: dict[str, int]) -> bool:
+    return phase.mode in ("empirical", "best") and initial_s.get(phase.object, 1) == 0
+
+
+# ----------------------------------------------------------------------------- geometry
+def retreat(T_world_grasp: np.ndarray, distance_m: float) -> np.ndarray:
+    """The pre-grasp pose: the grasp moved back along its approach axis z by `distance_m`."""
+    T = np.array(T_world_grasp, dtype=float)
+    T[:3, 3] -= distance_m * T[:3, 2]
+    return T
+
+
+def lifted(T_world_grasp: np.ndarray, height_m: float) -> np.ndarray:
+    """The grasp moved straight up (world z) by `height_m`, orientation kept."""
+    T = np.array(T_world_grasp, dtype=float)
+    T[2, 3] += height_m
+    return T
+
+
+def object_frame(T_world_object: np.ndarray, T_world_grasp: np.ndarray) -> np.ndarray:
+    """T_object_grasp: the grasp in the (perceived) object frame."""
+    return np.linalg.inv(T_world_object) @ T_world_grasp
+
+
+def drop_pose(rng: np.random.Generator, centre_xy_m: Sequence[float], spread_m: float,
+              height_m: float) -> np.ndarray:
+    """Where the object is let go (step vii): a top-down hand `height_m` above the floor over
+    a random point within `spread_m` of the workspace centre, wrist turned at random."""
+    yaw = rng.uniform(-math.pi, math.pi)
+    xy = np.asarray(centre_xy_m, float) + rng.uniform(-spread_m, spread_m, 2)
+    c, s = math.cos(yaw), math.sin(yaw)
+    T = np.eye(4)
+    T[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = [xy[0], xy[1], height_m]
+    return T
+
+
+def in_workspace(position_m: Sequence[float], low_m: Sequence[float],
+                 high_m: Sequence[float]) -> bool:
+    p = np.asarray(position_m, float)
+    return bool(np.all(p >= np.asarray(low_m)) and np.all(p <= np.asarray(high_m)))
+
+
+@dataclass(frozen=True)
+class PlanCheck:
+    """The planner's verdict on one grasp (E_p when `collision`)."""
+
+    collision: bool
+    reason: str
+    object_points: int
+    floor_clearance_m: float
+
+
+class GraspPlanner:
+    """Collision part of the path planner (5.1): the hand's cuboids at the pre-grasp and grasp
+    poses against the object model aligned to the estimate (which covers occluded parts, as
+    the paper's aligned accumulated reconstruction) and the floor plane `floor_z_m`."""
+
+    def __init__(self, model_points_m: np.ndarray, *, hand: HandModel | None = None,
+                 floor_z_m: float = 0.0, max_object_points: int = 0) -> None:
+        pts = np.asarray(model_points_m, float)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or not np.isfinite(pts).all():
+            raise ValueError(f"model_points_m: expected finite (n, 3) points, got {pts.shape}")
+        if max_object_points < 0:
+            raise ValueError(f"max_object_points: expected >= 0, got {max_object_points}")
+        self.model_points_m = pts
+        self.hand = hand or HandModel.panda()
+        self.floor_z_m = float(floor_z_m)
+        self.max_object_points = int(max_object_points)
+        half = self.hand.extents / 2.0
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        self._corners = (self.hand.centers[:, None, :] + signs[None] * half[:, None, :]).reshape(
+            -1, 3)
+
+    def floor_clearance_m(self, T_world_hand: np.ndarray) -> float:
+        """Height of the hand's lowest cuboid corner above the planner's floor (m)."""
+        z = T_world_hand[2, :3] @ self._corners.T + T_world_hand[2, 3]
+        return float(z.min() - self.floor_z_m)
+
+    def check(self, T_world_object: np.ndarray, poses: Sequence[np.ndarray]) -> PlanCheck:
+        """Collision of the hand at each of `poses` (world, m) with floor or aligned object."""
+        world = self.model_points_m @ T_world_object[:3, :3].T + T_world_object[:3, 3]
+        checker = HandCollisionChecker(world, self.hand)
+        clearance = min(self.floor_clearance_m(T) for T in poses)
+        hits = int(checker.count(np.stack(poses), cap=self.max_object_points).max())
+        if clearance < 0:
+            return PlanCheck(True, f"hand {-clearance * 1000:.1f} mm under the planner's floor",
+                             hits, clearance)
+        if hits > self.max_object_points:
+            return PlanCheck(True, f"{hits} object points inside the hand", hits, clearance)
+        return PlanCheck(False, "collision-free", hits, clearance)
+
+
+# ----------------------------------------------------------------------------- the FSM
+class State(enum.Enum):
+    IDLE = enum.auto()
+    BEGIN_TRIAL = enum.auto()
+    PREPARE_PHASE = enum.auto()
+    ESTIMATE_POSE = enum.auto()
+    RESPAWN = enum.auto()
+    PRODUCE_GRASP = enum.auto()
+    PLAN = enum.auto()
+    APPROACH = enum.auto()
+    CLOSE = enum.auto()
+    LIFT = enum.auto()
+    DROP = enum.auto()
+    RELEASE = enum.auto()
+    RECORD = enum.auto()
+    RECOVER = enum.auto()
+    FINISHED = enum.auto()
+
+
+class Trigger(enum.Enum):
+    START = enum.auto()
+    DONE = enum.auto()
+    NEW_PHASE = enum.auto()
+    READY = enum.auto()
+    NEED_POSE = enum.auto()
+    HAVE_POSE = enum.auto()
+    FOUND = enum.auto()
+    NOT_FOUND = enum.auto()
+    LEFT_WORKSPACE = enum.auto()
+    RESPAWNED = enum.auto()
+    GRASP = enum.auto()
+    FEASIBLE = enum.auto()
+    PLANNER_COLLISION = enum.auto()
+    UNREACHABLE = enum.auto()
+    REACHED = enum.auto()
+    COLLIDED = enum.auto()
+    NO_PATH = enum.auto()
+    HELD = enum.auto()
+    EMPTY = enum.auto()
+    DROPPED = enum.auto()
+    AT_DROP = enum.auto()
+    RELEASED = enum.auto()
+    NEXT = enum.auto()
+    FAILED = enum.auto()
+    RECOVERED = enum.auto()
+    ABORT = enum.auto()
+
+
+_S, _T = State, Trigger
+_FAILING = (_S.BEGIN_TRIAL, _S.PREPARE_PHASE, _S.ESTIMATE_POSE, _S.RESPAWN, _S.PRODUCE_GRASP,
+            _S.PLAN, _S.APPROACH, _S.CLOSE, _S.LIFT, _S.DROP, _S.RELEASE)
+_ROWS = (
+    (_S.IDLE, _T.START, _S.BEGIN_TRIAL),
+    (_S.BEGIN_TRIAL, _T.DONE, _S.FINISHED),
+    (_S.BEGIN_TRIAL, _T.NEW_PHASE, _S.PREPARE_PHASE),
+    (_S.BEGIN_TRIAL, _T.NEED_POSE, _S.ESTIMATE_POSE),          # i: after a physical attempt
+    (_S.BEGIN_TRIAL, _T.HAVE_POSE, _S.PRODUCE_GRASP),          # ii: the object did not move
+    (_S.PREPARE_PHASE, _T.READY, _S.ESTIMATE_POSE),
+    (_S.ESTIMATE_POSE, _T.FOUND, _S.PRODUCE_GRASP),
+    (_S.ESTIMATE_POSE, _T.NOT_FOUND, _S.RECORD),               # pose failure: not counted
+    (_S.ESTIMATE_POSE, _T.LEFT_WORKSPACE, _S.RESPAWN),
+    (_S.RESPAWN, _T.RESPAWNED, _S.RECORD),                     # logged, not counted
+    (_S.PRODUCE_GRASP, _T.GRASP, _S.PLAN),                     # ii
+    (_S.PLAN, _T.FEASIBLE, _S.APPROACH),                       # iii
+    (_S.PLAN, _T.PLANNER_COLLISION, _S.RECORD),                # E_p
+    (_S.PLAN, _T.UNREACHABLE, _S.RECORD),                      # no IK: not counted
+    (_S.APPROACH, _T.REACHED, _S.CLOSE),                       # iv
+    (_S.APPROACH, _T.COLLIDED, _S.RECOVER),                    # E_r
+    (_S.APPROACH, _T.NO_PATH, _S.RECOVER),                     # not counted
+    (_S.CLOSE, _T.HELD, _S.LIFT),                              # v
+    (_S.CLOSE, _T.EMPTY, _S.RECOVER),                          # E_r
+    (_S.LIFT, _T.HELD, _S.DROP),                               # vi
+    (_S.LIFT, _T.DROPPED, _S.RECOVER),                         # E_r
+    (_S.LIFT, _T.COLLIDED, _S.RECOVER),                        # E_r
+    (_S.LIFT, _T.NO_PATH, _S.RECOVER),                         # no IK for the lift: not counted
+    (_S.DROP, _T.AT_DROP, _S.RELEASE),                         # vii
+    (_S.RELEASE, _T.RELEASED, _S.RECORD),
+    *((s, _T.FAILED, _S.RECOVER) for s in _FAILING),
+    (_S.RECOVER, _T.RECOVERED, _S.RECORD),
+    (_S.RECOVER, _T.FAILED, _S.RECORD),
+    (_S.RECORD, _T.NEXT, _S.BEGIN_TRIAL),
+    (_S.RECORD, _T.ABORT, _S.FINISHED),
+)
+GRASP_DROP_TRANSITIONS: tuple[Transition[State, Trigger], ...] = tuple(
+    Transition(*row) for row in _ROWS
+)
+"""The runner's state machine as data (docs/grasp_drop.md renders it)."""
+
+
+def grasp_drop_machine() -> Machine[State, Trigger]:
+    return Machine(GRASP_DROP_TRANSITIONS, State.IDLE)

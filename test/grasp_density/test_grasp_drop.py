@@ -1,0 +1,143 @@
+"""Grasp-and-drop accounting (paper 001, 5.1-5.2): error classes, eq. 17/18, the protocol's
+resume replay, the planner's collision check and the FSM table."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from grasp_density import grasp_drop as gd
+from regrasp_cell.fsm.errors import InvalidTransition
+
+
+def test_error_classes_follow_section_5_1():
+    assert [gd.error_class(o) for o in (gd.SUCCESS, gd.EMPTY, gd.COLLISION, gd.DROPPED)] == [
+        "s", "e_r", "e_r", "e_r"]
+    assert gd.error_class(gd.PLANNER_COLLISION) == "e_p"
+    # pose failures, no IK solution at all, respawns and cell failures are logged, not counted
+    for outcome in (gd.POSE_FAILED, gd.UNREACHABLE, gd.NO_PATH, gd.RESPAWNED, gd.FAILED):
+        assert gd.error_class(outcome) == ""
+    with pytest.raises(ValueError, match="outcome"):
+        gd.error_class("grasped")
+
+
+def test_rates_match_the_papers_pan_row():
+    # Fig. 15, pan, initial densities: s 200, e_r 370, e_p 1631 -> r_rp 0.091, r_r 0.351
+    c = gd.count([gd.SUCCESS] * 200 + [gd.EMPTY] * 300 + [gd.DROPPED] * 70
+                 + [gd.PLANNER_COLLISION] * 1631 + [gd.POSE_FAILED] * 9 + [gd.UNREACHABLE] * 4)
+    assert (c.s, c.e_r, c.e_p, c.uncounted) == (200, 370, 1631, 13)
+    assert c.r_rp == pytest.approx(200 / 2201) and round(c.r_rp, 3) == 0.091
+    assert c.r_r == pytest.approx(200 / 570) and round(c.r_r, 3) == 0.351
+
+
+def test_rates_without_trials_are_nan_not_zero():
+    assert math.isnan(gd.Counts().r_rp) and math.isnan(gd.Counts().r_r)
+    only_ep = gd.count([gd.PLANNER_COLLISION] * 3)
+    assert only_ep.r_rp == 0.0 and math.isnan(only_ep.r_r)
+
+
+def _phases() -> list[gd.Phase]:
+    return gd.protocol(["pan", "knife"], {"initial": 3, "empirical": 2, "best": 1},
+                       with_demo=False, attempts_factor=2.0)
+
+
+def test_protocol_orders_phases_per_object_and_bounds_attempts():
+    phases = _phases()
+    assert [(p.object, p.mode, p.target, p.max_attempts) for p in phases] == [
+        ("pan", "initial", 3, 6), ("pan", "empirical", 2, 4), ("pan", "best", 1, 2),
+        ("knife", "initial", 3, 6), ("knife", "empirical", 2, 4), ("knife", "best", 1, 2)]
+    demo = gd.protocol(["pan"], {"initial": 1, "demo": 1, "empirical": 1}, with_demo=True,
+                       attempts_factor=1.0)
+    assert [p.mode for p in demo] == ["initial", "demo", "empirical"]
+    with pytest.raises(ValueError, match="trials"):
+        gd.protocol(["pan"], {"initial": 0}, with_demo=False, attempts_factor=1.0)
+
+
+def test_locate_counts_only_counted_trials_towards_a_phase():
+    phases = _phases()
+    outcomes = [gd.POSE_FAILED, gd.SUCCESS, gd.UNREACHABLE, gd.PLANNER_COLLISION]
+    pos = gd.locate(phases, outcomes)
+    assert pos.phase == 0 and (pos.counts.s, pos.counts.e_p, pos.counts.uncounted) == (1, 1, 2)
+    pos = gd.locate(phases, [*outcomes, gd.EMPTY])  # third counted trial ends the phase
+    assert pos.phase == 1 and pos.counts == gd.Counts() and pos.successes_in_source == 1
+
+
+def test_locate_ends_a_phase_after_max_attempts_and_skips_unfittable_objects():
+    phases = _phases()
+    # six uncounted trials end the pan's initial phase with no success: no empirical density
+    # can be fitted, so its empirical and best phases are skipped
+    pos = gd.locate(phases, [gd.UNREACHABLE] * 6)
+    assert pos.phase == 3 and phases[pos.phase].object == "knife"
+
+
+def test_locate_moves_forward_and_finishes():
+    rng = np.random.default_rng(3)
+    phases = _phases()
+    outcomes = list(rng.choice(gd.OUTCOMES, size=60))
+    walk = [gd.locate(phases, outcomes[:k]).phase for k in range(len(outcomes) + 1)]
+    assert walk == sorted(walk)  # phases only move forward
+    assert walk[-1] == len(phases)  # 60 trials finish this small protocol
+    # every phase but a skipped one holds exactly its target of counted trials or its cap
+    for k, phase in enumerate(phases):
+        held = [o for o, w in zip(outcomes, walk[:-1], strict=True) if w == k]
+        c = gd.count(held)
+        assert c.counted == phase.target or c.counted + c.uncounted == phase.max_attempts
+
+
+def _top_down(x_m: float, y_m: float, z_m: float) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = [x_m, y_m, z_m]
+    return T
+
+
+def test_planner_reports_floor_and_object_collisions():
+    rng = np.random.default_rng(0)
+    # a 20 mm wide, 10 mm high bar along x lying on the floor at the origin
+    bar = np.column_stack([rng.uniform(-0.1, 0.1, 3000), rng.uniform(-0.01, 0.01, 3000),
+                           rng.uniform(0.0, 0.01, 3000)])
+    planner = gd.GraspPlanner(bar, floor_z_m=-0.01)
+    # fingers close along y across the bar, tips 5 mm above the floor: free
+    across = planner.check(np.eye(4), [_top_down(0.0, 0.0, 0.015)])
+    assert not across.collision and across.floor_clearance_m == pytest.approx(0.015, abs=1e-6)
+    # same grasp 30 mm lower: the fingertips are 15 mm under the floor, 5 mm under the planner's
+    low = planner.check(np.eye(4), [_top_down(0.0, 0.0, -0.015)])
+    assert low.collision and "floor" in low.reason
+    # fingers closing along the bar (turned by 90 deg): a finger lands on the bar
+    T = _top_down(0.0, 0.0, 0.015)
+    T[:3, :3] = T[:3, :3] @ np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    along = planner.check(np.eye(4), [T])
+    assert along.collision and along.object_points > 0 and "object points" in along.reason
+
+
+def test_geometry_helpers():
+    T = _top_down(0.5, 0.0, 0.1)
+    assert gd.retreat(T, 0.08)[:3, 3] == pytest.approx([0.5, 0.0, 0.18])
+    assert gd.lifted(T, 0.15)[:3, 3] == pytest.approx([0.5, 0.0, 0.25])
+    T_obj = _top_down(0.4, 0.1, 0.0)
+    assert T_obj @ gd.object_frame(T_obj, T) == pytest.approx(T)
+    drop = gd.drop_pose(np.random.default_rng(1), (0.5, 0.0), 0.05, 0.5)
+    assert drop[2, 3] == 0.5 and abs(drop[0, 3] - 0.5) <= 0.05 and drop[2, 2] == -1.0
+    assert gd.in_workspace([0.5, 0.0, 0.0], [0.2, -0.3, -0.1], [0.8, 0.3, 0.3])
+    assert not gd.in_workspace([0.9, 0.0, 0.0], [0.2, -0.3, -0.1], [0.8, 0.3, 0.3])
+
+
+def test_fsm_table_runs_a_trial_and_rejects_shortcuts():
+    m = gd.grasp_drop_machine()
+    T = gd.Trigger
+    for trigger in (T.START, T.NEED_POSE, T.FOUND, T.GRASP, T.FEASIBLE, T.REACHED, T.HELD,
+                    T.HELD, T.AT_DROP, T.RELEASED, T.NEXT):
+        m.fire(trigger)
+    assert m.state is gd.State.BEGIN_TRIAL
+    m.fire(T.HAVE_POSE)  # after E_p the object did not move: straight to step ii
+    m.fire(T.GRASP)
+    m.fire(T.PLANNER_COLLISION)
+    assert m.state is gd.State.RECORD
+    with pytest.raises(InvalidTransition):
+        m.fire(T.HELD)
+    # every move step can end in each way a move fails (the runner's _move_failure)
+    for state in (gd.State.APPROACH, gd.State.LIFT):
+        assert {T.COLLIDED, T.NO_PATH, T.FAILED} <= set(m.allowed(state))
+    assert "PLAN --> RECORD: PLANNER_COLLISION" in m.to_mermaid()
