@@ -21,7 +21,7 @@ Clouds are (n, 3) in metres in one frame with `up` its vertical (world z).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -38,6 +38,7 @@ __all__ = [
     "RankedGrasp",
     "baseline_center_grasps",
     "plan_grasp",
+    "plan_grasp_steps",
     "pose7_from_matrix",
 ]
 
@@ -169,6 +170,37 @@ def plan_grasp(
     grasp, return ok=False with a reason.  Non-finite rows are dropped and counted; clouds above
     the caps are randomly subsampled (seeded).
     """
+    steps = plan_grasp_steps(object_points, env_points, check_feasibility=feasible is not None,
+                             predictor=predictor, config=config)
+    try:
+        poses = next(steps)
+        while True:
+            try:
+                flags = feasible(poses)  # type: ignore[misc]  # only asked when not None
+            except Exception as exc:  # the planner reports it in its result
+                poses = steps.throw(exc)
+            else:
+                poses = steps.send(flags)
+    except StopIteration as done:
+        return done.value
+
+
+def plan_grasp_steps(
+    object_points: np.ndarray,
+    env_points: np.ndarray | None,
+    *,
+    check_feasibility: bool = True,
+    predictor: PosePredictor | None = None,
+    config: PlannerConfig | None = None,
+) -> Generator[np.ndarray, np.ndarray, PlanResult]:
+    """plan_grasp as a generator, for callers that answer the feasibility question
+    asynchronously (a ROS node awaiting the reachability service without a worker thread).
+
+    Yields the poses (n, 4, 4) of each box whose feasibility it needs; send back the bool (n,)
+    flags, or throw the exception the check raised.  Returns the PlanResult (StopIteration).
+    With `check_feasibility` false it yields nothing and accepts every pose.
+    """
+
     t0 = time.perf_counter()
     cfg = config or PlannerConfig()
     cfg.validate()
@@ -208,10 +240,10 @@ def plan_grasp(
             if not ranked:
                 continue
             ok = np.ones(len(ranked), dtype=bool)
-            if feasible is not None:
+            if check_feasibility:
                 tf = time.perf_counter()
                 try:
-                    ok = np.asarray(feasible(poses.copy()))
+                    ok = np.asarray((yield poses.copy()))
                 except Exception as exc:  # the node must keep serving: report, do not raise
                     return replace(result, reason=f"feasibility callback failed: {exc!r}",
                                    attempts=attempts, timings_ms=timings)

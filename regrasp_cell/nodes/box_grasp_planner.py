@@ -11,17 +11,17 @@ Calls `reachability_service` (regrasp_cell_interfaces/srv/CheckReachability, the
 batch IK check) for the kinematic feasibility of each box's grasps, unless
 `check_reachability` is false (every collision-free grasp is then feasible).
 
-The planner is `grasp_density.box_planner.plan_grasp`; its grasp poses come from the expert tree
-saved at `expert_tree_path` (`grasp_density.expert_tree.ExpertTree` npz) or, when the path is
-empty, from the geometric `grasp_density.box_candidates.CenteredPredictor`. plan_grasp is
-synchronous and calls its `feasible` callback once per box: it runs in a worker thread whose
-callback sends the reachability request and blocks until the answer arrives, while this node's
-service callback yields to the executor, which keeps spinning and delivers that answer.
+The planner is `grasp_density.box_planner.plan_grasp_steps`; its grasp poses come from the expert
+tree saved at `expert_tree_path` (`grasp_density.expert_tree.ExpertTree` npz) or, when the path is
+empty, from the geometric `grasp_density.box_candidates.CenteredPredictor`. The planner yields
+once per box the poses whose feasibility it needs; the service callback sends them to the
+reachability service and awaits the answer, so the executor keeps spinning meanwhile. The
+planning itself runs in the executor's thread: a worker thread was starved of the GIL by a
+simulator stepping in the same process (a 0.1 s plan took over a minute).
 """
 
 from __future__ import annotations
 
-import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -36,12 +36,17 @@ from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from grasp_density.box_candidates import CenteredPredictor, PosePredictor
-from grasp_density.box_planner import PlannerConfig, PlanResult, plan_grasp, pose7_from_matrix
+from grasp_density.box_planner import (
+    PlannerConfig,
+    PlanResult,
+    plan_grasp_steps,
+    pose7_from_matrix,
+)
 from grasp_density.expert_tree import ExpertTree
 from grasp_density.hand_collision import HandModel
 from grasp_density.mvbb import MIN_EXTENT_M, Box, SplitRule
 from regrasp_cell.ros.conversions import points_from_cloud
-from regrasp_cell.ros.futures import wait_until
+from regrasp_cell.ros.futures import wait_for, wait_until
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import LATCHED_QOS
@@ -178,7 +183,7 @@ def _box_poses(boxes: list[Box]) -> list[Pose]:
 
 
 class BoxGraspPlanner(Node):
-    """Answers BoxGraspPlan requests with `grasp_density.box_planner.plan_grasp`."""
+    """Answers BoxGraspPlan requests with `grasp_density.box_planner.plan_grasp_steps`."""
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("box_grasp_planner", **node_kwargs)
@@ -191,11 +196,6 @@ class BoxGraspPlanner(Node):
             callback_group=ReentrantCallbackGroup(),
         )
         self._boxes = self.create_publisher(MarkerArray, "~/boxes", LATCHED_QOS)
-        # triggered by the planning thread when it ends, to wake the executor's wait at once
-        # (in its own group: the plan callback holds the default one while it waits)
-        self._planned = self.create_guard_condition(
-            lambda: None, callback_group=ReentrantCallbackGroup()
-        )
         self.create_service(BoxGraspPlan, "~/plan", guarded_async(self, self._on_plan))
 
     def _load_predictor(self) -> PosePredictor:
@@ -221,36 +221,27 @@ class BoxGraspPlanner(Node):
         except ValueError as error:
             raise ValueError(f"{field}: {error}") from error
 
-    def _feasibility(self, calls: list[int]) -> Any:
-        """plan_grasp's `feasible` callback; runs in the planning thread, blocks on the service."""
+    async def _reachable(self, poses: np.ndarray) -> np.ndarray:
+        """Kinematic feasibility of `poses` (n, 4, 4) from the reachability service."""
         cfg = self.config
-
-        def feasible(poses: np.ndarray) -> np.ndarray:
-            request = CheckReachability.Request(
-                position_tolerance_m=cfg.position_tolerance_m,
-                orientation_tolerance_rad=cfg.orientation_tolerance_rad,
-            )
-            request.poses.header = Header(frame_id=cfg.frame_id,
-                                          stamp=self.get_clock().now().to_msg())
-            request.poses.poses = _poses(poses)
-            answered = threading.Event()
-            calls.append(len(poses))
-            future = self._reach.call_async(request)
-            future.add_done_callback(lambda _future: answered.set())
-            if not answered.wait(cfg.reachability_timeout_s):
-                self._reach.remove_pending_request(future)
-                raise RuntimeError(f"{cfg.reachability_service} did not answer within "
-                                   f"{cfg.reachability_timeout_s} s")
-            answer = future.result()
-            if answer is None or not answer.success:
-                why = "no answer" if answer is None else answer.message
-                raise RuntimeError(f"{cfg.reachability_service} failed: {why}")
-            if len(answer.reachable) != len(poses):
-                raise RuntimeError(f"{cfg.reachability_service} answered {len(answer.reachable)}"
-                                   f" flags for {len(poses)} poses")
-            return np.asarray(answer.reachable, dtype=bool)
-
-        return feasible
+        request = CheckReachability.Request(
+            position_tolerance_m=cfg.position_tolerance_m,
+            orientation_tolerance_rad=cfg.orientation_tolerance_rad,
+        )
+        request.poses.header = Header(frame_id=cfg.frame_id, stamp=self.get_clock().now().to_msg())
+        request.poses.poses = _poses(poses)
+        future = self._reach.call_async(request)
+        answer = await wait_for(self, future, cfg.reachability_timeout_s, steady=True)
+        if answer is None:
+            self._reach.remove_pending_request(future)
+            raise RuntimeError(f"{cfg.reachability_service} did not answer within "
+                               f"{cfg.reachability_timeout_s} s")
+        if not answer.success:
+            raise RuntimeError(f"{cfg.reachability_service} failed: {answer.message}")
+        if len(answer.reachable) != len(poses):
+            raise RuntimeError(f"{cfg.reachability_service} answered {len(answer.reachable)}"
+                               f" flags for {len(poses)} poses")
+        return np.asarray(answer.reachable, dtype=bool)
 
     async def _reachability_ready(self) -> bool:
         deadline = time.monotonic() + self.config.reachability_timeout_s
@@ -264,36 +255,28 @@ class BoxGraspPlanner(Node):
         response.chosen_index = -1
         obj = self._points(request.object_cloud, "object_cloud")
         env = self._points(request.environment_cloud, "environment_cloud")
-        calls: list[int] = []
-        feasible = None
-        if self.config.check_reachability:
-            if not await self._reachability_ready():
-                response.success = False
-                response.message = (f"reachability service {self.config.reachability_service} "
-                                    "is not available")
-                return response
-            feasible = self._feasibility(calls)
-        done = threading.Event()
-        outcome: dict[str, Any] = {}
-
-        def work() -> None:
-            try:
-                outcome["result"] = plan_grasp(obj, env, feasible, predictor=self.predictor,
-                                               config=self.planner_config)
-            except Exception as error:  # re-raised below, in the guarded callback
-                outcome["error"] = error
-            finally:
-                done.set()
-                self._planned.trigger()
-
-        # the executor keeps spinning while the planner runs, so that the feasibility callback's
-        # reachability answers arrive
-        threading.Thread(target=work, daemon=True, name="box_grasp_plan").start()
-        await wait_until(done.is_set)
-        if "error" in outcome:
-            raise outcome["error"]
-        result: PlanResult = outcome["result"]
-        self._fill(response, result, len(calls))
+        check = self.config.check_reachability
+        if check and not await self._reachability_ready():
+            response.success = False
+            response.message = (f"reachability service {self.config.reachability_service} "
+                                "is not available")
+            return response
+        steps = plan_grasp_steps(obj, env, check_feasibility=check, predictor=self.predictor,
+                                 config=self.planner_config)
+        n_calls = 0
+        try:
+            poses = next(steps)
+            while True:
+                n_calls += 1
+                try:
+                    flags = await self._reachable(poses)
+                except RuntimeError as error:
+                    poses = steps.throw(error)
+                else:
+                    poses = steps.send(flags)
+        except StopIteration as done:
+            result: PlanResult = done.value
+        self._fill(response, result, n_calls)
         self._publish_boxes(result)
         response.total_ms = 1e3 * (time.perf_counter() - t0)
         return response

@@ -3,7 +3,12 @@
 import numpy as np
 import pytest
 
-from grasp_density.box_planner import PlannerConfig, baseline_center_grasps, plan_grasp
+from grasp_density.box_planner import (
+    PlannerConfig,
+    baseline_center_grasps,
+    plan_grasp,
+    plan_grasp_steps,
+)
 from grasp_density.hand_collision import HandModel, count_points_in_hand
 from grasp_density.mvbb import MIN_EXTENT_M, SplitRule, fit_box
 
@@ -66,6 +71,40 @@ def test_callback_is_used_and_reason_when_it_rejects_all():
     assert r2.ok and r2.chosen.T_world_hand[2, 2] < -0.99
     first_true = [g.kin_feasible for g in r2.ranked].index(True)
     assert r2.ranked[first_true] is r2.chosen
+
+
+def test_steps_ask_once_per_box_and_take_a_thrown_failure_as_the_reason():
+    obj, table = box_on_table(np.random.default_rng(1))
+    steps = plan_grasp_steps(obj, table)
+    first = next(steps)
+    assert first.ndim == 3 and first.shape[1:] == (4, 4)
+    second = steps.send(np.zeros(len(first), dtype=bool))
+    assert second.shape[1:] == (4, 4)
+    with pytest.raises(StopIteration) as done:
+        steps.throw(RuntimeError("driver gone"))
+    result = done.value.value
+    assert not result.ok and "feasibility callback failed" in result.reason
+    assert "driver gone" in result.reason and len(result.attempts) >= 2
+    # accepting the second box's grasps gives plan_grasp's choice under the same answers
+    steps = plan_grasp_steps(obj, table)
+    next(steps)
+    poses = steps.send(np.zeros(len(first), dtype=bool))
+    with pytest.raises(StopIteration) as done:
+        steps.send(np.ones(len(poses), dtype=bool))
+    calls = []
+
+    def second_box_only(p):
+        calls.append(len(p))
+        return np.full(len(p), len(calls) == 2)
+
+    expected = plan_grasp(obj, table, second_box_only)
+    assert done.value.value.ok and expected.ok
+    np.testing.assert_array_equal(done.value.value.chosen.T_world_hand,
+                                  expected.chosen.T_world_hand)
+    without = plan_grasp_steps(obj, table, check_feasibility=False)
+    with pytest.raises(StopIteration) as done:
+        next(without)
+    assert done.value.value.ok
 
 
 def test_no_collision_free_grasp_on_a_wide_box():
