@@ -42,7 +42,6 @@ from rclpy.action import ActionClient
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.task import Future
 from regrasp_cell_interfaces.action import GripperCommand, MoveArm
 from regrasp_cell_interfaces.msg import ExpertGraspTrial, GripperState, TrialEvent
 from regrasp_cell_interfaces.srv import (
@@ -69,6 +68,7 @@ from grasp_density.expert_eval import (
     trial_schedule,
 )
 from regrasp_cell.fsm.machine import Machine, Snapshot, Transition
+from regrasp_cell.ros import steps
 from regrasp_cell.ros.conversions import (
     cloud_from_points,
     matrix_from_pose,
@@ -122,12 +122,10 @@ EXPERT_TRANSITIONS: tuple[Transition[State, Trigger], ...] = (
 )
 
 
-class StepFailed(Exception):  # noqa: N818 (a step outcome, as in regrasp_runner)
+class StepFailed(steps.StepFailed):
     """A step of the trial failed; `outcome` is the trial's outcome."""
 
-    def __init__(self, reason: str, outcome: str = "execution_failed") -> None:
-        super().__init__(reason)
-        self.outcome = outcome
+    default_outcome = "execution_failed"
 
 
 @dataclass(frozen=True)
@@ -233,8 +231,10 @@ def expert_machine() -> Machine[State, Trigger]:
     return Machine(EXPERT_TRANSITIONS, State.IDLE)
 
 
-class ExpertGraspRunner(Node):
+class ExpertGraspRunner(steps.RunnerSteps, Node):
     """Runs the Sec. IV campaign through the cell's ROS interfaces."""
+
+    step_failed = StepFailed
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("expert_grasp_runner", **node_kwargs)
@@ -288,55 +288,17 @@ class ExpertGraspRunner(Node):
         self._gripper_state = msg
 
     # ------------------------------------------------------------------ async helpers
-    async def _sleep(self, seconds: float, *, steady: bool = False) -> None:
-        done = Future()
-        timer = self.create_timer(seconds, lambda: done.done() or done.set_result(True),
-                                  clock=self._steady if steady else self.get_clock())
-        try:
-            await done
-        finally:
-            self.destroy_timer(timer)
-
-    async def _wait(self, future: Future, timeout_s: float, what: str, *,
-                    steady: bool = False) -> Any:
-        """The future's result; StepFailed after `timeout_s` (node clock, wall backstop 10x)."""
-        start_wall, start = time.monotonic(), self.get_clock().now().nanoseconds
-        while not future.done():
-            waited = (time.monotonic() - start_wall if steady
-                      else (self.get_clock().now().nanoseconds - start) * 1e-9)
-            if waited > timeout_s or time.monotonic() - start_wall > 10 * timeout_s:
-                raise StepFailed(f"{what}: no answer within {timeout_s:g} s", "timeout")
-            await self._sleep(0.005, steady=True)
-        result = future.result()
-        if result is None:
-            raise StepFailed(f"{what}: the call failed")
-        return result
-
-    async def _ready(self, client: Any, what: str, *, steady: bool = False) -> None:
-        is_ready = (client.server_is_ready if isinstance(client, ActionClient)
-                    else client.service_is_ready)
-        timeout = self.config.recorder_timeout_s if steady else self.config.service_timeout_s
-        start = time.monotonic()
-        while not is_ready():
-            if time.monotonic() - start > timeout:
-                raise StepFailed(f"{what}: not available within {timeout:g} s", "timeout")
-            await self._sleep(0.02, steady=True)
-
     async def _call(self, client: Any, request: Any, what: str) -> Any:
-        await self._ready(client, what)
-        answer = await self._wait(client.call_async(request), self.config.service_timeout_s, what)
+        answer = await self._service_answer(client, request, what,
+                                            self.config.service_timeout_s)
         if hasattr(answer, "success") and not answer.success and not isinstance(
                 answer, BoxGraspPlan.Response):
             raise StepFailed(f"{what}: {answer.message}")
         return answer
 
     async def _action(self, client: ActionClient, goal: Any, what: str, timeout_s: float) -> Any:
-        await self._ready(client, what)
-        handle = await self._wait(client.send_goal_async(goal), self.config.service_timeout_s,
-                                  f"{what} (goal)")
-        if not handle.accepted:
-            raise StepFailed(f"{what}: goal rejected")
-        return (await self._wait(handle.get_result_async(), timeout_s, what)).result
+        return await self._action_result(client, goal, what, timeout_s,
+                                         goal_timeout_s=self.config.service_timeout_s)
 
     async def _move_to(self, T: np.ndarray, what: str, *, speed: float | None = None,
                        linear: bool = True) -> None:
@@ -422,7 +384,8 @@ class ExpertGraspRunner(Node):
     async def _run(self) -> None:
         self._start_timer.cancel()
         try:
-            await self._ready(self._index, "bag recorder", steady=True)
+            await self._ready(self._index, "bag recorder", self.config.recorder_timeout_s,
+                              steady=True)
             answer = await self._wait(
                 self._index.call_async(GetCampaignIndex.Request(campaign=self.config.campaign)),
                 self.config.recorder_timeout_s, "bag recorder index", steady=True)

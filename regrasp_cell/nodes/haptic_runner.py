@@ -37,7 +37,6 @@ from rclpy.action import ActionClient
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.task import Future
 from regrasp_cell_interfaces.action import TactileHandCommand
 from regrasp_cell_interfaces.msg import (
     CellStatus,
@@ -84,6 +83,7 @@ from haptic_explore.stability import (
     summarize,
 )
 from regrasp_cell.fsm.machine import Machine, Snapshot, Transition
+from regrasp_cell.ros import steps
 from regrasp_cell.ros.conversions import points_from_cloud, stamp_from_ns
 from regrasp_cell.ros.main import request_shutdown, run_node
 from regrasp_cell.ros.params import declare_config, param
@@ -156,12 +156,10 @@ def haptic_machine() -> Machine[State, Trigger]:
     return Machine(HAPTIC_TRANSITIONS, State.IDLE)
 
 
-class StepFailed(Exception):  # noqa: N818
+class StepFailed(steps.StepFailed):
     """A step of a run could not be done; `outcome` and the message go into the record."""
 
-    def __init__(self, reason: str, outcome: str = "failed") -> None:
-        super().__init__(reason)
-        self.outcome = outcome
+    default_outcome = "failed"
 
 
 def _positive(config: Any, names: tuple[str, ...]) -> None:
@@ -308,8 +306,10 @@ def _stamp_ns(stamp: Any) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-class HapticRunner(Node):
+class HapticRunner(steps.RunnerSteps, Node):
     """Runs the haptic protocol campaign; stops its cell when the campaign has ended."""
+
+    step_failed = StepFailed
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("haptic_runner", **node_kwargs)
@@ -378,54 +378,10 @@ class HapticRunner(Node):
         self._tactile = msg
 
     # ------------------------------------------------------------------ async helpers
-    async def _sleep(self, seconds: float, *, steady: bool = False) -> None:
-        done = Future()
-        timer = self.create_timer(seconds, lambda: done.done() or done.set_result(True),
-                                  clock=self._steady if steady else self.get_clock())
-        try:
-            await done
-        finally:
-            self.destroy_timer(timer)
-
-    async def _wait(self, future: Future, timeout_s: float, what: str, *,
-                    steady: bool = False) -> Any:
-        """The future's result; StepFailed naming `what` after `timeout_s` (node clock)."""
-        if not future.done():
-            finished = Future()
-            future.add_done_callback(lambda _: finished.done() or finished.set_result(True))
-            timer = self.create_timer(
-                timeout_s, lambda: finished.done() or finished.set_result(False),
-                clock=self._steady if steady else self.get_clock())
-            try:
-                ok = await finished
-            finally:
-                self.destroy_timer(timer)
-            if not ok:
-                raise StepFailed(f"{what}: no answer within {timeout_s:g} s", "timeout")
-        result = future.result()
-        if result is None:
-            raise StepFailed(f"{what}: the call failed")
-        return result
-
-    async def _ready(self, client: Any, what: str, timeout_s: float, *,
-                     steady: bool = False) -> None:
-        """Wait for a server (node clock, or wall when `steady`; a wall backstop of 10x for a
-        simulated clock that does not run)."""
-        is_ready = client.server_is_ready if isinstance(client, ActionClient) else (
-            client.service_is_ready)
-        start_wall, start = time.monotonic(), self.get_clock().now()
-        while not is_ready():
-            wall = time.monotonic() - start_wall
-            waited = wall if steady else (self.get_clock().now() - start).nanoseconds * 1e-9
-            if waited > timeout_s or wall > 10 * timeout_s:
-                raise StepFailed(f"{what}: not available within {timeout_s:g} s", "timeout")
-            await self._sleep(0.02, steady=True)
-
     async def _call(self, client: Any, request: Any, what: str, *, check: bool = True) -> Any:
         """Call a service; with `check`, an answer with success=false is a StepFailed."""
-        await self._ready(client, what, self.config.service_timeout_s)
-        answer = await self._wait(client.call_async(request), self.config.service_timeout_s,
-                                  what)
+        answer = await self._service_answer(client, request, what,
+                                            self.config.service_timeout_s)
         if check and not answer.success:
             raise StepFailed(f"{what}: {answer.message}")
         return answer
@@ -435,17 +391,9 @@ class HapticRunner(Node):
         cfg = self.config
         goal.speed_m_s = float(cfg.speed_m_s)
         goal.timeout_s = float(timeout_s or cfg.hand_timeout_s)
-        await self._ready(self._hand, what, cfg.service_timeout_s)
-        handle = await self._wait(self._hand.send_goal_async(goal), cfg.service_timeout_s,
-                                  f"{what} (goal)")
-        if not handle.accepted:
-            raise StepFailed(f"{what}: goal rejected", "hand_failed")
-        try:
-            wrapped = await self._wait(handle.get_result_async(), goal.timeout_s + 5.0, what)
-        except StepFailed:
-            handle.cancel_goal_async()
-            raise
-        result = wrapped.result
+        result = await self._action_result(self._hand, goal, what, goal.timeout_s + 5.0,
+                                           goal_timeout_s=cfg.service_timeout_s,
+                                           rejected_outcome="hand_failed")
         if tolerate_timeout and result.code == TactileHandCommand.Result.TIMEOUT:
             return result
         if result.code != TactileHandCommand.Result.SUCCEEDED:

@@ -42,7 +42,6 @@ from rclpy.action import ActionClient
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.task import Future
 from regrasp_cell_interfaces.action import GripperCommand, MoveArm
 from regrasp_cell_interfaces.msg import (
     CellStatus,
@@ -78,6 +77,7 @@ from regrasp_cell.regrasp.task import (
     sample_platform_pick,
     top_down_grasp,
 )
+from regrasp_cell.ros import steps
 from regrasp_cell.ros.conversions import (
     matrix_from_pose,
     pose_from_matrix,
@@ -194,12 +194,10 @@ class Cube(enum.Enum):
     ON_PLATFORM = "on_platform"
 
 
-class StepFailed(Exception):  # noqa: N818
+class StepFailed(steps.StepFailed):
     """A step of a trial could not be done; `outcome` and the message go into the record."""
 
-    def __init__(self, reason: str, outcome: str = "failed") -> None:
-        super().__init__(reason)
-        self.outcome = outcome
+    default_outcome = "failed"
 
 
 def _pair(name: str, value: list[float]) -> tuple[float, float]:
@@ -345,8 +343,10 @@ def _point(v: np.ndarray) -> Point:
     return Point(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
-class RegraspRunner(Node):
+class RegraspRunner(steps.RunnerSteps, Node):
     """Runs the regrasp campaign; stops its cell when the campaign has ended."""
+
+    step_failed = StepFailed
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("regrasp_runner", **node_kwargs)
@@ -442,72 +442,12 @@ class RegraspRunner(Node):
         self._hidden_params = msg.hidden_params_json
 
     # ------------------------------------------------------------------ async helpers
-    async def _sleep(self, seconds: float, *, steady: bool = False) -> None:
-        done = Future()
-        timer = self.create_timer(
-            seconds, lambda: done.done() or done.set_result(True),
-            clock=self._steady if steady else self.get_clock(),
-        )
-        try:
-            await done
-        finally:
-            self.destroy_timer(timer)
-
-    async def _wait(self, future: Future, timeout_s: float, what: str, *,
-                    steady: bool = False) -> Any:
-        """The future's result; StepFailed naming `what` after `timeout_s` (node clock)."""
-        if not future.done():
-            finished = Future()
-            future.add_done_callback(lambda _: finished.done() or finished.set_result(True))
-            timer = self.create_timer(
-                timeout_s, lambda: finished.done() or finished.set_result(False),
-                clock=self._steady if steady else self.get_clock(),
-            )
-            try:
-                ok = await finished
-            finally:
-                self.destroy_timer(timer)
-            if not ok:
-                self.get_logger().warning(f"{what}: no answer within {timeout_s:g} s")
-                raise StepFailed(f"{what}: no answer within {timeout_s:g} s", "timeout")
-        result = future.result()
-        if result is None:
-            raise StepFailed(f"{what}: the call failed", "failed")
-        return result
-
-    async def _ready(self, client: Any, what: str, timeout_s: float, *,
-                     steady: bool = False) -> None:
-        """Wait for a server; the deadline is in the node clock (or wall when `steady`), with
-        a wall-time backstop of 10x for a simulated clock that does not run."""
-        is_ready = client.server_is_ready if isinstance(client, ActionClient) else (
-            client.service_is_ready
-        )
-        start_wall, start = time.monotonic(), self.get_clock().now()
-        while not is_ready():
-            wall = time.monotonic() - start_wall
-            waited = wall if steady else (self.get_clock().now() - start).nanoseconds * 1e-9
-            if waited > timeout_s or wall > 10 * timeout_s:
-                raise StepFailed(f"{what}: not available within {timeout_s:g} s", "timeout")
-            await self._sleep(0.02, steady=True)
-
     async def _call(self, client: Any, request: Any, what: str) -> Any:
-        await self._ready(client, what, self.config.service_timeout_s)
-        response = await self._wait(client.call_async(request), self.config.service_timeout_s,
-                                    what)
-        return response
+        return await self._service_answer(client, request, what, self.config.service_timeout_s)
 
     async def _action(self, client: ActionClient, goal: Any, what: str, timeout_s: float) -> Any:
-        await self._ready(client, what, self.config.service_timeout_s)
-        handle = await self._wait(client.send_goal_async(goal), self.config.service_timeout_s,
-                                  f"{what} (goal)")
-        if not handle.accepted:
-            raise StepFailed(f"{what}: goal rejected", "failed")
-        try:
-            wrapped = await self._wait(handle.get_result_async(), timeout_s, what)
-        except StepFailed:
-            handle.cancel_goal_async()
-            raise
-        return wrapped.result
+        return await self._action_result(client, goal, what, timeout_s,
+                                         goal_timeout_s=self.config.service_timeout_s)
 
     async def _move_to(self, T_world_hand: np.ndarray, what: str) -> None:
         if self._hand_pose is not None:

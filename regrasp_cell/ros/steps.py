@@ -1,0 +1,121 @@
+"""Awaitable building blocks of the cells' FSM trial runners: sleep, bounded waits for a ROS
+future and for a service or action server, each failure a `StepFailed` naming the step.
+
+The runners' state handlers are `async def` callbacks of one executor; these helpers yield to it
+while they wait, so the drivers' answers and the simulated clock keep arriving. Deadlines are in
+the node's clock (simulated seconds under use_sim_time: a physical motion takes the same budget
+however fast the simulator runs) or, with `steady`, in wall seconds; a node-clock deadline also
+has a wall backstop of `WALL_BACKSTOP` times its length, for a simulated clock that has stopped.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from rclpy.action import ActionClient
+from rclpy.clock import Clock
+from rclpy.node import Node
+from rclpy.task import Future
+
+WALL_BACKSTOP = 10.0
+POLL_S = 0.02  # wall period of the server-ready check
+
+
+class StepFailed(Exception):  # noqa: N818 (a step's outcome, not only an error)
+    """A step of a trial could not be done; `outcome` and the message go into the record."""
+
+    default_outcome = "failed"
+
+    def __init__(self, reason: str, outcome: str | None = None) -> None:
+        super().__init__(reason)
+        self.outcome = outcome or self.default_outcome
+
+
+class RunnerSteps:
+    """Mixin for a runner `Node`: `_sleep`, `_wait` and `_ready` raising `step_failed`.
+
+    A runner sets `step_failed` to its own StepFailed subclass (its default outcome) and
+    `_steady` to a steady Clock in its constructor."""
+
+    step_failed: type[StepFailed] = StepFailed
+    timeout_outcome = "timeout"
+    _steady: Clock
+
+    async def _sleep(self: Any, seconds: float, *, steady: bool = False) -> None:
+        """Yield to the executor for `seconds` (node clock, or wall when `steady`)."""
+        node: Node = self
+        done = Future()
+        timer = node.create_timer(seconds, lambda: done.done() or done.set_result(True),
+                                  clock=self._steady if steady else node.get_clock())
+        try:
+            await done
+        finally:
+            node.destroy_timer(timer)
+
+    async def _wait(self: Any, future: Future, timeout_s: float, what: str, *,
+                    steady: bool = False) -> Any:
+        """The future's result; step_failed naming `what` when `timeout_s` passes first, or
+        when the call ended without a result."""
+        node: Node = self
+        if not future.done():
+            finished = Future()
+            future.add_done_callback(lambda _: finished.done() or finished.set_result(True))
+            timers = [node.create_timer(
+                timeout_s, lambda: finished.done() or finished.set_result(False),
+                clock=self._steady if steady else node.get_clock())]
+            if not steady:
+                timers.append(node.create_timer(
+                    WALL_BACKSTOP * timeout_s,
+                    lambda: finished.done() or finished.set_result(False),
+                    clock=self._steady))
+            try:
+                answered = await finished
+            finally:
+                for timer in timers:
+                    node.destroy_timer(timer)
+            if not answered:
+                node.get_logger().warning(f"{what}: no answer within {timeout_s:g} s")
+                raise self.step_failed(f"{what}: no answer within {timeout_s:g} s",
+                                       self.timeout_outcome)
+        result = future.result()
+        if result is None:
+            raise self.step_failed(f"{what}: the call failed")
+        return result
+
+    async def _ready(self: Any, client: Any, what: str, timeout_s: float, *,
+                     steady: bool = False) -> None:
+        """Wait until a service client's or action client's server is available."""
+        node: Node = self
+        is_ready = (client.server_is_ready if isinstance(client, ActionClient)
+                    else client.service_is_ready)
+        start_wall, start_ns = time.monotonic(), node.get_clock().now().nanoseconds
+        while not is_ready():
+            wall = time.monotonic() - start_wall
+            waited = wall if steady else (node.get_clock().now().nanoseconds - start_ns) * 1e-9
+            if waited > timeout_s or wall > WALL_BACKSTOP * timeout_s:
+                raise self.step_failed(f"{what}: not available within {timeout_s:g} s",
+                                       self.timeout_outcome)
+            await self._sleep(POLL_S, steady=True)
+
+    async def _service_answer(self: Any, client: Any, request: Any, what: str,
+                              timeout_s: float) -> Any:
+        """Wait for the server, call it, wait for the answer (each within `timeout_s`)."""
+        await self._ready(client, what, timeout_s)
+        return await self._wait(client.call_async(request), timeout_s, what)
+
+    async def _action_result(self: Any, client: ActionClient, goal: Any, what: str,
+                             timeout_s: float, *, goal_timeout_s: float,
+                             rejected_outcome: str | None = None) -> Any:
+        """Send the goal (server and acceptance within `goal_timeout_s`) and wait `timeout_s`
+        for its result; a goal whose result does not come is canceled."""
+        await self._ready(client, what, goal_timeout_s)
+        handle = await self._wait(client.send_goal_async(goal), goal_timeout_s, f"{what} (goal)")
+        if not handle.accepted:
+            raise self.step_failed(f"{what}: goal rejected", rejected_outcome)
+        try:
+            wrapped = await self._wait(handle.get_result_async(), timeout_s, what)
+        except StepFailed:
+            handle.cancel_goal_async()
+            raise
+        return wrapped.result

@@ -1,0 +1,123 @@
+"""The runners' shared step helpers: deadlines, the wall backstop, failures with outcomes."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.task import Future
+from regrasp_cell_interfaces.action import GripperCommand
+from std_srvs.srv import Trigger
+
+from regrasp_cell.ros import steps
+
+pytestmark = pytest.mark.ros
+
+
+class Failed(steps.StepFailed):
+    default_outcome = "not_counted"
+
+
+class Runner(steps.RunnerSteps, Node):
+    step_failed = Failed
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("steps_runner", **kwargs)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def run(ros, coroutine, timeout_s: float = 10.0):
+    """Run `coroutine` as an executor task; its result, or the exception it raised."""
+    async def captured():
+        try:
+            return await coroutine
+        except Exception as error:  # the test inspects it
+            return error
+
+    task = ros.executor.create_task(captured())
+    assert ros.spin_until(task.done, timeout_s)
+    return task.result()
+
+
+def test_wait_gives_the_result_or_a_timeout_naming_the_step(ros) -> None:
+    runner = ros.add(Runner(context=ros.context))
+    done = Future()
+    done.set_result(7)
+    assert run(ros, runner._wait(done, 1.0, "ready")) == 7
+    error = run(ros, runner._wait(Future(), 0.2, "gripper close"))
+    assert isinstance(error, Failed) and error.outcome == "timeout"
+    assert "gripper close: no answer within 0.2 s" in str(error)
+    failed = Future()
+    failed.set_result(None)
+    error = run(ros, runner._wait(failed, 1.0, "move"))
+    assert isinstance(error, Failed) and error.outcome == "not_counted"
+
+
+def test_a_stopped_simulated_clock_ends_the_wait_at_the_wall_backstop(ros) -> None:
+    runner = ros.add(Runner(context=ros.context,
+                            parameter_overrides=[Parameter("use_sim_time", value=True)]))
+    t0 = time.monotonic()
+    error = run(ros, runner._wait(Future(), 0.05, "lift"), timeout_s=5.0)
+    waited = time.monotonic() - t0
+    assert isinstance(error, Failed) and error.outcome == "timeout"
+    # no /clock: only the wall backstop (10 x 0.05 s) can end it
+    assert steps.WALL_BACKSTOP * 0.05 <= waited < 5.0
+
+
+def test_service_answer_and_a_missing_server(ros) -> None:
+    runner = ros.add(Runner(context=ros.context))
+    server = ros.node("server")
+    server.create_service(Trigger, "/steps_test/ok",
+                          lambda _req, res: setattr(res, "success", True) or res)
+    client = runner.create_client(Trigger, "/steps_test/ok",
+                                  callback_group=ReentrantCallbackGroup())
+    answer = run(ros, runner._service_answer(client, Trigger.Request(), "ok", 5.0))
+    assert answer.success
+    missing = runner.create_client(Trigger, "/steps_test/missing")
+    error = run(ros, runner._service_answer(missing, Trigger.Request(), "platform pose", 0.2))
+    assert isinstance(error, Failed) and error.outcome == "timeout"
+    assert "platform pose: not available within 0.2 s" in str(error)
+
+
+def test_rejected_goal_and_a_result_that_does_not_come_is_canceled(ros) -> None:
+    runner = ros.add(Runner(context=ros.context))
+    server_node = ros.node("gripper")
+    canceled = []
+
+    async def never_finishes(handle):
+        while not handle.is_cancel_requested:
+            await steps_sleep(server_node, 0.01)
+        canceled.append(True)
+        handle.canceled()
+        return GripperCommand.Result()
+
+    def accept_close_only(goal):
+        return GoalResponse.ACCEPT if goal.command == 1 else GoalResponse.REJECT
+
+    ActionServer(server_node, GripperCommand, "/steps_test/gripper", never_finishes,
+                 goal_callback=accept_close_only, cancel_callback=lambda _h: CancelResponse.ACCEPT,
+                 callback_group=ReentrantCallbackGroup())
+    client = ActionClient(runner, GripperCommand, "/steps_test/gripper",
+                          callback_group=ReentrantCallbackGroup())
+    error = run(ros, runner._action_result(client, GripperCommand.Goal(command=0), "open", 1.0,
+                                           goal_timeout_s=5.0, rejected_outcome="hand_failed"))
+    assert isinstance(error, Failed) and error.outcome == "hand_failed"
+    assert "open: goal rejected" in str(error)
+    error = run(ros, runner._action_result(client, GripperCommand.Goal(command=1), "close", 0.3,
+                                           goal_timeout_s=5.0))
+    assert isinstance(error, Failed) and error.outcome == "timeout"
+    assert ros.spin_until(lambda: canceled == [True], 5.0)
+
+
+async def steps_sleep(node: Node, seconds: float) -> None:
+    done = Future()
+    timer = node.create_timer(seconds, lambda: done.done() or done.set_result(True))
+    try:
+        await done
+    finally:
+        node.destroy_timer(timer)
