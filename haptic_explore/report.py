@@ -236,7 +236,8 @@ def write_report(runs: Sequence[RunRecord], out_dir: Path | str, *, title: str =
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     objects, _ = _groups(runs)
-    failed = [r for r in runs if r not in completed(runs)]
+    done = {id(r) for r in completed(runs)}
+    failed = [r for r in runs if id(r) not in done]
     figure3(runs, out / "fig3_explored_points.png")
     figure5(runs, out / "fig5_convergence_stability.png")
     n_probes = sum(len(r.probes) for r in runs)

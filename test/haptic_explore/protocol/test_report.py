@@ -1,5 +1,7 @@
 """Tables 1-5 and the figures on hand-made run records."""
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -88,3 +90,19 @@ def test_write_report_writes_markdown_and_figures(runs, tmp_path):
     for png in ("fig3_explored_points.png", "fig5_convergence_stability.png"):
         data = (tmp_path / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_shards_are_pooled_and_overlapping_ones_refused(runs, monkeypatch, tmp_path):
+    from haptic_explore import report_cli
+
+    shards = {"bottle_shard": runs[:4], "pipe_shard": runs[4:], "again": runs[:1]}
+    monkeypatch.setattr(report_cli, "runs_from_campaign",
+                        lambda folder: (shards[folder.name], [f"note of {folder.name}"]))
+    pooled, notes = report_cli.pooled_runs([tmp_path / "bottle_shard", tmp_path / "pipe_shard"])
+    assert pooled == runs[:4] + runs[4:]
+    assert notes == ["bottle_shard: note of bottle_shard", "pipe_shard: note of pipe_shard"]
+    with pytest.raises(ValueError, match="bottle_shard and again both hold run 0 of grid"):
+        report_cli.pooled_runs([tmp_path / "bottle_shard", tmp_path / "again"])
+    # records equal in content (a bag copied) are still told apart
+    out = write_report([*runs, copy.deepcopy(runs[0])], tmp_path / "report")
+    assert "7 runs (6 completed)" in out.read_text()

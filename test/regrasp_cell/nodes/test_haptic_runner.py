@@ -9,6 +9,7 @@ redone run asks for the same first probes as the killed one).
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -147,6 +148,11 @@ def test_protocol_campaign_records_probes_and_lifts_resumes_and_reports(ros, tmp
     text = (out / "report.md").read_text()
     assert "2 runs (2 completed), 8 probes, 4 lifts." in text
     assert "| Exp 1 |" in text and (out / "fig5_convergence_stability.png").exists()
+    # campaigns are pooled as shards of one protocol: one that repeats runs, or is missing,
+    # is refused (the pooling itself: test/haptic_explore/protocol/test_report.py)
+    shutil.copytree(folder, tmp_path / "bags" / "t_copy")
+    assert report_main(["t", "t_copy", "--bag-root", str(tmp_path / "bags")]) == 2
+    assert report_main(["t", "missing", "--bag-root", str(tmp_path / "bags")]) == 2
 
 
 def test_state_machine_and_bad_parameters():
