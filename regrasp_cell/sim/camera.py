@@ -133,7 +133,8 @@ class _SceneMesher:
 
     def _build(self, body: int, link: int) -> Mesh | None:
         meshes: list[Mesh] = []
-        for sd in p.getCollisionShapeData(body, link, physicsClientId=self.cid):
+        for index, sd in enumerate(p.getCollisionShapeData(body, link,
+                                                           physicsClientId=self.cid)):
             geom, dims, fname = sd[2], tuple(sd[3]), sd[4]
             lpos, lorn = np.asarray(sd[5]), np.asarray(sd[6])
             if geom == p.GEOM_MESH:
@@ -145,8 +146,11 @@ class _SceneMesher:
                         self.file_cache[fk] = [m for m in map(_hull, parts) if m is not None]
                     local = self.file_cache[fk]
                 else:
-                    # meshes made from vertices: pybullet returns them in the link COM frame
-                    _, v = p.getMeshData(body, link, physicsClientId=self.cid)
+                    # meshes made from vertices, one hull per part of a compound: without
+                    # collisionShapeIndex pybullet returns the vertices of all parts (their hull
+                    # made a pan a solid puck), in the link COM frame either way
+                    _, v = p.getMeshData(body, link, collisionShapeIndex=index,
+                                         physicsClientId=self.cid)
                     m = _hull(np.asarray(v, float))
                     meshes.extend([m] if m is not None else [])
                     continue

@@ -264,3 +264,24 @@ def test_noisy_cube_cloud_lies_on_the_cube_within_the_noise():
     assert np.median(np.abs(r)) < np.median(s) + noise.quantization_m
     assert np.std(r) > 0.3 * np.median(s)  # and the noise is really there
     w.close()
+
+
+def test_compound_objects_are_seen_part_by_part():
+    """The open basket is seen with its floor inside the walls, not as the closed hull of its
+    parts (pybullet returns every part's vertices unless asked for one shape)."""
+    top = CameraConfig(name="top", eye=(0.45, 0.0, 1.2), target=(0.45, 0.0, 0.0),
+                       up=(1.0, 0.0, 0.0))
+    w = make_world(cameras=(top,), robot=False)
+    name = w.spawn("basket", (0.45, 0.0, 0.002))
+    w.step(120)
+    (x, y, z), _ = w.pose(name)
+    shot = w.cameras.capture("top")
+    basket = shot.body_ids == w.body_id(name)
+    pts = shot.points_world[basket]
+    # a patch inside the walls, away from the handle across the middle
+    inside = (np.abs(pts[:, 0] - x - 0.06) < 0.03) & (np.abs(pts[:, 1] - y) < 0.04)
+    assert inside.sum() > 50
+    floor_height = np.median(pts[inside, 2])
+    assert floor_height < 0.02, f"basket seen {floor_height * 1e3:.0f} mm above the table"
+    assert pts[:, 2].max() > 0.08  # and its walls up to the rim
+    w.close()
