@@ -10,12 +10,14 @@ pose_estimator:
   ros__parameters:
     objects: [pan, knife, basket]
     camera_positions_m: []        # no in-hand estimates in this cell
-    # the estimator scores a fit by the fraction of cluster points within 4 mm of its 3000-point
-    # model cloud: the large, thin-walled pan and basket reach only 0.17-0.55 at good poses
-    # (the knife 0.9-0.98; docs/grasp_drop.md). A low threshold keeps them; the report
-    # measures the estimates against ground truth.
+    # ICP refines and scores fitness (cluster points within 4 mm of the model) against
+    # model_max_points of the 20000 model points: the default 3000 are ~8 mm apart on the
+    # large, thin-walled pan and basket, too sparse for 4 mm (docs/grasp_drop.md, pose audit).
+    # With it the fitness at the true pose is 0.94-0.99 for all three objects, so the node's
+    # default threshold separates good estimates (pose audit, docs/grasp_drop.md).
     model_points: 20000
-    fitness_threshold: 0.15
+    model_max_points: 20000
+    fitness_threshold: 0.6
 
 grasp_drop_runner:
   ros__parameters:
@@ -36,6 +38,7 @@ grasp_drop_runner:
     importance_weighting: 0       # the paper's C = K(mu, mu) / n_h (section 4.4)
     importance_constant: 0.0
     best_n: 100                   # grasps drawn, sorted by density, submitted in order (5.2)
+    redrop_best_rejections: true  # best: re-drop (not counted) after a draw step iii rejected
     workspace_min_m: [0.15, -0.35, -0.02]   # wide enough for the floor to be a support plane
     workspace_max_m: [0.85, 0.45, 0.25]
     workspace_centre_xy_m: [0.50, 0.05]

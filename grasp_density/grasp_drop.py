@@ -16,14 +16,17 @@ functions here:
   needs to be remembered across a kill;
 - the planner's collision check (E_p): the hand's cuboids at the grasp and pre-grasp poses
   against the aligned object model and a floor plane defined below the real floor (the paper's
-  planner floor "a few centimeters below the foam surface").
+  planner floor "a few centimeters below the foam surface");
+- step iii over a trial's candidates (`choose_grasp`, 5.2: in decreasing density, the first
+  feasible one is executed) and where the next trial starts (`next_start`: step i, step ii at
+  the same pose, or a re-drop first).
 """
 
 from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -282,6 +285,78 @@ class GraspPlanner:
         return PlanCheck(False, "collision-free", hits, clearance)
 
 
+# ----------------------------------------------------------------------------- step iii, next start
+@dataclass(frozen=True)
+class Choice:
+    """What step iii makes of a trial's candidates: the grasp to execute (`outcome` ""), or the
+    one recorded with the trial's outcome (E_p, or unreachable with `index` -1)."""
+
+    index: int
+    outcome: str
+    rejected: int  # candidates of higher density, rejected (no IK solution, or E_p) before it
+    submitted: tuple[int, ...]  # candidates given to the planner's collision check, in order
+    check: PlanCheck | None
+
+
+def choose_grasp(densities: Sequence[float], reachable: Sequence[bool],
+                 check: Callable[[int], PlanCheck]) -> Choice:
+    """Step iii over a trial's candidates (5.2: "sorting these grasps in decreasing order of
+    probability ... sequentially submitted to the path planner and the first feasible grasp is
+    executed").
+
+    Candidates with an IK solution (`reachable`) go to the collision check `check(index)` in
+    decreasing density; the first collision-free one is executed. None reachable: UNREACHABLE
+    (not counted); every reachable one collides: E_p, recorded with the densest reachable one.
+    """
+    d = np.asarray(densities, float)
+    ok = np.asarray(reachable, bool)
+    if d.ndim != 1 or len(d) == 0 or not np.isfinite(d).all():
+        raise ValueError(f"densities: expected a non-empty finite 1-d sequence, got {d.shape}")
+    if ok.shape != d.shape:
+        raise ValueError(f"reachable: expected {len(d)} flags, got {ok.shape}")
+    order = [int(k) for k in np.argsort(-d, kind="stable")]
+    rank = {k: r for r, k in enumerate(order)}
+    submitted: list[int] = []
+    first: tuple[int, PlanCheck] | None = None
+    for k in (k for k in order if ok[k]):
+        submitted.append(k)
+        verdict = check(k)
+        if not verdict.collision:
+            return Choice(k, "", rank[k], tuple(submitted), verdict)
+        first = first or (k, verdict)
+    if first is None:
+        return Choice(-1, UNREACHABLE, len(d), (), None)
+    return Choice(first[0], PLANNER_COLLISION, rank[first[0]], tuple(submitted), first[1])
+
+
+class Start(enum.Enum):
+    """Where the trial after a given one starts."""
+
+    ESTIMATE = "estimate"  # step i: the object may have moved
+    SAME_POSE = "same_pose"  # step ii with the same estimate: the object did not move
+    REDROP = "redrop"  # the object is re-dropped first (a logged, uncounted respawn trial)
+
+
+def next_start(mode: str, outcome: str, *, redrop_best_rejections: bool) -> Start:
+    """Where the trial after one of `mode` ending in `outcome` starts.
+
+    5.1: "the FSM starts over at step ii, or at step i if the error involved an object
+    displacement": only a grasp rejected at step iii (E_p, no IK solution) leaves the object
+    where it was. A best-achievable trial rejected there had every candidate of its sorted
+    draw rejected; the next draw from the same density at the same pose holds the same
+    high-density grasps, so with `redrop_best_rejections` the object is re-dropped instead
+    (the paper is silent here; docs/grasp_drop.md).
+    """
+    error_class(outcome)
+    if mode not in MODES:
+        raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    if outcome not in (PLANNER_COLLISION, UNREACHABLE):
+        return Start.ESTIMATE
+    if mode == "best" and redrop_best_rejections:
+        return Start.REDROP
+    return Start.SAME_POSE
+
+
 # ----------------------------------------------------------------------------- the FSM
 class State(enum.Enum):
     IDLE = enum.auto()
@@ -308,6 +383,7 @@ class Trigger(enum.Enum):
     READY = enum.auto()
     NEED_POSE = enum.auto()
     HAVE_POSE = enum.auto()
+    REDROP = enum.auto()
     FOUND = enum.auto()
     NOT_FOUND = enum.auto()
     LEFT_WORKSPACE = enum.auto()
@@ -339,6 +415,7 @@ _ROWS = (
     (_S.BEGIN_TRIAL, _T.NEW_PHASE, _S.PREPARE_PHASE),
     (_S.BEGIN_TRIAL, _T.NEED_POSE, _S.ESTIMATE_POSE),          # i: after a physical attempt
     (_S.BEGIN_TRIAL, _T.HAVE_POSE, _S.PRODUCE_GRASP),          # ii: the object did not move
+    (_S.BEGIN_TRIAL, _T.REDROP, _S.RESPAWN),                   # best achievable rejected: new pose
     (_S.PREPARE_PHASE, _T.READY, _S.ESTIMATE_POSE),
     (_S.ESTIMATE_POSE, _T.FOUND, _S.PRODUCE_GRASP),
     (_S.ESTIMATE_POSE, _T.NOT_FOUND, _S.RECORD),               # pose failure: not counted

@@ -26,11 +26,16 @@ from scipy.spatial.transform import Rotation
 from grasp_density import grasp_drop as gd
 from grasp_density.projection import integrated_along_axis
 from grasp_density.se3_density import SE3Density
+from regrasp_cell.perception.symmetry import SymmetryGroup, rotation_angle_rad
 
 TRIALS_TOPIC = "/grasp_drop/trials"
 MODE_LABELS = {"initial": "initial densities", "demo": "demonstration-based initial",
                "empirical": "empirical densities", "best": "best achievable grasp"}
 DISPLAY_GAMMA = 0.3
+OBJECT_SYMMETRY = {"basket": SymmetryGroup.cyclic(2, "z")}
+"""Rotations that leave a catalog object unchanged (`regrasp_cell.sim.objects`): the basket's
+half turn about its z axis. An estimate off by one of them aligns the grasps as well as the
+true pose does, so the pose audit also reports the error modulo these."""
 VIEWS = {  # fixed gripper orientations of the projections: approach direction, closing axis
     "top, close along x": ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0)),
     "top, close along y": ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0)),
@@ -98,18 +103,21 @@ def fig15(rows: list[TrialRow]) -> dict[str, dict[str, gd.Counts]]:
     return {o: {m: table[o][m] for m in gd.MODES if m in table[o]} for o in table}
 
 
-def pose_errors(rows: list[TrialRow]) -> dict[str, tuple[float, float, int]]:
-    """object -> (median position error mm, median angle error deg, n) of the estimates."""
+def pose_errors(rows: list[TrialRow]) -> dict[str, tuple[float, float, float, int]]:
+    """object -> (median position error mm, median angle error deg, median angle error deg
+    modulo the object's symmetry `OBJECT_SYMMETRY`, n) of the estimates."""
     out = {}
     for name in sorted({r.object for r in rows}):
         pairs = [(r.T_world_perceived, r.T_world_true) for r in rows if r.object == name
                  and r.T_world_perceived is not None and r.T_world_true is not None]
         if not pairs:
             continue
+        group = OBJECT_SYMMETRY.get(name, SymmetryGroup.none())
         dp = [1000 * np.linalg.norm(a[:3, 3] - b[:3, 3]) for a, b in pairs]
-        da = [np.degrees(Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).magnitude())
-              for a, b in pairs]
-        out[name] = (float(np.median(dp)), float(np.median(da)), len(pairs))
+        da = [np.degrees(rotation_angle_rad(a[:3, :3], b[:3, :3])) for a, b in pairs]
+        ds = [np.degrees(rotation_angle_rad(a[:3, :3], b[:3, :3], group)) for a, b in pairs]
+        out[name] = (float(np.median(dp)), float(np.median(da)), float(np.median(ds)),
+                     len(pairs))
     return out
 
 
@@ -219,9 +227,10 @@ def write_report(campaign: str, rows: list[TrialRow], skipped: list[str], model_
              "pose failures, grasps without an IK solution, respawns, failures of the cell.",
              "", "![success rates](fig16_rates.png)", "",
              "## Pose estimates against ground truth", "",
-             "| object | median position error (mm) | median angle error (deg) | estimates |",
-             "|---|---:|---:|---:|"]
-    lines += [f"| {o} | {e[0]:.1f} | {e[1]:.1f} | {e[2]} |" for o, e in errors.items()]
+             "| object | median position error (mm) | median angle error (deg) "
+             "| modulo symmetry (deg) | estimates |", "|---|---:|---:|---:|---:|"]
+    lines += [f"| {o} | {e[0]:.1f} | {e[1]:.1f} | {e[2]:.1f} | {e[3]} |"
+              for o, e in errors.items()]
     lines += ["", "## Where the time goes", "",
               "| outcome | trials | median wall s | total wall s |", "|---|---:|---:|---:|"]
     for outcome in gd.OUTCOMES:

@@ -12,7 +12,7 @@ Serves (all regrasp_cell_interfaces/srv unless said otherwise):
   of `reachability_batch`); answers the first reachable grasp and how many were rejected;
 - `~/set_density` (GraspDensitySet): load an npz under `model_folder`, or build the initial
   density (section 4.3, `grasp_density.visual_cues.initial_density`) from a PointCloud2;
-- `~/set_particles` (GraspDropSetParticles): a density whose particles are given grasps
+- `~/set_particles` (GraspDensitySetParticles): a density whose particles are given grasps
   (demonstrations, an expert planner's grasps; paper 001, 6.1), kept in the object frame;
 - `~/fit` (GraspDensityFit): empirical density of successful grasps with importance weights
   (eq. 14-15, `grasp_density.importance`), saved under `model_folder`;
@@ -42,7 +42,7 @@ from regrasp_cell_interfaces.srv import (
     GraspDensityFit,
     GraspDensitySample,
     GraspDensitySet,
-    GraspDropSetParticles,
+    GraspDensitySetParticles,
 )
 from std_srvs.srv import Trigger
 
@@ -175,7 +175,7 @@ class GraspDensityServer(Node):
         )
         self.create_service(GraspDensitySet, "~/set_density", guarded(self, self._on_set))
         self.create_service(
-            GraspDropSetParticles, "~/set_particles", guarded(self, self._on_set_particles)
+            GraspDensitySetParticles, "~/set_particles", guarded(self, self._on_set_particles)
         )
         self.create_service(GraspDensityFit, "~/fit", guarded(self, self._on_fit))
         self.create_service(Trigger, "~/status", guarded(self, self._on_status))
@@ -355,8 +355,8 @@ class GraspDensityServer(Node):
         return response
 
     def _on_set_particles(
-        self, request: GraspDropSetParticles.Request, response: GraspDropSetParticles.Response
-    ) -> GraspDropSetParticles.Response:
+        self, request: GraspDensitySetParticles.Request, response: GraspDensitySetParticles.Response
+    ) -> GraspDensitySetParticles.Response:
         if not _NAME.match(request.object):
             raise ValueError(
                 f"object: expected a plain name (letters, digits, _ and -), got {request.object!r}"

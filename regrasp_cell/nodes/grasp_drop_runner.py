@@ -8,6 +8,8 @@ plan (the arm's reachability of grasp and pre-grasp, then the hand against the f
 aligned object model: E_p), approach, close, lift, check the finger
 gap (collision, empty gripper, drop during the lift: E_r), drop from `drop_height_m` and
 repeat. Pose failures, grasps without an IK solution and respawns are recorded, not counted.
+After a rejection at step iii the next trial starts at step ii with the same estimate (5.1),
+except in best achievable, where the object is re-dropped first (`gd.next_start`).
 The protocol of section 5 (`grasp_density.grasp_drop.protocol`) runs per object: initial
 density from the object's cloud (edge cues, server `~/set_density`), optionally a
 demonstration-based initial density (box planner grasps as particles, server
@@ -35,7 +37,6 @@ from rclpy.action import ActionClient
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.task import Future
 from regrasp_cell_interfaces.action import GripperCommand, MoveArm
 from regrasp_cell_interfaces.msg import CellStatus, GraspDropTrial, GripperState, TrialEvent
 from regrasp_cell_interfaces.srv import (
@@ -48,7 +49,7 @@ from regrasp_cell_interfaces.srv import (
     GraspDensityFit,
     GraspDensitySample,
     GraspDensitySet,
-    GraspDropSetParticles,
+    GraspDensitySetParticles,
     RandomizeWorld,
     RemoveObject,
     SpawnObject,
@@ -61,6 +62,7 @@ from grasp_density import grasp_drop as gd
 from grasp_density.grasp_drop import State, Trigger
 from grasp_density.grasp_drop_report import successful_grasps
 from regrasp_cell.fsm.machine import Snapshot
+from regrasp_cell.ros import steps
 from regrasp_cell.ros.conversions import (
     cloud_from_points,
     matrix_from_pose,
@@ -97,6 +99,9 @@ class GraspDropConfig:
         0, "GraspDensityFit weighting: 0 paper C = K(mu,mu)/n_h, 1 given C, 2 C = 0 (eq. 14)")
     importance_constant: float = param(0.0, "C when importance_weighting is 1")
     best_n: int = param(100, "grasps drawn and sorted per best-achievable trial (5.2)")
+    redrop_best_rejections: bool = param(
+        True, "re-drop the object (logged, not counted) after a best-achievable trial whose "
+        "every candidate step iii rejected, instead of drawing again at the same pose")
     workspace_min_m: list[float] = param([0.15, -0.35, -0.02], "workspace box low corner (m)")
     workspace_max_m: list[float] = param([0.85, 0.45, 0.25], "workspace box high corner (m)")
     workspace_centre_xy_m: list[float] = param([0.5, 0.05], "where objects are dropped (m)")
@@ -157,12 +162,10 @@ class GraspDropConfig:
                            attempts_factor=self.attempts_factor)
 
 
-class StepFailed(Exception):  # noqa: N818
+class StepFailed(steps.StepFailed):
     """A step could not be done; `outcome` goes into the record (default: not counted)."""
 
-    def __init__(self, reason: str, outcome: str = gd.FAILED) -> None:
-        super().__init__(reason)
-        self.outcome = outcome
+    default_outcome = gd.FAILED
 
 
 @dataclass
@@ -190,8 +193,10 @@ def _point(v: list[float]) -> Point:
     return Point(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
-class GraspDropRunner(Node):
+class GraspDropRunner(steps.RunnerSteps, Node):
     """Runs a grasp-and-drop campaign over objects and densities; stops its cell at the end."""
+
+    step_failed = StepFailed
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("grasp_drop_runner", **node_kwargs)
@@ -216,7 +221,7 @@ class GraspDropRunner(Node):
         self._index = client(GetCampaignIndex, "/bag_recorder/get_index")
         self._sample = client(GraspDensitySample, "/grasp_density_server/sample")
         self._set = client(GraspDensitySet, "/grasp_density_server/set_density")
-        self._particles = client(GraspDropSetParticles, "/grasp_density_server/set_particles")
+        self._particles = client(GraspDensitySetParticles, "/grasp_density_server/set_particles")
         self._fit = client(GraspDensityFit, "/grasp_density_server/fit")
         self._box_plan = client(BoxGraspPlan, "/box_grasp_planner/plan")
         self._gripper_state: GripperState | None = None
@@ -232,6 +237,7 @@ class GraspDropRunner(Node):
         self.estimate: tuple[np.ndarray, float] | None = None
         self.pose_failures = 0
         self.unreachable_in_row = 0
+        self.redrop_pending = False  # re-drop before the next trial (`gd.next_start`)
         self._failures_in_row = 0
         self._last_stamp_ns = 0
         self._finish_reason = "done"
@@ -264,46 +270,17 @@ class GraspDropRunner(Node):
         mode = mode or ("empirical" if self.phase.mode == "best" else self.phase.mode)
         return f"{self.config.campaign}_{self.phase.object}_{mode}"
 
-    async def _sleep(self, seconds: float, *, steady: bool = False) -> None:
-        done = Future()
-        timer = self.create_timer(seconds, lambda: done.done() or done.set_result(True),
-                                  clock=self._steady if steady else self.get_clock())
-        try:
-            await done
-        finally:
-            self.destroy_timer(timer)
-
     async def _call(self, client: Any, request: Any, what: str) -> Any:
         """A service answer; the deadline is wall time (services compute, the sim runs on)."""
-        timeout = self.config.service_timeout_s
-        start = time.monotonic()
-        while not client.service_is_ready():
-            if time.monotonic() - start > timeout:
-                raise StepFailed(f"{what}: {client.srv_name} not available")
-            await self._sleep(0.02, steady=True)
-        answer = await wait_for(self, client.call_async(request), timeout, steady=True)
-        if answer is None:
-            raise StepFailed(f"{what}: no answer within {timeout:g} s")
-        return answer
+        return await self._service_answer(client, request, what, self.config.service_timeout_s,
+                                          steady=True)
 
     async def _action(self, client: ActionClient, goal: Any, what: str, timeout_s: float) -> Any:
         """An action result; the goal is sent within a wall deadline, the result awaited in the
         node clock (a physical motion), canceled when it does not come."""
-        start = time.monotonic()
-        while not client.server_is_ready():
-            if time.monotonic() - start > self.config.service_timeout_s:
-                raise StepFailed(f"{what}: action server not available")
-            await self._sleep(0.02, steady=True)
-        handle = await wait_for(self, client.send_goal_async(goal), self.config.service_timeout_s,
-                                steady=True)
-        if handle is None or not handle.accepted:
-            raise StepFailed(f"{what}: goal not accepted")
-        wrapped = await wait_for(self, handle.get_result_async(), timeout_s)
-        if wrapped is None:
-            await wait_for(self, handle.cancel_goal_async(), self.config.service_timeout_s,
-                           steady=True)
-            raise StepFailed(f"{what}: no result within {timeout_s:g} s")
-        return wrapped.result
+        return await self._action_result(client, goal, what, timeout_s,
+                                         goal_timeout_s=self.config.service_timeout_s,
+                                         goal_steady=True)
 
     async def _move_to(self, T: np.ndarray, what: str, *, linear: bool) -> MoveArm.Result:
         goal = MoveArm.Goal(
@@ -398,6 +375,7 @@ class GraspDropRunner(Node):
         if not answer.success:
             raise StepFailed(f"spawn a {name}: {answer.message}")
         self.spawned[name] = answer.name
+        self.estimate, self.redrop_pending, self.unreachable_in_row = None, False, 0
         await self._sleep(self.config.settle_s)
         return answer.name
 
@@ -413,6 +391,8 @@ class GraspDropRunner(Node):
             self.trial.hidden_params = answer.hidden_params_json
         if self.prepared_phase != self.position.phase:
             return Trigger.NEW_PHASE, f"phase {self.position.phase}: {self.phase}"
+        if self.redrop_pending:
+            return Trigger.REDROP, "every best-achievable candidate was rejected at step iii"
         if self.estimate is not None:
             return Trigger.HAVE_POSE, "the object has not moved since its last estimate"
         return Trigger.NEED_POSE, "estimate the object pose (i)"
@@ -475,7 +455,7 @@ class GraspDropRunner(Node):
                 object_cloud=cloud, environment_cloud=environment), "box planner grasps")
             if not plan.ranked_grasps.poses:
                 raise StepFailed(f"demonstration density: no planner grasps: {plan.message}")
-            answer = await self._call(self._particles, GraspDropSetParticles.Request(
+            answer = await self._call(self._particles, GraspDensitySetParticles.Request(
                 object=name, grasps=plan.ranked_grasps, object_pose=object_pose, save=True),
                 f"demonstration density {name}")
         if not answer.success:
@@ -518,7 +498,6 @@ class GraspDropRunner(Node):
             self.pose_failures = 0
             return Trigger.LEFT_WORKSPACE, "pose failures in a row: put the object back"
         if self.config.max_unreachable and self.unreachable_in_row >= self.config.max_unreachable:
-            self.unreachable_in_row = 0
             return Trigger.LEFT_WORKSPACE, "no reachable grasp in this pose: put the object back"
         points = await self._capture_workspace()
         T, why, failure = await self._estimate_object(points)
@@ -539,9 +518,10 @@ class GraspDropRunner(Node):
 
     async def _respawn(self) -> tuple[Trigger, str]:
         trial = self._need_trial()
+        why = self.machine.snapshot.reason
+        trial.reason = f"re-drop: {why}" if self.redrop_pending else f"put back: {why}"
         name = await self._spawn_object(trial.rng)
         trial.outcome = gd.RESPAWNED
-        self.estimate = None
         return Trigger.RESPAWNED, f"object respawned as {name} (logged, not counted)"
 
     async def _produce_grasp(self) -> tuple[Trigger, str]:
@@ -566,9 +546,10 @@ class GraspDropRunner(Node):
                                if best else f"grasp of density {trial.density:.3g}")
 
     async def _plan(self) -> tuple[Trigger, str]:
-        """Submit the candidates in order (one, or best_n sorted by density for best
-        achievable): the first reachable, collision-free one is executed. None reachable:
-        not counted; reachable ones that all collide: E_p, recorded with the first of them."""
+        """Step iii over the trial's candidates (`gd.choose_grasp`): the arm's batch
+        reachability of grasp and pre-grasp, then the planner's collision check in decreasing
+        density; the first feasible candidate is executed. None reachable: not counted; every
+        reachable one colliding: E_p, recorded with the densest reachable one."""
         trial = self._need_trial()
         pairs = [(gd.retreat(T, self.config.approach_m), T) for T, _ in trial.candidates]
         poses = PoseArray(poses=[pose_from_matrix(T) for pair in pairs for T in pair])
@@ -578,23 +559,23 @@ class GraspDropRunner(Node):
         if not answer.success or len(answer.reachable) != len(poses.poses):
             raise StepFailed(f"reachability: {answer.message}")
         reachable = np.asarray(answer.reachable, bool).reshape(-1, 2).all(axis=1)
-        if not reachable.any():
+        planner = self.planners[self.phase.object]
+        choice = gd.choose_grasp(
+            [d for _, d in trial.candidates], reachable,
+            lambda k: planner.check(trial.T_world_object, list(pairs[k])))
+        trial.rejected = choice.rejected
+        if choice.outcome == gd.UNREACHABLE:
             trial.outcome, trial.reason = gd.UNREACHABLE, "no IK solution for the grasp"
             return Trigger.UNREACHABLE, trial.reason
-        planner, first = self.planners[self.phase.object], None
-        for k in np.flatnonzero(reachable):
-            check = planner.check(trial.T_world_object, list(pairs[k]))
-            first = first or (k, check)
-            if not check.collision:
-                trial.T_world_grasp, trial.density = trial.candidates[k]
-                trial.rejected = int(k)
-                return Trigger.FEASIBLE, (f"grasp {k + 1} of {len(pairs)} feasible, floor "
-                                          f"clearance {check.floor_clearance_m:.3f} m")
-        k, check = first
-        trial.T_world_grasp, trial.density = trial.candidates[k]
-        trial.rejected = int(k)
-        trial.outcome, trial.reason = gd.PLANNER_COLLISION, check.reason
-        return Trigger.PLANNER_COLLISION, f"E_p: {check.reason}"
+        trial.T_world_grasp, trial.density = trial.candidates[choice.index]
+        if choice.outcome == gd.PLANNER_COLLISION:
+            trial.outcome, trial.reason = gd.PLANNER_COLLISION, choice.check.reason
+            return Trigger.PLANNER_COLLISION, (
+                f"E_p: {choice.check.reason} ({len(choice.submitted)} reachable of "
+                f"{len(pairs)} collide)")
+        return Trigger.FEASIBLE, (
+            f"grasp {choice.rejected + 1} of {len(pairs)} feasible, floor clearance "
+            f"{choice.check.floor_clearance_m:.3f} m")
 
     def _move_failure(self, result: MoveArm.Result, what: str) -> tuple[Trigger, str] | None:
         """None for a successful move; the trigger of an E_r (collision, or blocked until the
@@ -603,7 +584,6 @@ class GraspDropRunner(Node):
         trial = self._need_trial()
         if result.code == MoveArm.Result.SUCCEEDED:
             return None
-        self.estimate = None
         reason = f"{what}: code {result.code} {result.message}".strip()
         if result.code in (MoveArm.Result.COLLISION, MoveArm.Result.TIMEOUT):
             trial.outcome, trial.reason = gd.COLLISION, reason
@@ -617,7 +597,6 @@ class GraspDropRunner(Node):
         trial = self._need_trial()
         T = trial.T_world_grasp
         await self._gripper(GripperCommand.Goal.OPEN, "open")
-        self.estimate = None
         pre = gd.retreat(T, self.config.approach_m)
         via = np.array(pre)
         via[2, 3] = max(pre[2, 3], self.config.transit_height_m)
@@ -676,7 +655,6 @@ class GraspDropRunner(Node):
 
     async def _recover(self) -> tuple[Trigger, str]:
         """After an E_r or a failure: open, back off up, go home (the object may have moved)."""
-        self.estimate = None
         try:
             await self._gripper(GripperCommand.Goal.OPEN, "open")
             result = await self._move_to(self._home(), "home", linear=False)
@@ -691,6 +669,11 @@ class GraspDropRunner(Node):
         trial = self._need_trial()
         if not trial.outcome:
             trial.outcome = gd.FAILED
+        start = gd.next_start(self.phases[trial.phase].mode, trial.outcome,
+                              redrop_best_rejections=self.config.redrop_best_rejections)
+        if start is not gd.Start.SAME_POSE:
+            self.estimate = None
+        self.redrop_pending = start is gd.Start.REDROP
         if trial.outcome in (gd.UNREACHABLE, gd.NO_PATH):
             self.unreachable_in_row += 1
             if self.unreachable_in_row >= self.config.max_unreachable > 0:

@@ -76,6 +76,10 @@ class PoseEstimatorNodeConfig:
         _DEFAULTS.fitness_threshold, "fraction of cluster points near the model to accept"
     )
     model_points: int = param(4000, "surface samples of each object model")
+    model_max_points: int = param(
+        _DEFAULTS.model_max_points,
+        "model points ICP refines and scores fitness against (at most model_points): large "
+        "thin-walled objects need more than the default for the 4 mm inlier distance")
     seed: int = param(0, "seed of model sampling and RANSAC")
 
     def __post_init__(self) -> None:

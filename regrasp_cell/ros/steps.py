@@ -99,18 +99,22 @@ class RunnerSteps:
             await self._sleep(POLL_S, steady=True)
 
     async def _service_answer(self: Any, client: Any, request: Any, what: str,
-                              timeout_s: float) -> Any:
-        """Wait for the server, call it, wait for the answer (each within `timeout_s`)."""
-        await self._ready(client, what, timeout_s)
-        return await self._wait(client.call_async(request), timeout_s, what)
+                              timeout_s: float, *, steady: bool = False) -> Any:
+        """Wait for the server, call it, wait for the answer (each within `timeout_s`; wall
+        seconds with `steady`, for a service that computes while the simulator runs on)."""
+        await self._ready(client, what, timeout_s, steady=steady)
+        return await self._wait(client.call_async(request), timeout_s, what, steady=steady)
 
     async def _action_result(self: Any, client: ActionClient, goal: Any, what: str,
                              timeout_s: float, *, goal_timeout_s: float,
+                             goal_steady: bool = False,
                              rejected_outcome: str | None = None) -> Any:
-        """Send the goal (server and acceptance within `goal_timeout_s`) and wait `timeout_s`
-        for its result; a goal whose result does not come is canceled."""
-        await self._ready(client, what, goal_timeout_s)
-        handle = await self._wait(client.send_goal_async(goal), goal_timeout_s, f"{what} (goal)")
+        """Send the goal (server and acceptance within `goal_timeout_s`, wall seconds with
+        `goal_steady`) and wait `timeout_s` (node clock: a physical motion) for its result; a
+        goal whose result does not come is canceled."""
+        await self._ready(client, what, goal_timeout_s, steady=goal_steady)
+        handle = await self._wait(client.send_goal_async(goal), goal_timeout_s, f"{what} (goal)",
+                                  steady=goal_steady)
         if not handle.accepted:
             raise self.step_failed(f"{what}: goal rejected", rejected_outcome)
         try:

@@ -141,3 +141,89 @@ def test_fsm_table_runs_a_trial_and_rejects_shortcuts():
     for state in (gd.State.APPROACH, gd.State.LIFT):
         assert {T.COLLIDED, T.NO_PATH, T.FAILED} <= set(m.allowed(state))
     assert "PLAN --> RECORD: PLANNER_COLLISION" in m.to_mermaid()
+
+
+def _fake_planner(colliding: set[int]):
+    """A collision check that collides for `colliding` candidates and logs what it was asked."""
+    asked: list[int] = []
+
+    def check(k: int) -> gd.PlanCheck:
+        asked.append(k)
+        hit = k in colliding
+        return gd.PlanCheck(hit, f"candidate {k} collides" if hit else "collision-free",
+                            5 * hit, 0.01)
+
+    return check, asked
+
+
+def test_best_achievable_submits_by_decreasing_density_and_executes_the_first_feasible():
+    # densities deliberately unsorted: step iii must order them itself
+    densities = [0.2, 0.9, 0.5, 0.7, 0.1, 0.8]
+    reachable = [True, True, True, False, True, True]
+    check, asked = _fake_planner(colliding={1, 5})
+    choice = gd.choose_grasp(densities, reachable, check)
+    # order by density: 1 (0.9), 5 (0.8), 3 (0.7, no IK: never submitted), 2 (0.5) ...
+    assert asked == [1, 5, 2] and choice.submitted == (1, 5, 2)
+    assert (choice.index, choice.outcome) == (2, "")
+    assert choice.rejected == 3  # two planner collisions and one without IK solution before it
+    assert not choice.check.collision
+    # the densest candidate feasible: executed, nothing rejected, nothing else asked
+    check, asked = _fake_planner(colliding=set())
+    choice = gd.choose_grasp(densities, reachable, check)
+    assert (choice.index, choice.rejected, asked) == (1, 0, [1])
+
+
+def test_best_achievable_is_e_p_when_every_reachable_candidate_collides():
+    densities = [0.3, 0.6, 0.9, 0.1]
+    check, asked = _fake_planner(colliding={0, 1, 2, 3})
+    choice = gd.choose_grasp(densities, [True, True, False, True], check)
+    assert asked == [1, 0, 3]  # every reachable one, in density order
+    assert choice.outcome == gd.PLANNER_COLLISION and gd.error_class(choice.outcome) == "e_p"
+    assert (choice.index, choice.rejected) == (1, 1)  # the densest reachable; 2 had no IK
+    assert choice.check.reason == "candidate 1 collides"
+    # nothing reachable: not counted, the planner is never asked
+    check, asked = _fake_planner(colliding=set())
+    choice = gd.choose_grasp(densities, [False] * 4, check)
+    assert (choice.outcome, choice.index, choice.rejected, asked) == (gd.UNREACHABLE, -1, 4, [])
+    assert gd.error_class(choice.outcome) == ""
+    # one random sample (initial, empirical): the same rule with one candidate
+    check, _ = _fake_planner(colliding={0})
+    assert gd.choose_grasp([0.4], [True], check).outcome == gd.PLANNER_COLLISION
+    for field, d, r in (("densities", [], []), ("densities", [math.nan], [True]),
+                        ("reachable", [0.1, 0.2], [True])):
+        with pytest.raises(ValueError, match=field):
+            gd.choose_grasp(d, r, check)
+
+
+def test_next_start_never_repeats_a_rejected_best_achievable_pose():
+    start = gd.next_start
+    for mode in ("initial", "demo", "empirical", "best"):
+        for outcome in (gd.SUCCESS, gd.EMPTY, gd.COLLISION, gd.DROPPED, gd.NO_PATH,
+                        gd.POSE_FAILED, gd.RESPAWNED, gd.FAILED):
+            assert start(mode, outcome, redrop_best_rejections=True) is gd.Start.ESTIMATE
+    # 5.1: a planner rejection leaves the object in place: step ii with the same estimate ...
+    for mode in ("initial", "demo", "empirical"):
+        for outcome in (gd.PLANNER_COLLISION, gd.UNREACHABLE):
+            assert start(mode, outcome, redrop_best_rejections=True) is gd.Start.SAME_POSE
+    # ... except best achievable, whose whole sorted draw was rejected there: re-drop first
+    for outcome in (gd.PLANNER_COLLISION, gd.UNREACHABLE):
+        assert start("best", outcome, redrop_best_rejections=True) is gd.Start.REDROP
+        assert start("best", outcome, redrop_best_rejections=False) is gd.Start.SAME_POSE
+    with pytest.raises(ValueError, match="mode"):
+        start("random", gd.SUCCESS, redrop_best_rejections=True)
+    with pytest.raises(ValueError, match="outcome"):
+        start("best", "grasped", redrop_best_rejections=True)
+
+
+def test_fsm_re_drops_after_a_rejected_best_achievable_trial():
+    m = gd.grasp_drop_machine()
+    T = gd.Trigger
+    for trigger in (T.START, T.NEED_POSE, T.FOUND, T.GRASP, T.PLANNER_COLLISION, T.NEXT,
+                    T.REDROP):
+        m.fire(trigger)
+    assert m.state is gd.State.RESPAWN
+    m.fire(T.RESPAWNED)
+    m.fire(T.NEXT)
+    m.fire(T.NEED_POSE)  # after the re-drop the pose is estimated again (step i)
+    assert m.state is gd.State.ESTIMATE_POSE
+    assert "BEGIN_TRIAL --> RESPAWN: REDROP" in m.to_mermaid()

@@ -13,8 +13,10 @@ from scipy.spatial.transform import Rotation
 from grasp_density.grasp_drop import error_class
 from grasp_density.grasp_drop_report import (
     TRIALS_TOPIC,
+    TrialRow,
     fig15,
     main,
+    pose_errors,
     read_trials,
     successful_grasps,
 )
@@ -108,10 +110,31 @@ def test_report_cli_writes_table_figures_and_summary(tmp_path: Path, capsys) -> 
     text = (out / "report.md").read_text()
     assert "| pan | initial densities | 2 | 3 | 5 | 0.200 | 0.400 | 2 |" in text
     assert "| knife | best achievable grasp | 1 | 1 | 0 | 0.500 | 0.500 | 4 |" in text
-    assert "| pan | 3.0 | 0.0 | 17 |" in text  # 3 mm estimate error, 17 valid estimates
+    assert "| pan | 3.0 | 0.0 | 0.0 | 17 |" in text  # 3 mm estimate error, 17 estimates
     assert (out / "fig16_rates.png").stat().st_size > 1000
     assert (out / "projections_pan.png").stat().st_size > 1000
     assert not (out / "projections_knife.png").exists()  # no saved knife density
     summary = json.loads((out / "summary.json").read_text())
     assert summary["table"]["pan"]["empirical"]["r_rp"] == pytest.approx(0.6)
     assert summary["trials"] == 23 and "pan | initial densities" in capsys.readouterr().out
+
+
+def test_pose_errors_count_the_baskets_half_turn_as_no_error() -> None:
+    T_true = np.eye(4)
+    T_true[:3, :3] = Rotation.from_rotvec([0.3, -0.2, 1.0]).as_matrix()
+
+    def row(name: str, k: int, rotvec_object: list[float]) -> TrialRow:
+        T = T_true.copy()
+        T[:3, :3] = T_true[:3, :3] @ Rotation.from_rotvec(rotvec_object).as_matrix()
+        T[:3, 3] += [0.002, 0.0, 0.0]
+        return TrialRow(k, name, "initial", "success", None, T, T_true, 1.0, 1.0)
+
+    half_z, half_x = [0.0, 0.0, np.pi], [np.pi, 0.0, 0.0]
+    rows = [row("basket", 0, half_z), row("basket", 1, half_z), row("basket", 2, half_x),
+            row("pan", 3, half_z)]
+    errors = pose_errors(rows)
+    mm, deg, sym, n = errors["basket"]
+    assert (n, mm) == (3, pytest.approx(2.0))
+    assert deg == pytest.approx(180.0) and sym == pytest.approx(0.0, abs=1e-6)
+    # the basket turned upside down is wrong either way; the pan has no symmetry
+    assert errors["pan"][1:3] == (pytest.approx(180.0), pytest.approx(180.0))

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import PoseArray, PoseStamped
 from rclpy.parameter import Parameter
-from regrasp_cell_interfaces.srv import GraspDensityEvaluate, GraspDropSetParticles
+from regrasp_cell_interfaces.srv import GraspDensityEvaluate, GraspDensitySetParticles
 from scipy.spatial.transform import Rotation
 
 from grasp_density import grasp_drop as gd
@@ -40,14 +40,14 @@ def test_set_particles_keeps_given_grasps_in_the_object_frame(ros, tmp_path: Pat
     node = ros.add(GraspDensityServer(context=ros.context, parameter_overrides=[
         Parameter("model_folder", value=str(tmp_path))]))
     asker = ros.node("asker")
-    set_particles = asker.create_client(GraspDropSetParticles,
+    set_particles = asker.create_client(GraspDensitySetParticles,
                                         "/grasp_density_server/set_particles")
     evaluate = asker.create_client(GraspDensityEvaluate, "/grasp_density_server/evaluate")
     T_obj = _matrix([0.2, -0.4, 1.1], [0.5, 0.1, 0.02])
     rng = np.random.default_rng(0)
     T_world_grasps = [T_obj @ _matrix(rng.normal(0, 1, 3), rng.normal(0, 0.05, 3))
                       for _ in range(5)]
-    request = GraspDropSetParticles.Request(object="demo_knife", save=True, sigma_t_mm=8.0)
+    request = GraspDensitySetParticles.Request(object="demo_knife", save=True, sigma_t_mm=8.0)
     request.grasps = PoseArray(poses=[pose_from_matrix(T) for T in T_world_grasps])
     request.object_pose = PoseStamped(pose=pose_from_matrix(T_obj))
     answer = ros.call(set_particles, request)
@@ -67,22 +67,22 @@ def test_set_particles_keeps_given_grasps_in_the_object_frame(ros, tmp_path: Pat
     assert d == pytest.approx(density.evaluate(expected[:1], density.quaternions_[:1])[0])
     assert d >= 0.2 * density.peak_kernel_value_
     # bad input answers success=false naming the field; the server keeps serving
-    for field, bad in (("object", GraspDropSetParticles.Request(object="a/b")),
-                       ("grasps.poses", GraspDropSetParticles.Request(object="x")),
-                       ("sigma_t_mm", GraspDropSetParticles.Request(
+    for field, bad in (("object", GraspDensitySetParticles.Request(object="a/b")),
+                       ("grasps.poses", GraspDensitySetParticles.Request(object="x")),
+                       ("sigma_t_mm", GraspDensitySetParticles.Request(
                            object="x", grasps=request.grasps, sigma_t_mm=float("nan")))):
         reply = ros.call(set_particles, bad)
         assert not reply.success and reply.message.startswith(field), reply.message
-    zero = GraspDropSetParticles.Request(object="x", grasps=PoseArray(poses=[
+    zero = GraspDensitySetParticles.Request(object="x", grasps=PoseArray(poses=[
         pose_from_matrix(np.eye(4))]))
     zero.grasps.poses[0].orientation.w = 0.0
     reply = ros.call(set_particles, zero)
     assert not reply.success and "grasps.poses[0]" in reply.message
 
 
-def _command(tmp_path: Path, trials_initial: int) -> list[str]:
+def _command(tmp_path: Path, trials_initial: int, **runner: object) -> list[str]:
     command = [str(Path(sys.executable).parent / "cell"), "grasp_drop"]
-    for key, value in {
+    settings = {
         "grasp_drop_runner.campaign": "e2e", "grasp_drop_runner.objects": "[knife]",
         "grasp_drop_runner.trials_initial": trials_initial,
         "grasp_drop_runner.trials_empirical": 0, "grasp_drop_runner.trials_best": 0,
@@ -91,7 +91,9 @@ def _command(tmp_path: Path, trials_initial: int) -> list[str]:
         "bag_recorder.bag_root": tmp_path / "bags",
         "grasp_density_server.model_folder": tmp_path / "models",
         "pose_estimator.objects": "[knife]",
-    }.items():
+    }
+    settings.update({f"grasp_drop_runner.{key}": value for key, value in runner.items()})
+    for key, value in settings.items():
         command += ["--set", f"{key}={value}"]
     return command
 
@@ -143,3 +145,37 @@ def test_small_campaign_is_killed_and_resumed(tmp_path: Path) -> None:
     errors = [1000 * np.linalg.norm(r.T_world_perceived[:3, 3] - r.T_world_true[:3, 3])
               for r in rows if r.T_world_perceived is not None and r.T_world_true is not None]
     assert errors and np.median(errors) < 5.0, errors
+
+
+@pytest.mark.campaign
+@pytest.mark.timeout(200)
+def test_best_achievable_re_drops_the_object_after_a_rejected_draw(tmp_path: Path) -> None:
+    """A best-only knife campaign whose planner floor (1 m) rejects every grasp: each trial
+    that step iii rejects (E_p, or no IK solution) is followed by a re-drop trial (logged, not
+    counted), so no two E_p trials share an object pose (before: one pose, 14 E_p in a row)."""
+    models = tmp_path / "models"
+    models.mkdir()
+    rng = np.random.default_rng(3)
+    quaternions = Rotation.random(60, random_state=4).as_quat()  # every approach direction
+    for mode in ("initial", "empirical"):
+        SE3Density().fit(rng.normal(0.0, 10.0, (60, 3)), quaternions).save(
+            models / f"e2e_knife_{mode}.npz")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    done = subprocess.run(_command(tmp_path, 0, trials_best=3, best_n=20, planner_floor_z_m=1.0),
+                          env=env, cwd=REPO, capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stderr[-3000:]
+    read = read_campaign(tmp_path / "bags" / "e2e", topics=[TRIALS_TOPIC])
+    records = [t.first(TRIALS_TOPIC) for t in read.trials]
+    outcomes = [r.outcome for r in records]
+    assert gd.count(outcomes).counted == 3 and outcomes.count(gd.PLANNER_COLLISION) == 3
+    assert all(r.mode == "best" for r in records)
+    rejected = [k for k, o in enumerate(outcomes) if o in (gd.PLANNER_COLLISION, gd.UNREACHABLE)]
+    assert rejected[-1] == len(records) - 1  # the campaign ends with its third E_p
+    for k in rejected[:-1]:
+        assert outcomes[k + 1] == gd.RESPAWNED, outcomes
+        assert records[k + 1].reason.startswith("re-drop"), records[k + 1].reason
+    e_p = [r for r in records if r.outcome == gd.PLANNER_COLLISION]
+    assert all(0 <= r.rejected < 20 and r.pose_valid and r.density > 0 for r in e_p)
+    xy = np.array([[r.object_perceived.position.x, r.object_perceived.position.y] for r in e_p])
+    gaps_mm = 1000 * np.linalg.norm(xy[:, None] - xy[None], axis=2)[np.triu_indices(3, 1)]
+    assert gaps_mm.min() > 1.0, gaps_mm
