@@ -274,7 +274,7 @@ def test_compound_objects_are_seen_part_by_part():
     w = make_world(cameras=(top,), robot=False)
     name = w.spawn("basket", (0.45, 0.0, 0.002))
     w.step(120)
-    (x, y, z), _ = w.pose(name)
+    (x, y, _), _ = w.pose(name)
     shot = w.cameras.capture("top")
     basket = shot.body_ids == w.body_id(name)
     pts = shot.points_world[basket]
