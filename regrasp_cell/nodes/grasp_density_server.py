@@ -61,6 +61,12 @@ MM_PER_M = 1000.0
 _NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
+def _check_object_name(name: str) -> None:
+    """Object names become file names: letters, digits, _ and - only."""
+    if not _NAME.match(name):
+        raise ValueError(f"object: expected a plain name (letters, digits, _ and -), got {name!r}")
+
+
 @dataclass(frozen=True)
 class GraspDensityServerConfig:
     model_folder: str = param("bags/models/grasp_density", "folder of the saved densities (npz)")
@@ -323,10 +329,7 @@ class GraspDensityServer(Node):
     def _on_set(
         self, request: GraspDensitySet.Request, response: GraspDensitySet.Response
     ) -> GraspDensitySet.Response:
-        if not _NAME.match(request.object):
-            raise ValueError(
-                f"object: expected a plain name (letters, digits, _ and -), got {request.object!r}"
-            )
+        _check_object_name(request.object)
         has_cloud = request.cloud.width * request.cloud.height > 0
         if bool(request.path) == has_cloud:
             raise ValueError("path, cloud: give exactly one of an npz path and a point cloud")
@@ -346,21 +349,13 @@ class GraspDensityServer(Node):
             density = self._initial_density(request)
             count = request.cloud.width * request.cloud.height
             source = f"initial density of a {count}-point cloud"
-        self._hold(request.object, density, source)
-        if request.save:
-            response.saved_path = self._save(request.object, density)
-        response.n_particles = int(density.n_particles_)
-        response.success = True
-        response.message = f"{request.object!r}: {source}, {density.n_particles_} particles"
-        return response
+        return self._stored(request, response, density, f"{source}, "
+                            f"{density.n_particles_} particles")
 
     def _on_set_particles(
         self, request: GraspDensitySetParticles.Request, response: GraspDensitySetParticles.Response
     ) -> GraspDensitySetParticles.Response:
-        if not _NAME.match(request.object):
-            raise ValueError(
-                f"object: expected a plain name (letters, digits, _ and -), got {request.object!r}"
-            )
+        _check_object_name(request.object)
         self._check_frame(request.grasps.header.frame_id, "grasps")
         self._check_frame(request.object_pose.header.frame_id, "object_pose")
         k = len(request.grasps.poses)
@@ -378,12 +373,16 @@ class GraspDensityServer(Node):
                                  f"got {value}")
             bandwidths[name] = value or getattr(self.config, name)
         density = SE3Density(**bandwidths).fit(p, q)
-        self._hold(request.object, density, f"{k} given grasps as particles")
+        return self._stored(request, response, density, f"{k} given grasps as particles")
+
+    def _stored(self, request: Any, response: Any, density: SE3Density, source: str) -> Any:
+        """Hold `density` as the request's object (and save it when asked): the answer."""
+        self._hold(request.object, density, source)
         if request.save:
             response.saved_path = self._save(request.object, density)
-        response.n_particles = k
+        response.n_particles = int(density.n_particles_)
         response.success = True
-        response.message = f"{request.object!r}: {k} grasps as particles"
+        response.message = f"{request.object!r}: {source}"
         return response
 
     def _initial_density(self, request: GraspDensitySet.Request) -> SE3Density:
@@ -421,10 +420,7 @@ class GraspDensityServer(Node):
     def _on_fit(
         self, request: GraspDensityFit.Request, response: GraspDensityFit.Response
     ) -> GraspDensityFit.Response:
-        if not _NAME.match(request.object):
-            raise ValueError(
-                f"object: expected a plain name (letters, digits, _ and -), got {request.object!r}"
-            )
+        _check_object_name(request.object)
         source_name = request.source or request.object
         h = self._density(source_name, "source" if request.source else "object")
         if request.object_poses.poses:  # else the grasps are in the object frame, any name
