@@ -197,6 +197,7 @@ class GraspDropRunner(steps.RunnerSteps, Node):
     """Runs a grasp-and-drop campaign over objects and densities; stops its cell at the end."""
 
     step_failed = StepFailed
+    timeout_outcome = gd.FAILED  # a step that timed out is a failed trial, not counted
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("grasp_drop_runner", **node_kwargs)

@@ -179,3 +179,14 @@ def test_best_achievable_re_drops_the_object_after_a_rejected_draw(tmp_path: Pat
     xy = np.array([[r.object_perceived.position.x, r.object_perceived.position.y] for r in e_p])
     gaps_mm = 1000 * np.linalg.norm(xy[:, None] - xy[None], axis=2)[np.triu_indices(3, 1)]
     assert gaps_mm.min() > 1.0, gaps_mm
+
+
+def test_step_failures_are_outcomes_the_accounting_knows() -> None:
+    """A timed-out or failed step ends the trial with an outcome eq. 17's accounting knows (a
+    timeout once crashed a campaign in next_start)."""
+    from grasp_density import grasp_drop as gd
+    from regrasp_cell.nodes.grasp_drop_runner import GraspDropRunner, StepFailed
+
+    for outcome in (GraspDropRunner.timeout_outcome, StepFailed("step").outcome):
+        gd.error_class(outcome)
+        assert gd.next_start("best", outcome, redrop_best_rejections=True) == gd.Start.ESTIMATE
