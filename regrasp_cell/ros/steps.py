@@ -33,10 +33,12 @@ class StepFailed(Exception):  # noqa: N818 (a step's outcome, not only an error)
 
 
 class RunnerSteps:
-    """Mixin for a runner `Node`: `_sleep`, `_wait` and `_ready` raising `step_failed`.
+    """Mixin for a runner `Node`: sleeps, bounded waits, server-ready checks and service and
+    action calls, each failure raising `step_failed`.
 
-    A runner sets `step_failed` to its own StepFailed subclass (its default outcome) and
-    `_steady` to a steady Clock in its constructor."""
+    A runner sets `step_failed` to its own StepFailed subclass (its default outcome),
+    `timeout_outcome` when its accounting has no "timeout", and `_steady` to a steady Clock in
+    its constructor."""
 
     step_failed: type[StepFailed] = StepFailed
     timeout_outcome = "timeout"
