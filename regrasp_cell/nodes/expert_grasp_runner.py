@@ -328,20 +328,8 @@ class ExpertGraspRunner(steps.RunnerSteps, Node):
         return result
 
     async def _fresh_gripper_state(self) -> GripperState:
-        since = self.get_clock().now().nanoseconds
-        start_wall = time.monotonic()
-        while True:
-            state = self._gripper_state
-            if state is not None:
-                stamp = state.header.stamp.sec * 1_000_000_000 + state.header.stamp.nanosec
-                if stamp >= since:
-                    return state
-            waited = (self.get_clock().now().nanoseconds - since) * 1e-9
-            if waited > self.config.state_timeout_s or (
-                    time.monotonic() - start_wall > 10 * self.config.state_timeout_s):
-                raise StepFailed("no fresh /gripper/state", "timeout")
-            await self._sleep(0.01, steady=True)
-
+        return await self._fresh(lambda: self._gripper_state, "/gripper/state",
+                                 self.config.state_timeout_s)
     async def _true_pose(self, name: str) -> np.ndarray | None:
         """Ground truth of the object, for the audit fields only."""
         try:

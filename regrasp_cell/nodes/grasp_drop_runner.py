@@ -298,16 +298,8 @@ class GraspDropRunner(steps.RunnerSteps, Node):
         return result
 
     async def _fresh_gripper_state(self) -> GripperState:
-        since = self.get_clock().now().nanoseconds
-        start = time.monotonic()
-        while time.monotonic() - start < self.config.gripper_timeout_s:
-            state = self._gripper_state
-            if state is not None and (state.header.stamp.sec * 1_000_000_000
-                                      + state.header.stamp.nanosec) >= since:
-                return state
-            await self._sleep(0.01, steady=True)
-        raise StepFailed("no fresh /gripper/state")
-
+        return await self._fresh(lambda: self._gripper_state, "/gripper/state",
+                                 self.config.gripper_timeout_s)
     def _home(self) -> np.ndarray:
         T = np.eye(4)
         T[:3, :3] = np.diag([1.0, -1.0, -1.0])

@@ -302,10 +302,6 @@ def _forces(state: TactileState) -> np.ndarray:
     return np.array([[f.x, f.y, f.z] for f in state.forces], dtype=float).reshape(-1, 3)
 
 
-def _stamp_ns(stamp: Any) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
 class HapticRunner(steps.RunnerSteps, Node):
     """Runs the haptic protocol campaign; stops its cell when the campaign has ended."""
 
@@ -430,19 +426,8 @@ class HapticRunner(steps.RunnerSteps, Node):
 
     async def _fresh_tactile(self) -> TactileState:
         """A TactileState stamped after now (the hand after the last command)."""
-        since = self.get_clock().now().nanoseconds
-        start_wall, start = time.monotonic(), self.get_clock().now()
-        while True:
-            state = self._tactile
-            if state is not None and _stamp_ns(state.header.stamp) >= since:
-                return state
-            waited = (self.get_clock().now() - start).nanoseconds * 1e-9
-            if waited > self.config.state_timeout_s or (
-                    time.monotonic() - start_wall > 10 * self.config.state_timeout_s):
-                raise StepFailed(f"no fresh /tactile/state within "
-                                 f"{self.config.state_timeout_s:g} s", "timeout")
-            await self._sleep(0.01, steady=True)
-
+        return await self._fresh(lambda: self._tactile, "/tactile/state",
+                                 self.config.state_timeout_s)
     async def _true_pose(self) -> Pose | None:
         """Ground truth of the object, for the records only (None when not available)."""
         if not self._truth.service_is_ready():

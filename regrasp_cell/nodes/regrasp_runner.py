@@ -494,25 +494,8 @@ class RegraspRunner(steps.RunnerSteps, Node):
 
     async def _fresh_gripper_state(self) -> GripperState:
         """A GripperState stamped after now (the state after the last command)."""
-        since = self.get_clock().now().nanoseconds
-        start = time.monotonic()
-        start_ros = self.get_clock().now()
-        while True:
-            state = self._gripper_state
-            if state is not None:
-                stamp = state.header.stamp.sec * 1_000_000_000 + state.header.stamp.nanosec
-                if stamp >= since:
-                    return state
-            elapsed = (self.get_clock().now() - start_ros).nanoseconds * 1e-9
-            if elapsed > self.config.state_timeout_s or (
-                time.monotonic() - start > 10 * self.config.state_timeout_s
-            ):
-                raise StepFailed(
-                    f"no fresh /gripper/state within {self.config.state_timeout_s:g} s",
-                    "timeout",
-                )
-            await self._sleep(0.01, steady=True)
-
+        return await self._fresh(lambda: self._gripper_state, "/gripper/state",
+                                 self.config.state_timeout_s)
     def _hand_stamped(self) -> PoseStamped:
         """The hand pose: from the last move's result, else the latest /robot/tool_pose."""
         pose = self._hand_pose or self._tool_pose

@@ -11,6 +11,7 @@ has a wall backstop of `WALL_BACKSTOP` times its length, for a simulated clock t
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 from rclpy.action import ActionClient
@@ -20,6 +21,7 @@ from rclpy.task import Future
 
 WALL_BACKSTOP = 10.0
 POLL_S = 0.02  # wall period of the server-ready check
+FRESH_POLL_S = 0.01  # wall period of the fresh-message check
 
 
 class StepFailed(Exception):  # noqa: N818 (a step's outcome, not only an error)
@@ -99,6 +101,23 @@ class RunnerSteps:
                 raise self.step_failed(f"{what}: not available within {timeout_s:g} s",
                                        self.timeout_outcome)
             await self._sleep(POLL_S, steady=True)
+
+    async def _fresh(self: Any, latest: Callable[[], Any], what: str, timeout_s: float) -> Any:
+        """The message `latest()` returns once it is stamped at or after now (a driver's state
+        after the last command); step_failed after `timeout_s` (node clock, wall backstop)."""
+        node: Node = self
+        since_ns = node.get_clock().now().nanoseconds
+        start_wall = time.monotonic()
+        while True:
+            msg = latest()
+            if msg is not None and (msg.header.stamp.sec * 1_000_000_000
+                                    + msg.header.stamp.nanosec) >= since_ns:
+                return msg
+            waited = (node.get_clock().now().nanoseconds - since_ns) * 1e-9
+            if waited > timeout_s or time.monotonic() - start_wall > WALL_BACKSTOP * timeout_s:
+                raise self.step_failed(f"no fresh {what} within {timeout_s:g} s",
+                                       self.timeout_outcome)
+            await self._sleep(FRESH_POLL_S, steady=True)
 
     async def _service_answer(self: Any, client: Any, request: Any, what: str,
                               timeout_s: float, *, steady: bool = False) -> Any:

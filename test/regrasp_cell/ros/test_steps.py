@@ -121,3 +121,25 @@ async def steps_sleep(node: Node, seconds: float) -> None:
         await done
     finally:
         node.destroy_timer(timer)
+
+
+def test_fresh_waits_for_a_message_stamped_after_the_call(ros) -> None:
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Header
+
+    runner = ros.add(Runner(context=ros.context))
+
+    def state(name: str) -> JointState:
+        return JointState(header=Header(stamp=runner.get_clock().now().to_msg()), name=[name])
+
+    latest = [state("old")]
+    helper = ros.node("publisher")
+    # a message stamped now arrives 0.1 s after the wait begins; the older one does not count
+    timer = helper.create_timer(0.1, lambda: latest.append(state("new")))
+    got = run(ros, runner._fresh(lambda: latest[-1], "/gripper/state", 5.0))
+    helper.destroy_timer(timer)
+    assert isinstance(got, JointState) and got.name == ["new"]
+    stale = state("stale")
+    error = run(ros, runner._fresh(lambda: stale, "/tactile/state", 0.2))
+    assert isinstance(error, Failed) and error.outcome == "timeout"
+    assert "no fresh /tactile/state within 0.2 s" in str(error)
