@@ -33,6 +33,7 @@ import numpy as np
 
 from grasp_density.hand_collision import HandCollisionChecker, HandModel
 from regrasp_cell.fsm.machine import Machine, Transition
+from regrasp_cell.regrasp.task import top_down_hand
 
 # ----------------------------------------------------------------------------- outcomes
 SUCCESS = "success"
@@ -222,11 +223,7 @@ def drop_pose(rng: np.random.Generator, centre_xy_m: Sequence[float], spread_m: 
     a random point within `spread_m` of the workspace centre, wrist turned at random."""
     yaw = rng.uniform(-math.pi, math.pi)
     xy = np.asarray(centre_xy_m, float) + rng.uniform(-spread_m, spread_m, 2)
-    c, s = math.cos(yaw), math.sin(yaw)
-    T = np.eye(4)
-    T[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])
-    T[:3, 3] = [xy[0], xy[1], height_m]
-    return T
+    return top_down_hand([xy[0], xy[1], height_m], yaw)
 
 
 def in_workspace(position_m: Sequence[float], low_m: Sequence[float],

@@ -62,6 +62,7 @@ from grasp_density import grasp_drop as gd
 from grasp_density.grasp_drop import State, Trigger
 from grasp_density.grasp_drop_report import successful_grasps
 from regrasp_cell.fsm.machine import Snapshot
+from regrasp_cell.regrasp.task import top_down_hand
 from regrasp_cell.ros import steps
 from regrasp_cell.ros.conversions import (
     cloud_from_points,
@@ -301,10 +302,7 @@ class GraspDropRunner(steps.RunnerSteps, Node):
         return await self._fresh(lambda: self._gripper_state, "/gripper/state",
                                  self.config.gripper_timeout_s)
     def _home(self) -> np.ndarray:
-        T = np.eye(4)
-        T[:3, :3] = np.diag([1.0, -1.0, -1.0])
-        T[:3, 3] = self.config.home_xyz_m
-        return T
+        return top_down_hand(self.config.home_xyz_m)
 
     def _need_trial(self) -> Trial:
         if self.trial is None:

@@ -76,6 +76,7 @@ from regrasp_cell.regrasp.task import (
     retreat,
     sample_platform_pick,
     top_down_grasp,
+    top_down_hand,
 )
 from regrasp_cell.ros import steps
 from regrasp_cell.ros.conversions import (
@@ -972,10 +973,7 @@ class RegraspRunner(steps.RunnerSteps, Node):
         return Trigger.RECOVERED, "hand empty at home"
 
     def _home(self) -> np.ndarray:
-        T = np.eye(4)
-        T[:3, :3] = np.diag([1.0, -1.0, -1.0])
-        T[:3, 3] = self.config.home_xyz_m
-        return T
+        return top_down_hand(self.config.home_xyz_m)
 
     def _need_trial(self) -> TrialData:
         if self.trial is None:

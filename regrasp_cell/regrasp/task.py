@@ -246,6 +246,16 @@ def sample_platform_pick(
     return np.array([d, z, alpha])
 
 
+def top_down_hand(position_m: object, yaw_rad: float = 0.0) -> np.ndarray:
+    """T_world_hand at `position_m` with the approach axis z straight down and the hand x axis
+    turned `yaw_rad` about world z from world x (home poses, drops, top-down grasps)."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    hand = np.eye(4)
+    hand[:3, :3] = [[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]]
+    hand[:3, 3] = np.asarray(position_m, dtype=float)
+    return hand
+
+
 def top_down_grasp(T_world_cube: np.ndarray) -> np.ndarray:
     """Top-down T_world_hand at the cube centre, closing across the cube face nearest to the
     world x-y direction that keeps the hand yaw in [-pi/4, pi/4) (queue picks)."""
@@ -255,14 +265,7 @@ def top_down_grasp(T_world_cube: np.ndarray) -> np.ndarray:
     R = T[:3, :3]
     k = int(np.argmax(np.abs(R[2, :])))
     other = R[:, (k + 1) % 3]
-    yaw = float(fold_theta(math.atan2(other[1], other[0])))
-    c, s = math.cos(yaw), math.sin(yaw)
-    hand = np.eye(4)
-    hand[:3, 0] = [c, s, 0.0]
-    hand[:3, 2] = [0.0, 0.0, -1.0]
-    hand[:3, 1] = np.cross(hand[:3, 2], hand[:3, 0])
-    hand[:3, 3] = T[:3, 3]
-    return hand
+    return top_down_hand(T[:3, 3], float(fold_theta(math.atan2(other[1], other[0]))))
 
 
 def queue_roi(cubes: CubeQueueConfig, *, margin_m: float = 0.04) -> tuple[np.ndarray, np.ndarray]:

@@ -46,7 +46,7 @@ from rosgraph_msgs.msg import Clock as RosClock
 from scipy.spatial.transform import Rotation
 from std_msgs.msg import Header
 
-from regrasp_cell.regrasp.task import PlatformEdge, on_platform, platform_edge
+from regrasp_cell.regrasp.task import PlatformEdge, on_platform, platform_edge, top_down_hand
 from regrasp_cell.ros.conversions import (
     cloud_from_points,
     matrix_from_pose,
@@ -84,9 +84,7 @@ class FakeWorld:
         self.cubes: dict[str, np.ndarray] = {}
         self.held: str | None = None
         self.T_hand_cube = np.eye(4)
-        self.T_world_hand = np.eye(4)
-        self.T_world_hand[:3, :3] = np.diag([1.0, -1.0, -1.0])
-        self.T_world_hand[:3, 3] = [0.4, 0.0, 0.4]
+        self.T_world_hand = top_down_hand([0.4, 0.0, 0.4])
         self.gap_m = 0.08
         self.regrasp_script: deque[str] = deque()
         self.close_timeouts = 0  # the next n closes report TIMEOUT (fingers still creeping)

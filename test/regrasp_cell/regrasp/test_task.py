@@ -25,6 +25,7 @@ from regrasp_cell.regrasp.task import (
     retreat,
     sample_platform_pick,
     top_down_grasp,
+    top_down_hand,
 )
 from regrasp_cell.sim.scene import PlatformConfig, SceneConfig
 from regrasp_cell.sim.world import SimWorld
@@ -218,3 +219,13 @@ def test_crop_boxes_hold_what_they_should() -> None:
     table_cube[2, 3] = 0.025
     assert not np.all(lo <= table_cube[:3, 3])
     assert not on_platform(edge, table_cube, cube_size_mm=50.0)
+
+
+def test_top_down_hand_is_the_yawed_downward_hand() -> None:
+    for yaw in (0.0, 0.7, -2.5):
+        T = top_down_hand([0.4, -0.1, 0.3], yaw)
+        c, s = np.cos(yaw), np.sin(yaw)
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        np.testing.assert_allclose(T[:3, :3], Rz @ np.diag([1.0, -1.0, -1.0]), atol=1e-15)
+        np.testing.assert_allclose(T[:3, 3], [0.4, -0.1, 0.3])
+        assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0)
