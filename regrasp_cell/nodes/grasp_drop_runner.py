@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import Point, PoseArray
+from geometry_msgs.msg import PoseArray
 from rclpy.action import ActionClient
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
@@ -67,6 +67,7 @@ from regrasp_cell.ros import steps
 from regrasp_cell.ros.conversions import (
     cloud_from_points,
     matrix_from_pose,
+    point_from_vector,
     points_from_cloud,
     pose_from_matrix,
     pose_stamped,
@@ -188,10 +189,6 @@ class Trial:
     T_world_true: np.ndarray | None = None
     finger_gap_m: float = 0.0
     hidden_params: str = ""
-
-
-def _point(v: list[float]) -> Point:
-    return Point(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
 class GraspDropRunner(steps.RunnerSteps, Node):
@@ -323,8 +320,9 @@ class GraspDropRunner(steps.RunnerSteps, Node):
         cloud = cloud_from_points(points.astype(np.float32), "world",
                                   self.get_clock().now().to_msg())
         request = EstimatePose.Request(
-            object=self.phase.object, cloud=cloud, roi_min=_point(self.config.workspace_min_m),
-            roi_max=_point(self.config.workspace_max_m))
+            object=self.phase.object, cloud=cloud,
+            roi_min=point_from_vector(self.config.workspace_min_m),
+            roi_max=point_from_vector(self.config.workspace_max_m))
         answer = await self._call(self._estimate, request, f"estimate the {self.phase.object}")
         if not answer.success:
             return None, f"{answer.message} (fitness {answer.fitness:.2f})", answer.failure

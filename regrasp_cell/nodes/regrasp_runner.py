@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import yaml
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, PoseStamped
+from geometry_msgs.msg import PoseStamped
 from rclpy.action import ActionClient
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
@@ -81,6 +81,7 @@ from regrasp_cell.regrasp.task import (
 from regrasp_cell.ros import steps
 from regrasp_cell.ros.conversions import (
     matrix_from_pose,
+    point_from_vector,
     pose_from_matrix,
     pose_stamped,
     stamp_from_ns,
@@ -340,10 +341,6 @@ class Estimate:
     fitness: float
 
 
-def _point(v: np.ndarray) -> Point:
-    return Point(x=float(v[0]), y=float(v[1]), z=float(v[2]))
-
-
 class RegraspRunner(steps.RunnerSteps, Node):
     """Runs the regrasp campaign; stops its cell when the campaign has ended."""
 
@@ -512,7 +509,8 @@ class RegraspRunner(steps.RunnerSteps, Node):
         """One capture and estimate: (estimate, "") or (None, why); why is "" when the
         estimator found no cluster in the crop box (no cube there)."""
         request = EstimatePose.Request(object=self.config.object,
-                                       roi_min=_point(roi[0]), roi_max=_point(roi[1]))
+                                       roi_min=point_from_vector(roi[0]),
+                                       roi_max=point_from_vector(roi[1]))
         if in_hand:
             request.in_hand = True
             request.hand_pose = self._hand_stamped()

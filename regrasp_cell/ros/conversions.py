@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Pose, PoseStamped
+from geometry_msgs.msg import Point, Pose, PoseStamped
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
@@ -58,6 +58,12 @@ def points_from_cloud(cloud: PointCloud2) -> np.ndarray:
     return np.stack(
         [rows[:, offsets[a] : offsets[a] + 4].copy().view(dtype)[:, 0] for a in "xyz"], axis=1
     ).astype(np.float32)
+
+
+def point_from_vector(v: object) -> Point:
+    """geometry_msgs/Point of a 3-vector (m)."""
+    x, y, z = (float(c) for c in np.asarray(v, dtype=float).reshape(3))
+    return Point(x=x, y=y, z=z)
 
 
 def pose_from_matrix(T: np.ndarray) -> Pose:
