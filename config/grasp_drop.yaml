@@ -4,7 +4,8 @@
 
 sim_world:
   ros__parameters:
-    scene: "{platform: null, cubes: {count: 0}}"   # a bare floor (the table top), no cubes
+    # a bare floor (the table top) under 40 mm of foam the hand can push into (5.1), no cubes
+    scene: "{platform: null, cubes: {count: 0}, table: {foam_depth_m: 0.04}}"
 
 pose_estimator:
   ros__parameters:

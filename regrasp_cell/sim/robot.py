@@ -174,6 +174,12 @@ class PandaArm:
         )
         for j, q in zip(ARM_JOINTS, self.rest_q, strict=True):
             p.resetJointState(self.body_id, j, q, 0.0, physicsClientId=w.client_id)
+        if w.config.table.foam_depth_m > 0.0:
+            # the foam on the table: the arm's links pass through the table top to the base
+            table = w.object_record("table").body_id
+            for link in range(-1, p.getNumJoints(self.body_id, physicsClientId=w.client_id)):
+                p.setCollisionFilterPair(self.body_id, table, link, -1, 0,
+                                         physicsClientId=w.client_id)
         self._hold(self.rest_q)
         self._traj: _Trajectory | None = None
 
@@ -427,7 +433,7 @@ class PandaArm:
             return self._reject(MoveResult.INVALID, f"timeout_s must be > 0, got {timeout_s!r}")
         if self._traj is not None:
             return self._reject(MoveResult.BUSY, "another move is running")
-        if pos[2] < -0.005:
+        if pos[2] < -0.005 - self.world.config.table.foam_depth_m:
             msg = f"target z={pos[2]:.3f} m is under the table"
             return self._reject(MoveResult.UNREACHABLE, msg)
         reach = float(np.linalg.norm(pos - self._shoulder()))

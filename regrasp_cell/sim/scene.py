@@ -29,11 +29,24 @@ def _check_range(name: str, rng: tuple[float, float]) -> None:
 
 @dataclass(frozen=True)
 class TableConfig:
-    """Static table slab; its top face is the plane z = 0."""
+    """Static table slab; its top face is the plane z = 0.
+
+    ``foam_depth_m`` > 0 covers it with foam, as the floor of paper 001 (section 5.1: "allows
+    the gripper to push slightly into the floor and grasp thin objects lying on the foam
+    surface"): objects rest on z = 0, the arm and hand pass through the foam without resistance
+    down to a rigid base at z = -foam_depth_m (the arm's collision reflex reports contact with
+    ``foam_base``). The foam's push on the fingers and the objects' sinking are not modelled.
+    """
 
     center_xy: tuple[float, float] = (0.45, 0.0)
     size: Vec3 = (1.3, 1.3, 0.05)
     lateral_friction: float = 0.6
+    foam_depth_m: float = 0.0
+
+    def validate(self) -> None:
+        if not (math.isfinite(self.foam_depth_m) and 0.0 <= self.foam_depth_m <= 0.2):
+            raise ValueError(
+                f"table.foam_depth_m must be in [0, 0.2] m, got {self.foam_depth_m!r}")
 
 
 @dataclass(frozen=True)
@@ -245,6 +258,7 @@ class SceneConfig:
             raise ValueError(
                 f"solver_iterations must be a positive int, got {self.solver_iterations!r}"
             )
+        self.table.validate()
         if self.platform is not None:
             self.platform.validate()
         if self.cubes.count < 0:

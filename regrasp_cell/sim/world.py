@@ -167,6 +167,15 @@ class SimWorld:
             rgba=(0.55, 0.45, 0.35, 1.0),
         )
         self._objects["table"] = ObjectRecord("table", "table", body, True)
+        if t.foam_depth_m > 0.0:
+            body = build_box(
+                cid,
+                (hx, hy, hz),
+                (t.center_xy[0], t.center_xy[1], -t.foam_depth_m - hz),
+                lateral_friction=self.hidden.table_lateral_friction,
+                rgba=(0.3, 0.3, 0.3, 1.0),
+            )
+            self._objects["foam_base"] = ObjectRecord("foam_base", "foam_base", body, True)
         if cfg.platform is not None:
             pl = cfg.platform
             he = tuple(0.5 * s for s in pl.size)

@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from regrasp_cell.sim.robot import ARM_JOINTS, TOOL_LINK, TOP_DOWN_XYZW, MoveResult, quat_angle
-from regrasp_cell.sim.scene import SceneConfig
+from regrasp_cell.sim.scene import CubeQueueConfig, SceneConfig, TableConfig
 from regrasp_cell.sim.world import SimWorld
 
 
@@ -176,6 +176,32 @@ def test_an_arm_left_pressed_on_the_platform_can_move_off_it(world):
     away = arm.execute(arm.move_to_pose((x, y, pl.size[2] + 0.12), speed=0.1))
     assert away.succeeded, away.message
     assert arm._in_collision() == ""
+
+
+def test_a_foam_covered_table_lets_the_hand_push_in_down_to_its_base():
+    # paper 001's floor: the fingers may go under the surface objects rest on, to the base
+    def press(foam_depth_m: float, z: float) -> tuple[MoveResult, str, float]:
+        w = SimWorld(SceneConfig(cameras=(), platform=None, cubes=CubeQueueConfig(count=0),
+                                 table=TableConfig(foam_depth_m=foam_depth_m)), nominal=True)
+        try:
+            arm = w.robot
+            assert arm.execute(arm.move_to_pose((0.5, 0.0, 0.1), speed=0.3)).succeeded
+            h = arm.execute(arm.move_to_pose((0.5, 0.0, z), speed=0.1))
+            return h.code, h.message, float(arm.tool_pose()[0][2])
+        finally:
+            w.close()
+
+    code, message, _ = press(0.0, 0.0)
+    assert code == MoveResult.COLLISION and "table" in message  # rigid: fingertips hit it
+    assert press(0.0, -0.01)[0] == MoveResult.UNREACHABLE
+    code, message, z = press(0.04, -0.02)
+    assert code == MoveResult.SUCCEEDED, message
+    assert z == pytest.approx(-0.02, abs=0.002)
+    code, message, z = press(0.04, -0.04)
+    assert code == MoveResult.COLLISION and "foam_base" in message
+    assert z > -0.04
+    with pytest.raises(ValueError, match="foam_depth_m"):
+        SceneConfig(table=TableConfig(foam_depth_m=-0.01)).validate()
 
 
 def test_timeout_when_the_target_cannot_be_tracked(world):
