@@ -4,14 +4,21 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+import yaml
+from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
 
 from regrasp_cell.bagio.campaign import read_index
 from regrasp_cell.bagio.errors import BagReadError
 from regrasp_cell.bagio.typestore import cell_typestore
+
+_YamlLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
 @dataclass(frozen=True)
@@ -28,11 +35,16 @@ def read_bag(path: Path | str, topics: Iterable[str] | None = None) -> list[BagM
     """All messages of one bag in log-time order, decoded; BagReadError if it is unreadable.
 
     The whole bag is read before returning so that a truncated bag fails here, not halfway
-    through the caller's loop.
+    through the caller's loop. Bags of MCAP files with ros2msg schemas (what BagWriter writes)
+    are read directly with the mcap reader (`_read_mcap_bag`); others through rosbags'
+    AnyReader.
     """
     path = Path(path)
     wanted = set(topics) if topics is not None else None
     try:
+        fast = _read_mcap_bag(path, wanted)
+        if fast is not None:
+            return fast
         with AnyReader([path], default_typestore=cell_typestore()) as reader:
             connections = [
                 c for c in reader.connections if wanted is None or c.topic in wanted
@@ -43,6 +55,50 @@ def read_bag(path: Path | str, topics: Iterable[str] | None = None) -> list[BagM
             ]
     except Exception as error:  # rosbags raises many kinds on damaged files: report them all
         raise BagReadError(f"{path}: {type(error).__name__}: {error}") from error
+
+
+def _read_mcap_bag(path: Path, wanted: set[str] | None) -> list[BagMessage] | None:
+    """The bag's messages read straight from its MCAP files, or None when it has other storage
+    or schemas. Written by hand because rosbags' AnyReader spends about 0.3 s per bag parsing
+    metadata.yaml and every topic's QoS with a pure-Python YAML parser and rebuilding a type
+    store from the bag's definitions: here metadata.yaml is parsed with libyaml, the schemas
+    of a campaign's bags (all the same) build one cached type store, and only the wanted
+    channels are decoded."""
+    with (path / "metadata.yaml").open("rb") as stream:
+        info = yaml.load(stream, Loader=_YamlLoader)["rosbag2_bagfile_information"]
+    if info.get("storage_identifier") != "mcap" or info.get("compression_mode"):
+        return None
+    messages: list[BagMessage] = []
+    for name in info["relative_file_paths"]:
+        with (path / name).open("rb") as stream:
+            reader = make_reader(stream)
+            summary = reader.get_summary()
+            if summary is None:
+                raise BagReadError(f"{path / name}: no MCAP summary (truncated?)")
+            schemas = {c.id: summary.schemas[c.schema_id] for c in summary.channels.values()
+                       if wanted is None or c.topic in wanted}
+            if any(s.encoding != "ros2msg" for s in schemas.values()):
+                return None
+            store = _bag_typestore(frozenset((s.name, s.data) for s in schemas.values()))
+            for schema, channel, message in reader.iter_messages(
+                    topics=None if wanted is None else sorted(wanted), log_time_order=True):
+                messages.append(BagMessage(
+                    channel.topic, schema.name, message.log_time,
+                    store.deserialize_cdr(message.data, schema.name)))
+    if len(info["relative_file_paths"]) > 1:
+        messages.sort(key=lambda m: m.log_time_ns)
+    return messages
+
+
+@lru_cache(maxsize=64)
+def _bag_typestore(schemas: frozenset[tuple[str, bytes]]) -> Typestore:
+    """A type store of a bag's own message definitions (as AnyReader builds it)."""
+    types = {}
+    for name, data in schemas:
+        types.update(get_types_from_msg(data.decode(), name))
+    store = get_typestore(Stores.EMPTY)
+    store.register(types)
+    return store
 
 
 @dataclass(frozen=True)

@@ -97,6 +97,36 @@ def test_rosbags_reads_back_every_message(bag: tuple[Path, list]) -> None:
         assert as_plain(message.msg) == as_plain(original)
 
 
+def test_direct_mcap_path_reads_what_anyreader_reads(bag: tuple[Path, list]) -> None:
+    from rosbags.highlevel import AnyReader
+
+    from regrasp_cell.bagio.reader import _read_mcap_bag
+
+    path, _ = bag
+    fast = _read_mcap_bag(path, None)
+    assert fast is not None  # BagWriter's bags take the direct path
+    with AnyReader([path], default_typestore=cell_typestore()) as reader:
+        slow = [(c.topic, c.msgtype, t, reader.deserialize(raw, c.msgtype))
+                for c, t, raw in reader.messages()]
+    assert [(m.topic, m.msgtype, m.log_time_ns) for m in fast] == [s[:3] for s in slow]
+    assert [as_plain(m.msg) for m in fast] == [as_plain(s[3]) for s in slow]
+    only = read_bag(path, [POSE.topic])
+    assert [m.topic for m in only] == [POSE.topic] * 5
+
+
+def test_bag_of_another_storage_goes_through_anyreader(bag: tuple[Path, list]) -> None:
+    from regrasp_cell.bagio.reader import _read_mcap_bag
+
+    path, _ = bag
+    meta = path / "metadata.yaml"
+    info = yaml.safe_load(meta.read_text())
+    info["rosbag2_bagfile_information"]["storage_identifier"] = "sqlite3"
+    meta.write_text(yaml.safe_dump(info))
+    assert _read_mcap_bag(path, None) is None
+    with pytest.raises(BagReadError):  # AnyReader finds no sqlite3 database there
+        read_bag(path)
+
+
 def test_mcap_reader_decodes_the_same_messages(bag: tuple[Path, list]) -> None:
     path, written = bag
     (mcap_file,) = path.glob("*.mcap")
