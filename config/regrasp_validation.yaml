@@ -8,3 +8,9 @@ validation:
   c_mm: 25.0
   w_mm: 50.0
   g_mm: 15.0
+  # Bandwidth criterion of each classifier (KDEBayesClassifier.criterion): likelihood =
+  # III.B's leave-one-out likelihood of each class density; posterior = leave-one-out
+  # log-loss of P(grasped | s, a), with which the platform probabilities are calibrated
+  # (docs/regrasp_evidence.md, "Platform calibration").
+  hand_criterion: likelihood
+  platform_criterion: posterior

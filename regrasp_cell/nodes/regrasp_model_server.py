@@ -24,6 +24,7 @@ from regrasp_cell_interfaces.srv import FitRegrasp, PredictRegrasp
 from std_srvs.srv import Trigger
 
 from regrasp_cell.bagio.campaign import validate_campaign_name
+from regrasp_cell.regrasp.classifier import KDEBayesClassifier
 from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, read_campaigns
 from regrasp_cell.regrasp.errors import FitError, NotFittedError, RegraspModelError
 from regrasp_cell.regrasp.evaluation import holdout_split
@@ -46,10 +47,18 @@ class ModelServerConfig:
     max_samples: int = param(10_000, "largest number of s' samples per query")
     grid_half_width_mm: float = param(30.0, "density grid: x and y span +- this around 0 (mm)")
     seed: int = param(0, "seed of fitting and sampling")
+    hand_criterion: str = param(
+        "likelihood", "in-hand classifier's bandwidth criterion: likelihood (III.B) or posterior")
+    platform_criterion: str = param(
+        "posterior", "platform classifier's bandwidth criterion: likelihood (III.B) or posterior"
+        " (calibrated, docs/regrasp_evidence.md)")
 
     def __post_init__(self) -> None:
         if self.rho_mm <= 0 or self.max_batch < 1 or self.grid_half_width_mm <= 0:
             raise ValueError("rho_mm, max_batch and grid_half_width_mm must be > 0")
+        for name in ("hand_criterion", "platform_criterion"):
+            if getattr(self, name) not in KDEBayesClassifier.CRITERIA:
+                raise ValueError(f"{name}: expected one of {KDEBayesClassifier.CRITERIA}")
 
 
 def _rows(values: Any, field: str, n_max: int) -> np.ndarray:
@@ -175,7 +184,10 @@ class RegraspModelServer(Node):
                         rng=np.random.default_rng(request.seed),
                     )
                     data = data.subset(train)
-                models = RegraspModels(rho_mm=self.config.rho_mm, seed=self.config.seed).fit(data)
+                models = RegraspModels(
+                    rho_mm=self.config.rho_mm, seed=self.config.seed,
+                    hand_criterion=self.config.hand_criterion,
+                    platform_criterion=self.config.platform_criterion).fit(data)
                 models.save(self.config.model_path)
                 outcome["models"], outcome["skipped"] = models, skipped
             except (FitError, ValueError, RegraspModelError, OSError) as error:

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize
+from scipy.special import expit
 
 from .kernels import (
     KernelGroup,
@@ -289,3 +290,95 @@ def start_bandwidths(groups: Sequence[KernelGroup], X: np.ndarray,
     d = total_dim(groups) if d_total is None else d_total
     return np.array([rule_of_thumb(g, X[:, sl], X.shape[0], d)
                      for g, sl in zip(groups, column_slices(groups), strict=True)])
+
+
+class LooPosteriorLogLoss:
+    """Mean leave-one-out log-loss of the KDE Bayes posterior P(pi_1 | x) (a discriminative
+    bandwidth criterion; not in paper 000, which fits each class density by its likelihood).
+
+    For training sample j the class densities are the KDEs of both classes with sample j left
+    out of its own class, P_{-j}(x | pi_k) = (1/M_kj) sum_{i in k, i != j} prod_g K_{h_kg},
+    M_kj = N_k - [y_j = k]; the priors are p_k = N_k / N as in the classifier.  With
+    f_j = log p_1 P_{-j}(X_j | pi_1) - log p_0 P_{-j}(X_j | pi_0),
+
+        LL(h) = (1/N) sum_j log(1 + exp(-(2 y_j - 1) f_j)).
+
+    The likelihood of each class density rewards resolving structure of P(x | pi_k) that is
+    the same in both classes (e.g. an input that is correlated with another but carries no
+    information on the label); that structure cancels in the posterior but its small
+    bandwidths make the density ratio noisy where data are sparse.  This criterion scores the
+    probabilities themselves.
+
+    u = log h: shared=True one bandwidth per group for both classes (len G), else the
+    not-grasped class's G then the grasped class's G (len 2 G).
+    """
+
+    def __init__(self, groups: Sequence[KernelGroup], X: np.ndarray, y: np.ndarray, *,
+                 shared: bool = False, block_rows: int = 512):
+        self.groups = tuple(groups)
+        y = np.asarray(y, dtype=bool)
+        self.n = X.shape[0]
+        if y.shape != (self.n,):
+            raise ValueError(f"y: expected {self.n} labels, got shape {y.shape}")
+        self.counts = np.array([np.sum(~y), np.sum(y)])
+        if np.any(self.counts < 2):
+            raise ValueError(f"y: leave-one-out needs at least 2 samples of each class, got "
+                             f"{tuple(int(c) for c in self.counts)}")
+        self.y = y
+        self.shared = bool(shared)
+        self.cols = [np.flatnonzero(~y), np.flatnonzero(y)]
+        self.D = _pair_matrices(self.groups, X)
+        self.block_rows = int(block_rows)
+        self.nfev = 0
+
+    def _class_log_density(self, k: int, h: np.ndarray, start: int, stop: int,
+                           with_grad: bool):
+        """LOO log P(X_j | pi_k) for rows start:stop, and d/d log h_kg (rows x G)."""
+        cols = self.cols[k]
+        inv = 1.0 / (2.0 * h * h)
+        E = np.zeros((stop - start, cols.size))
+        Dk = [Dg[start:stop][:, cols] for Dg in self.D]
+        for Dg, ig in zip(Dk, inv, strict=True):
+            E -= Dg * ig
+        rows = np.arange(start, stop)
+        own = self.y[rows] == bool(k)
+        # position of row j among class k's columns (j is in class k exactly when own)
+        pos = np.searchsorted(cols, rows[own])
+        E[np.flatnonzero(own), pos] = -np.inf
+        m = self.counts[k] - own.astype(np.float64)
+        mx = E.max(axis=1, keepdims=True)
+        P = np.exp(E - mx)
+        s = P.sum(axis=1)
+        norms = [log_norm(g, hg) for g, hg in zip(self.groups, h, strict=True)]
+        L = np.log(s) + mx[:, 0] - np.log(m) - sum(v for v, _ in norms)
+        if not with_grad:
+            return L, None
+        dL = np.empty((stop - start, len(self.groups)))
+        for gi, Dg in enumerate(Dk):
+            dL[:, gi] = (P * Dg).sum(axis=1) / s * (2.0 * inv[gi]) - norms[gi][1]
+        return L, dL
+
+    def __call__(self, u: np.ndarray, with_grad: bool = True):
+        self.nfev += 1
+        h = np.exp(np.asarray(u, dtype=np.float64))
+        G = len(self.groups)
+        hk = [h, h] if self.shared else [h[:G], h[G:]]
+        lp = np.log(self.counts / self.counts.sum())
+        total = 0.0
+        g0, g1 = np.zeros(G), np.zeros(G)
+        for start in range(0, self.n, self.block_rows):
+            stop = min(start + self.block_rows, self.n)
+            L0, d0 = self._class_log_density(0, hk[0], start, stop, with_grad)
+            L1, d1 = self._class_log_density(1, hk[1], start, stop, with_grad)
+            f = (L1 + lp[1]) - (L0 + lp[0])
+            sign = np.where(self.y[start:stop], 1.0, -1.0)
+            total += float(np.sum(np.logaddexp(0.0, -sign * f)))
+            if with_grad:
+                r = expit(f) - self.y[start:stop]          # d loss_j / d f_j
+                g1 += r @ d1
+                g0 -= r @ d0
+        val = total / self.n
+        if not with_grad:
+            return val
+        grad = (g0 + g1) if self.shared else np.concatenate([g0, g1])
+        return val, grad / self.n

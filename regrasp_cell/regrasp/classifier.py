@@ -6,6 +6,14 @@ per class by minimising the leave-one-out negative log-likelihood of that class'
 paper's NLL is defined per class; it omits the log, we use it).  With shared_bandwidth=True one
 (h1, h2) minimises the sum of both classes' NLL weighted by N_i.
 
+criterion="posterior" (an option, not in the paper) instead chooses the bandwidths by the
+leave-one-out log-loss of the posterior P(pi_1 | s, a) itself (bandwidth.LooPosteriorLogLoss),
+started from the paper's bandwidths.  The class-density likelihood rewards small bandwidths
+wherever a class density has fine structure, also structure that both classes share and that
+cancels in the posterior (on the platform: the pick offset d tracks the cube's distance from
+the edge, and most cube poses sit in a tight cluster); the posterior criterion scores only what
+the classifier outputs, so its probabilities are not made overconfident by that structure.
+
 The same class serves the platform condition: pass the platform-pose and pick-action groups.
 """
 
@@ -18,7 +26,12 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.special import expit, logsumexp
 
-from .bandwidth import LooLikelihood, minimize_bandwidth, start_bandwidths
+from .bandwidth import (
+    LooLikelihood,
+    LooPosteriorLogLoss,
+    minimize_bandwidth,
+    start_bandwidths,
+)
 from .errors import FitError, NotFittedError, as_labels, as_matrix, check_ranges
 from .kernels import (
     RHO_MM,
@@ -49,12 +62,21 @@ class KDEBayesClassifier:
     state/action: kernel groups (default D_s and D_a with rho = cube radius of gyration).
     plain_gaussian: one Gaussian per coordinate with its own bandwidth (statsmodels' kernel).
     bandwidth: fixed bandwidths (shape (n_groups,) or (2, n_groups)) instead of the CV search.
+    criterion: "likelihood" (the paper's, III.B: each class density's LOO likelihood) or
+        "posterior" (LOO log-loss of P(grasped | s, a), started from the paper's bandwidths;
+        shared_bandwidth applies to both).
     """
+
+    CRITERIA = ("likelihood", "posterior")
 
     def __init__(self, *, state: KernelGroup | None = None, action: KernelGroup | None = None,
                  rho_mm: float = RHO_MM, plain_gaussian: bool = False,
                  shared_bandwidth: bool = False, bandwidth: Sequence[float] | None = None,
-                 block_rows: int = 512, max_iter: int = 100) -> None:
+                 criterion: str = "likelihood", block_rows: int = 512,
+                 max_iter: int = 100) -> None:
+        if criterion not in self.CRITERIA:
+            raise ValueError(f"criterion: expected one of {self.CRITERIA}, got {criterion!r}")
+        self.criterion = criterion
         self.state = state
         self.action = action
         self.rho_mm = rho_mm
@@ -133,6 +155,15 @@ class KDEBayesClassifier:
                 info["objective"][k] = res.objective
                 info["success"][k] = res.success
             bw = np.vstack(bws)
+        self.posterior_log_loss_ = math.nan
+        if self.criterion == "posterior" and self.bandwidth is None:
+            bw, info["posterior"] = self._fit_posterior(groups, X, y, bw)
+            self.posterior_log_loss_ = info["posterior"].objective
+            info["nfev"] = [n + info["posterior"].nfev for n in info["nfev"]]
+            info["success"] = [ok and info["posterior"].success for ok in info["success"]]
+            # cv_nll_ stays the class-density LOO NLL, at the bandwidths actually used
+            info["objective"] = [float(LooLikelihood(groups, Xi, block_rows=self.block_rows)(
+                np.log(b), False)) for Xi, b in zip(Xc, bw, strict=True)]
         self.groups_ = groups
         self.bandwidth_ = bw
         self.X_ = [Xc[0].copy(), Xc[1].copy()]
@@ -143,6 +174,25 @@ class KDEBayesClassifier:
         self.converged_ = np.asarray(info["success"], dtype=bool)
         self.fit_time_s_ = time.perf_counter() - t0
         return self
+
+    def _fit_posterior(self, groups, X, y, bw_likelihood):
+        """Minimise the LOO posterior log-loss from the paper's bandwidths and from the rule
+        of thumb; the better of the two optima."""
+        obj = LooPosteriorLogLoss(groups, X, y, shared=self.shared_bandwidth,
+                                  block_rows=self.block_rows)
+        if self.shared_bandwidth:
+            starts = [bw_likelihood[0], start_bandwidths(groups, X)]
+        else:
+            rot = start_bandwidths(groups, X)
+            starts = [bw_likelihood.ravel(), np.concatenate([rot, rot])]
+        best = None
+        for h0 in starts:
+            res = minimize_bandwidth(obj, h0, max_iter=self.max_iter)
+            if best is None or res.objective < best.objective:
+                best = res
+        G = len(groups)
+        h = best.bandwidth
+        return (np.vstack([h, h]) if self.shared_bandwidth else h.reshape(2, G)), best
 
     # -- queries -------------------------------------------------------------------------------
     def _check_fitted(self) -> None:
@@ -189,9 +239,11 @@ class KDEBayesClassifier:
         meta = {"type": "KDEBayesClassifier",
                 "params": {"rho_mm": self.rho_mm, "plain_gaussian": self.plain_gaussian,
                            "shared_bandwidth": self.shared_bandwidth,
-                           "block_rows": self.block_rows, "max_iter": self.max_iter,
+                           "criterion": self.criterion, "block_rows": self.block_rows,
+                           "max_iter": self.max_iter,
                            "state": st.to_dict(), "action": ac.to_dict()},
-                "fit_time_s": self.fit_time_s_}
+                "fit_time_s": self.fit_time_s_,
+                "posterior_log_loss": _enc_nan(self.posterior_log_loss_)}
         arrays = {"bandwidth": self.bandwidth_, "X0": self.X_[0], "X1": self.X_[1],
                   "class_counts": self.class_counts_, "cv_nll": self.cv_nll_,
                   "n_evaluations": self.n_evaluations_, "converged": self.converged_}
@@ -203,7 +255,8 @@ class KDEBayesClassifier:
         m = cls(state=KernelGroup.from_dict(p["state"]),
                 action=KernelGroup.from_dict(p["action"]), rho_mm=p["rho_mm"],
                 plain_gaussian=p["plain_gaussian"], shared_bandwidth=p["shared_bandwidth"],
-                block_rows=p["block_rows"], max_iter=p["max_iter"])
+                criterion=p.get("criterion", "likelihood"), block_rows=p["block_rows"],
+                max_iter=p["max_iter"])
         m.groups_ = m._groups()
         m.bandwidth_ = np.asarray(arrays["bandwidth"], dtype=np.float64)
         m.X_ = [np.asarray(arrays["X0"]), np.asarray(arrays["X1"])]
@@ -213,4 +266,9 @@ class KDEBayesClassifier:
         m.n_evaluations_ = np.asarray(arrays["n_evaluations"])
         m.converged_ = np.asarray(arrays["converged"])
         m.fit_time_s_ = float(meta.get("fit_time_s", math.nan))
+        m.posterior_log_loss_ = float(meta.get("posterior_log_loss") or math.nan)
         return m
+
+
+def _enc_nan(v: float) -> float | None:
+    return None if not math.isfinite(v) else float(v)

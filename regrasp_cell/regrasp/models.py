@@ -38,9 +38,21 @@ class FitSummary:
 class RegraspModels:
     """P(grasped | s, a) in hand and on the platform, and P(s' | s, a, grasped)."""
 
-    def __init__(self, *, rho_mm: float = RHO_MM, seed: int = 0) -> None:
+    def __init__(self, *, rho_mm: float = RHO_MM, seed: int = 0,
+                 hand_criterion: str = "likelihood",
+                 platform_criterion: str = "posterior") -> None:
+        """hand_criterion, platform_criterion: each classifier's bandwidth criterion
+        (`KDEBayesClassifier.criterion`): "likelihood" is III.B's; the platform default is
+        "posterior", with which its probabilities are calibrated (docs/regrasp_evidence.md)."""
+        for name, value in (("hand_criterion", hand_criterion),
+                            ("platform_criterion", platform_criterion)):
+            if value not in KDEBayesClassifier.CRITERIA:
+                raise ValueError(
+                    f"{name}: expected one of {KDEBayesClassifier.CRITERIA}, got {value!r}")
         self.rho_mm = rho_mm
         self.seed = seed
+        self.hand_criterion = hand_criterion
+        self.platform_criterion = platform_criterion
         self.in_hand: KDEBayesClassifier | None = None
         self.platform: KDEBayesClassifier | None = None
         self.conditional: ConditionalKDE | None = None
@@ -55,7 +67,8 @@ class RegraspModels:
             raise FitError("no in-hand trials to fit")
         if hand.grasped.all() or not hand.grasped.any():
             raise FitError(f"in-hand trials have one class only ({len(hand)} trials)")
-        in_hand = KDEBayesClassifier(rho_mm=self.rho_mm).fit(hand.s, hand.a, hand.grasped)
+        in_hand = KDEBayesClassifier(rho_mm=self.rho_mm, criterion=self.hand_criterion).fit(
+            hand.s, hand.a, hand.grasped)
         keep = hand.grasped & hand.s_next_valid & np.all(np.isfinite(hand.s_next), axis=1)
         if keep.sum() < 3:
             raise FitError(f"only {int(keep.sum())} grasped trials with a measured s'")
@@ -66,7 +79,8 @@ class RegraspModels:
         platform = platform_conditional = None
         if len(plat) and plat.grasped.any() and not plat.grasped.all():
             platform = KDEBayesClassifier(
-                state=platform_pose_group(self.rho_mm), rho_mm=self.rho_mm
+                state=platform_pose_group(self.rho_mm), rho_mm=self.rho_mm,
+                criterion=self.platform_criterion,
             ).fit(plat.s, plat.a, plat.grasped)
         plat_keep = plat.grasped & plat.s_next_valid & np.all(np.isfinite(plat.s_next), axis=1)
         if plat_keep.sum() >= 3:
@@ -127,7 +141,8 @@ class RegraspModels:
             save_model(self.platform, folder / "platform")
         if self.platform_conditional is not None:
             save_model(self.platform_conditional, folder / "platform_conditional")
-        meta = {"rho_mm": self.rho_mm, "seed": self.seed, "summary": self.summary.__dict__}
+        meta = {"rho_mm": self.rho_mm, "seed": self.seed, "hand_criterion": self.hand_criterion,
+                "platform_criterion": self.platform_criterion, "summary": self.summary.__dict__}
         (folder / BUNDLE_FILE).write_text(json.dumps(meta, indent=2))
         return folder
 
@@ -135,7 +150,9 @@ class RegraspModels:
     def load(cls, folder: Path | str) -> RegraspModels:
         folder = Path(folder)
         meta = json.loads((folder / BUNDLE_FILE).read_text())
-        models = cls(rho_mm=meta["rho_mm"], seed=meta["seed"])
+        models = cls(rho_mm=meta["rho_mm"], seed=meta["seed"],
+                     hand_criterion=meta.get("hand_criterion", "likelihood"),
+                     platform_criterion=meta.get("platform_criterion", "likelihood"))
         models.in_hand = load_model(folder / "in_hand")
         models.conditional = load_model(folder / "conditional")
         if (folder / "platform.json").exists():

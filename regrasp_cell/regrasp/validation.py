@@ -29,6 +29,8 @@ class ValidationConfig:
     c_mm: float = 25.0
     w_mm: float = 50.0
     g_mm: float = 15.0
+    hand_criterion: str = "likelihood"
+    platform_criterion: str = "posterior"
 
 
 @dataclass
@@ -55,7 +57,8 @@ def validate(
 ) -> Validation:
     """Fit on the training trials; predict the test trials with every model, per condition."""
     train, test = split(data, config)
-    models = RegraspModels(seed=config.seed).fit(data.subset(train))
+    models = RegraspModels(seed=config.seed, hand_criterion=config.hand_criterion,
+                           platform_criterion=config.platform_criterion).fit(data.subset(train))
     held = data.subset(test)
     geometric = GeometricModel(c_mm=config.c_mm, w_mm=config.w_mm, g_mm=config.g_mm)
     conditions = []

@@ -41,13 +41,31 @@ def test_bundle_fits_saves_and_loads_with_identical_answers(tmp_path: Path) -> N
     assert np.corrcoef(p, probe.p_true)[0, 1] > 0.5
     mean, mode = models.s_next(probe.s, probe.a)
     assert mean.shape == mode.shape == (20, 3)
+    # III.B's criterion in hand, the posterior log-loss on the platform (calibration)
+    assert (models.in_hand.criterion, models.platform.criterion) == ("likelihood", "posterior")
     loaded = RegraspModels.load(models.save(tmp_path / "model"))
+    assert (loaded.hand_criterion, loaded.platform_criterion) == ("likelihood", "posterior")
+    assert loaded.platform.criterion == "posterior"
     np.testing.assert_allclose(loaded.p_grasped(IN_HAND, probe.s, probe.a), p)
+    np.testing.assert_allclose(loaded.p_grasped(PLATFORM, probe.s, probe.a),
+                               models.p_grasped(PLATFORM, probe.s, probe.a))
     np.testing.assert_allclose(loaded.s_next(probe.s, probe.a)[0], mean)
     assert loaded.p_grasped(PLATFORM, probe.s, probe.a).shape == (20,)
     np.testing.assert_allclose(
         loaded.s_next(probe.s, probe.a, PLATFORM)[0], models.s_next(probe.s, probe.a, PLATFORM)[0]
     )
+
+
+def test_bundle_criteria_are_checked_and_chosen(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="platform_criterion"):
+        RegraspModels(platform_criterion="brier")
+    write_regrasp_campaign(tmp_path, "e", 120, seed=5, n_platform=60)
+    data, _ = read_campaigns([tmp_path / "e"])
+    paper = RegraspModels(platform_criterion="likelihood").fit(data)
+    ours = RegraspModels().fit(data)
+    assert paper.platform.criterion == "likelihood"
+    assert not np.allclose(paper.platform.bandwidth_, ours.platform.bandwidth_)
+    np.testing.assert_allclose(paper.in_hand.bandwidth_, ours.in_hand.bandwidth_)
 
 
 def test_fit_refuses_data_without_both_classes(tmp_path: Path) -> None:

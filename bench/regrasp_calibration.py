@@ -1,0 +1,182 @@
+"""Calibration of the KDE Bayes classifier P(grasped | s, a): bandwidth criteria compared.
+
+Paper 000 (III.B) picks each class density's bandwidths by its leave-one-out likelihood
+("likelihood", the anchor).  The option criterion="posterior" picks them by the leave-one-out
+log-loss of the posterior P(grasped | s, a) ("ours").  On the recorded campaign, both
+conditions, the report's hold-out (validation.split, seed 0: 1000 test trials) and, in the full
+run, further random hold-outs (seeds 1..splits-1), it prints accuracy, ECE (10 bins), the
+consistency-resampling p-value (evaluation.calibration_test, rng seeded with the split seed;
+the report's p-value draws from the same seed after its bootstrap, so it differs in the second
+decimal at most), the test log-loss and the median effective number of training trials behind
+a prediction, n_eff = (sum w)^2 / sum w^2 of the kernel weights of the grasped class.
+
+  .venv/bin/python bench/regrasp_calibration.py --bag-root /work/paper_run/bags      # ~4 min
+  .venv/bin/python bench/regrasp_calibration.py --bag-root /work/paper_run/bags --quick
+
+--quick: every 6th trial of the campaign, the seed-0 hold-out only, the two criteria with the
+paper's kernels (under a minute).
+Ends with one JSON line per figure: {"figure", "ours", "anchor", "unit", "ratio"}, ratio =
+anchor / ours (for ECE and log-loss > 1 means ours is better; for accuracy, p-value and n_eff
+< 1 means ours is larger).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from regrasp_cell.regrasp import evaluation as ev
+from regrasp_cell.regrasp.classifier import KDEBayesClassifier
+from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, RegraspDataset, read_campaigns
+from regrasp_cell.regrasp.kernels import column_slices, platform_pose_group, sqdist
+from regrasp_cell.regrasp.validation import ValidationConfig, split
+
+CONDITIONS = ((IN_HAND, "in_hand"), (PLATFORM, "platform"))
+VARIANTS = {
+    "likelihood": {},                                   # the paper's criterion (the default)
+    "posterior": {"criterion": "posterior"},
+    "likelihood_shared": {"shared_bandwidth": True},
+    "posterior_shared": {"shared_bandwidth": True, "criterion": "posterior"},
+    "plain_likelihood": {"plain_gaussian": True},
+    "plain_posterior": {"plain_gaussian": True, "criterion": "posterior"},
+}
+QUICK_VARIANTS = ("posterior", "likelihood")  # (ours, anchor)
+QUICK_EVERY = 6
+
+
+# -- data -------------------------------------------------------------------------------------
+def load(folders: list[Path], every: int) -> RegraspDataset:
+    """The campaigns' usable trials (as the report reads them), optionally every k-th."""
+    missing = [str(f) for f in folders if not (f / "index.jsonl").exists()]
+    if missing:
+        sys.exit(f"no recorded campaign at {', '.join(missing)}: record one first "
+                 "(docs/regrasp_evidence.md) or pass --bag-root and campaign names")
+    data, _ = read_campaigns(folders)
+    return data.subset(np.arange(len(data))[::every]) if every > 1 else data
+
+
+# -- metrics ----------------------------------------------------------------------------------
+def n_eff_grasped(model: KDEBayesClassifier, s: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """(sum w)^2 / sum w^2 of the grasped class's kernel weights at each query."""
+    X = np.hstack([s, a])
+    Xk, h = model.X_[1], model.bandwidth_[1]
+    E = np.zeros((X.shape[0], Xk.shape[0]))
+    for g, sl, hg in zip(model.groups_, column_slices(model.groups_), h, strict=True):
+        E -= sqdist(g, X[:, sl], Xk[:, sl]) / (2.0 * hg * hg)
+    w = np.exp(E - E.max(axis=1, keepdims=True))
+    return w.sum(axis=1) ** 2 / (w * w).sum(axis=1)
+
+
+def evaluate(model: KDEBayesClassifier, test: RegraspDataset, seed: int) -> dict:
+    p = model.predict_proba(test.s, test.a)
+    y = test.grasped
+    t = ev.calibration_test(y, p, rng=np.random.default_rng(seed))
+    eps = 1e-12
+    ll = -np.mean(np.where(y, np.log(np.clip(p, eps, 1)), np.log(np.clip(1 - p, eps, 1))))
+    cb = ev.calibration_bins(y, p)
+    return {"accuracy": ev.accuracy(y, p), "ece": t.ece, "p_value": t.p_value,
+            "log_loss": float(ll), "n_eff": float(np.median(n_eff_grasped(model, test.s,
+                                                                              test.a))),
+            "mid_range": int(np.sum((p > 0.1) & (p < 0.9))),
+            "bins": [[round(float(m), 3), round(float(f), 3), int(c)] for m, f, c in
+                     zip(cb.mean_predicted, cb.fraction_grasped, cb.counts, strict=True)],
+            "bandwidth": np.round(np.ravel(model.bandwidth_), 3).tolist()}
+
+
+def run(data: RegraspDataset, seeds: list[int], variants: tuple[str, ...]) -> list[dict]:
+    rows = []
+    for seed in seeds:
+        train, test = split(data, ValidationConfig(seed=seed))
+        tr, te = data.subset(train), data.subset(test)
+        for condition, cname in CONDITIONS:
+            a = tr.subset(tr.condition_rows(condition))
+            b = te.subset(te.condition_rows(condition))
+            state = platform_pose_group() if condition == PLATFORM else None
+            for v in variants:
+                t0 = time.process_time()
+                m = KDEBayesClassifier(state=state, **VARIANTS[v]).fit(a.s, a.a, a.grasped)
+                r = evaluate(m, b, seed)
+                r.update(seed=seed, condition=cname, variant=v, n_train=len(a), n_test=len(b),
+                         fit_cpu_s=time.process_time() - t0)
+                rows.append(r)
+                print(f"split {seed} {cname:8s} {v:18s} acc {r['accuracy']:.3f} "
+                      f"ECE {r['ece']:.3f} p {r['p_value']:.3f} log-loss {r['log_loss']:.3f} "
+                      f"n_eff {r['n_eff']:6.1f} mid-range {r['mid_range']:3d}/{len(b)} "
+                      f"fit {r['fit_cpu_s']:.1f}s h {r['bandwidth']}", flush=True)
+    return rows
+
+
+def figures(rows: list[dict], seeds: list[int]) -> list[dict]:
+    def get(seed, cname, v, key):
+        return next(r[key] for r in rows if r["seed"] == seed and r["condition"] == cname
+                    and r["variant"] == v)
+
+    units = {"ece": "ECE (10 bins)", "p_value": "p-value (consistency resampling)",
+             "accuracy": "fraction correct", "log_loss": "nats per test trial",
+             "n_eff": "median effective training trials (grasped class)"}
+    out = []
+    for _, cname in CONDITIONS:
+        for key, unit in units.items():
+            ours, anchor = (get(seeds[0], cname, v, key) for v in QUICK_VARIANTS)
+            out.append({"figure": f"{cname}_{key}_split{seeds[0]}", "ours": ours,
+                        "anchor": anchor, "unit": unit})
+        if len(seeds) > 1:
+            for key in ("ece", "accuracy", "log_loss"):
+                ours, anchor = (float(np.mean([get(s, cname, v, key) for s in seeds]))
+                                for v in QUICK_VARIANTS)
+                out.append({"figure": f"{cname}_{key}_mean_of_{len(seeds)}_splits",
+                            "ours": ours, "anchor": anchor, "unit": units[key]})
+            ours, anchor = (int(sum(get(s, cname, v, "p_value") < 0.05 for s in seeds))
+                            for v in QUICK_VARIANTS)
+            out.append({"figure": f"{cname}_splits_with_calibration_rejected_p_lt_0.05",
+                        "ours": ours, "anchor": anchor, "unit": f"of {len(seeds)} hold-outs"})
+    for f in out:
+        f["ratio"] = (f["anchor"] / f["ours"]) if f["ours"] else None
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("campaigns", nargs="*", default=["regrasp_paper", "regrasp_paper_b"])
+    ap.add_argument("--bag-root", type=Path, default=Path("bags"))
+    ap.add_argument("--quick", action="store_true", help="every 6th trial, one hold-out")
+    ap.add_argument("--splits", type=int, default=5, help="hold-outs (seeds 0..n-1), full run")
+    ap.add_argument("--all-variants", action="store_true",
+                    help="also shared and plain-Gaussian variants (plain posterior: ~25 s a fit)")
+    ap.add_argument("--json-out", type=Path, default=None, help="also write all rows here")
+    args = ap.parse_args(argv)
+    folders = [args.bag_root / c for c in args.campaigns]
+    every = QUICK_EVERY if args.quick else 1
+    t0 = time.time()
+    data = load(folders, every)
+    hand = int(np.sum(data.condition == IN_HAND))
+    print(f"{len(data)} usable trials ({hand} in hand, {len(data) - hand} platform) from "
+          f"{', '.join(map(str, folders))}{f' (every {every}th)' if args.quick else ''}, "
+          f"{time.time() - t0:.0f} s", flush=True)
+    seeds = [0] if args.quick else list(range(max(1, args.splits)))
+    variants = QUICK_VARIANTS
+    if args.all_variants and not args.quick:
+        variants = tuple(VARIANTS)
+    rows = run(data, seeds, variants)
+    if args.json_out is not None:
+        args.json_out.write_text(json.dumps(rows, indent=1))
+    for f in figures(rows, seeds):
+        print(json.dumps(f))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
