@@ -30,6 +30,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--trials", type=int, default=None)
+    parser.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                        help="cell parameter override (repeatable), e.g. for an A/B of a lever")
     args = parser.parse_args()
     trials = args.trials or (8 if args.quick else 60)
     env = {**os.environ, "PYTHONPATH": str(REPO),
@@ -42,6 +44,8 @@ def main() -> None:
             "regrasp_runner.show_progress": "false", "bag_recorder.bag_root": root,
         }.items():
             command += ["--set", f"{key}={value}"]
+        for override in args.set:
+            command += ["--set", override]
         started = time.monotonic()
         done = subprocess.run(command, env=env, capture_output=True, text=True, cwd=REPO)
         total_s = time.monotonic() - started

@@ -28,6 +28,12 @@ regrasp_runner:
     approach_mm: 60.0
     lift_mm: 80.0
     speed_m_s: 0.0                # 0 = the arm driver's default
+    # the empty hand's moves clear of the cube (to a pre-grasp pose, away from a released cube,
+    # platform view, home) and the open before a grasp go faster; moves that hold or touch the
+    # cube keep speed_m_s (a faster in-hand view move shook a fingertip grasp loose)
+    transit_speed_m_s: 0.5
+    transit_angular_speed_rad_s: 2.5
+    pregrasp_open_speed_m_s: 0.1
     home_xyz_m: [0.40, 0.0, 0.35]
     tilt_tolerance_deg: 10.0
     max_in_hand_offset_mm: 60.0   # in-hand estimates farther from the hand centre are rejected
@@ -46,6 +52,12 @@ regrasp_runner:
     show_progress: true
     exit_when_done: true
     wait_for_recorder_topics: true
+
+# The regrasp cell's overrides of config/sim.yaml (read after it).
+sim_world:
+  ros__parameters:
+    tactile_hand: false           # no tactile hand driver in this cell: no parked hand either
+    sleep_threshold: 1.0e-6       # resting cubes (queue, platform) sleep: about 1 mm/s for 2 s
 
 bag_recorder:
   ros__parameters:

@@ -14,6 +14,7 @@ sim_world:
     steps_per_tick: 12
     real_time_factor: 0.0     # 0 = unlimited
     ground_truth_rate_hz: 10.0
+    sleep_threshold: 0.0      # > 0: resting free objects sleep (cheaper steps); 0 = never
     # the four-finger tactile hand, parked away from the arm's work area (x y z qx qy qz qw)
     tactile_hand_pose: [0.30, 0.45, 0.35, 1.0, 0.0, 0.0, 0.0]
 
@@ -26,6 +27,7 @@ robot_driver:
     include_fingers: false
     default_speed_m_s: 0.2
     default_joint_speed_rad_s: 0.5
+    default_angular_speed_rad_s: 1.0
     feedback_period_s: 0.1
 
 gripper_driver:

@@ -236,6 +236,19 @@ class RunnerConfig:
     approach_mm: float = param(60.0, "pre-grasp distance along the approach axis")
     lift_mm: float = param(80.0, "lift after a grasp and for in-hand measurements")
     speed_m_s: float = param(0.0, "Cartesian speed of arm moves (m/s); 0 = the driver's default")
+    transit_speed_m_s: float = param(
+        0.0, "Cartesian speed of the empty hand's moves to a pre-grasp pose, away from a "
+        "released cube, to the platform view and home (m/s); 0 = speed_m_s. The moves that "
+        "hold or touch the cube (place, grasp, lift, in-hand views) keep speed_m_s"
+    )
+    transit_angular_speed_rad_s: float = param(
+        0.0, "peak tool rotation speed of those empty-hand moves (rad/s); 0 = the driver's "
+        "default, as for every other move"
+    )
+    pregrasp_open_speed_m_s: float = param(
+        0.0, "finger speed of the open before a grasp (the hand is empty; m/s); 0 = the "
+        "driver's default. The release keeps the driver's default"
+    )
     home_xyz_m: list[float] = param([0.40, 0.0, 0.35], "top-down hand home position (m)")
     tilt_tolerance_deg: float = param(10.0, "beyond this tilt a grasp is out of plane")
     max_in_hand_offset_mm: float = param(
@@ -276,8 +289,11 @@ class RunnerConfig:
                      "state_timeout_s", "recorder_timeout_s", "status_period_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
-        if not (math.isfinite(self.speed_m_s) and self.speed_m_s >= 0):
-            raise ValueError(f"parameter 'speed_m_s' must be >= 0, got {self.speed_m_s}")
+        for name in ("speed_m_s", "transit_speed_m_s", "transit_angular_speed_rad_s",
+                     "pregrasp_open_speed_m_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"parameter '{name}' must be >= 0, got {v}")
         if len(self.home_xyz_m) != 3:
             raise ValueError(f"parameter 'home_xyz_m' must have 3 values, got {self.home_xyz_m}")
         if self.max_consecutive_failures < 1:
@@ -447,7 +463,10 @@ class RegraspRunner(steps.RunnerSteps, Node):
         return await self._action_result(client, goal, what, timeout_s,
                                          goal_timeout_s=self.config.service_timeout_s)
 
-    async def _move_to(self, T_world_hand: np.ndarray, what: str) -> None:
+    async def _move_to(self, T_world_hand: np.ndarray, what: str, *,
+                       transit: bool = False) -> None:
+        """Move the hand; `transit` moves (the empty hand, clear of the cube) go at the
+        transit speeds."""
         if self._hand_pose is not None:
             here = matrix_from_pose(self._hand_pose.pose)
             angle = math.acos(min(1.0, max(-1.0, (np.trace(here[:3, :3].T @ T_world_hand[:3, :3])
@@ -455,11 +474,16 @@ class RegraspRunner(steps.RunnerSteps, Node):
             if np.linalg.norm(here[:3, 3] - T_world_hand[:3, 3]) < 5e-4 and angle < 1e-2:
                 return  # already there (the last move ended at this pose)
         self._hand_pose = None
+        speed, angular_speed = self.config.speed_m_s, 0.0
+        if transit:
+            speed = self.config.transit_speed_m_s or speed
+            angular_speed = self.config.transit_angular_speed_rad_s
         goal = MoveArm.Goal(
             mode=MoveArm.Goal.CARTESIAN,
             target_pose=pose_stamped(T_world_hand, "world", self.get_clock().now().to_msg()),
             linear=True,
-            speed=float(self.config.speed_m_s),
+            speed=float(speed),
+            angular_speed=float(angular_speed),
             timeout_s=float(self.config.move_timeout_s),
         )
         result = await self._action(self._move, goal, f"move to {what}",
@@ -477,8 +501,10 @@ class RegraspRunner(steps.RunnerSteps, Node):
         # the driver's pose at the end of the move; /robot/tool_pose may not have caught up
         self._hand_pose = result.final_pose if any(quat) else None
 
-    async def _gripper(self, command: int, what: str) -> GripperCommand.Result:
-        goal = GripperCommand.Goal(command=command, width_m=0.0 if command else 0.08)
+    async def _gripper(self, command: int, what: str, *,
+                       speed_m_s: float = 0.0) -> GripperCommand.Result:
+        goal = GripperCommand.Goal(command=command, width_m=0.0 if command else 0.08,
+                                   speed_m_s=float(speed_m_s))
         result = await self._action(self._grip, goal, what, self.config.gripper_timeout_s)
         # a close whose fingers were still creeping at the driver's time limit (pushing the cube
         # along the platform) is not a failure: lifting and the held test decide
@@ -782,8 +808,10 @@ class RegraspRunner(steps.RunnerSteps, Node):
         return Trigger.REFILLED, f"queue refilled with {len(names)} cubes"
 
     async def _grasp_and_lift(self, T_grasp: np.ndarray, what: str) -> GripperCommand.Result:
-        await self._gripper(GripperCommand.Goal.OPEN, f"open before {what}")
-        await self._move_to(retreat(T_grasp, self.config.approach_mm), f"{what} approach")
+        await self._gripper(GripperCommand.Goal.OPEN, f"open before {what}",
+                            speed_m_s=self.config.pregrasp_open_speed_m_s)
+        await self._move_to(retreat(T_grasp, self.config.approach_mm), f"{what} approach",
+                            transit=True)
         await self._move_to(T_grasp, what)
         result = await self._gripper(GripperCommand.Goal.CLOSE, f"close at {what}")
         await self._move_to(lifted(T_grasp, self.config.lift_mm), f"{what} lift")
@@ -823,7 +851,7 @@ class RegraspRunner(steps.RunnerSteps, Node):
         await self._move_to(lifted(T_place, self.config.lift_mm), "above the place pose")
         await self._move_to(T_place, "place pose")
         await self._gripper(GripperCommand.Goal.OPEN, "release")
-        await self._move_to(retreat(T_place, self.config.approach_mm), "retreat")
+        await self._move_to(retreat(T_place, self.config.approach_mm), "retreat", transit=True)
         self.cube, self.s_in_hand, self.platform_estimate = Cube.ON_PLATFORM, None, None
         return Trigger.RELEASED, "cube released onto the platform"
 
@@ -839,7 +867,8 @@ class RegraspRunner(steps.RunnerSteps, Node):
         await self._move_to(lifted(T_place, self.config.lift_mm), "above the place pose")
         await self._move_to(T_place, "place pose")
         await self._gripper(GripperCommand.Goal.OPEN, "release on the platform")
-        await self._move_to(retreat(T_place, self.config.approach_mm), "retreat from the place")
+        await self._move_to(retreat(T_place, self.config.approach_mm), "retreat from the place",
+                            transit=True)
         self.cube, self.s_in_hand, self.platform_estimate = Cube.ON_PLATFORM, None, None
         return Trigger.PLACED, "released from the place height"
 
@@ -916,7 +945,7 @@ class RegraspRunner(steps.RunnerSteps, Node):
     async def _check_platform(self) -> tuple[Trigger, str]:
         trial = self._need_trial()
         trial.grasped = False
-        await self._move_to(self._measure_pose(), "view of the platform")
+        await self._move_to(self._measure_pose(), "view of the platform", transit=True)
         roi = platform_roi(self.edge, cube_size_m=self.cube_size_m)
         estimate = await self._estimate_cube(roi, "cube on the platform")
         if estimate is None:
@@ -963,7 +992,7 @@ class RegraspRunner(steps.RunnerSteps, Node):
             state = await self._fresh_gripper_state()
             if state.object_held:
                 await self._release()
-            await self._move_to(self._home(), "home")
+            await self._move_to(self._home(), "home", transit=True)
         except StepFailed as error:
             self.cube = Cube.UNKNOWN
             return Trigger.FAILED, f"recovery incomplete: {error}"

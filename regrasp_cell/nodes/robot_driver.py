@@ -59,12 +59,16 @@ class RobotDriverConfig:
     include_fingers: bool = param(False, "also list the two finger joints in /joint_states")
     default_speed_m_s: float = param(0.2, "Cartesian peak speed when a goal says 0 (m/s)")
     default_joint_speed_rad_s: float = param(0.5, "joint peak speed when a goal says 0 (rad/s)")
+    default_angular_speed_rad_s: float = param(
+        1.0, "Cartesian moves: peak tool rotation speed when a goal's angular_speed is 0 (rad/s)"
+    )
     feedback_period_s: float = param(0.1, "sim seconds between move feedback messages")
 
     def __post_init__(self) -> None:
         rate_period_ns(self.joint_state_rate_hz, "joint_state_rate_hz")
         rate_period_ns(self.tool_pose_rate_hz, "tool_pose_rate_hz")
-        for name in ("default_speed_m_s", "default_joint_speed_rad_s", "feedback_period_s"):
+        for name in ("default_speed_m_s", "default_joint_speed_rad_s",
+                     "default_angular_speed_rad_s", "feedback_period_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"parameter {name!r} must be > 0, got {v!r}")
@@ -132,8 +136,10 @@ class RobotDriver(Node):
             check_frame(goal.target_pose.header.frame_id, "target_pose.header.frame_id")
             pos, q = pose_arrays(goal.target_pose.pose, "target_pose.pose")
             speed = positive_or_default(goal.speed, cfg.default_speed_m_s, "speed")
-            return self.arm.move_to_pose(pos, q, speed=speed, cartesian=bool(goal.linear),
-                                         timeout_s=timeout)
+            angular = positive_or_default(goal.angular_speed, cfg.default_angular_speed_rad_s,
+                                          "angular_speed")
+            return self.arm.move_to_pose(pos, q, speed=speed, angular_speed=angular,
+                                         cartesian=bool(goal.linear), timeout_s=timeout)
         if goal.mode == MoveArm.Goal.JOINT:
             q = np.asarray(goal.joint_positions, float)
             if q.shape != (7,):

@@ -91,10 +91,19 @@ class SimWorldConfig:
         0.0, "upper bound on sim seconds per wall second; 0 = unlimited"
     )
     ground_truth_rate_hz: float = param(10.0, "rate of /sim/ground_truth in sim time (Hz)")
+    sleep_threshold: float = param(
+        0.0, "free objects at rest for 2 s sleep (are not integrated until touched) below this "
+        "Bullet motion measure, the sum of squared velocities (m2/s2, rad2/s2; 1e-6 is about "
+        "1 mm/s); 0 = never: cheaper physics steps with resting objects"
+    )
     tactile_hand_pose: list[float] = param(
         [],
         "add the four-finger tactile hand at this world pose: x y z qx qy qz qw (m); "
         "empty = no hand",
+    )
+    tactile_hand: bool = param(
+        True, "add the tactile hand at tactile_hand_pose (false: none, e.g. in a cell without "
+        "its driver: the parked hand triples the cost of a physics step)"
     )
 
     def __post_init__(self) -> None:
@@ -111,6 +120,10 @@ class SimWorldConfig:
                 f"parameter 'real_time_factor' must be >= 0, got {self.real_time_factor}"
             )
         rate_period_ns(self.ground_truth_rate_hz, "ground_truth_rate_hz")
+        if not (math.isfinite(self.sleep_threshold) and self.sleep_threshold >= 0):
+            raise ValueError(
+                f"parameter 'sleep_threshold' must be >= 0, got {self.sleep_threshold}"
+            )
         if self.tactile_hand_pose:
             v = np.asarray(self.tactile_hand_pose, float)
             if v.shape != (7,) or not np.all(np.isfinite(v)) or np.linalg.norm(v[3:]) < 1e-9:
@@ -159,7 +172,8 @@ class SimWorldNode(Node):
         scene = load_scene(cfg.scene)
         self._seed = int(cfg.seed)
         self._randomized = bool(cfg.randomize)
-        self.world = SimWorld(scene, seed=self._seed, nominal=not self._randomized)
+        self.world = SimWorld(scene, seed=self._seed, nominal=not self._randomized,
+                              sleep_threshold=cfg.sleep_threshold)
         try:
             self.hardware: SimHardware = register_world(
                 cfg.world_name, self.world, tactile_hand=self._make_hand()
@@ -199,7 +213,7 @@ class SimWorldNode(Node):
 
     def _make_hand(self) -> TactileHand | None:
         pose = self.config.tactile_hand_pose
-        if not pose:
+        if not pose or not self.config.tactile_hand:
             return None
         return TactileHand(self.world.client_id, pose[:3], pose[3:])
 

@@ -30,9 +30,30 @@ def init(args: Sequence[str] | None = None) -> threading.Event:
     return stop
 
 
+def share_clock_subscription(nodes: Sequence[Node]) -> int:
+    """Let the nodes of one process that run on sim time share one /clock subscription.
+
+    rclpy gives every node with use_sim_time its own /clock subscription, so in a composed cell
+    each published clock tick was taken and handled once per node (seven times in the regrasp
+    cell, most of the cell's messages). Here the first such node's time source drives the
+    clocks of the others, exactly as their own would (`set_ros_time_override` on each tick),
+    and their subscriptions are destroyed. Returns how many subscriptions were removed.
+    """
+    # rclpy keeps a node's TimeSource private; its attach_clock/detach_node are public API
+    on_sim_time = [n for n in nodes if n._time_source.ros_time_is_active]
+    if len(on_sim_time) < 2:
+        return 0
+    shared = on_sim_time[0]._time_source
+    for node in on_sim_time[1:]:
+        node._time_source.detach_node()
+        shared.attach_clock(node.get_clock())
+    return len(on_sim_time) - 1
+
+
 def spin_nodes(nodes: Sequence[Node], stop: threading.Event) -> None:
     """Spin nodes on one executor until `stop` is set or a node ends the context, then destroy
     them (which closes their files) and shut rclpy down."""
+    share_clock_subscription(nodes)
     executor = SingleThreadedExecutor()
     for node in nodes:
         executor.add_node(node)

@@ -389,6 +389,7 @@ class PandaArm:
         for j, v in zip(ARM_JOINTS, qa, strict=True):
             p.resetJointState(self.body_id, j, float(v), 0.0, physicsClientId=self.world.client_id)
         self._hold(qa)
+        self.world.wake()  # a cube asleep against the teleported arm must feel it
 
     def cancel(self) -> None:
         if self._traj is not None:

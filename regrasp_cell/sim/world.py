@@ -107,6 +107,13 @@ class SimWorld:
     ``seed`` draws the hidden "real world" parameters (:mod:`regrasp_cell.sim.randomization`);
     ``nominal=True`` builds the same scene with the config's nominal values (simulator
     baseline); ``hidden`` rebuilds a recorded world exactly.
+
+    ``sleep_threshold`` > 0 lets free objects that have rested for 2 s sleep (Bullet stops
+    integrating them until a contact with a moving body wakes them): each physics step of a
+    scene with resting cubes costs less. The threshold is Bullet's multibody motion measure,
+    the sum of squared base velocities (m/s, rad/s); 1e-6 is about 1 mm/s. A teleport does not
+    wake a body in Bullet, so every method here that moves, adds, removes or changes objects
+    wakes them all (:meth:`wake`).
     """
 
     def __init__(
@@ -116,7 +123,12 @@ class SimWorld:
         seed: int | None = 0,
         nominal: bool = False,
         hidden: HiddenParams | None = None,
+        sleep_threshold: float = 0.0,
     ) -> None:
+        if not (isinstance(sleep_threshold, int | float) and math.isfinite(sleep_threshold)
+                and sleep_threshold >= 0):
+            raise ValueError(f"sleep_threshold must be >= 0, got {sleep_threshold!r}")
+        self.sleep_threshold = float(sleep_threshold)
         self.config = config if config is not None else SceneConfig()
         self.config.validate()
         self._nominal = bool(nominal)
@@ -272,6 +284,7 @@ class SimWorld:
         self.hidden = new
         self._seed = int(seed)
         self.rng = np.random.default_rng(new.noise_seed)
+        self.wake()
         if self.cameras is not None:
             self.cameras._rngs = {
                 n: np.random.default_rng([new.noise_seed, k])
@@ -474,6 +487,10 @@ class SimWorld:
             static = p.getDynamicsInfo(body, -1, physicsClientId=self.client_id)[0] == 0.0
             static = static and p.getNumJoints(body, physicsClientId=self.client_id) == 0
         self._objects[name] = ObjectRecord(name, kind, body, static)
+        if self.sleep_threshold > 0 and not static:
+            p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING,
+                             sleepThreshold=self.sleep_threshold, physicsClientId=self.client_id)
+        self.wake()
         if self.cameras is not None:
             self.cameras._invalidate()
         return name
@@ -498,6 +515,7 @@ class SimWorld:
         rec = self.object_record(name)
         p.removeBody(rec.body_id, physicsClientId=self.client_id)
         del self._objects[name]
+        self.wake()  # what rested on it must fall
         if self.cameras is not None:
             self.cameras._invalidate()
 
@@ -520,12 +538,23 @@ class SimWorld:
         b = self.body_id(name)
         self._reset_frame_pose(b, pos, q)
         p.resetBaseVelocity(b, [0, 0, 0], [0, 0, 0], physicsClientId=self.client_id)
+        self.wake()
 
     def _reset_frame_pose(self, body: int, pos: np.ndarray, q: np.ndarray) -> None:
         """Place the body's model frame (not its centre of mass) at ``pos``, ``q``."""
         li_pos, li_q = p.getDynamicsInfo(body, -1, physicsClientId=self.client_id)[3:5]
         cp, cq = p.multiplyTransforms(pos.tolist(), q.tolist(), li_pos, li_q)
         p.resetBasePositionAndOrientation(body, cp, cq, physicsClientId=self.client_id)
+
+    def wake(self) -> None:
+        """Wake every sleeping free object (after a teleport, spawn, removal or a change of
+        mass or friction: Bullet would leave a sleeping body where it was)."""
+        if self.sleep_threshold <= 0:
+            return
+        for rec in self._objects.values():
+            if not rec.static:
+                p.changeDynamics(rec.body_id, -1, activationState=p.ACTIVATION_STATE_WAKE_UP,
+                                 physicsClientId=self.client_id)
 
     def ground_truth_poses(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Poses of all tracked objects; for evaluation and recording, never for decisions."""
@@ -579,6 +608,7 @@ class SimWorld:
         lin, ang = p.getBaseVelocity(b, physicsClientId=self.client_id)
         self._reset_frame_pose(b, pos + d, np.asarray(q, float))
         p.resetBaseVelocity(b, lin, ang, physicsClientId=self.client_id)
+        self.wake()
         return self.pose(name)
 
     def _consume_camera_drop(self, camera: str) -> bool:

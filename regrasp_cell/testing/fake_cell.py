@@ -283,6 +283,10 @@ class FakeCell(Node):
         self.create_service(GetObjectPoses, "/sim_world/get_object_poses", self._on_poses)
         self.create_service(RandomizeWorld, "/sim_world/randomize", self._on_randomize)
         self.randomized_seeds: list[int] = []
+        # (speed, angular_speed, cube held) of every move goal, (command, speed_m_s, held) of
+        # every gripper goal: what the runner asked for and in what state
+        self.move_goals: list[tuple[float, float, bool]] = []
+        self.gripper_goals: list[tuple[int, float, bool]] = []
         self.create_timer(0.05, self._publish_state, clock=self._steady)
 
     def sim_now_ns(self) -> int:
@@ -312,6 +316,7 @@ class FakeCell(Node):
 
     def _on_move(self, goal_handle: Any) -> MoveArm.Result:
         request = goal_handle.request
+        self.move_goals.append((request.speed, request.angular_speed, self.world.held is not None))
         result = MoveArm.Result()
         if self.move_failures and self.move_failures[0] <= 0:
             self.move_failures.popleft()
@@ -337,6 +342,8 @@ class FakeCell(Node):
 
     def _on_grip(self, goal_handle: Any) -> GripperCommand.Result:
         command = goal_handle.request.command
+        self.gripper_goals.append((command, goal_handle.request.speed_m_s,
+                                   self.world.held is not None))
         result = GripperCommand.Result()
         if command == GripperCommand.Goal.OPEN:
             self.world.open()

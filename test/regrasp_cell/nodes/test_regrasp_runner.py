@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import yaml
 from rclpy.parameter import Parameter
+from regrasp_cell_interfaces.action import GripperCommand
 from regrasp_cell_interfaces.msg import CellStatus, RegraspTrial, TrialEvent
 
 from regrasp_cell.bagio import read_campaign
@@ -142,6 +143,9 @@ def test_in_hand_sequence_is_recorded(ros, tmp_path: Path) -> None:
     assert states_of(trials[1]) == ["BEGIN_TRIAL", "PLACE", "REGRASP", "CHECK_GRASPED",
                                     "MEASURE_AFTER", "RECORD"]
     assert cell.randomized_seeds == [100, 101, 102, 103]  # each trial's world from its seed
+    # without transit speeds every move and gripper goal asks for the drivers' defaults
+    assert {(v, w) for v, w, _ in cell.move_goals} == {(0.0, 0.0)}
+    assert {speed for _, speed, _ in cell.gripper_goals} == {0.0}
     assert statuses and statuses[-1].campaign == "c" and statuses[-1].trials_target == 4
     assert {s.state for s in statuses} >= {State.FINISHED.name}
 
@@ -164,6 +168,29 @@ def test_cube_dropped_on_the_platform_gives_a_platform_trial(ros, tmp_path: Path
     assert again.condition == RegraspTrial.IN_HAND
     np.testing.assert_array_equal(again.s, pick.s_next)
     assert "REGRASP" in states_of(trials[1]) and "PLACE" not in states_of(trials[1])
+
+
+def test_only_the_empty_hand_moves_at_the_transit_speeds(ros, tmp_path: Path) -> None:
+    world = FakeWorld(seed=3)
+    world.regrasp_script.extend(["fall", "drop", "grasp"])  # queue picks, a platform view
+    cell = start_cell(ros, tmp_path, world)
+    runner = start_runner(ros, 3, speed_m_s=0.2, transit_speed_m_s=0.6,
+                          transit_angular_speed_rad_s=2.0, pregrasp_open_speed_m_s=0.1)
+    finish(ros, runner)
+    assert runner.outcomes == {"lost": 1, "on_platform": 1, "grasped": 1}
+    moves = cell.move_goals
+    transit = [held for v, w, held in moves if (v, w) == (0.6, 2.0)]
+    protocol = [held for v, w, held in moves if (v, w) == (0.2, 0.0)]
+    assert len(transit) + len(protocol) == len(moves)
+    # approaches of 2 queue picks and 3 regrasps, 2 retreats after a release, a platform view
+    assert len(transit) >= 8 and not any(transit)
+    assert any(protocol)  # place and lift moves hold the cube: at speed_m_s
+    opens = [(speed, held) for command, speed, held in cell.gripper_goals
+             if command == GripperCommand.Goal.OPEN]
+    assert {speed for speed, held in opens if held} == {0.0}  # the releases
+    assert {speed for speed, held in opens if not held} == {0.1}  # the opens before a grasp
+    assert {speed for command, speed, _ in cell.gripper_goals
+            if command == GripperCommand.Goal.CLOSE} == {0.0}
 
 
 def test_a_close_that_times_out_still_lets_the_held_test_decide(ros, tmp_path: Path) -> None:

@@ -13,6 +13,7 @@ import math
 import time
 
 import numpy as np
+import pybullet
 import pytest
 import yaml
 from geometry_msgs.msg import Pose, PoseStamped
@@ -74,9 +75,9 @@ def make_driver(ros, cls, **values):
 
 
 def pose_goal(position, orientation=DOWN, frame="world", speed=0.0, linear=True,
-              timeout_s=0.0) -> MoveArm.Goal:
+              timeout_s=0.0, angular_speed=0.0) -> MoveArm.Goal:
     goal = MoveArm.Goal(mode=MoveArm.Goal.CARTESIAN, speed=speed, linear=linear,
-                        timeout_s=timeout_s)
+                        timeout_s=timeout_s, angular_speed=angular_speed)
     goal.target_pose.header.frame_id = frame
     p, q = goal.target_pose.pose.position, goal.target_pose.pose.orientation
     p.x, p.y, p.z = (float(v) for v in position)
@@ -251,6 +252,17 @@ def test_real_time_factor_bounds_sim_time_and_bad_parameters_stop_the_node(ros, 
                 world_name="other", **{name: value}))
 
 
+def test_tactile_hand_false_leaves_the_parked_hand_out(ros):
+    pose = [0.30, 0.45, 0.35, 1.0, 0.0, 0.0, 0.0]
+    with_hand = make_world(ros, tactile_hand_pose=pose)
+    assert with_hand.hardware.tactile_hand is not None
+    without = make_world(ros, world_name="other", tactile_hand_pose=pose, tactile_hand=False)
+    assert without.hardware.tactile_hand is None
+    bodies = [pybullet.getNumBodies(physicsClientId=n.world.client_id)
+              for n in (with_hand, without)]
+    assert bodies[0] == bodies[1] + 1
+
+
 # --------------------------------------------------------------------------------- robot
 def test_move_reaches_the_target_and_the_tool_pose_topic_shows_it(ros):
     make_world(ros)
@@ -288,6 +300,28 @@ def test_move_reaches_the_target_and_the_tool_pose_topic_shows_it(ros):
     n = len(joints)
     assert ros.spin_until(lambda: len(joints) > n + 2, 5)
     np.testing.assert_allclose(joints[-1].position, joint_goal.joint_positions, atol=2e-3)
+
+
+def test_angular_speed_sets_the_peak_rotation_speed_of_a_cartesian_move(ros):
+    world = make_world(ros)
+    make_driver(ros, RobotDriver, default_angular_speed_rad_s=1.0)
+    move = ActionClient(ros.node("helper"), MoveArm, "/robot_driver/move")
+    position = [0.40, 0.0, 0.30]
+    assert run_goal(ros, move, pose_goal(position)).code == MoveArm.Result.SUCCEEDED
+    durations = {}
+    for yaw, angular_speed in ((math.pi / 2, 0.0), (0.0, 3.0)):
+        q = Rotation.from_euler("xyz", [math.pi, 0.0, yaw]).as_quat()
+        start = world.world.time_s
+        r = run_goal(ros, move, pose_goal(position, q, angular_speed=angular_speed))
+        assert r.code == MoveArm.Result.SUCCEEDED, r.message
+        durations[angular_speed] = world.world.time_s - start
+    # a quarter turn in place: the quintic profile takes 1.875 * angle / peak speed, plus the
+    # settling and a tick or two of ROS round trips
+    turn_s = 1.875 * (math.pi / 2)
+    assert turn_s < durations[0.0] < turn_s + 0.6
+    assert turn_s / 3.0 < durations[3.0] < turn_s / 3.0 + 0.6
+    r = run_goal(ros, move, pose_goal(position, angular_speed=-1.0))
+    assert r.code == MoveArm.Result.INVALID and "angular_speed" in r.message
 
 
 def test_bad_and_unreachable_targets_busy_and_cancel(ros):

@@ -222,3 +222,33 @@ def test_scene_config_round_trips_through_plain_data():
     bad["cameras"][1]["name"] = bad["cameras"][0]["name"]
     with pytest.raises(ValueError, match="unique"):
         scene_config_from_dict(bad)
+
+
+
+def test_resting_objects_sleep_and_every_teleport_or_removal_wakes_them():
+    world = SimWorld(bare_config(), seed=3, sleep_threshold=1e-6)
+    try:
+        lower = world.spawn("cube", (0.6, -0.3, 0.025), size_m=0.05, name="lower")
+        upper = world.spawn("cube", (0.6, -0.3, 0.076), size_m=0.05, name="upper")
+        probe = world.spawn("cube", (0.3, 0.3, 0.025), size_m=0.05, name="probe")
+        world.step(240 * 3)  # 2 s at rest puts a body to sleep
+        z_upper = world.pose(upper)[0][2]
+        # asleep: lifted behind the world's back (no wake), the probe hangs in the air
+        body = world.body_id(probe)
+        _, q = p.getBasePositionAndOrientation(body, physicsClientId=world.client_id)
+        p.resetBasePositionAndOrientation(body, [0.3, 0.3, 0.2], q,
+                                          physicsClientId=world.client_id)
+        world.step(120)
+        assert world.pose(probe)[0][2] == pytest.approx(0.2, abs=1e-6)
+        # the world's own teleport wakes it: it falls back to the table
+        world.set_pose(probe, (0.3, 0.3, 0.2), q)
+        world.step(240)
+        assert world.pose(probe)[0][2] < 0.03
+        world.step(240 * 3)  # all asleep again
+        world.remove(lower)  # the upper cube slept on it: it must fall
+        world.step(240)
+        assert world.pose(upper)[0][2] < z_upper - 0.04
+        with pytest.raises(ValueError, match="sleep_threshold"):
+            SimWorld(bare_config(), seed=3, sleep_threshold=-1.0)
+    finally:
+        world.close()
