@@ -25,7 +25,6 @@ grasp_drop_runner:
     use_sim_time: true
     cell: grasp_drop
     campaign: grasp_drop
-    bag_root: bags                # the recorder's bag_root
     objects: [pan, knife, basket]
     # counted trials (s + e_r + e_p) per protocol phase and object; 0 skips a phase
     trials_initial: 100
@@ -70,6 +69,7 @@ grasp_drop_runner:
 grasp_density_server:
   ros__parameters:
     max_particles: 20000
+    bag_root: bags                # the recorder's: the empirical fit reads the campaign back
 
 bag_recorder:
   ros__parameters:

@@ -15,7 +15,9 @@ Serves (all regrasp_cell_interfaces/srv unless said otherwise):
 - `~/set_particles` (GraspDensitySetParticles): a density whose particles are given grasps
   (demonstrations, an expert planner's grasps; paper 001, 6.1), kept in the object frame;
 - `~/fit` (GraspDensityFit): empirical density of successful grasps with importance weights
-  (eq. 14-15, `grasp_density.importance`), saved under `model_folder`;
+  (eq. 14-15, `grasp_density.importance`), saved under `model_folder`; the grasps are given,
+  or read from a grasp-drop campaign's bags under `bag_root` (the successes of one object
+  and phase, in the perceived object frame);
 - `~/status` (std_srvs/srv/Trigger): the held densities as JSON.
 Calls `reachability_service` (regrasp_cell_interfaces/srv/CheckReachability).
 Densities are in 1/mm^3 per unit S^3 measure, the core's unit. Frames: requests give poses in
@@ -48,9 +50,12 @@ from std_srvs.srv import Trigger
 
 from grasp_density import quaternion as quat
 from grasp_density.errors import GraspDensityError
+from grasp_density.grasp_drop import MODES
+from grasp_density.grasp_drop_report import successful_grasps
 from grasp_density.importance import effective_sample_size, empirical_density, resolve_constant
 from grasp_density.se3_density import DEFAULT_SIGMA_R_RAD, DEFAULT_SIGMA_T_MM, SE3Density
 from grasp_density.visual_cues import initial_density
+from regrasp_cell.bagio.campaign import validate_campaign_name
 from regrasp_cell.ros.conversions import points_from_cloud
 from regrasp_cell.ros.futures import wait_for, wait_until
 from regrasp_cell.ros.main import run_node
@@ -70,6 +75,7 @@ def _check_object_name(name: str) -> None:
 @dataclass(frozen=True)
 class GraspDensityServerConfig:
     model_folder: str = param("bags/models/grasp_density", "folder of the saved densities (npz)")
+    bag_root: str = param("bags", "folder whose campaign sub-folders the fit service may read")
     load_at_start: bool = param(True, "load every <object>.npz of model_folder at start")
     frame_id: str = param("world", "frame of the poses and clouds of requests and answers")
     max_samples: int = param(10_000, "most grasps one sample / best_achievable request draws")
@@ -423,18 +429,11 @@ class GraspDensityServer(Node):
         _check_object_name(request.object)
         source_name = request.source or request.object
         h = self._density(source_name, "source" if request.source else "object")
-        if request.object_poses.poses:  # else the grasps are in the object frame, any name
-            self._check_frame(request.grasps.header.frame_id, "grasps")
-            self._check_frame(request.object_poses.header.frame_id, "object_poses")
-        k = len(request.grasps.poses)
-        if k == 0:
-            raise ValueError("grasps.poses: no successful grasps")
-        if k > self.config.max_queries:
-            raise ValueError(f"grasps.poses: more than max_queries={self.config.max_queries}")
-        p, q = poses_to_arrays(request.grasps.poses, "grasps.poses")
-        m = len(request.object_poses.poses)
-        if m not in (0, 1, k):
-            raise ValueError(f"object_poses.poses: expected 0, 1 or {k} poses, got {m}")
+        if request.campaign:
+            p, q = self._campaign_grasps(request)
+            k, m = len(p), 0
+        else:
+            p, q, k, m = self._given_grasps(request)
         if m:
             objects = [transform_mm(pose, f"object_poses.poses[{j}]")
                        for j, pose in enumerate(request.object_poses.poses)]
@@ -475,6 +474,51 @@ class GraspDensityServer(Node):
             f"ESS {response.effective_sample_size:.1f}"
         )
         return response
+
+    def _given_grasps(
+        self, request: GraspDensityFit.Request
+    ) -> tuple[np.ndarray, np.ndarray, int, int]:
+        """The request's grasps (mm, quaternions), their count and the object poses' count."""
+        if request.object_poses.poses:  # else the grasps are in the object frame, any name
+            self._check_frame(request.grasps.header.frame_id, "grasps")
+            self._check_frame(request.object_poses.header.frame_id, "object_poses")
+        k = len(request.grasps.poses)
+        if k == 0:
+            raise ValueError("grasps.poses: no successful grasps")
+        if k > self.config.max_queries:
+            raise ValueError(f"grasps.poses: more than max_queries={self.config.max_queries}")
+        p, q = poses_to_arrays(request.grasps.poses, "grasps.poses")
+        m = len(request.object_poses.poses)
+        if m not in (0, 1, k):
+            raise ValueError(f"object_poses.poses: expected 0, 1 or {k} poses, got {m}")
+        return p, q, k, m
+
+    def _campaign_grasps(self, request: GraspDensityFit.Request) -> tuple[np.ndarray, np.ndarray]:
+        """The recorded successes of one object and phase of a campaign under `bag_root`, in
+        the perceived object frame (mm, quaternions); only folders directly under it."""
+        if request.grasps.poses or request.object_poses.poses:
+            raise ValueError("grasps: give either grasps or a campaign, not both")
+        try:
+            validate_campaign_name(request.campaign)
+        except ValueError as error:
+            raise ValueError(f"campaign: {error}") from None
+        root = Path(self.config.bag_root).resolve()
+        folder = (root / request.campaign).resolve()
+        if folder.parent != root or not (folder / "index.jsonl").is_file():
+            raise ValueError(
+                f"campaign: {request.campaign!r} is not a campaign folder under {root}")
+        mode = request.campaign_mode or "initial"
+        if mode not in MODES:
+            raise ValueError(f"campaign_mode: expected one of {MODES}, got {mode!r}")
+        _check_object_name(request.campaign_object)
+        grasps = successful_grasps(folder, request.campaign_object, mode)
+        if not grasps:
+            raise ValueError(f"campaign: no successful {mode} grasps of "
+                             f"{request.campaign_object!r} recorded in {request.campaign!r}")
+        if len(grasps) > self.config.max_queries:
+            raise ValueError(f"campaign: more than max_queries={self.config.max_queries} grasps")
+        T = np.stack(grasps)
+        return T[:, :3, 3] * MM_PER_M, quat.from_matrix(T[:, :3, :3])
 
     def _on_status(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success = True

@@ -28,7 +28,6 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -60,7 +59,6 @@ from tqdm import tqdm
 
 from grasp_density import grasp_drop as gd
 from grasp_density.grasp_drop import State, Trigger
-from grasp_density.grasp_drop_report import successful_grasps
 from regrasp_cell.fsm.machine import Snapshot
 from regrasp_cell.regrasp.task import top_down_hand
 from regrasp_cell.ros import steps
@@ -86,7 +84,6 @@ TRIALS_TOPIC = "/grasp_drop/trials"
 class GraspDropConfig:
     cell: str = param("grasp_drop", "cell name in events and status")
     campaign: str = param("grasp_drop", "campaign name: folder under the recorder's bag root")
-    bag_root: str = param("bags", "the recorder's bag root (the fit reads this campaign back)")
     objects: list[str] = param(["pan", "knife", "basket"], "catalog objects, in protocol order")
     trials_initial: int = param(100, "counted trials (s + e_r + e_p) from the initial density")
     trials_demo: int = param(0, "counted trials from the demonstration-based initial density")
@@ -468,14 +465,11 @@ class GraspDropRunner(steps.RunnerSteps, Node):
             if time.monotonic() - start > self.config.recorder_timeout_s:
                 raise StepFailed("empirical density: the recorder did not close the trials")
             await self._sleep(0.1, steady=True)
-        folder = Path(self.config.bag_root) / self.config.campaign
-        grasps = successful_grasps(folder, self.phase.object, "initial")
-        if not grasps:
-            raise StepFailed(f"empirical density: no successful initial grasps in {folder}")
         request = GraspDensityFit.Request(
             object=name, source=source, weighting=self.config.importance_weighting,
-            importance_constant=float(self.config.importance_constant))
-        request.grasps = PoseArray(poses=[pose_from_matrix(T) for T in grasps])
+            importance_constant=float(self.config.importance_constant),
+            campaign=self.config.campaign, campaign_object=self.phase.object,
+            campaign_mode="initial")
         answer = await self._call(self._fit, request, f"fit {name}")
         if not answer.success:
             raise StepFailed(f"fit {name}: {answer.message}")

@@ -10,9 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from grasp_density.grasp_drop import error_class
 from grasp_density.grasp_drop_report import (
-    TRIALS_TOPIC,
     TrialRow,
     fig15,
     main,
@@ -21,10 +19,8 @@ from grasp_density.grasp_drop_report import (
     successful_grasps,
 )
 from grasp_density.se3_density import SE3Density
-from regrasp_cell.bagio import CampaignRecorder, TopicSpec
-from regrasp_cell.bagio.typestore import cell_typestore
+from regrasp_cell.testing.grasp_drop_bags import write_grasp_drop_campaign
 
-SPEC = TopicSpec(TRIALS_TOPIC, "regrasp_cell_interfaces/msg/GraspDropTrial")
 # (object, mode, outcome, count)
 PLAN = [("pan", "initial", "success", 2), ("pan", "initial", "empty", 3),
         ("pan", "initial", "planner_collision", 5), ("pan", "initial", "unreachable", 2),
@@ -33,53 +29,8 @@ PLAN = [("pan", "initial", "success", 2), ("pan", "initial", "empty", 3),
         ("knife", "best", "collision", 1), ("knife", "best", "pose_failed", 4)]
 
 
-def _pose(store, T: np.ndarray):
-    Pose, Point, Quaternion = (store.types[f"geometry_msgs/msg/{n}"]
-                               for n in ("Pose", "Point", "Quaternion"))
-    x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
-    return Pose(position=Point(x=T[0, 3], y=T[1, 3], z=T[2, 3]),
-                orientation=Quaternion(x=x, y=y, z=z, w=w))
-
-
-def _write(root: Path, campaign: str) -> dict[int, np.ndarray]:
-    """The campaign of PLAN; returns the object-frame grasp of each trial by id."""
-    store = cell_typestore()
-    Msg = store.types[SPEC.msgtype]
-    Header = store.types["std_msgs/msg/Header"]
-    Time = store.types["builtin_interfaces/msg/Time"]
-    recorder = CampaignRecorder(root, campaign)
-    rng = np.random.default_rng(4)
-    grasps, k = {}, 0
-    for name, mode, outcome, n in PLAN:
-        for _ in range(n):
-            T_obj = np.eye(4)
-            T_obj[:3, 3] = [0.5, 0.0, 0.01]
-            T_true = T_obj.copy()
-            T_true[0, 3] += 0.003  # the estimate is 3 mm off in x
-            T_grasp = np.eye(4)
-            T_grasp[:3, :3] = Rotation.from_rotvec(rng.normal(0, 1, 3)).as_matrix()
-            T_grasp[:3, 3] = rng.normal(0, 0.05, 3)
-            grasps[k] = T_grasp
-            pose_valid = outcome != "pose_failed"
-            msg = Msg(
-                header=Header(stamp=Time(sec=k + 1, nanosec=0), frame_id="world"),
-                campaign=campaign, trial_id=k, seed=k, object=name, mode=mode, phase=0,
-                outcome=outcome, error_class=error_class(outcome), reason="",
-                grasp_valid=pose_valid, grasp_object=_pose(store, T_grasp),
-                grasp_world=_pose(store, T_obj @ T_grasp), density=1e-6, rejected=0,
-                pose_valid=pose_valid, object_perceived=_pose(store, T_obj), fitness=0.9,
-                object_true=_pose(store, T_true), object_true_valid=True, finger_gap_m=0.01,
-                hidden_params_json="{}", duration_s=10.0, wall_duration_s=2.0)
-            recorder.begin_trial(k, (k + 1) * 10**9, seed=k)
-            recorder.write(k, SPEC, (k + 1) * 10**9 + 1,
-                           bytes(store.serialize_cdr(msg, SPEC.msgtype)))
-            recorder.end_trial(k, outcome, (k + 1) * 10**9 + 2)
-            k += 1
-    return grasps
-
-
 def test_fig15_counts_and_rates_of_a_hand_made_campaign(tmp_path: Path) -> None:
-    grasps = _write(tmp_path, "hand")
+    grasps = write_grasp_drop_campaign(tmp_path, "hand", PLAN)
     rows, skipped = read_trials(tmp_path / "hand")
     assert skipped == [] and [r.trial_id for r in rows] == list(range(23))
     table = fig15(rows)
@@ -99,7 +50,7 @@ def test_fig15_counts_and_rates_of_a_hand_made_campaign(tmp_path: Path) -> None:
 
 
 def test_report_cli_writes_table_figures_and_summary(tmp_path: Path, capsys) -> None:
-    _write(tmp_path / "bags", "hand")
+    write_grasp_drop_campaign(tmp_path / "bags", "hand", PLAN)
     models = tmp_path / "models"
     models.mkdir()
     rng = np.random.default_rng(0)

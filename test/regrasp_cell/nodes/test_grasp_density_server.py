@@ -26,6 +26,7 @@ from grasp_density.importance import importance_weights, paper_constant
 from grasp_density.se3_density import SE3Density
 from regrasp_cell.nodes.grasp_density_server import GraspDensityServer, arrays_to_poses
 from regrasp_cell.ros.conversions import cloud_from_points, pose_from_matrix, stamp_from_ns
+from regrasp_cell.testing.grasp_drop_bags import write_grasp_drop_campaign
 
 REPO = Path(__file__).resolve().parents[3]
 OBJECT_ROT = Rotation.from_euler("zyx", [40.0, -15.0, 25.0], degrees=True)
@@ -369,6 +370,49 @@ def test_fit_weights_successes_by_eq_15_and_saves_the_empirical_density(ros, tmp
         answer = ros.call(fit, request)
         assert not answer.success and answer.message.startswith(field + ":"), answer.message
     np.testing.assert_allclose(node.densities["pan"].weights_, w, rtol=1e-6)  # kept
+
+
+def test_fit_reads_a_campaigns_successes_from_its_bags(ros, tmp_path) -> None:
+    plan = [("pan", "initial", "success", 3), ("pan", "initial", "empty", 2),
+            ("knife", "initial", "success", 1), ("pan", "best", "success", 2)]
+    grasps = write_grasp_drop_campaign(tmp_path / "bags", "run", plan)
+    h = two_cluster_density()
+    (tmp_path / "models").mkdir()
+    h.save(tmp_path / "models" / "pan_h.npz")
+    node = server(ros, tmp_path / "models", bag_root=str(tmp_path / "bags"))
+    fit = client(ros, GraspDensityFit, "fit")
+    request = GraspDensityFit.Request(object="pan_emp", source="pan_h", campaign="run",
+                                      campaign_object="pan")
+    answer = ros.call(fit, request)
+    assert answer.success, answer.message
+    # T' = the three successful initial pan grasps (trials 0-2), in the object frame, in mm
+    T = np.stack([grasps[k] for k in range(3)])
+    p_obj, q_obj = T[:, :3, 3] * 1000.0, quat.from_matrix(T[:, :3, :3])
+    np.testing.assert_allclose(node.densities["pan_emp"].positions_, p_obj, atol=1e-6)
+    raw = importance_weights(h, p_obj, q_obj, C="paper")
+    np.testing.assert_allclose(answer.weights, raw / raw.sum(), rtol=1e-6)
+    best = ros.call(fit, GraspDensityFit.Request(
+        object="pan_best", source="pan_h", campaign="run", campaign_object="pan",
+        campaign_mode="best"))
+    assert best.success and best.n_particles == 2, best.message
+    (tmp_path / "outside").mkdir()
+    (tmp_path / "outside" / "index.jsonl").write_text("")
+    for request, field in (
+        (GraspDensityFit.Request(object="k", source="pan_h", campaign="../outside",
+                                 campaign_object="pan"), "campaign"),
+        (GraspDensityFit.Request(object="k", source="pan_h", campaign="missing",
+                                 campaign_object="pan"), "campaign"),
+        (GraspDensityFit.Request(object="k", source="pan_h", campaign="run",
+                                 campaign_object="basket"), "campaign"),
+        (GraspDensityFit.Request(object="k", source="pan_h", campaign="run",
+                                 campaign_object="pan", campaign_mode="later"), "campaign_mode"),
+        (GraspDensityFit.Request(object="k", source="pan_h", campaign="run",
+                                 campaign_object="pan", grasps=pose_array(p_obj, q_obj, "pan")),
+         "grasps"),
+    ):
+        answer = ros.call(fit, request)
+        assert not answer.success and answer.message.startswith(field + ":"), answer.message
+    assert "k" not in node.densities
 
 
 def test_parameter_file_and_bad_parameters(ros, tmp_path) -> None:

@@ -87,7 +87,7 @@ def _command(tmp_path: Path, trials_initial: int, **runner: object) -> list[str]
         "grasp_drop_runner.trials_initial": trials_initial,
         "grasp_drop_runner.trials_empirical": 0, "grasp_drop_runner.trials_best": 0,
         "grasp_drop_runner.show_progress": "false",
-        "grasp_drop_runner.bag_root": tmp_path / "bags",
+        "grasp_density_server.bag_root": tmp_path / "bags",
         "bag_recorder.bag_root": tmp_path / "bags",
         "grasp_density_server.model_folder": tmp_path / "models",
         "pose_estimator.objects": "[knife]",
