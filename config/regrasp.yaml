@@ -57,7 +57,6 @@ regrasp_runner:
 sim_world:
   ros__parameters:
     tactile_hand: false           # no tactile hand driver in this cell: no parked hand either
-    sleep_threshold: 1.0e-6       # resting cubes (queue, platform) sleep: about 1 mm/s for 2 s
 
 bag_recorder:
   ros__parameters:
