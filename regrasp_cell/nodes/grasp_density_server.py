@@ -128,6 +128,15 @@ def poses_to_arrays(poses: list[Pose], field: str) -> tuple[np.ndarray, np.ndarr
     return raw[:, :3] * MM_PER_M, raw[:, 3:] / norms[:, None]
 
 
+def _grasp_arrays(poses: list[Pose], limit: int, limit_name: str) -> tuple[np.ndarray, np.ndarray]:
+    """A request's `grasps.poses` as positions (mm) and quaternions, 1..limit of them."""
+    if not poses:
+        raise ValueError("grasps.poses: empty, give at least one grasp")
+    if len(poses) > limit:
+        raise ValueError(f"grasps.poses: more than {limit_name}={limit}")
+    return poses_to_arrays(poses, "grasps.poses")
+
+
 def arrays_to_poses(positions_mm: np.ndarray, quaternions: np.ndarray) -> list[Pose]:
     out = []
     for p, q in zip(positions_mm / MM_PER_M, quaternions, strict=True):
@@ -364,12 +373,7 @@ class GraspDensityServer(Node):
         _check_object_name(request.object)
         self._check_frame(request.grasps.header.frame_id, "grasps")
         self._check_frame(request.object_pose.header.frame_id, "object_pose")
-        k = len(request.grasps.poses)
-        if k == 0:
-            raise ValueError("grasps.poses: empty, give at least one grasp")
-        if k > self.config.max_particles:
-            raise ValueError(f"grasps.poses: more than max_particles={self.config.max_particles}")
-        p, q = poses_to_arrays(request.grasps.poses, "grasps.poses")
+        p, q = _grasp_arrays(request.grasps.poses, self.config.max_particles, "max_particles")
         p, q = to_object_frame(transform_mm(request.object_pose.pose, "object_pose.pose"), p, q)
         bandwidths = {}
         for name in ("sigma_t_mm", "sigma_r_rad"):
@@ -379,7 +383,7 @@ class GraspDensityServer(Node):
                                  f"got {value}")
             bandwidths[name] = value or getattr(self.config, name)
         density = SE3Density(**bandwidths).fit(p, q)
-        return self._stored(request, response, density, f"{k} given grasps as particles")
+        return self._stored(request, response, density, f"{len(p)} given grasps as particles")
 
     def _stored(self, request: Any, response: Any, density: SE3Density, source: str) -> Any:
         """Hold `density` as the request's object (and save it when asked): the answer."""
@@ -482,13 +486,8 @@ class GraspDensityServer(Node):
         if request.object_poses.poses:  # else the grasps are in the object frame, any name
             self._check_frame(request.grasps.header.frame_id, "grasps")
             self._check_frame(request.object_poses.header.frame_id, "object_poses")
-        k = len(request.grasps.poses)
-        if k == 0:
-            raise ValueError("grasps.poses: no successful grasps")
-        if k > self.config.max_queries:
-            raise ValueError(f"grasps.poses: more than max_queries={self.config.max_queries}")
-        p, q = poses_to_arrays(request.grasps.poses, "grasps.poses")
-        m = len(request.object_poses.poses)
+        p, q = _grasp_arrays(request.grasps.poses, self.config.max_queries, "max_queries")
+        k, m = len(p), len(request.object_poses.poses)
         if m not in (0, 1, k):
             raise ValueError(f"object_poses.poses: expected 0, 1 or {k} poses, got {m}")
         return p, q, k, m

@@ -16,6 +16,8 @@ from regrasp_cell.regrasp.bandwidth import (
 )
 from regrasp_cell.regrasp.kernels import RHO_MM, action_group, plain_gaussian, state_group
 
+from .gradient_check import assert_gradient_matches_finite_differences
+
 WIDE = (-math.pi, math.pi)
 
 
@@ -70,12 +72,7 @@ def test_gradients_match_finite_differences(kind):
     else:
         obj = ConditionalLSCV(plain_gaussian(yg), plain_gaussian(xg), sn, X, block_rows=11)
         u = np.log([2.0, 2.5, 0.2, 3.0, 3.0, 0.3, 8.0, 6.0, 0.4])
-    val, grad = obj(u)
-    assert val == pytest.approx(obj(u, False), rel=1e-12)
-    eps = 1e-6
-    fd = np.array([(obj(u + e * eps, False) - obj(u - e * eps, False)) / (2 * eps)
-                   for e in np.eye(len(u))])
-    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-8)
+    assert_gradient_matches_finite_differences(obj, u, atol=1e-8)
 
 
 def test_lscv_matches_numerical_integration_oracle():

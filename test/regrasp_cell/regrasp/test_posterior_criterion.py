@@ -11,6 +11,8 @@ from regrasp_cell.regrasp.bandwidth import LooPosteriorLogLoss
 from regrasp_cell.regrasp.kernels import RHO_MM, Coord, KernelGroup, action_group, state_group
 from regrasp_cell.regrasp.synthetic import make_regrasp_data
 
+from .gradient_check import assert_gradient_matches_finite_differences
+
 GROUPS = (state_group(), action_group())
 
 
@@ -54,12 +56,7 @@ def test_log_loss_matches_brute_force_and_finite_differences(shared):
     assert obj(np.log(h), False) == pytest.approx(_brute_log_loss(d.s, d.a, d.grasped, hb),
                                                   rel=1e-10)
     u = np.log(h)
-    val, grad = obj(u)
-    assert val == pytest.approx(obj(u, False), rel=1e-12)
-    eps = 1e-6
-    fd = np.array([(obj(u + e * eps, False) - obj(u - e * eps, False)) / (2 * eps)
-                   for e in np.eye(len(u))])
-    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-9)
+    assert_gradient_matches_finite_differences(obj, u, atol=1e-9)
 
 
 def test_needs_two_samples_per_class():
