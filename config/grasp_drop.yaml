@@ -58,6 +58,7 @@ grasp_drop_runner:
     max_unreachable: 20           # unreachable / no-path grasps in a row, then a respawn
     speed_m_s: 0.0
     move_timeout_s: 30.0
+    move_answer_grace_s: 2.0
     gripper_timeout_s: 10.0
     service_timeout_s: 30.0       # wall s: services compute while the sim runs on
     recorder_timeout_s: 30.0      # wall s

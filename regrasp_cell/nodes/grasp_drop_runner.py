@@ -125,7 +125,11 @@ class GraspDropConfig:
     max_unreachable: int = param(
         20, "grasps without an IK solution or path in a row before the object is respawned")
     speed_m_s: float = param(0.0, "Cartesian speed of arm moves (m/s); 0 = the driver's")
-    move_timeout_s: float = param(30.0, "longest wait for an arm move (node clock s)")
+    move_timeout_s: float = param(
+        30.0, "time limit of an arm move, sent to the driver (node clock s)")
+    move_answer_grace_s: float = param(
+        2.0, "how much longer than move_timeout_s to wait for the driver's answer, which "
+        "comes just after its limit (node clock s)")
     gripper_timeout_s: float = param(10.0, "longest wait for a gripper command (node clock s)")
     service_timeout_s: float = param(30.0, "longest wait for a service answer (wall s)")
     recorder_timeout_s: float = param(30.0, "longest wait for the bag recorder (wall s)")
@@ -142,9 +146,10 @@ class GraspDropConfig:
         for name in ("best_n", "initial_particles", "model_points", "max_consecutive_failures"):
             if getattr(self, name) < 1:
                 raise ValueError(f"parameter '{name}' must be >= 1, got {getattr(self, name)}")
-        for name in ("move_timeout_s", "gripper_timeout_s", "service_timeout_s",
-                     "recorder_timeout_s", "status_period_s", "drop_height_m", "approach_m",
-                     "lift_m", "settle_s", "object_margin_m", "transit_height_m"):
+        for name in ("move_timeout_s", "move_answer_grace_s", "gripper_timeout_s",
+                     "service_timeout_s", "recorder_timeout_s", "status_period_s",
+                     "drop_height_m", "approach_m", "lift_m", "settle_s", "object_margin_m",
+                     "transit_height_m"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
         for name, n in (("workspace_min_m", 3), ("workspace_max_m", 3), ("home_xyz_m", 3),
@@ -283,7 +288,8 @@ class GraspDropRunner(steps.RunnerSteps, Node):
             mode=MoveArm.Goal.CARTESIAN, linear=linear, speed=float(self.config.speed_m_s),
             target_pose=pose_stamped(T, "world", self.get_clock().now().to_msg()),
             timeout_s=float(self.config.move_timeout_s))
-        return await self._action(self._move, goal, f"move to {what}", self.config.move_timeout_s)
+        return await self._action(self._move, goal, f"move to {what}",
+                                  self.config.move_timeout_s + self.config.move_answer_grace_s)
 
     async def _gripper(self, command: int, what: str) -> GripperCommand.Result:
         goal = GripperCommand.Goal(command=command, width_m=0.0 if command else 0.08)

@@ -263,7 +263,9 @@ class RunnerConfig:
     runner_captures: bool = param(
         True, "capture the fused cloud and send it to the estimator (false: it captures)"
     )
-    move_timeout_s: float = param(30.0, "longest wait for an arm move (node clock s)")
+    move_timeout_s: float = param(
+        30.0, "time limit of an arm move, sent to the driver (node clock s); the runner waits "
+        "state_timeout_s longer for the driver's answer")
     gripper_timeout_s: float = param(10.0, "longest wait for a gripper command (node clock s)")
     service_timeout_s: float = param(20.0, "longest wait for a service answer (node clock s)")
     state_timeout_s: float = param(2.0, "longest wait for a fresh gripper state (node clock s)")
@@ -486,8 +488,9 @@ class RegraspRunner(steps.RunnerSteps, Node):
             angular_speed=float(angular_speed),
             timeout_s=float(self.config.move_timeout_s),
         )
+        # the driver ends the move at move_timeout_s: wait a little longer for its answer
         result = await self._action(self._move, goal, f"move to {what}",
-                                    self.config.move_timeout_s)
+                                    self.config.move_timeout_s + self.config.state_timeout_s)
         if result.code != MoveArm.Result.SUCCEEDED:
             names = {v: k for k, v in vars(MoveArm.Result).items()
                      if k.isupper() and isinstance(v, int)}

@@ -54,12 +54,14 @@ from regrasp_cell.ros.conversions import (
     pose_stamped,
     stamp_from_ns,
 )
+from regrasp_cell.ros.futures import wait_until
 from regrasp_cell.ros.qos import LATCHED_QOS, SENSOR_QOS
 from regrasp_cell.sim.scene import SceneConfig
 
 REGRASP_SCRIPT = ("grasp", "drop", "fall", "tilt")
 """Scripted outcomes of a close near the platform: held in plane, left on the platform,
 knocked off the platform, held tilted out of plane."""
+STALL_ANSWER_LAG_S = 0.01  # a blocked move is answered this long after its time limit (sim s)
 
 
 def _yaw_matrix(yaw: float) -> np.ndarray:
@@ -251,6 +253,9 @@ class FakeCell(Node):
         super().__init__("fake_cell", **node_kwargs)
         self.world = world or FakeWorld()
         self.move_failures: deque[int] = deque()
+        # the next this many moves are blocked: answered TIMEOUT just after the goal's own
+        # time limit, as the sim driver answers a move it could not finish
+        self.move_stalls = 0
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._publish_clock = publish_clock
         self._sim_start_ns = int(sim_start_s * 1e9)
@@ -314,10 +319,18 @@ class FakeCell(Node):
         )
         self._tool_pub.publish(pose_stamped(w.T_world_hand, "world", stamp))
 
-    def _on_move(self, goal_handle: Any) -> MoveArm.Result:
+    async def _on_move(self, goal_handle: Any) -> MoveArm.Result:
         request = goal_handle.request
         self.move_goals.append((request.speed, request.angular_speed, self.world.held is not None))
         result = MoveArm.Result()
+        if self.move_stalls > 0:
+            self.move_stalls -= 1
+            limit_ns = self.sim_now_ns() + int((request.timeout_s + STALL_ANSWER_LAG_S) * 1e9)
+            await wait_until(lambda: self.sim_now_ns() >= limit_ns)
+            goal_handle.abort()
+            result.code = MoveArm.Result.TIMEOUT
+            result.message = "scripted: blocked until the move's time limit"
+            return result
         if self.move_failures and self.move_failures[0] <= 0:
             self.move_failures.popleft()
             goal_handle.abort()

@@ -74,7 +74,11 @@ def _stack(ros) -> str:
 def finish(ros, runner: RegraspRunner, timeout_s: float = 60.0) -> None:
     ok = ros.spin_until(lambda: runner.finished, timeout_s)
     assert ok, (runner.machine.snapshot, _stack(ros))
-    ros.spin_until(lambda: False, 0.3)  # the recorder closes the last bag
+    # the recorder has indexed every trial the runner ended (their last messages are in flight)
+    recorder = next(n for n in ros.nodes if isinstance(n, BagRecorder))
+    campaign = recorder.router.campaign(runner.config.campaign)
+    ended = set(range(runner.next_trial_id or 0))
+    assert ros.spin_until(lambda: ended <= set(campaign.index), timeout_s), campaign.index
 
 
 def read_trials(ros, bag_root: Path, campaign: str = "c"):
@@ -216,6 +220,20 @@ def test_an_in_hand_estimate_away_from_the_fingers_is_rejected(ros, tmp_path: Pa
     _, records = read_trials(ros, tmp_path)
     assert records[0].outcome == "perception_failed"
     assert "max_in_hand_offset_mm" in records[0].reason
+
+
+def test_a_move_the_driver_ends_at_its_time_limit_is_answered_not_lost(ros, tmp_path) -> None:
+    world = FakeWorld(seed=5)
+    world.regrasp_script.extend(["grasp", "grasp"])
+    cell = start_cell(ros, tmp_path, world)
+    cell.move_stalls = 1  # the first move: the driver answers TIMEOUT just after move_timeout_s
+    runner = start_runner(ros, 2, move_timeout_s=0.5)
+    finish(ros, runner)
+    _, records = read_trials(ros, tmp_path)
+    # the runner waits past the driver's own limit for its answer, so the failure names the
+    # driver's code rather than a missing answer
+    assert "TIMEOUT" in records[0].reason and "no answer" not in records[0].reason, records[0]
+    assert records[-1].outcome == "grasped"
 
 
 def test_cube_fallen_off_is_lost_and_replaced_from_the_queue(ros, tmp_path: Path) -> None:
