@@ -991,16 +991,23 @@ class RegraspRunner(steps.RunnerSteps, Node):
         self.s_in_hand, self.platform_estimate = None, None
         if self.trial is not None:
             self.trial.grasped, self.trial.s_next = False, None
+        let_go = ""
         try:
             state = await self._fresh_gripper_state()
             if state.object_held:
-                await self._release()
+                try:
+                    await self._release()
+                except StepFailed as error:
+                    # the held cube itself can block the way down (caught on the platform):
+                    # let go where the hand is, else every later trial meets the same block
+                    await self._gripper(GripperCommand.Goal.OPEN, "let go where the hand is")
+                    let_go = f"; let go where the hand was ({error})"
             await self._move_to(self._home(), "home", transit=True)
         except StepFailed as error:
             self.cube = Cube.UNKNOWN
-            return Trigger.FAILED, f"recovery incomplete: {error}"
+            return Trigger.FAILED, f"recovery incomplete: {error}{let_go}"
         self.cube = Cube.UNKNOWN
-        return Trigger.RECOVERED, "hand empty at home"
+        return Trigger.RECOVERED, f"hand empty at home{let_go}"
 
     def _home(self) -> np.ndarray:
         return top_down_hand(self.config.home_xyz_m)

@@ -24,6 +24,7 @@ import json
 import math
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -253,9 +254,11 @@ class FakeCell(Node):
         super().__init__("fake_cell", **node_kwargs)
         self.world = world or FakeWorld()
         self.move_failures: deque[int] = deque()
-        # the next this many moves are blocked: answered TIMEOUT just after the goal's own
-        # time limit, as the sim driver answers a move it could not finish
+        # the next this many moves that `stall_when` picks (default: any) are blocked:
+        # answered TIMEOUT just after the goal's own time limit, as the sim driver answers a
+        # move it could not finish
         self.move_stalls = 0
+        self.stall_when: Callable[[FakeWorld, np.ndarray], bool] = lambda world, target: True
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._publish_clock = publish_clock
         self._sim_start_ns = int(sim_start_s * 1e9)
@@ -323,7 +326,8 @@ class FakeCell(Node):
         request = goal_handle.request
         self.move_goals.append((request.speed, request.angular_speed, self.world.held is not None))
         result = MoveArm.Result()
-        if self.move_stalls > 0:
+        if self.move_stalls > 0 and request.mode == MoveArm.Goal.CARTESIAN and self.stall_when(
+                self.world, matrix_from_pose(request.target_pose.pose)):
             self.move_stalls -= 1
             limit_ns = self.sim_now_ns() + int((request.timeout_s + STALL_ANSWER_LAG_S) * 1e9)
             await wait_until(lambda: self.sim_now_ns() >= limit_ns)

@@ -236,6 +236,27 @@ def test_a_move_the_driver_ends_at_its_time_limit_is_answered_not_lost(ros, tmp_
     assert records[-1].outcome == "grasped"
 
 
+def test_a_held_cube_that_blocks_the_way_down_is_let_go_by_the_recovery(ros, tmp_path) -> None:
+    world = FakeWorld(seed=5)
+    world.regrasp_script.extend(["grasp", "grasp", "grasp"])
+    cell = start_cell(ros, tmp_path, world)
+    # every descent with the cube in hand is blocked (the place move and the release's)
+    cell.move_stalls = 2
+    cell.stall_when = lambda w, target: (
+        w.held is not None and target[2, 3] < w.T_world_hand[2, 3] - 1e-3)
+    runner = start_runner(ros, 3, move_timeout_s=0.5)
+    finish(ros, runner)
+    trials, records = read_trials(ros, tmp_path)
+    blocked = next(k for k, r in enumerate(records) if r.outcome == "move_failed")
+    events = [m.msg for m in trials[blocked].messages[EVENTS_TOPIC]]
+    assert any("let go where the hand was" in e.reason for e in events), events
+    # the open came with the cube in hand, away from the place pose; the campaign went on
+    assert any(command == GripperCommand.Goal.OPEN and held
+               for command, _, held in cell.gripper_goals)
+    assert cell.move_stalls == 0 and records[-1].outcome == "grasped"
+    assert runner.outcomes.get("move_failed") == 1
+
+
 def test_cube_fallen_off_is_lost_and_replaced_from_the_queue(ros, tmp_path: Path) -> None:
     world = FakeWorld(seed=3)
     world.regrasp_script.extend(["fall", "grasp"])
