@@ -41,6 +41,7 @@ regrasp_runner:
     view_yaw_deg: 30.0            # in-hand retries look from a hand turned by +- this
     pick_retries: 2
     refill_count: 0               # 0 = the scene's queue size
+    clear_lost_on_refill: true    # a refill first removes the cubes lost before
     runner_captures: true
     move_timeout_s: 30.0
     gripper_timeout_s: 10.0

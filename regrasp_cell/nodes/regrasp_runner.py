@@ -19,6 +19,7 @@ TRIAL_ENDED), `/regrasp/status` (CellStatus, latched, every `status_period_s`).
 Uses: `/robot_driver/move` (MoveArm), `/gripper_driver/command` (GripperCommand),
 `/gripper/state` (GripperState), `/robot/tool_pose` (PoseStamped), `/depth_camera/capture`
 (CaptureClouds), `/pose_estimator/estimate` (EstimatePose), `/sim_world/spawn` (SpawnObject),
+`/sim_world/remove` (RemoveObject, lost cubes at a refill),
 `/sim_world/get_object_poses` (GetObjectPoses), `/sim_world/randomize` (RandomizeWorld, the
 trial's hidden parameters from its seed), `/sim/world_info` (WorldInfo),
 `/bag_recorder/get_index` (GetCampaignIndex).
@@ -56,6 +57,7 @@ from regrasp_cell_interfaces.srv import (
     GetCampaignIndex,
     GetObjectPoses,
     RandomizeWorld,
+    RemoveObject,
     SpawnObject,
 )
 from std_msgs.msg import Header
@@ -260,6 +262,11 @@ class RunnerConfig:
     )
     pick_retries: int = param(2, "new attempts after a missed queue pick")
     refill_count: int = param(0, "cubes spawned on a refill; 0 = the scene's queue size")
+    clear_lost_on_refill: bool = param(
+        True, "before a refill, remove every `object` cube from the simulated world, as a "
+        "technician picks up the fallen ones (at a refill none is in play); without it lost "
+        "cubes pile up and slow the simulation down"
+    )
     runner_captures: bool = param(
         True, "capture the fused cloud and send it to the estimator (false: it captures)"
     )
@@ -387,6 +394,7 @@ class RegraspRunner(steps.RunnerSteps, Node):
         self._capture = self.create_client(CaptureClouds, "/depth_camera/capture")
         self._estimate = self.create_client(EstimatePose, "/pose_estimator/estimate")
         self._spawn = self.create_client(SpawnObject, "/sim_world/spawn")
+        self._remove = self.create_client(RemoveObject, "/sim_world/remove")
         self._truth = self.create_client(GetObjectPoses, "/sim_world/get_object_poses")
         self._randomize = self.create_client(RandomizeWorld, "/sim_world/randomize")
         self._index = self.create_client(GetCampaignIndex, "/bag_recorder/get_index")
@@ -794,6 +802,8 @@ class RegraspRunner(steps.RunnerSteps, Node):
         return Trigger.FOUND, f"cube at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m"
 
     async def _refill_queue(self) -> tuple[Trigger, str]:
+        if self.config.clear_lost_on_refill:
+            await self._clear_lost_cubes()
         count = self.config.refill_count or self.scene.cubes.count
         names = []
         for x, y in self.scene.cubes.positions()[:count]:
@@ -809,6 +819,20 @@ class RegraspRunner(steps.RunnerSteps, Node):
             names.append(answer.name)
         self._refills += 1
         return Trigger.REFILLED, f"queue refilled with {len(names)} cubes"
+
+    async def _clear_lost_cubes(self) -> None:
+        """Remove the cubes left from before (fallen off the platform, or given up): the
+        simulator's stand-in for a technician; their poses decide nothing."""
+        answer = await self._call(self._truth, GetObjectPoses.Request(), "list the lost cubes")
+        if not answer.success:
+            raise StepFailed(f"list the lost cubes: {answer.message}", "refill_failed")
+        for name in answer.names:
+            if not name.startswith(f"{self.config.object}_"):
+                continue
+            removed = await self._call(self._remove, RemoveObject.Request(name=name),
+                                       f"remove the lost {name}")
+            if not removed.success:
+                raise StepFailed(f"remove the lost {name}: {removed.message}", "refill_failed")
 
     async def _grasp_and_lift(self, T_grasp: np.ndarray, what: str) -> GripperCommand.Result:
         await self._gripper(GripperCommand.Goal.OPEN, f"open before {what}",

@@ -41,6 +41,7 @@ from regrasp_cell_interfaces.srv import (
     EstimatePose,
     GetObjectPoses,
     RandomizeWorld,
+    RemoveObject,
     SpawnObject,
 )
 from rosgraph_msgs.msg import Clock as RosClock
@@ -119,6 +120,13 @@ class FakeWorld:
         self.spawned += 1
         self.cubes[name] = np.array(T_world_cube, dtype=float)
         return name
+
+    def remove(self, name: str) -> None:
+        if name not in self.cubes:
+            raise ValueError(f"name: no object {name!r}")
+        if name == self.held:
+            self.held = None
+        del self.cubes[name]
 
     def cube_pose(self, name: str) -> np.ndarray:
         if name == self.held:
@@ -288,6 +296,7 @@ class FakeCell(Node):
         self.create_service(CaptureClouds, "/depth_camera/capture", self._on_capture)
         self.create_service(EstimatePose, "/pose_estimator/estimate", self._on_estimate)
         self.create_service(SpawnObject, "/sim_world/spawn", self._on_spawn)
+        self.create_service(RemoveObject, "/sim_world/remove", self._on_remove)
         self.create_service(GetObjectPoses, "/sim_world/get_object_poses", self._on_poses)
         self.create_service(RandomizeWorld, "/sim_world/randomize", self._on_randomize)
         self.randomized_seeds: list[int] = []
@@ -425,6 +434,16 @@ class FakeCell(Node):
         except ValueError as error:
             response.success = False
             response.message = str(error)
+        return response
+
+    def _on_remove(
+        self, request: RemoveObject.Request, response: RemoveObject.Response
+    ) -> RemoveObject.Response:
+        try:
+            self.world.remove(request.name)
+            response.success = True
+        except ValueError as error:
+            response.success, response.message = False, str(error)
         return response
 
     def _on_randomize(

@@ -288,12 +288,24 @@ def test_empty_queue_is_refilled(ros, tmp_path: Path) -> None:
     finish(ros, runner)
     assert runner.lost == 1
     assert world.spawned == 1 + SceneConfig().cubes.count
+    # the lost cube was removed before the refill: only the new queue (less the one in play)
+    assert sorted(world.cubes) == [f"cube_{k}" for k in range(1, world.spawned)]
     trials, records = read_trials(ros, tmp_path)
     assert "REFILL_QUEUE" not in states_of(trials[0])
     states = states_of(trials[1])
     assert states[:5] == ["BEGIN_TRIAL", "LOCATE_QUEUE", "REFILL_QUEUE", "LOCATE_QUEUE",
                           "PICK_QUEUE"]
     assert records[1].grasped
+
+
+def test_without_clearing_lost_cubes_pile_up(ros, tmp_path: Path) -> None:
+    world = FakeWorld(seed=4, initial_cubes=1)
+    world.regrasp_script.extend(["fall", "grasp"])
+    start_cell(ros, tmp_path, world)
+    runner = start_runner(ros, 2, clear_lost_on_refill=False)
+    finish(ros, runner)
+    assert runner.lost == 1 and "cube_0" in world.cubes
+    assert len(world.cubes) == world.spawned
 
 
 def test_out_of_plane_grasp_counts_as_not_grasped(ros, tmp_path: Path) -> None:
