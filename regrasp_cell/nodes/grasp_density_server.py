@@ -434,10 +434,10 @@ class GraspDensityServer(Node):
         source_name = request.source or request.object
         h = self._density(source_name, "source" if request.source else "object")
         if request.campaign:
-            p, q = self._campaign_grasps(request)
-            k, m = len(p), 0
+            (p, q), m = self._campaign_grasps(request), 0
         else:
-            p, q, k, m = self._given_grasps(request)
+            p, q, m = self._given_grasps(request)
+        k = len(p)
         if m:
             objects = [transform_mm(pose, f"object_poses.poses[{j}]")
                        for j, pose in enumerate(request.object_poses.poses)]
@@ -481,16 +481,16 @@ class GraspDensityServer(Node):
 
     def _given_grasps(
         self, request: GraspDensityFit.Request
-    ) -> tuple[np.ndarray, np.ndarray, int, int]:
-        """The request's grasps (mm, quaternions), their count and the object poses' count."""
+    ) -> tuple[np.ndarray, np.ndarray, int]:
+        """The request's grasps (mm, quaternions) and the count of its object poses."""
         if request.object_poses.poses:  # else the grasps are in the object frame, any name
             self._check_frame(request.grasps.header.frame_id, "grasps")
             self._check_frame(request.object_poses.header.frame_id, "object_poses")
         p, q = _grasp_arrays(request.grasps.poses, self.config.max_queries, "max_queries")
-        k, m = len(p), len(request.object_poses.poses)
-        if m not in (0, 1, k):
-            raise ValueError(f"object_poses.poses: expected 0, 1 or {k} poses, got {m}")
-        return p, q, k, m
+        m = len(request.object_poses.poses)
+        if m not in (0, 1, len(p)):
+            raise ValueError(f"object_poses.poses: expected 0, 1 or {len(p)} poses, got {m}")
+        return p, q, m
 
     def _campaign_grasps(self, request: GraspDensityFit.Request) -> tuple[np.ndarray, np.ndarray]:
         """The recorded successes of one object and phase of a campaign under `bag_root`, in

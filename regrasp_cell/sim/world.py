@@ -538,13 +538,14 @@ class SimWorld:
         b = self.body_id(name)
         self._reset_frame_pose(b, pos, q)
         p.resetBaseVelocity(b, [0, 0, 0], [0, 0, 0], physicsClientId=self.client_id)
-        self.wake()
 
     def _reset_frame_pose(self, body: int, pos: np.ndarray, q: np.ndarray) -> None:
-        """Place the body's model frame (not its centre of mass) at ``pos``, ``q``."""
+        """Place the body's model frame (not its centre of mass) at ``pos``, ``q``; a teleport
+        wakes the sleeping objects (Bullet would not)."""
         li_pos, li_q = p.getDynamicsInfo(body, -1, physicsClientId=self.client_id)[3:5]
         cp, cq = p.multiplyTransforms(pos.tolist(), q.tolist(), li_pos, li_q)
         p.resetBasePositionAndOrientation(body, cp, cq, physicsClientId=self.client_id)
+        self.wake()
 
     def wake(self) -> None:
         """Wake every sleeping free object (after a teleport, spawn, removal or a change of
@@ -608,7 +609,6 @@ class SimWorld:
         lin, ang = p.getBaseVelocity(b, physicsClientId=self.client_id)
         self._reset_frame_pose(b, pos + d, np.asarray(q, float))
         p.resetBaseVelocity(b, lin, ang, physicsClientId=self.client_id)
-        self.wake()
         return self.pose(name)
 
     def _consume_camera_drop(self, camera: str) -> bool:
