@@ -58,6 +58,7 @@ regrasp_runner:
 sim_world:
   ros__parameters:
     tactile_hand: false           # no tactile hand driver in this cell: no parked hand either
+    steps_per_tick: 96            # fewer ticks per sim s; moves and gripper commands end ticks early
 
 bag_recorder:
   ros__parameters:

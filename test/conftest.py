@@ -27,7 +27,8 @@ _harnesses = 0
 
 
 class RosHarness:
-    """Nodes of one test on one executor, spun until a condition holds or a deadline passes.
+    """Nodes of one test on one executor (the cells' CellExecutor), spun until a condition
+    holds or a deadline passes.
 
     Each harness gets its own DDS domain (and sets ROS_DOMAIN_ID for the processes the test
     starts): participants of earlier tests, destroyed but still in peers' discovery caches, then
@@ -35,7 +36,7 @@ class RosHarness:
     """
 
     def __init__(self) -> None:
-        from rclpy.executors import SingleThreadedExecutor
+        from regrasp_cell.ros.executor import CellExecutor
 
         global _harnesses
         self.domain_id = 1 + (_FIRST_DOMAIN + _harnesses) % 100
@@ -43,7 +44,7 @@ class RosHarness:
         os.environ["ROS_DOMAIN_ID"] = str(self.domain_id)
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=self.domain_id)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = CellExecutor(context=self.context)
         self.nodes: list = []
 
     def add(self, node):

@@ -203,7 +203,7 @@ def require_node_world(node: Node, world_name: str) -> SimHardware:
 class StepWaiter:
     """Futures resolved at the next physics step: what a driver's execute coroutine awaits.
 
-    Awaiting ``next_step()`` suspends an action's coroutine until sim_world's timer has stepped
+    Awaiting ``next_step()`` suspends an action's coroutine until sim_world has stepped
     the world again, so a single-threaded executor keeps stepping physics (and serving other
     requests) while a motion runs.
     """

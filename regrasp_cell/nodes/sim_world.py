@@ -1,8 +1,12 @@
 """sim_world: owns the simulated cell (a pybullet SimWorld), steps it and publishes sim time.
 
-Physics advances in a steady-clock timer callback (`steps_per_tick` fixed steps every
-`tick_period_s`, 0 = as fast as the executor allows, optionally throttled to
-`real_time_factor`); after every tick the world's time is published on /clock, so every node
+Physics advances in ticks of up to `steps_per_tick` fixed steps; a tick ends early after the
+step at which a move or gripper command finished, so its driver answers at once. With
+`step_when_idle` (the default) the process's spin loop ticks whenever no other callback of the
+process is ready (`regrasp_cell.ros.main.spin_nodes`): a request, its answer and the next
+command between nodes of one process take no simulated time. Otherwise a steady-clock timer
+ticks every `tick_period_s` (0 = as fast as the executor allows). Both can be throttled to
+`real_time_factor`. After every tick the world's time is published on /clock, so every node
 with `use_sim_time` runs on simulated time. The world is registered in-process
 (`regrasp_cell.nodes.sim_hardware`) under `world_name` for the driver nodes, which must run in
 this process.
@@ -22,6 +26,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -84,9 +89,17 @@ class SimWorldConfig:
     seed: int = param(0, "seed of the hidden 'real world' parameters at start")
     randomize: bool = param(True, "draw hidden parameters from the seed (false: nominal world)")
     tick_period_s: float = param(
-        0.0, "steady-clock period of the physics timer (wall s); 0 = as fast as possible"
+        0.0, "steady-clock period of the physics timer with step_when_idle false (wall s); "
+        "0 = as fast as possible"
     )
-    steps_per_tick: int = param(12, "fixed physics steps per timer tick")
+    steps_per_tick: int = param(
+        48, "most fixed physics steps per tick (a tick ends early when a move or gripper "
+        "command finishes)"
+    )
+    step_when_idle: bool = param(
+        True, "tick whenever no other callback of the process is ready, so message hops "
+        "between its nodes take no simulated time (false: a timer every tick_period_s)"
+    )
     real_time_factor: float = param(
         0.0, "upper bound on sim seconds per wall second; 0 = unlimited"
     )
@@ -113,6 +126,9 @@ class SimWorldConfig:
             raise ValueError(f"parameter 'seed' must be >= 0, got {self.seed}")
         if not (math.isfinite(self.tick_period_s) and self.tick_period_s >= 0):
             raise ValueError(f"parameter 'tick_period_s' must be >= 0, got {self.tick_period_s}")
+        if self.step_when_idle and self.tick_period_s > 0:
+            raise ValueError("parameter 'tick_period_s' must be 0 with step_when_idle "
+                             f"(got {self.tick_period_s}): idle ticks have no period")
         if self.steps_per_tick < 1:
             raise ValueError(f"parameter 'steps_per_tick' must be >= 1, got {self.steps_per_tick}")
         if not (math.isfinite(self.real_time_factor) and self.real_time_factor >= 0):
@@ -199,8 +215,13 @@ class SimWorldNode(Node):
         self._anchor()
         self._publish_clock()
         self._publish_world_info()
-        steady = RclpyClock(clock_type=ClockType.STEADY_TIME)
-        self._timer = self.create_timer(cfg.tick_period_s, self._tick, clock=steady)
+        self.on_idle: Callable[[], float] | None = None
+        """Called by `spin_nodes` when the process is idle (with `step_when_idle`)."""
+        if cfg.step_when_idle:
+            self.on_idle = self._tick
+        else:
+            steady = RclpyClock(clock_type=ClockType.STEADY_TIME)
+            self.create_timer(cfg.tick_period_s, self._tick, clock=steady)
         self.get_logger().info(
             f"world {cfg.world_name!r}: seed {self._seed}, "
             f"{'randomized' if self._randomized else 'nominal'}, objects {self.world.object_names}"
@@ -217,16 +238,18 @@ class SimWorldNode(Node):
             return None
         return TactileHand(self.world.client_id, pose[:3], pose[3:])
 
-    def _tick(self) -> None:
+    def _tick(self) -> float:
+        """One tick; returns the wall seconds until the next is due (0 unless throttled)."""
         rtf = self.config.real_time_factor
         if rtf > 0:
             ahead = (self.world.time_s - self._sim0) - rtf * (time.monotonic() - self._wall0)
             if ahead > 0:
-                return
+                return ahead / rtf
             if ahead < -self.config.steps_per_tick * self.world.dt:
                 self._anchor()  # fell behind (a long callback): go on at rtf, do not catch up
-        self.world.step(self.config.steps_per_tick)
+        self.world.tick(self.config.steps_per_tick)
         self._publish_clock()
+        return 0.0
 
     def time_ns(self) -> int:
         return self.hardware.time_ns()

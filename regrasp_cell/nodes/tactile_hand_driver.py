@@ -16,6 +16,7 @@ Subscribes: nothing (besides /clock through use_sim_time).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -83,6 +84,7 @@ class TactileHandDriver(Node):
             )
         self.world = self.hardware.world
         self._active = False
+        self._command_done: Callable[[], bool] | None = None
         self._hand_hook = self.world.add_step_hook(self._step_hand, "tactile_hand")
         self._state_pub = self.create_publisher(TactileState, "/tactile/state", SENSOR_QOS)
         self._rate = SimRateHook(
@@ -101,9 +103,12 @@ class TactileHandDriver(Node):
             raise ValueError("the world has no tactile hand any more")
         return hand
 
-    def _step_hand(self, _world: Any) -> None:
+    def _step_hand(self, world: Any) -> None:
         if self.hardware.tactile_hand is not None:
             self.hardware.tactile_hand.step()
+            if self._command_done is not None and self._command_done():
+                self._command_done = None
+                world.signal_event()  # the tick ends here: the command's answer goes out now
 
     def state_msg(self) -> TactileState:
         hand = self.hand
@@ -175,6 +180,7 @@ class TactileHandDriver(Node):
             self.get_logger().warning(f"tactile command rejected: {message}")
             return self._end(goal_handle, Result.INVALID, message)
         self._active = True
+        self._command_done = done
         try:
             generation = self.hardware.generation
             start = self.world.time_s
@@ -195,6 +201,7 @@ class TactileHandDriver(Node):
             return self._end(goal_handle, Result.SUCCEEDED, f"hand {self.hand.state}")
         finally:
             self._active = False
+            self._command_done = None
 
     def _end(self, goal_handle: Any, code: int, message: str) -> Any:
         result = Result(code=code, message=message)

@@ -13,9 +13,11 @@ import threading
 from collections.abc import Callable, Sequence
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+
+from regrasp_cell.ros.executor import CellExecutor
 
 POLL_S = 0.1
 """Longest time the executor waits before looking at the stop flag again (wall s)."""
@@ -52,9 +54,10 @@ def share_clock_subscription(nodes: Sequence[Node]) -> int:
 
 def spin_nodes(nodes: Sequence[Node], stop: threading.Event) -> None:
     """Spin nodes on one executor until `stop` is set or a node ends the context, then destroy
-    them (which closes their files) and shut rclpy down."""
+    them (which closes their files) and shut rclpy down. Idle work (the simulator's physics
+    tick) runs when no callback is ready (`CellExecutor`)."""
     share_clock_subscription(nodes)
-    executor = SingleThreadedExecutor()
+    executor = CellExecutor()
     for node in nodes:
         executor.add_node(node)
     try:

@@ -176,6 +176,8 @@ class PandaGripper:
             gap = self.gap_m()
             msg = h.message or f"stopped at gap {gap * 1e3:.1f} mm"
             h._finish(GripperResult.SUCCEEDED, msg, world.time_ns)
+            world.signal_event()
         elif k >= self.timeout_s * world.rate_hz:
             self._active = None
             h._finish(GripperResult.TIMEOUT, "fingers still moving", world.time_ns)
+            world.signal_event()

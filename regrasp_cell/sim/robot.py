@@ -571,6 +571,7 @@ class PandaArm:
             self._traj = None
             self._hold(tr.free_q if tr.free_q is not None else self.joint_positions())
             tr.handle._finish(MoveResult.COLLISION, what, world.time_ns)
+            world.signal_event()
             return
         if k % 2 == 0:
             tr.free_q = self.joint_positions()
@@ -579,6 +580,7 @@ class PandaArm:
             self._hold(self.joint_positions())
             tr.handle._finish(MoveResult.TIMEOUT, "time limit reached before the target",
                               world.time_ns)
+            world.signal_event()
             return
         T = float(tr.times[-1])
         if t <= T:
@@ -609,3 +611,4 @@ class PandaArm:
                 pos, _ = self.tool_pose()
                 h.final_position_error_m = float(np.linalg.norm(pos - tr.goal_position))
             h._finish(MoveResult.SUCCEEDED, "reached", world.time_ns)
+            world.signal_event()

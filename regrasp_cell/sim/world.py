@@ -138,6 +138,7 @@ class SimWorld:
         if self.client_id < 0:
             raise SimError("pybullet could not open a DIRECT client")
         self._hooks: dict[int, tuple[str, StepHook]] = {}
+        self._event = False
         self._next_hook = 0
         self.robot: Any = None
         self.gripper: Any = None
@@ -371,13 +372,33 @@ class SimWorld:
         """Advance ``n`` fixed physics steps (hooks first in each); returns the step count."""
         if not isinstance(n, int | np.integer) or n < 0:
             raise ValueError(f"n must be a non-negative int, got {n!r}")
-        cid = self.client_id
         for _ in range(int(n)):
-            for _name, hook in list(self._hooks.values()):
-                hook(self)
-            p.stepSimulation(physicsClientId=cid)
-            self._steps += 1
+            self._step_once()
         return self._steps
+
+    def _step_once(self) -> None:
+        for _name, hook in list(self._hooks.values()):
+            hook(self)
+        p.stepSimulation(physicsClientId=self.client_id)
+        self._steps += 1
+
+    def signal_event(self) -> None:
+        """Mark that something a node waits for happened in this step (a move or gripper
+        command finished): `tick` ends after it, so the node can answer without waiting out
+        the rest of the tick."""
+        self._event = True
+
+    def tick(self, max_steps: int) -> int:
+        """Advance up to ``max_steps`` steps, ending early after a step with an event (see
+        `signal_event`); returns the steps taken."""
+        if not isinstance(max_steps, int | np.integer) or max_steps < 1:
+            raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
+        self._event = False
+        start = self._steps
+        while self._steps - start < max_steps and not self._event:
+            self._step_once()
+        self._event = False
+        return self._steps - start
 
     def step_for(self, seconds: float) -> int:
         return self.step(round(seconds * self.config.time_step_hz))

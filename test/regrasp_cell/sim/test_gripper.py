@@ -136,3 +136,13 @@ def test_bad_commands_and_ignored_command_fault():
     hand.execute(b)
     assert b.succeeded
     w.close()
+
+
+def test_a_finished_gripper_command_ends_the_tick_at_its_step():
+    w = make_world(nominal=True)
+    h = w.gripper.close(force_N=10.0)
+    steps = w.tick(240 * 30)
+    assert h.done and h.code == GripperResult.SUCCEEDED, h.message
+    assert steps < 240 * 5
+    assert w.time_ns - h.end_time_ns <= 1_000_000_000 // w.rate_hz + 1  # one step
+    w.close()

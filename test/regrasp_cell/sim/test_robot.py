@@ -243,3 +243,16 @@ def test_reset_cancels_a_running_move_and_restores_the_rest_pose(world):
     assert g.done and not arm.busy and not world.gripper.busy
     np.testing.assert_allclose(arm.joint_positions(), arm.rest_q, atol=1e-9)
     assert arm.execute(arm.move_to_pose((0.5, 0.1, 0.3))).succeeded
+
+
+def test_a_finished_move_ends_the_tick_at_its_step(world):
+    """The arm signals its move's end, so a long tick stops one step after it (the driver can
+    answer at once instead of after the rest of the tick)."""
+    arm = world.robot
+    start, _ = arm.tool_pose()
+    h = arm.move_to_pose(start + np.array([0.0, 0.05, -0.03]), speed=0.25)
+    steps = world.tick(240 * 30)
+    assert h.done and h.code == MoveResult.SUCCEEDED, h.message
+    assert steps < 240 * 5
+    assert world.time_ns - h.end_time_ns <= 1_000_000_000 // world.rate_hz + 1  # one step
+    assert world.tick(24) == 24  # nothing running: a full tick

@@ -252,3 +252,20 @@ def test_resting_objects_sleep_and_every_teleport_or_removal_wakes_them():
             SimWorld(bare_config(), seed=3, sleep_threshold=-1.0)
     finally:
         world.close()
+
+
+def test_tick_ends_after_the_step_that_signals_an_event(world):
+    def hook(w):
+        if w.step_count == 5:
+            w.signal_event()
+
+    world.add_step_hook(hook, "event at step 5")
+    assert world.tick(12) == 6  # steps 0..5: the event is in step 5's hooks, physics runs
+    assert world.step_count == 6
+    assert world.tick(12) == 12  # no event: a full tick
+    world.signal_event()  # outside a tick: does not shorten the next one
+    assert world.tick(4) == 4
+    world.step(30)  # step() is exact, events or not
+    assert world.step_count == 52
+    with pytest.raises(ValueError, match="max_steps"):
+        world.tick(0)
