@@ -12,13 +12,13 @@ from dataclasses import dataclass
 from typing import Any
 
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from regrasp_cell.bagio.errors import BagReadError
 from regrasp_cell.bagio.reader import RawMessage, bag_folders, read_raw
 from regrasp_cell.nodes.bag_recorder import message_class
 from regrasp_cell.ros.main import request_shutdown, run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 
 
@@ -41,7 +41,7 @@ class ReplayConfig:
             raise ValueError(f"parameter 'batch_size' must be >= 1, got {self.batch_size}")
 
 
-class BagReplay(Node):
+class BagReplay(CellNode):
     """Plays recorded messages back onto their topics."""
 
     def __init__(self, **node_kwargs: Any) -> None:

@@ -29,7 +29,6 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import Pose, PoseArray
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.node import Node
 from regrasp_cell_interfaces.srv import BoxGraspPlan, CheckReachability
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import ColorRGBA, Header
@@ -48,6 +47,7 @@ from grasp_density.mvbb import MIN_EXTENT_M, Box, SplitRule
 from regrasp_cell.ros.conversions import points_from_cloud
 from regrasp_cell.ros.futures import wait_for, wait_until
 from regrasp_cell.ros.main import run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import LATCHED_QOS
 from regrasp_cell.ros.services import guarded_async
@@ -182,7 +182,7 @@ def _box_poses(boxes: list[Box]) -> list[Pose]:
     return [_pose(np.concatenate([b.center, b.quaternion_xyzw])) for b in boxes]
 
 
-class BoxGraspPlanner(Node):
+class BoxGraspPlanner(CellNode):
     """Answers BoxGraspPlan requests with `grasp_density.box_planner.plan_grasp_steps`."""
 
     def __init__(self, **node_kwargs: Any) -> None:

@@ -22,7 +22,6 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from regrasp_cell_interfaces.msg import TrialEvent
 from regrasp_cell_interfaces.srv import GetCampaignIndex
 from sensor_msgs.msg import PointCloud2
@@ -31,6 +30,7 @@ from tqdm import tqdm
 from regrasp_cell.bagio.reader import read_campaign
 from regrasp_cell.ros.conversions import cloud_from_points, pose_stamped
 from regrasp_cell.ros.main import request_shutdown, run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import EVENT_QOS, SNAPSHOT_QOS
 
@@ -72,7 +72,7 @@ class DemoConfig:
             raise ValueError("parameter 'points_per_cloud' must be >= 1")
 
 
-class DemoCampaign(Node):
+class DemoCampaign(CellNode):
     """Plays synthetic trials and stops its cell when they are all recorded."""
 
     def __init__(self, **node_kwargs: Any) -> None:

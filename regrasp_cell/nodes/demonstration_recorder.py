@@ -24,7 +24,6 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from regrasp_cell_interfaces.msg import ExpertDemoEvent
 from regrasp_cell_interfaces.srv import ExpertDemoMark
@@ -33,6 +32,7 @@ from grasp_density.box_candidates import FACES, SIDES
 from regrasp_cell.bagio import CampaignRecorder, TopicSpec
 from regrasp_cell.ros.conversions import stamp_from_ns
 from regrasp_cell.ros.main import run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import COMMAND_QOS
 from regrasp_cell.ros.services import guarded
@@ -64,7 +64,7 @@ class DemonstrationRecorderConfig:
             raise ValueError("parameter 'hand_topic' must be non-empty")
 
 
-class DemonstrationRecorder(Node):
+class DemonstrationRecorder(CellNode):
     """Writes one bag per marked demonstration."""
 
     def __init__(self, **node_kwargs: Any) -> None:

@@ -19,13 +19,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from rclpy.node import Node
 from regrasp_cell_interfaces.srv import CaptureClouds
 from sensor_msgs.msg import PointCloud2
 
 from regrasp_cell.nodes.sim_hardware import require_node_world
 from regrasp_cell.ros.conversions import cloud_from_points, stamp_from_ns
 from regrasp_cell.ros.main import run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import SNAPSHOT_QOS
 from regrasp_cell.ros.services import guarded
@@ -50,7 +50,7 @@ class DepthCameraConfig:
             raise ValueError(f"parameter 'fused_name' {self.fused_name!r} is also a camera name")
 
 
-class DepthCamera(Node):
+class DepthCamera(CellNode):
     """Renders the world's depth cameras on request and publishes what it rendered."""
 
     def __init__(self, **node_kwargs: Any) -> None:

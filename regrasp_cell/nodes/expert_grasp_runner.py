@@ -41,7 +41,6 @@ import numpy as np
 from rclpy.action import ActionClient
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from regrasp_cell_interfaces.action import GripperCommand, MoveArm
 from regrasp_cell_interfaces.msg import ExpertGraspTrial, GripperState, TrialEvent
 from regrasp_cell_interfaces.srv import (
@@ -78,6 +77,7 @@ from regrasp_cell.ros.conversions import (
     stamp_from_ns,
 )
 from regrasp_cell.ros.main import request_shutdown, run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import EVENT_QOS, SENSOR_QOS, SNAPSHOT_QOS
 from regrasp_cell.sim.objects import object_names
@@ -231,7 +231,7 @@ def expert_machine() -> Machine[State, Trigger]:
     return Machine(EXPERT_TRANSITIONS, State.IDLE)
 
 
-class ExpertGraspRunner(steps.RunnerSteps, Node):
+class ExpertGraspRunner(steps.RunnerSteps, CellNode):
     """Runs the Sec. IV campaign through the cell's ROS interfaces."""
 
     step_failed = StepFailed

@@ -36,7 +36,6 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.node import Node
 from regrasp_cell_interfaces.srv import (
     CheckReachability,
     GraspDensityBestAchievable,
@@ -59,6 +58,7 @@ from regrasp_cell.bagio.campaign import validate_campaign_name
 from regrasp_cell.ros.conversions import points_from_cloud
 from regrasp_cell.ros.futures import wait_for, wait_until
 from regrasp_cell.ros.main import run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.services import guarded, guarded_async
 
@@ -165,7 +165,7 @@ def to_object_frame(
     return p, quat.multiply(quat.conjugate(q_object)[None, :], quaternions)
 
 
-class GraspDensityServer(Node):
+class GraspDensityServer(CellNode):
     """Serves per-object SE(3) grasp densities (`grasp_density.SE3Density`)."""
 
     def __init__(self, **node_kwargs: Any) -> None:

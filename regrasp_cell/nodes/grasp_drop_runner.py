@@ -35,7 +35,6 @@ from geometry_msgs.msg import PoseArray
 from rclpy.action import ActionClient
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from regrasp_cell_interfaces.action import GripperCommand, MoveArm
 from regrasp_cell_interfaces.msg import CellStatus, GraspDropTrial, GripperState, TrialEvent
 from regrasp_cell_interfaces.srv import (
@@ -73,6 +72,7 @@ from regrasp_cell.ros.conversions import (
 )
 from regrasp_cell.ros.futures import wait_for
 from regrasp_cell.ros.main import request_shutdown, run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import EVENT_QOS, LATCHED_QOS, SENSOR_QOS
 from regrasp_cell.sim.objects import model_points
@@ -193,7 +193,7 @@ class Trial:
     hidden_params: str = ""
 
 
-class GraspDropRunner(steps.RunnerSteps, Node):
+class GraspDropRunner(steps.RunnerSteps, CellNode):
     """Runs a grasp-and-drop campaign over objects and densities; stops its cell at the end."""
 
     step_failed = StepFailed

@@ -24,7 +24,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from rclpy.action import ActionServer
-from rclpy.node import Node
 from regrasp_cell_interfaces.action import GripperCommand
 from regrasp_cell_interfaces.msg import GripperState
 from std_msgs.msg import Header
@@ -39,6 +38,7 @@ from regrasp_cell.nodes.sim_hardware import (
 )
 from regrasp_cell.ros.conversions import stamp_from_ns
 from regrasp_cell.ros.main import run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import SENSOR_QOS
 from regrasp_cell.sim.gripper import MAX_FORCE_N, MAX_WIDTH_M, GripperHandle, GripperResult
@@ -64,7 +64,7 @@ class GripperDriverConfig:
                              f"got {self.default_speed_m_s!r}")
 
 
-class GripperDriver(Node):
+class GripperDriver(CellNode):
     """The gripper action and state stream of the simulated Panda hand."""
 
     def __init__(self, **node_kwargs: Any) -> None:

@@ -29,7 +29,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from rclpy.node import Node
 from regrasp_cell_interfaces.msg import HapticRunInfo
 from regrasp_cell_interfaces.srv import (
     HapticAsk,
@@ -48,6 +47,7 @@ from haptic_explore.wrench_space import (
     grasp_wrench_space,
 )
 from regrasp_cell.ros.main import run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.services import guarded
 
@@ -115,7 +115,7 @@ def _vectors(items: Any) -> np.ndarray:
     return np.array([[v.x, v.y, v.z] for v in items], dtype=float).reshape(-1, 3)
 
 
-class HapticExplorer(Node):
+class HapticExplorer(CellNode):
     """Serves ask/tell exploration runs kept in a RunStore, and the grasp metric helper."""
 
     def __init__(self, **node_kwargs: Any) -> None:

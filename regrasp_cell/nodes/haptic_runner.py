@@ -36,7 +36,6 @@ from geometry_msgs.msg import Point, Pose, PoseStamped
 from rclpy.action import ActionClient
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from regrasp_cell_interfaces.action import TactileHandCommand
 from regrasp_cell_interfaces.msg import (
     CellStatus,
@@ -86,6 +85,7 @@ from regrasp_cell.fsm.machine import Machine, Snapshot, Transition
 from regrasp_cell.ros import steps
 from regrasp_cell.ros.conversions import points_from_cloud, stamp_from_ns
 from regrasp_cell.ros.main import request_shutdown, run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import EVENT_QOS, LATCHED_QOS, SENSOR_QOS
 from regrasp_cell.sim import objects as catalog
@@ -302,7 +302,7 @@ def _forces(state: TactileState) -> np.ndarray:
     return np.array([[f.x, f.y, f.z] for f in state.forces], dtype=float).reshape(-1, 3)
 
 
-class HapticRunner(steps.RunnerSteps, Node):
+class HapticRunner(steps.RunnerSteps, CellNode):
     """Runs the haptic protocol campaign; stops its cell when the campaign has ended."""
 
     step_failed = StepFailed

@@ -26,7 +26,6 @@ import numpy as np
 from rcl_interfaces.srv import GetParameters
 from rclpy.action import ActionClient
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.task import Future
 from regrasp_cell_interfaces.action import GripperCommand, MoveArm
 from regrasp_cell_interfaces.msg import GripperState, TrialEvent, WorldInfo
@@ -35,6 +34,7 @@ from scipy.spatial.transform import Rotation
 
 from regrasp_cell.nodes.sim_world import load_scene
 from regrasp_cell.ros.main import request_shutdown, run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import EVENT_QOS, LATCHED_QOS, SENSOR_QOS
 
@@ -71,7 +71,7 @@ class PickDemoConfig:
                 raise ValueError(f"parameter {name!r} must be > 0, got {v!r}")
 
 
-class PickDemo(Node):
+class PickDemo(CellNode):
     """One scripted pick of the first queue cube, recorded as trial of campaign `campaign`."""
 
     def __init__(self, **node_kwargs: Any) -> None:

@@ -17,7 +17,6 @@ from typing import Any
 
 import numpy as np
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.node import Node
 from regrasp_cell_interfaces.msg import PoseEstimate
 from regrasp_cell_interfaces.srv import CaptureClouds, EstimatePose
 
@@ -34,6 +33,7 @@ from regrasp_cell.perception.model import ObjectModel
 from regrasp_cell.ros.conversions import matrix_from_pose, points_from_cloud, pose_from_matrix
 from regrasp_cell.ros.futures import wait_for
 from regrasp_cell.ros.main import run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import EVENT_QOS
 from regrasp_cell.ros.services import guarded_async
@@ -108,7 +108,7 @@ def object_model(name: str, config: PoseEstimatorNodeConfig) -> ObjectModel:
     return ObjectModel(points, normals, name=name)
 
 
-class PoseEstimatorNode(Node):
+class PoseEstimatorNode(CellNode):
     """Answers EstimatePose requests with `regrasp_cell.perception.PoseEstimator`."""
 
     def __init__(self, **node_kwargs: Any) -> None:

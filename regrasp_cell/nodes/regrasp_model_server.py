@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.node import Node
 from regrasp_cell_interfaces.srv import FitRegrasp, PredictRegrasp
 from std_srvs.srv import Trigger
 
@@ -32,6 +31,7 @@ from regrasp_cell.regrasp.kernels import RHO_MM
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.ros.futures import wait_until
 from regrasp_cell.ros.main import run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.services import guarded, guarded_async
 
@@ -76,7 +76,7 @@ def _rows(values: Any, field: str, n_max: int) -> np.ndarray:
     return rows
 
 
-class RegraspModelServer(Node):
+class RegraspModelServer(CellNode):
     """Serves the regrasp models; fits from recorded campaigns without blocking queries."""
 
     def __init__(self, **node_kwargs: Any) -> None:

@@ -42,7 +42,6 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.action import ActionClient
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from regrasp_cell_interfaces.action import GripperCommand, MoveArm
 from regrasp_cell_interfaces.msg import (
     CellStatus,
@@ -89,6 +88,7 @@ from regrasp_cell.ros.conversions import (
     stamp_from_ns,
 )
 from regrasp_cell.ros.main import request_shutdown, run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import EVENT_QOS, LATCHED_QOS, SENSOR_QOS
 from regrasp_cell.sim.scene import SceneConfig, scene_config_from_dict
@@ -366,7 +366,7 @@ class Estimate:
     fitness: float
 
 
-class RegraspRunner(steps.RunnerSteps, Node):
+class RegraspRunner(steps.RunnerSteps, CellNode):
     """Runs the regrasp campaign; stops its cell when the campaign has ended."""
 
     step_failed = StepFailed

@@ -23,7 +23,6 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rclpy.action import ActionServer, CancelResponse
-from rclpy.node import Node
 from regrasp_cell_interfaces.action import MoveArm
 from regrasp_cell_interfaces.srv import CheckReachability
 from sensor_msgs.msg import JointState
@@ -42,6 +41,7 @@ from regrasp_cell.nodes.sim_hardware import (
 )
 from regrasp_cell.ros.conversions import stamp_from_ns
 from regrasp_cell.ros.main import run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import SENSOR_QOS
 from regrasp_cell.ros.services import guarded
@@ -74,7 +74,7 @@ class RobotDriverConfig:
                 raise ValueError(f"parameter {name!r} must be > 0, got {v!r}")
 
 
-class RobotDriver(Node):
+class RobotDriver(CellNode):
     """Joint states, tool pose, the move action and batch reachability of the simulated arm."""
 
     def __init__(self, **node_kwargs: Any) -> None:

@@ -35,7 +35,6 @@ import numpy as np
 import yaml
 from rclpy.clock import Clock as RclpyClock
 from rclpy.clock import ClockType
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from regrasp_cell_interfaces.msg import ObjectPoses, WorldInfo
 from regrasp_cell_interfaces.srv import (
@@ -61,6 +60,7 @@ from regrasp_cell.nodes.sim_hardware import (
 )
 from regrasp_cell.ros.conversions import stamp_from_ns
 from regrasp_cell.ros.main import run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import COMMAND_QOS, LATCHED_QOS
 from regrasp_cell.ros.services import guarded
@@ -178,7 +178,7 @@ def load_scene(text: str) -> SceneConfig:
         raise ValueError(f"parameter 'scene': {error}") from None
 
 
-class SimWorldNode(Node):
+class SimWorldNode(CellNode):
     """The simulator process's world: physics ticks, /clock, ground truth and world services."""
 
     def __init__(self, **node_kwargs: Any) -> None:

@@ -22,7 +22,6 @@ from typing import Any
 
 from geometry_msgs.msg import Point, Vector3
 from rclpy.action import ActionServer
-from rclpy.node import Node
 from regrasp_cell_interfaces.action import TactileHandCommand
 from regrasp_cell_interfaces.msg import TactileState
 from std_msgs.msg import Header
@@ -39,6 +38,7 @@ from regrasp_cell.nodes.sim_hardware import (
 )
 from regrasp_cell.ros.conversions import stamp_from_ns
 from regrasp_cell.ros.main import run_node
+from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import SENSOR_QOS
 from regrasp_cell.sim.tactile_hand import FINGER_NAMES, TactileHand
@@ -70,7 +70,7 @@ class TactileHandDriverConfig:
                 raise ValueError(f"parameter {name!r} must be > 0, got {v!r}")
 
 
-class TactileHandDriver(Node):
+class TactileHandDriver(CellNode):
     """Command action and fingertip-force stream of the simulated tactile hand."""
 
     def __init__(self, **node_kwargs: Any) -> None:
