@@ -28,6 +28,10 @@ regrasp_runner:
     approach_mm: 60.0
     lift_mm: 80.0
     speed_m_s: 0.0                # 0 = the arm driver's default
+    # moves that hold the cube turn the hand at 2 rad/s (driver default 1): a held cube moved
+    # as much in the hand at 1, 2 and 3 rad/s (1.0 / 1.0 / 0.9 mm, 4.1 / 3.8 / 3.5 deg, none
+    # dropped, 18 grasps each; docs/regrasp_runner.md)
+    angular_speed_rad_s: 2.0
     # the empty hand's moves clear of the cube (to a pre-grasp pose, away from a released cube,
     # platform view, home) and the open before a grasp go faster; moves that hold or touch the
     # cube keep speed_m_s (a faster in-hand view move shook a fingertip grasp loose)

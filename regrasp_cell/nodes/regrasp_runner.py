@@ -238,6 +238,11 @@ class RunnerConfig:
     approach_mm: float = param(60.0, "pre-grasp distance along the approach axis")
     lift_mm: float = param(80.0, "lift after a grasp and for in-hand measurements")
     speed_m_s: float = param(0.0, "Cartesian speed of arm moves (m/s); 0 = the driver's default")
+    angular_speed_rad_s: float = param(
+        0.0, "peak tool rotation speed of the moves that hold or touch the cube (rad/s; the "
+        "in-hand view after a grasp turns the hand back to the place's alpha); 0 = the "
+        "driver's default"
+    )
     transit_speed_m_s: float = param(
         0.0, "Cartesian speed of the empty hand's moves to a pre-grasp pose, away from a "
         "released cube, to the platform view and home (m/s); 0 = speed_m_s. The moves that "
@@ -245,7 +250,7 @@ class RunnerConfig:
     )
     transit_angular_speed_rad_s: float = param(
         0.0, "peak tool rotation speed of those empty-hand moves (rad/s); 0 = the driver's "
-        "default, as for every other move"
+        "default"
     )
     pregrasp_open_speed_m_s: float = param(
         0.0, "finger speed of the open before a grasp (the hand is empty; m/s); 0 = the "
@@ -298,8 +303,8 @@ class RunnerConfig:
                      "state_timeout_s", "recorder_timeout_s", "status_period_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
-        for name in ("speed_m_s", "transit_speed_m_s", "transit_angular_speed_rad_s",
-                     "pregrasp_open_speed_m_s"):
+        for name in ("speed_m_s", "angular_speed_rad_s", "transit_speed_m_s",
+                     "transit_angular_speed_rad_s", "pregrasp_open_speed_m_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"parameter '{name}' must be >= 0, got {v}")
@@ -484,7 +489,7 @@ class RegraspRunner(steps.RunnerSteps, CellNode):
             if np.linalg.norm(here[:3, 3] - T_world_hand[:3, 3]) < 5e-4 and angle < 1e-2:
                 return  # already there (the last move ended at this pose)
         self._hand_pose = None
-        speed, angular_speed = self.config.speed_m_s, 0.0
+        speed, angular_speed = self.config.speed_m_s, self.config.angular_speed_rad_s
         if transit:
             speed = self.config.transit_speed_m_s or speed
             angular_speed = self.config.transit_angular_speed_rad_s

@@ -167,7 +167,9 @@ def rate_period_ns(rate_hz: float, parameter: str) -> int:
 
 
 class SimRateHook:
-    """Calls ``callback()`` before the first physics step at or after each sim-time period.
+    """Calls ``callback()`` before the first physics step at or after each sim-time period, and
+    after a tick that a finished command ended (the state right after the command, so a node
+    waiting for it need not wait out the next tick).
 
     Drivers publish their state streams from a world step hook, so the rate is in sim time and
     exact (a Gazebo plugin publishes from the world-update event the same way).
@@ -180,6 +182,7 @@ class SimRateHook:
         self.callback = callback
         self._next_ns = world.time_ns
         self.handle = world.add_step_hook(self._on_step, name)
+        self.event_handle = world.add_event_hook(lambda _world: self.callback(), name)
 
     def _on_step(self, world: SimWorld) -> None:
         now = world.time_ns
@@ -191,6 +194,7 @@ class SimRateHook:
 
     def remove(self) -> None:
         self.world.remove_step_hook(self.handle)
+        self.world.remove_event_hook(self.event_handle)
 
 
 def require_node_world(node: Node, world_name: str) -> SimHardware:

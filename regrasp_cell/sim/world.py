@@ -138,6 +138,7 @@ class SimWorld:
         if self.client_id < 0:
             raise SimError("pybullet could not open a DIRECT client")
         self._hooks: dict[int, tuple[str, StepHook]] = {}
+        self._event_hooks: dict[int, tuple[str, StepHook]] = {}
         self._event = False
         self._next_hook = 0
         self.robot: Any = None
@@ -368,6 +369,19 @@ class SimWorld:
     def remove_step_hook(self, handle: int) -> None:
         self._hooks.pop(handle, None)
 
+    def add_event_hook(self, hook: StepHook, name: str = "") -> int:
+        """Register ``hook(world)``, called after the last step of a tick that an event ended
+        (the drivers publish their state right after a command); returns a handle."""
+        if not callable(hook):
+            raise ValueError(f"hook must be callable, got {hook!r}")
+        h = self._next_hook
+        self._next_hook += 1
+        self._event_hooks[h] = (name, hook)
+        return h
+
+    def remove_event_hook(self, handle: int) -> None:
+        self._event_hooks.pop(handle, None)
+
     def step(self, n: int = 1) -> int:
         """Advance ``n`` fixed physics steps (hooks first in each); returns the step count."""
         if not isinstance(n, int | np.integer) or n < 0:
@@ -390,14 +404,17 @@ class SimWorld:
 
     def tick(self, max_steps: int) -> int:
         """Advance up to ``max_steps`` steps, ending early after a step with an event (see
-        `signal_event`); returns the steps taken."""
+        `signal_event`; then the event hooks run); returns the steps taken."""
         if not isinstance(max_steps, int | np.integer) or max_steps < 1:
             raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
         self._event = False
         start = self._steps
         while self._steps - start < max_steps and not self._event:
             self._step_once()
-        self._event = False
+        if self._event:
+            self._event = False
+            for _name, hook in list(self._event_hooks.values()):
+                hook(self)
         return self._steps - start
 
     def step_for(self, seconds: float) -> int:

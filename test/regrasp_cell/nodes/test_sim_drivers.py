@@ -279,6 +279,11 @@ def test_move_reaches_the_target_and_the_tool_pose_topic_shows_it(ros):
     result = run_goal(ros, move, pose_goal(target, q_target, speed=0.4),
                       feedback=lambda fb: progress.append(fb.feedback.progress))
     assert result.code == MoveArm.Result.SUCCEEDED, result.message
+    # the move's end ended the tick and the streams published the state right after it (at the
+    # result's time, off the 10 Hz grid of the periodic samples)
+    end_ns = ns_from_stamp(result.final_pose.header.stamp)
+    assert end_ns % 100_000_000 != 0
+    assert ros.spin_until(lambda: any(ns_from_stamp(m.header.stamp) == end_ns for m in poses), 2)
     n = len(poses)
     assert ros.spin_until(lambda: len(poses) > n + 2, 5)
     last = poses[-1]

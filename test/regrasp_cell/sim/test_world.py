@@ -269,3 +269,21 @@ def test_tick_ends_after_the_step_that_signals_an_event(world):
     assert world.step_count == 52
     with pytest.raises(ValueError, match="max_steps"):
         world.tick(0)
+
+
+def test_event_hooks_run_once_after_a_tick_that_an_event_ended(world):
+    after = []
+    handle = world.add_event_hook(lambda w: after.append(w.step_count), "after")
+    world.add_step_hook(lambda w: w.step_count in (3, 20, 50) and w.signal_event(), "events")
+    world.tick(10)
+    world.tick(10)  # no event in steps 4..13
+    world.step(30)  # step() runs no event hooks (the event at step 20)
+    world.tick(10)  # the event at step 50
+    assert after == [4, 51]
+    world.remove_event_hook(handle)
+    world.step(2)
+    world.add_step_hook(lambda w: w.signal_event(), "always")
+    world.tick(10)
+    assert after == [4, 51]
+    with pytest.raises(ValueError, match="callable"):
+        world.add_event_hook(None)
