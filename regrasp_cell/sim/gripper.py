@@ -99,8 +99,9 @@ class PandaGripper:
         return np.array([s[0] for s in st])
 
     def gap_m(self) -> float:
-        """Distance between the finger pads (sum of the two finger joint positions)."""
-        return float(np.sum(self.finger_positions()))
+        """Distance between the finger pads (sum of the two finger joint positions), >= 0: closed
+        fingers read a few 1e-8 m below their limit (solver slack), which is no gap."""
+        return max(0.0, float(np.sum(self.finger_positions())))
 
     def effort(self) -> float:
         """Mean magnitude of the two finger motor forces (the grip force when holding)."""

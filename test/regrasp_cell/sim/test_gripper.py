@@ -91,6 +91,9 @@ def test_closing_on_nothing_is_not_held():
     assert not hand.object_held()
     h = hand.execute(hand.open(0.05))
     assert hand.gap_m() == pytest.approx(0.05, abs=1e-3)
+    for joint in FINGER_JOINTS:  # closed past the limit by solver slack (seen in a campaign)
+        p.resetJointState(w.robot.body_id, joint, -2e-8, physicsClientId=w.client_id)
+    assert hand.gap_m() == 0.0
     w.close()
 
 
