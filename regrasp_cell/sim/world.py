@@ -359,12 +359,7 @@ class SimWorld:
 
     def add_step_hook(self, hook: StepHook, name: str = "") -> int:
         """Register ``hook(world)``, called before every physics step; returns a handle."""
-        if not callable(hook):
-            raise ValueError(f"hook must be callable, got {hook!r}")
-        h = self._next_hook
-        self._next_hook += 1
-        self._hooks[h] = (name, hook)
-        return h
+        return self._register(self._hooks, hook, name)
 
     def remove_step_hook(self, handle: int) -> None:
         self._hooks.pop(handle, None)
@@ -372,15 +367,19 @@ class SimWorld:
     def add_event_hook(self, hook: StepHook, name: str = "") -> int:
         """Register ``hook(world)``, called after the last step of a tick that an event ended
         (the drivers publish their state right after a command); returns a handle."""
-        if not callable(hook):
-            raise ValueError(f"hook must be callable, got {hook!r}")
-        h = self._next_hook
-        self._next_hook += 1
-        self._event_hooks[h] = (name, hook)
-        return h
+        return self._register(self._event_hooks, hook, name)
 
     def remove_event_hook(self, handle: int) -> None:
         self._event_hooks.pop(handle, None)
+
+    def _register(self, hooks: dict[int, tuple[str, StepHook]], hook: StepHook,
+                  name: str) -> int:
+        if not callable(hook):
+            raise ValueError(f"hook must be callable, got {hook!r}")
+        handle = self._next_hook
+        self._next_hook += 1
+        hooks[handle] = (name, hook)
+        return handle
 
     def step(self, n: int = 1) -> int:
         """Advance ``n`` fixed physics steps (hooks first in each); returns the step count."""
