@@ -2,8 +2,9 @@
 
 The simulator's physics tick is such idle work (`SimWorldNode.on_idle`): ticking only when no
 callback of the process is ready means a request, its answer and the next command between nodes
-of one process take no simulated time. On a plain timer every such hop let the world run one
-more tick (0.05 sim s each, about 2.5 of the regrasp cell's 14 simulated seconds per trial).
+of one process take no simulated time. On a plain timer the world ran on while a request and
+its answer went through the executor: each service call or action goal of the regrasp runner
+cost 0.1 sim s (two 12-step ticks), about 2.5 of its 14 simulated seconds per trial.
 
 "Ready" is judged per pass of rclpy's wait: a pass made progress when it ran a callback of a
 ready entity or the set of pending tasks changed (a task started or finished). Coroutines that
@@ -15,6 +16,7 @@ ready in the next pass's wait.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 from rclpy.executors import (
     ConditionReachedException,
@@ -36,7 +38,7 @@ class CellExecutor(SingleThreadedExecutor):
     nodes this is rclpy's SingleThreadedExecutor.
     """
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._busy_passes = 0
 

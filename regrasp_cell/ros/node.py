@@ -3,7 +3,7 @@
 rclpy gives every publisher and subscription two default event handlers (incompatible QoS,
 incompatible type) that only log a warning. Each is a waitable that every pass of the executor
 adds to its wait set and polls: 62 of the regrasp cell's 66 waitables, and without them the
-cell ran 1.2x faster (docs/benchmarks.md, "Idle stepping"). The warning is not lost for a user:
+cell ran 1.2-1.3x faster (docs/benchmarks.md, "Idle stepping"). The warning is not lost for a user:
 a QoS mismatch is reported at both ends, so the user's own node, which keeps rclpy's defaults,
 still logs it. Nodes that subscribe to other programs' topics with QoS they cannot choose (the
 bag recorder) stay plain rclpy Nodes and keep the warnings. Handlers a caller passes are kept.
