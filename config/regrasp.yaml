@@ -32,6 +32,10 @@ regrasp_runner:
     # as much in the hand at 1, 2 and 3 rad/s (1.0 / 1.0 / 0.9 mm, 4.1 / 3.8 / 3.5 deg, none
     # dropped, 18 grasps each; docs/regrasp_runner.md)
     angular_speed_rad_s: 2.0
+    # a cube picked from the queue is carried to the in-hand view at 0.4 m/s: on the core sim it
+    # shifted in the hand as little as at 0.2 m/s (0.43 / 0.47 mm, 1.5 / 1.9 deg, none dropped,
+    # 12 picks each; docs/regrasp_runner.md), and the carry took 2.6 instead of 5.2 sim s
+    queue_carry_speed_m_s: 0.4
     # the empty hand's moves clear of the cube (to a pre-grasp pose, away from a released cube,
     # platform view, home) and the open before a grasp go faster; moves that hold or touch the
     # cube keep speed_m_s (a faster in-hand view move shook a fingertip grasp loose)

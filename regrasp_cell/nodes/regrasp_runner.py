@@ -243,6 +243,10 @@ class RunnerConfig:
         "in-hand view after a grasp turns the hand back to the place's alpha); 0 = the "
         "driver's default"
     )
+    queue_carry_speed_m_s: float = param(
+        0.0, "Cartesian speed of the move that carries a cube picked from the queue (held "
+        "top-down at its centre) across the table to the in-hand view (m/s); 0 = speed_m_s"
+    )
     transit_speed_m_s: float = param(
         0.0, "Cartesian speed of the empty hand's moves to a pre-grasp pose, away from a "
         "released cube, to the platform view and home (m/s); 0 = speed_m_s. The moves that "
@@ -303,7 +307,8 @@ class RunnerConfig:
                      "state_timeout_s", "recorder_timeout_s", "status_period_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
-        for name in ("speed_m_s", "angular_speed_rad_s", "transit_speed_m_s",
+        for name in ("speed_m_s", "angular_speed_rad_s", "queue_carry_speed_m_s",
+                     "transit_speed_m_s",
                      "transit_angular_speed_rad_s", "pregrasp_open_speed_m_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -479,9 +484,9 @@ class RegraspRunner(steps.RunnerSteps, CellNode):
                                          goal_timeout_s=self.config.service_timeout_s)
 
     async def _move_to(self, T_world_hand: np.ndarray, what: str, *,
-                       transit: bool = False) -> None:
+                       transit: bool = False, speed_m_s: float = 0.0) -> None:
         """Move the hand; `transit` moves (the empty hand, clear of the cube) go at the
-        transit speeds."""
+        transit speeds, others at `speed_m_s` (0 = the config's speed_m_s)."""
         if self._hand_pose is not None:
             here = matrix_from_pose(self._hand_pose.pose)
             angle = math.acos(min(1.0, max(-1.0, (np.trace(here[:3, :3].T @ T_world_hand[:3, :3])
@@ -489,7 +494,8 @@ class RegraspRunner(steps.RunnerSteps, CellNode):
             if np.linalg.norm(here[:3, 3] - T_world_hand[:3, 3]) < 5e-4 and angle < 1e-2:
                 return  # already there (the last move ended at this pose)
         self._hand_pose = None
-        speed, angular_speed = self.config.speed_m_s, self.config.angular_speed_rad_s
+        speed = speed_m_s or self.config.speed_m_s
+        angular_speed = self.config.angular_speed_rad_s
         if transit:
             speed = self.config.transit_speed_m_s or speed
             angular_speed = self.config.transit_angular_speed_rad_s
@@ -865,7 +871,8 @@ class RegraspRunner(steps.RunnerSteps, CellNode):
                 raise StepFailed(f"queue pick missed {self._pick_attempts} times", "pick_failed")
             return Trigger.MISSED, f"queue pick {self._pick_attempts} missed"
         self.cube = Cube.HELD
-        await self._move_to(self._measure_pose(), "in-hand view")
+        await self._move_to(self._measure_pose(), "in-hand view",
+                            speed_m_s=self.config.queue_carry_speed_m_s)
         return Trigger.PICKED, "cube picked from the queue"
 
     async def _measure_before(self) -> tuple[Trigger, str]:

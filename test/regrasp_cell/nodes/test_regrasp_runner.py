@@ -179,13 +179,16 @@ def test_only_the_empty_hand_moves_at_the_transit_speeds(ros, tmp_path: Path) ->
     world.regrasp_script.extend(["fall", "drop", "grasp"])  # queue picks, a platform view
     cell = start_cell(ros, tmp_path, world)
     runner = start_runner(ros, 3, speed_m_s=0.2, angular_speed_rad_s=1.5, transit_speed_m_s=0.6,
-                          transit_angular_speed_rad_s=2.0, pregrasp_open_speed_m_s=0.1)
+                          transit_angular_speed_rad_s=2.0, pregrasp_open_speed_m_s=0.1,
+                          queue_carry_speed_m_s=0.3)
     finish(ros, runner)
     assert runner.outcomes == {"lost": 1, "on_platform": 1, "grasped": 1}
     moves = cell.move_goals
     transit = [held for v, w, held in moves if (v, w) == (0.6, 2.0)]
     protocol = [held for v, w, held in moves if (v, w) == (0.2, 1.5)]
-    assert len(transit) + len(protocol) == len(moves)
+    carries = [held for v, w, held in moves if (v, w) == (0.3, 1.5)]
+    assert len(transit) + len(protocol) + len(carries) == len(moves)
+    assert len(carries) == 2 and all(carries)  # the two queue picks' carries hold the cube
     # approaches of 2 queue picks and 3 regrasps, 2 retreats after a release, a platform view
     assert len(transit) >= 8 and not any(transit)
     assert any(protocol)  # place and lift moves hold the cube: at the protocol's speeds

@@ -151,43 +151,66 @@ def test_a_finished_gripper_command_ends_the_tick_at_its_step():
     w.close()
 
 
-def test_a_held_cube_moves_no_more_in_the_hand_when_turned_at_2_rad_s():
-    """Why the regrasp cell turns a held cube at 2 rad/s (its angular_speed_rad_s): the cube
-    shifts in the hand during an in-hand view move as much at 2 as at 1 rad/s."""
+def shift_in_hand(seed: int, *, target_dxyz: tuple[float, float, float], speed: float,
+                  angular_speed: float) -> tuple[float, float, bool]:
+    """Grasp cube_0 top-down 15 mm below its top, lift it, then move the hand by `target_dxyz`
+    from the cube's place while turning a quarter turn: (shift in the hand in mm, in deg,
+    still held)."""
     from scipy.spatial.transform import Rotation
 
     from regrasp_cell.sim.robot import TOP_DOWN_XYZW
 
-    def shift_in_hand(seed: int, angular_speed: float) -> tuple[float, float, bool]:
-        w = make_world(seed=seed)
-        arm, hand = w.robot, w.gripper
-        c, _ = w.pose("cube_0")
-        down = Rotation.from_quat(TOP_DOWN_XYZW)
-        assert arm.execute(arm.move_to_pose(c + np.array([0, 0, 0.10]), speed=0.4)).succeeded
-        assert arm.execute(arm.move_to_pose(c + np.array([0, 0, 0.01]), speed=0.15)).succeeded
-        assert hand.execute(hand.close(force_N=20.0)).succeeded
-        assert arm.execute(arm.move_to_pose([c[0], c[1], 0.2], speed=0.2)).succeeded
-        w.step(60)
+    w = make_world(seed=seed)
+    arm, hand = w.robot, w.gripper
+    c, _ = w.pose("cube_0")
+    assert arm.execute(arm.move_to_pose(c + np.array([0, 0, 0.10]), speed=0.4)).succeeded
+    assert arm.execute(arm.move_to_pose(c + np.array([0, 0, 0.01]), speed=0.15)).succeeded
+    assert hand.execute(hand.close(force_N=20.0)).succeeded
+    assert arm.execute(arm.move_to_pose([c[0], c[1], 0.2], speed=0.2)).succeeded
+    w.step(60)
 
-        def in_hand():
-            hp, hq = arm.tool_pose()
-            cp, cq = w.pose("cube_0")
-            Rh = Rotation.from_quat(hq)
-            return Rh.inv().apply(cp - hp), Rh.inv() * Rotation.from_quat(cq)
+    def in_hand():
+        hp, hq = arm.tool_pose()
+        cp, cq = w.pose("cube_0")
+        Rh = Rotation.from_quat(hq)
+        return Rh.inv().apply(cp - hp), Rh.inv() * Rotation.from_quat(cq)
 
-        d0, r0 = in_hand()
-        turned = (Rotation.from_euler("z", np.pi / 2) * down).as_quat()
-        assert arm.execute(arm.move_to_pose([c[0] - 0.05, c[1], 0.25], turned, speed=0.2,
-                                            angular_speed=angular_speed)).succeeded
-        w.step(60)
-        d1, r1 = in_hand()
-        held = hand.object_held()
-        w.close()
-        return (float(np.linalg.norm(d1 - d0) * 1e3),
-                float(np.degrees((r0.inv() * r1).magnitude())), held)
+    d0, r0 = in_hand()
+    turned = (Rotation.from_euler("z", np.pi / 2) * Rotation.from_quat(TOP_DOWN_XYZW)).as_quat()
+    target = np.array([c[0], c[1], 0.0]) + np.array(target_dxyz)
+    assert arm.execute(arm.move_to_pose(target, turned, speed=speed,
+                                        angular_speed=angular_speed)).succeeded
+    w.step(60)
+    d1, r1 = in_hand()
+    held = hand.object_held()
+    w.close()
+    return (float(np.linalg.norm(d1 - d0) * 1e3),
+            float(np.degrees((r0.inv() * r1).magnitude())), held)
 
-    slow = [shift_in_hand(seed, 1.0) for seed in range(3)]
-    fast = [shift_in_hand(seed, 2.0) for seed in range(3)]
+
+def assert_no_more_shift(slow: list, fast: list, mm: float, deg: float) -> None:
     assert all(held for *_, held in slow + fast)
-    assert np.mean([mm for mm, _, _ in fast]) <= np.mean([mm for mm, _, _ in slow]) + 0.5
-    assert np.mean([deg for _, deg, _ in fast]) <= np.mean([deg for _, deg, _ in slow]) + 2.0
+    assert np.mean([m for m, _, _ in fast]) <= np.mean([m for m, _, _ in slow]) + mm
+    assert np.mean([d for _, d, _ in fast]) <= np.mean([d for _, d, _ in slow]) + deg
+
+
+def test_a_held_cube_moves_no_more_in_the_hand_when_turned_at_2_rad_s():
+    """Why the regrasp cell turns a held cube at 2 rad/s (its angular_speed_rad_s): the cube
+    shifts in the hand during an in-hand view move as much at 2 as at 1 rad/s."""
+    view = (-0.05, 0.0, 0.25)
+    slow = [shift_in_hand(seed, target_dxyz=view, speed=0.2, angular_speed=1.0)
+            for seed in range(3)]
+    fast = [shift_in_hand(seed, target_dxyz=view, speed=0.2, angular_speed=2.0)
+            for seed in range(3)]
+    assert_no_more_shift(slow, fast, mm=0.5, deg=2.0)
+
+
+def test_a_cube_carried_from_the_queue_moves_no_more_in_the_hand_at_0_4_m_s():
+    """Why the regrasp cell carries a queue cube at 0.4 m/s (queue_carry_speed_m_s): over the
+    long carry to the in-hand view the cube shifts in the hand as much as at 0.2 m/s."""
+    carry = (0.10, 0.45, 0.20)
+    slow = [shift_in_hand(seed, target_dxyz=carry, speed=0.2, angular_speed=2.0)
+            for seed in range(2)]
+    fast = [shift_in_hand(seed, target_dxyz=carry, speed=0.4, angular_speed=2.0)
+            for seed in range(2)]
+    assert_no_more_shift(slow, fast, mm=0.5, deg=2.0)
