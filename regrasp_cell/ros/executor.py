@@ -65,12 +65,11 @@ class CellExecutor(SingleThreadedExecutor):
         made progress (see the module docstring)."""
         # rclpy has no public view of its task list; Jazzy keeps (task, entity, node) tuples
         with self._tasks_lock:
-            before = [task for task, _, _ in self._tasks if not task.done()]
-        known = {id(task) for task in before}
+            pending = {task for task, _, _ in self._tasks if not task.done()}
         progressed = False
         try:
             for handler, _entity, _node in self._wait_for_ready_callbacks(timeout_sec):
-                progressed = progressed or id(handler) not in known
+                progressed = progressed or handler not in pending
                 handler()
                 if handler.exception() is not None:
                     raise handler.exception()
@@ -80,5 +79,5 @@ class CellExecutor(SingleThreadedExecutor):
         except (TimeoutException, ShutdownException, ConditionReachedException):
             pass
         with self._tasks_lock:
-            after = {id(task) for task, _, _ in self._tasks if not task.done()}
-        return progressed or after != known
+            return progressed or pending != {task for task, _, _ in self._tasks
+                                             if not task.done()}
