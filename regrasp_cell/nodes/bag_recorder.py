@@ -25,7 +25,7 @@ from regrasp_cell_interfaces.msg import TrialEvent, TrialIndexEntry
 from regrasp_cell_interfaces.srv import GetCampaignIndex
 
 from regrasp_cell.bagio import QosSpec, TopicSpec
-from regrasp_cell.bagio.campaign import read_index, validate_campaign_name
+from regrasp_cell.bagio.campaign import CampaignRecorder, validate_campaign_name
 from regrasp_cell.bagio.errors import BagError
 from regrasp_cell.bagio.trial_router import TrialRouter
 from regrasp_cell.bagio.typestore import leading_stamp_ns
@@ -158,16 +158,23 @@ class BagRecorder(Node):
         except BagError as error:
             self.get_logger().error(f"dropped a message on {spec.topic}: {error}")
 
+    def _campaign(self, name: str) -> CampaignRecorder:
+        """The campaign's recorder; the first use opens it, which recovers its folder (what
+        the recovery did is logged)."""
+        known = name in self.router.campaigns
+        recorder = self.router.campaign(name)
+        if not known:
+            for note in recorder.notes:
+                self.get_logger().warning(f"{name}: {note}")
+        return recorder
+
     def _on_event(self, event: TrialEvent) -> None:
         stamp = stamp_ns(event.stamp)
         data = serialize_message(event)
         try:
             if event.kind == TrialEvent.TRIAL_STARTED:
-                known = event.campaign in self.router.campaigns
+                self._campaign(event.campaign)
                 self.router.start(event.campaign, event.trial_id, stamp, event.seed)
-                if not known:
-                    for note in self.router.campaign(event.campaign).notes:
-                        self.get_logger().warning(f"{event.campaign}: {note}")
             self.router.write(self._event_spec, stamp, data)
             if event.kind == TrialEvent.TRIAL_ENDED and not self.router.end(
                 event.campaign, event.trial_id, event.outcome, stamp, time.monotonic()
@@ -190,11 +197,14 @@ class BagRecorder(Node):
         self, request: GetCampaignIndex.Request, response: GetCampaignIndex.Response
     ) -> GetCampaignIndex.Response:
         name = validate_campaign_name(request.campaign)
-        if name in self.router.campaigns:
+        if name in self.router.campaigns or (self.router.root / name).is_dir():
+            # opened (so recovered) first: a bag finished but not indexed when the last recorder
+            # was killed is in the answer, or a restarted runner would re-run its trial id and
+            # miscount its phase
             self.router.flush()
-            records = self.router.campaigns[name].index
+            records = self._campaign(name).index
         else:
-            records, _ = read_index(self.router.root / name)
+            records = {}
         response.trials = [
             TrialIndexEntry(
                 trial_id=r.trial_id,

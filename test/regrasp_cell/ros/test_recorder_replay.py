@@ -186,3 +186,29 @@ def test_recorder_follows_a_best_effort_publisher(ros, tmp_path: Path) -> None:
     assert ros.spin_until(lambda: recorder.recording("/cam/cloud") is not None)
     assert recorder.recording("/cam/cloud").qos.reliability == Reliability.BEST_EFFORT
     assert recorder.recording("/cube/pose") is None
+
+
+def test_the_index_answer_includes_a_trial_the_last_recorder_did_not_index(ros, tmp_path: Path):
+    """A kill between closing a trial's bag and appending its index line: the next recorder's
+    first index answer already holds that trial (a restarted runner resumes after it)."""
+    from regrasp_cell.bagio import CampaignRecorder, TopicSpec
+    from regrasp_cell.bagio.campaign import INDEX_FILE
+
+    note = TopicSpec("/note", "std_msgs/msg/String")
+    previous = CampaignRecorder(tmp_path, "killed")
+    for trial in range(3):
+        previous.begin_trial(trial, start_ns=trial * 100)
+        previous.write(trial, note, trial * 100 + 1, b"\x00\x01\x00\x00\x02\x00\x00\x00x\x00")
+        previous.end_trial(trial, "e_p", end_ns=trial * 100 + 99)
+    index = tmp_path / "killed" / INDEX_FILE
+    index.write_text("".join(index.read_text().splitlines(keepends=True)[:2]))  # lost line 3
+
+    recorder_node(ros, tmp_path)
+    client = ros.node("asker").create_client(GetCampaignIndex, "/bag_recorder/get_index")
+    answer = ros.call(client, GetCampaignIndex.Request(campaign="killed"))
+    assert answer.success and answer.next_trial_id == 3
+    assert [(e.trial_id, e.outcome) for e in answer.trials] == [(i, "e_p") for i in range(3)]
+    assert len(index.read_text().splitlines()) == 3  # and it is indexed on disk again
+    missing = ros.call(client, GetCampaignIndex.Request(campaign="never_recorded"))
+    assert missing.success and missing.next_trial_id == 0 and not missing.trials
+    assert not (tmp_path / "never_recorded").exists()  # asking creates no folder
