@@ -286,6 +286,7 @@ class ExpertGraspRunner(steps.RunnerSteps, CellNode):
 
     def _on_gripper(self, msg: GripperState) -> None:
         self._gripper_state = msg
+        self._message_arrived()
 
     # ------------------------------------------------------------------ async helpers
     async def _call(self, client: Any, request: Any, what: str) -> Any:

@@ -260,6 +260,7 @@ class GraspDropRunner(steps.RunnerSteps, CellNode):
     # ------------------------------------------------------------------ helpers
     def _on_gripper(self, msg: GripperState) -> None:
         self._gripper_state = msg
+        self._message_arrived()
 
     @property
     def phase(self) -> gd.Phase:

@@ -372,6 +372,7 @@ class HapticRunner(steps.RunnerSteps, CellNode):
 
     def _on_tactile(self, msg: TactileState) -> None:
         self._tactile = msg
+        self._message_arrived()
 
     # ------------------------------------------------------------------ async helpers
     async def _call(self, client: Any, request: Any, what: str, *, check: bool = True) -> Any:

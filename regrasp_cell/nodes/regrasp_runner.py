@@ -468,6 +468,7 @@ class RegraspRunner(steps.RunnerSteps, CellNode):
     # ------------------------------------------------------------------ subscriptions
     def _on_gripper(self, msg: GripperState) -> None:
         self._gripper_state = msg
+        self._message_arrived()
 
     def _on_tool(self, msg: PoseStamped) -> None:
         self._tool_pose = msg

@@ -21,7 +21,6 @@ from rclpy.task import Future
 
 WALL_BACKSTOP = 10.0
 POLL_S = 0.02  # wall period of the server-ready check
-FRESH_POLL_S = 0.01  # wall period of the fresh-message check
 
 
 class StepFailed(Exception):  # noqa: N818 (a step's outcome, not only an error)
@@ -40,7 +39,8 @@ class RunnerSteps:
 
     A runner sets `step_failed` to its own StepFailed subclass (its default outcome),
     `timeout_outcome` when its accounting has no "timeout", and `_steady` to a steady Clock in
-    its constructor."""
+    its constructor; its subscription callbacks call `_message_arrived` after storing a message
+    that `_fresh` may wait for."""
 
     step_failed: type[StepFailed] = StepFailed
     timeout_outcome = "timeout"
@@ -57,31 +57,38 @@ class RunnerSteps:
         finally:
             node.destroy_timer(timer)
 
+    async def _settled(self: Any, future: Future, timeout_s: float, *,
+                       steady: bool = False) -> bool:
+        """Wait until `future` is done (True) or `timeout_s` passes (False; node clock with a
+        wall backstop, or wall seconds when `steady`)."""
+        node: Node = self
+        if future.done():
+            return True
+        finished = Future()
+        future.add_done_callback(lambda _: finished.done() or finished.set_result(True))
+        timers = [node.create_timer(
+            timeout_s, lambda: finished.done() or finished.set_result(False),
+            clock=self._steady if steady else node.get_clock())]
+        if not steady:
+            timers.append(node.create_timer(
+                WALL_BACKSTOP * timeout_s,
+                lambda: finished.done() or finished.set_result(False),
+                clock=self._steady))
+        try:
+            return await finished
+        finally:
+            for timer in timers:
+                node.destroy_timer(timer)
+
     async def _wait(self: Any, future: Future, timeout_s: float, what: str, *,
                     steady: bool = False) -> Any:
         """The future's result; step_failed naming `what` when `timeout_s` passes first, or
         when the call ended without a result."""
         node: Node = self
-        if not future.done():
-            finished = Future()
-            future.add_done_callback(lambda _: finished.done() or finished.set_result(True))
-            timers = [node.create_timer(
-                timeout_s, lambda: finished.done() or finished.set_result(False),
-                clock=self._steady if steady else node.get_clock())]
-            if not steady:
-                timers.append(node.create_timer(
-                    WALL_BACKSTOP * timeout_s,
-                    lambda: finished.done() or finished.set_result(False),
-                    clock=self._steady))
-            try:
-                answered = await finished
-            finally:
-                for timer in timers:
-                    node.destroy_timer(timer)
-            if not answered:
-                node.get_logger().warning(f"{what}: no answer within {timeout_s:g} s")
-                raise self.step_failed(f"{what}: no answer within {timeout_s:g} s",
-                                       self.timeout_outcome)
+        if not await self._settled(future, timeout_s, steady=steady):
+            node.get_logger().warning(f"{what}: no answer within {timeout_s:g} s")
+            raise self.step_failed(f"{what}: no answer within {timeout_s:g} s",
+                                   self.timeout_outcome)
         result = future.result()
         if result is None:
             raise self.step_failed(f"{what}: the call failed")
@@ -102,9 +109,20 @@ class RunnerSteps:
                                        self.timeout_outcome)
             await self._sleep(POLL_S, steady=True)
 
+    def _message_arrived(self: Any) -> None:
+        """Wake the `_fresh` waits: a subscription callback stored a new message."""
+        waiters, self._arrival_waiters = getattr(self, "_arrival_waiters", []), []
+        for arrival in waiters:
+            if not arrival.done():
+                arrival.set_result(True)
+
     async def _fresh(self: Any, latest: Callable[[], Any], what: str, timeout_s: float) -> Any:
         """The message `latest()` returns once it is stamped at or after now (a driver's state
-        after the last command); step_failed after `timeout_s` (node clock, wall backstop)."""
+        after the last command); step_failed after `timeout_s` (node clock, wall backstop).
+
+        Checked again at each `_message_arrived`, not on a wall-clock poll: under idle stepping
+        the simulator ticks while a poll timer runs, so a poll saw a state published right after
+        the command only a whole tick (0.4 sim s in the regrasp cell) later."""
         node: Node = self
         since_ns = node.get_clock().now().nanoseconds
         start_wall = time.monotonic()
@@ -113,11 +131,13 @@ class RunnerSteps:
             if msg is not None and (msg.header.stamp.sec * 1_000_000_000
                                     + msg.header.stamp.nanosec) >= since_ns:
                 return msg
-            waited = (node.get_clock().now().nanoseconds - since_ns) * 1e-9
-            if waited > timeout_s or time.monotonic() - start_wall > WALL_BACKSTOP * timeout_s:
+            left_s = timeout_s - (node.get_clock().now().nanoseconds - since_ns) * 1e-9
+            if left_s <= 0.0 or time.monotonic() - start_wall > WALL_BACKSTOP * timeout_s:
                 raise self.step_failed(f"no fresh {what} within {timeout_s:g} s",
                                        self.timeout_outcome)
-            await self._sleep(FRESH_POLL_S, steady=True)
+            arrival = Future()
+            self._arrival_waiters = [*getattr(self, "_arrival_waiters", []), arrival]
+            await self._settled(arrival, left_s)
 
     async def _service_answer(self: Any, client: Any, request: Any, what: str,
                               timeout_s: float, *, steady: bool = False) -> Any:

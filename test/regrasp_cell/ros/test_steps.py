@@ -134,11 +134,23 @@ def test_fresh_waits_for_a_message_stamped_after_the_call(ros) -> None:
 
     latest = [state("old")]
     helper = ros.node("publisher")
+    checked = []
+
+    def latest_state() -> JointState:
+        checked.append(latest[-1].name[0])
+        return latest[-1]
+
+    def arrive(name: str) -> None:
+        latest.append(state(name))
+        runner._message_arrived()
+
     # a message stamped now arrives 0.1 s after the wait begins; the older one does not count
-    timer = helper.create_timer(0.1, lambda: latest.append(state("new")))
-    got = run(ros, runner._fresh(lambda: latest[-1], "/gripper/state", 5.0))
+    timer = helper.create_timer(0.1, lambda: arrive("new"))
+    got = run(ros, runner._fresh(latest_state, "/gripper/state", 5.0))
     helper.destroy_timer(timer)
     assert isinstance(got, JointState) and got.name == ["new"]
+    # checked when the wait began and when the message arrived, not on a poll in between
+    assert checked == ["old", "new"]
     stale = state("stale")
     error = run(ros, runner._fresh(lambda: stale, "/tactile/state", 0.2))
     assert isinstance(error, Failed) and error.outcome == "timeout"
