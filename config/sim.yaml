@@ -30,6 +30,7 @@ robot_driver:
     default_joint_speed_rad_s: 0.5
     default_angular_speed_rad_s: 1.0
     feedback_period_s: 0.1
+    result_timeout_s: 10.0          # sim s a finished goal is kept (rclpy's default: 900)
 
 gripper_driver:
   ros__parameters:
@@ -38,6 +39,7 @@ gripper_driver:
     state_rate_hz: 10.0
     default_force_N: 20.0
     default_speed_m_s: 0.05
+    result_timeout_s: 10.0
 
 depth_camera:
   ros__parameters:
@@ -52,6 +54,7 @@ tactile_hand_driver:
     world_name: cell
     state_rate_hz: 10.0
     default_timeout_s: 10.0
+    result_timeout_s: 10.0
 
 # Used by the pick demo (config/pick_demo.cell.yaml).
 bag_recorder:

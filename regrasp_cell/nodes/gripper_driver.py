@@ -35,6 +35,7 @@ from regrasp_cell.nodes.sim_hardware import (
     positive_or_default,
     rate_period_ns,
     require_node_world,
+    result_timeout_param,
 )
 from regrasp_cell.ros.conversions import stamp_from_ns
 from regrasp_cell.ros.main import run_node
@@ -53,9 +54,14 @@ class GripperDriverConfig:
     default_force_N: float = param(20.0, "grip force limit when a CLOSE goal says 0 (N)")
     default_speed_m_s: float = param(0.05, "finger gap speed when a goal says 0 (m/s)")
     frame_id: str = param("panda_hand", "frame_id of /gripper/state")
+    result_timeout_s: float = result_timeout_param()
 
     def __post_init__(self) -> None:
         rate_period_ns(self.state_rate_hz, "state_rate_hz")
+        if not (math.isfinite(self.result_timeout_s) and self.result_timeout_s > 0):
+            raise ValueError(
+                f"parameter 'result_timeout_s' must be > 0, got {self.result_timeout_s!r}"
+            )
         if not (math.isfinite(self.default_force_N) and 0 < self.default_force_N <= MAX_FORCE_N):
             raise ValueError(f"parameter 'default_force_N' must be in (0, {MAX_FORCE_N}], "
                              f"got {self.default_force_N!r}")
@@ -84,7 +90,8 @@ class GripperDriver(CellNode):
         )
         self._steps = StepWaiter(self.world, "gripper_driver_wake")
         self._server = ActionServer(
-            self, GripperCommand, "~/command", execute_callback=self._execute
+            self, GripperCommand, "~/command", execute_callback=self._execute,
+            result_timeout=self.config.result_timeout_s,
         )
 
     def state_msg(self) -> GripperState:

@@ -38,6 +38,7 @@ from regrasp_cell.nodes.sim_hardware import (
     positive_or_default,
     rate_period_ns,
     require_node_world,
+    result_timeout_param,
 )
 from regrasp_cell.ros.conversions import stamp_from_ns
 from regrasp_cell.ros.main import run_node
@@ -63,12 +64,13 @@ class RobotDriverConfig:
         1.0, "Cartesian moves: peak tool rotation speed when a goal's angular_speed is 0 (rad/s)"
     )
     feedback_period_s: float = param(0.1, "sim seconds between move feedback messages")
+    result_timeout_s: float = result_timeout_param()
 
     def __post_init__(self) -> None:
         rate_period_ns(self.joint_state_rate_hz, "joint_state_rate_hz")
         rate_period_ns(self.tool_pose_rate_hz, "tool_pose_rate_hz")
         for name in ("default_speed_m_s", "default_joint_speed_rad_s",
-                     "default_angular_speed_rad_s", "feedback_period_s"):
+                     "default_angular_speed_rad_s", "feedback_period_s", "result_timeout_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"parameter {name!r} must be > 0, got {v!r}")
@@ -98,6 +100,7 @@ class RobotDriver(CellNode):
         self._move_server = ActionServer(
             self, MoveArm, "~/move", execute_callback=self._execute,
             cancel_callback=lambda _request: CancelResponse.ACCEPT,
+            result_timeout=cfg.result_timeout_s,
         )
         self.create_service(
             CheckReachability, "~/check_reachability", guarded(self, self._on_reachability)

@@ -22,6 +22,7 @@ from geometry_msgs.msg import Pose
 from rclpy.node import Node
 from rclpy.task import Future
 
+from regrasp_cell.ros.params import param
 from regrasp_cell.sim.tactile_hand import TactileHand
 from regrasp_cell.sim.world import SimWorld
 
@@ -158,6 +159,16 @@ def positive_or_default(value: float, default: float, field_name: str) -> float:
     if not math.isfinite(value) or value < 0:
         raise ValueError(f"{field_name} must be a finite number >= 0 (0: default), got {value!r}")
     return default if value == 0 else float(value)
+
+
+def result_timeout_param() -> Any:
+    """The drivers' `result_timeout_s` parameter (their action servers' result_timeout)."""
+    return param(
+        10.0,
+        "sim seconds a finished goal's result is kept for a late request; every goal status "
+        "message lists the goals kept (rclpy's default, 900 s, made the regrasp cell's status "
+        "messages list the last hundred trials' goals)",
+    )
 
 
 def rate_period_ns(rate_hz: float, parameter: str) -> int:

@@ -35,6 +35,7 @@ from regrasp_cell.nodes.sim_hardware import (
     positive_or_default,
     rate_period_ns,
     require_node_world,
+    result_timeout_param,
 )
 from regrasp_cell.ros.conversions import stamp_from_ns
 from regrasp_cell.ros.main import run_node
@@ -60,11 +61,12 @@ class TactileHandDriverConfig:
         5.0, "CLOSE: mean fingertip grasp force after contact, when a goal says 0 (N)"
     )
     feedback_period_s: float = param(0.1, "sim seconds between feedback messages")
+    result_timeout_s: float = result_timeout_param()
 
     def __post_init__(self) -> None:
         rate_period_ns(self.state_rate_hz, "state_rate_hz")
         for name in ("default_speed_m_s", "default_timeout_s", "default_contact_threshold_N",
-                     "default_grasp_force_N", "feedback_period_s"):
+                     "default_grasp_force_N", "feedback_period_s", "result_timeout_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"parameter {name!r} must be > 0, got {v!r}")
@@ -93,7 +95,8 @@ class TactileHandDriver(CellNode):
         )
         self._steps = StepWaiter(self.world, "tactile_hand_driver_wake")
         self._server = ActionServer(
-            self, TactileHandCommand, "~/command", execute_callback=self._execute
+            self, TactileHandCommand, "~/command", execute_callback=self._execute,
+            result_timeout=self.config.result_timeout_s,
         )
 
     @property

@@ -552,3 +552,32 @@ def test_randomize_draws_a_trials_hidden_parameters_without_moving_anything(ros)
     np.testing.assert_allclose(after, before, atol=1e-4)
     bad = ros.call(randomize, RandomizeWorld.Request(seed=2**63))
     assert not bad.success and "seed" in bad.message
+
+
+def test_finished_goals_leave_the_status_messages_after_result_timeout_s(ros):
+    from action_msgs.msg import GoalStatusArray
+
+    sim = make_world(ros)
+    make_driver(ros, GripperDriver, result_timeout_s=1.0)
+    helper = ros.node("helper")
+    grip = ActionClient(helper, GripperCommand, "/gripper_driver/command")
+    statuses: list[GoalStatusArray] = []
+    helper.create_subscription(GoalStatusArray, "/gripper_driver/command/_action/status",
+                               statuses.append, 10)
+    Goal = GripperCommand.Goal
+
+    def goal_ids() -> set[bytes]:
+        return {bytes(s.goal_info.goal_id.uuid) for s in statuses[-1].status_list}
+
+    first, _ = send(ros, grip, Goal(command=Goal.CLOSE))
+    assert ros.spin_until(lambda: statuses and len(statuses[-1].status_list) == 1
+                          and statuses[-1].status_list[0].status == 4, 20)
+    finished_ns = sim.world.time_ns
+    assert ros.spin_until(lambda: sim.world.time_ns > finished_ns + 1_500_000_000, 20)
+    last, result = send(ros, grip, Goal(command=Goal.OPEN))
+    assert ros.spin_until(result.done, 20)
+    assert ros.spin_until(lambda: statuses[-1].status_list
+                          and statuses[-1].status_list[-1].status == 4, 20)
+    # rclpy's default result_timeout (900 s) would still list the first goal here
+    assert goal_ids() == {bytes(last.goal_id.uuid)}
+    assert bytes(first.goal_id.uuid) not in goal_ids()
