@@ -86,7 +86,7 @@ class GripperDriver(CellNode):
         self._state_pub = self.create_publisher(GripperState, "/gripper/state", SENSOR_QOS)
         self._rate = SimRateHook(
             self.world, rate_period_ns(self.config.state_rate_hz, "state_rate_hz"),
-            self._publish_state, "gripper_driver_state",
+            self._publish_state, "gripper_driver_state", self._state_pub,
         )
         self._steps = StepWaiter(self.world, "gripper_driver_wake")
         self._server = ActionServer(

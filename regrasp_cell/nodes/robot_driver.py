@@ -92,9 +92,9 @@ class RobotDriver(CellNode):
         self._tool_pub = self.create_publisher(PoseStamped, "/robot/tool_pose", SENSOR_QOS)
         self._hooks = [
             SimRateHook(self.world, rate_period_ns(cfg.joint_state_rate_hz, "joint_state_rate_hz"),
-                        self._publish_joint_state, "robot_driver_joint_states"),
+                        self._publish_joint_state, "robot_driver_joint_states", self._joint_pub),
             SimRateHook(self.world, rate_period_ns(cfg.tool_pose_rate_hz, "tool_pose_rate_hz"),
-                        self._publish_tool_pose, "robot_driver_tool_pose"),
+                        self._publish_tool_pose, "robot_driver_tool_pose", self._tool_pub),
         ]
         self._steps = StepWaiter(self.world, "robot_driver_wake")
         self._move_server = ActionServer(

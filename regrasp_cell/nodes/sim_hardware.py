@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import Pose
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rclpy.task import Future
 
 from regrasp_cell.ros.params import param
@@ -183,17 +184,24 @@ class SimRateHook:
     waiting for it need not wait out the next tick).
 
     Drivers publish their state streams from a world step hook, so the rate is in sim time and
-    exact (a Gazebo plugin publishes from the world-update event the same way).
+    exact (a Gazebo plugin publishes from the world-update event the same way). Given the
+    stream's `publisher`, the callback is skipped while nobody subscribes (the schedule runs
+    on): the regrasp cell reads neither /joint_states nor /sim/ground_truth.
     """
 
     def __init__(self, world: SimWorld, period_ns: int, callback: Callable[[], None],
-                 name: str) -> None:
+                 name: str, publisher: Publisher | None = None) -> None:
         self.world = world
         self.period_ns = period_ns
         self.callback = callback
+        self.publisher = publisher
         self._next_ns = world.time_ns
         self.handle = world.add_step_hook(self._on_step, name)
-        self.event_handle = world.add_event_hook(lambda _world: self.callback(), name)
+        self.event_handle = world.add_event_hook(lambda _world: self._publish(), name)
+
+    def _publish(self) -> None:
+        if self.publisher is None or self.publisher.get_subscription_count() > 0:
+            self.callback()
 
     def _on_step(self, world: SimWorld) -> None:
         now = world.time_ns
@@ -201,7 +209,7 @@ class SimRateHook:
             self._next_ns = now
         if now >= self._next_ns:
             self._next_ns += self.period_ns * max(1, (now - self._next_ns) // self.period_ns + 1)
-            self.callback()
+            self._publish()
 
     def remove(self) -> None:
         self.world.remove_step_hook(self.handle)

@@ -202,7 +202,7 @@ class SimWorldNode(CellNode):
         self._info_pub = self.create_publisher(WorldInfo, "/sim/world_info", LATCHED_QOS)
         self._truth_hook = SimRateHook(
             self.world, rate_period_ns(cfg.ground_truth_rate_hz, "ground_truth_rate_hz"),
-            self._publish_ground_truth, "sim_world_ground_truth",
+            self._publish_ground_truth, "sim_world_ground_truth", self._truth_pub,
         )
         self.create_service(ResetWorld, "~/reset", guarded(self, self._on_reset))
         self.create_service(RandomizeWorld, "~/randomize", guarded(self, self._on_randomize))

@@ -91,7 +91,7 @@ class TactileHandDriver(CellNode):
         self._state_pub = self.create_publisher(TactileState, "/tactile/state", SENSOR_QOS)
         self._rate = SimRateHook(
             self.world, rate_period_ns(self.config.state_rate_hz, "state_rate_hz"),
-            self._publish_state, "tactile_hand_driver_state",
+            self._publish_state, "tactile_hand_driver_state", self._state_pub,
         )
         self._steps = StepWaiter(self.world, "tactile_hand_driver_wake")
         self._server = ActionServer(

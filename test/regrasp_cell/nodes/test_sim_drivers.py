@@ -581,3 +581,25 @@ def test_finished_goals_leave_the_status_messages_after_result_timeout_s(ros):
     # rclpy's default result_timeout (900 s) would still list the first goal here
     assert goal_ids() == {bytes(last.goal_id.uuid)}
     assert bytes(first.goal_id.uuid) not in goal_ids()
+
+
+def test_a_stream_nobody_subscribes_to_is_not_built_and_its_schedule_runs_on(ros):
+    from regrasp_cell.nodes.sim_hardware import SimRateHook
+    from regrasp_cell.sim.world import SimWorld
+
+    world = SimWorld(seed=0)  # stepped by the test only
+    node = ros.node("streamer")
+    publisher = node.create_publisher(JointState, "/rate_hook_test", SENSOR_QOS)
+    built: list[int] = []
+    hook = SimRateHook(world, 100_000_000, lambda: built.append(world.time_ns),
+                       "rate_hook_test", publisher)
+    world.step(240)  # 1 sim s at 10 Hz, nobody listening
+    assert built == []
+    ros.node("listener").create_subscription(JointState, "/rate_hook_test", lambda _m: None,
+                                             SENSOR_QOS)
+    assert ros.spin_until(lambda: publisher.get_subscription_count() == 1, 5)
+    world.step(240)
+    hook.remove()
+    world.close()
+    # on the 10 Hz grid it kept while skipping: one call per 0.1 s from 1 s on
+    assert built == [1_000_000_000 + k * 100_000_000 for k in range(10)]
