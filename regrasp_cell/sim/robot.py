@@ -217,8 +217,10 @@ class PandaArm:
 
     # ----------------------------------------------------------------- kinematics
     def _twin_set(self, q: np.ndarray) -> None:
-        for j, v in zip(ARM_JOINTS, q, strict=True):
-            p.resetJointState(self._twin_body, j, float(v), physicsClientId=self._twin)
+        # one call for the seven joints: a resetJointState each took 5x as long (IK calls it
+        # thousands of times per trial)
+        p.resetJointStatesMultiDof(self._twin_body, ARM_JOINTS, [[float(v)] for v in q],
+                                   physicsClientId=self._twin)
 
     def forward_kinematics(self, q: Iterable[float]) -> tuple[np.ndarray, np.ndarray]:
         qa = np.asarray(q, float).reshape(-1)
@@ -540,12 +542,12 @@ class PandaArm:
 
     def _contact_forces(self) -> dict[int, float]:
         """Total normal force (N) of the arm's contacts with each static body."""
-        cid = self.world.client_id
-        return {
-            b: sum(c[9] for c in p.getContactPoints(bodyA=self.body_id, bodyB=b,
-                                                    physicsClientId=cid))
-            for b in self.world.static_body_ids()
-        }
+        forces = dict.fromkeys(self.world.static_body_ids(), 0.0)
+        # one query for all bodies (this runs every other step of a move)
+        for c in p.getContactPoints(bodyA=self.body_id, physicsClientId=self.world.client_id):
+            if c[2] in forces:
+                forces[c[2]] += c[9]
+        return forces
 
     def _in_collision(self, tolerated_N: dict[int, float] | None = None) -> str:
         """The first static body pressed harder than the reflex threshold (plus the force the
