@@ -7,7 +7,8 @@ trial's Kinect-like noise (depth-dependent Gaussian, dropout, quantization).
 Serves: `~/capture` (regrasp_cell_interfaces/srv/CaptureClouds): organized PointCloud2 per
 view (frame `world`, float32 x y z in m, NaN where there is no return) and the fused cloud
 (valid points of all delivered views); cameras whose frame was lost (fault injection) are
-listed in `dropped`.
+listed in `dropped`. With a crop box (`roi_min`, `roi_max`) only the pixels that can see the
+box are rendered.
 Publishes: each delivered view on `<topic_prefix>/<camera>/points` and the fused cloud on
 `<topic_prefix>/fused/points` (sensor_msgs/msg/PointCloud2, SNAPSHOT_QOS), so the bag recorder
 records what the caller saw.
@@ -23,7 +24,7 @@ from regrasp_cell_interfaces.srv import CaptureClouds
 from sensor_msgs.msg import PointCloud2
 
 from regrasp_cell.nodes.sim_hardware import require_node_world
-from regrasp_cell.ros.conversions import cloud_from_points, stamp_from_ns
+from regrasp_cell.ros.conversions import cloud_from_points, crop_bounds, stamp_from_ns
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
@@ -90,7 +91,8 @@ class DepthCamera(CellNode):
                              f"{self.camera_names!r}")
         if len(set(names)) != len(names):
             raise ValueError(f"cameras: each camera at most once, got {names!r}")
-        frames = self.world.cameras.capture_all(names)
+        roi = crop_bounds(request.roi_min, request.roi_max)
+        frames = self.world.cameras.capture_all(names, roi=roi)
         stamp = stamp_from_ns(self.hardware.time_ns())
         frame_id = self.config.frame_id
         for name in names:
@@ -98,6 +100,8 @@ class DepthCamera(CellNode):
             if frame is None:
                 response.dropped.append(name)
                 continue
+            if request.fused_only and self._pubs[name].get_subscription_count() == 0:
+                continue  # nobody would see this view's cloud
             cloud = cloud_from_points(frame.points_world, frame_id, stamp)
             self._pubs[name].publish(cloud)
             if not request.fused_only:

@@ -30,7 +30,12 @@ from regrasp_cell.perception.hand import (
     hand_boxes,
 )
 from regrasp_cell.perception.model import ObjectModel
-from regrasp_cell.ros.conversions import matrix_from_pose, points_from_cloud, pose_from_matrix
+from regrasp_cell.ros.conversions import (
+    crop_bounds,
+    matrix_from_pose,
+    points_from_cloud,
+    pose_from_matrix,
+)
 from regrasp_cell.ros.futures import wait_for
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
@@ -129,12 +134,15 @@ class PoseEstimatorNode(CellNode):
         self._estimates = self.create_publisher(PoseEstimate, "~/estimates", EVENT_QOS)
         self.create_service(EstimatePose, "~/estimate", guarded_async(self, self._on_estimate))
 
-    async def _fused_cloud(self) -> np.ndarray:
+    async def _fused_cloud(self, request: EstimatePose.Request) -> np.ndarray:
+        """The fused cloud of a capture limited to the request's crop box."""
         if not self._capture.service_is_ready():
             raise RuntimeError(f"camera service {self.config.capture_service} is not available")
+        capture = CaptureClouds.Request(fused_only=True, roi_min=request.roi_min,
+                                        roi_max=request.roi_max)
         answer = await wait_for(
             self,
-            self._capture.call_async(CaptureClouds.Request(fused_only=True)),
+            self._capture.call_async(capture),
             self.config.capture_timeout_s,
             steady=True,
         )
@@ -153,13 +161,8 @@ class PoseEstimatorNode(CellNode):
             known = sorted(self.estimators)
             raise ValueError(f"object: no model for {request.object!r}; known: {known}")
         prior = matrix_from_pose(request.prior.pose) if request.use_prior else None
-        crop = None
-        lo = np.array([request.roi_min.x, request.roi_min.y, request.roi_min.z])
-        hi = np.array([request.roi_max.x, request.roi_max.y, request.roi_max.z])
-        if np.any(lo != 0) or np.any(hi != 0):
-            if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
-                raise ValueError("roi_min/roi_max: expected finite bounds with roi_max > roi_min")
-            crop = Box.from_bounds(lo, hi)
+        bounds = crop_bounds(request.roi_min, request.roi_max)
+        crop = None if bounds is None else Box.from_bounds(*bounds)
         remove: list[Box] = []
         reference = None
         viewpoints = None
@@ -179,7 +182,7 @@ class PoseEstimatorNode(CellNode):
             cloud = points_from_cloud(request.cloud)
         else:
             try:
-                cloud = await self._fused_cloud()
+                cloud = await self._fused_cloud(request)
             except RuntimeError as error:
                 response.success = False
                 response.failure = EstimatePose.Response.NO_POINTS

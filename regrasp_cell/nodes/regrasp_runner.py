@@ -566,16 +566,24 @@ class RegraspRunner(steps.RunnerSteps, CellNode):
             gap = self._gripper_state.gap_m if self._gripper_state else self.cube_size_m
             request.finger_gap_m = float(gap)
         if self.config.runner_captures:
-            capture = await self._call(self._capture, CaptureClouds.Request(fused_only=True),
-                                       "capture clouds")
+            capture = await self._call(
+                self._capture, CaptureClouds.Request(fused_only=True, roi_min=request.roi_min,
+                                                     roi_max=request.roi_max),
+                "capture clouds")
             if not capture.success:
                 return None, f"capture: {capture.message}"
             request.cloud = capture.fused
         answer = await self._call(self._estimate, request, f"estimate {what}")
         if answer.success:
             return Estimate(matrix_from_pose(answer.pose.pose), float(answer.fitness)), ""
-        if answer.failure == EstimatePose.Response.NO_CLUSTER and not in_hand:
-            return None, ""  # the cameras saw the box and nothing in it
+        # the cameras saw the box and nothing in it: only the noise of the surface under an
+        # empty box reaches into it, a few points or none (NO_POINTS is "nothing" only when
+        # the capture is known to have worked)
+        empty = [EstimatePose.Response.NO_CLUSTER]
+        if self.config.runner_captures:
+            empty.append(EstimatePose.Response.NO_POINTS)
+        if answer.failure in empty and not in_hand:
+            return None, ""
         return None, (f"{answer.message or 'failure ' + str(answer.failure)}"
                       f" (fitness {answer.fitness:.2f})")
 

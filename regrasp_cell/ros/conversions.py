@@ -66,6 +66,18 @@ def point_from_vector(v: object) -> Point:
     return Point(x=x, y=y, z=z)
 
 
+def crop_bounds(roi_min: Point, roi_max: Point) -> tuple[np.ndarray, np.ndarray] | None:
+    """A request's crop box (lo, hi), or None when both corners are zero (no crop);
+    ValueError naming the fields when it is not finite with roi_max > roi_min."""
+    lo = np.array([roi_min.x, roi_min.y, roi_min.z])
+    hi = np.array([roi_max.x, roi_max.y, roi_max.z])
+    if not (np.any(lo != 0) or np.any(hi != 0)):
+        return None
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
+        raise ValueError("roi_min/roi_max: expected finite bounds with roi_max > roi_min")
+    return lo, hi
+
+
 def pose_from_matrix(T: np.ndarray) -> Pose:
     """geometry_msgs/Pose of a 4x4 homogeneous transform (quaternion x, y, z, w)."""
     from scipy.spatial.transform import Rotation

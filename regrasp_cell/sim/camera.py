@@ -14,6 +14,7 @@ and sensor, multipath; the robot is seen through its convex collision hulls.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -258,8 +259,17 @@ class CameraRig:
         frames = self.capture_all([name])
         return frames[name]
 
-    def capture_all(self, names: list[str] | None = None) -> dict[str, DepthFrame | None]:
-        """Render the named cameras (default all) from one scene snapshot."""
+    def capture_all(
+        self, names: list[str] | None = None, roi: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> dict[str, DepthFrame | None]:
+        """Render the named cameras (default all) from one scene snapshot.
+
+        With ``roi`` (world-frame box corners lo, hi) only the pixels whose rays can pass
+        through the box are rendered (the box's image rectangle; NaN elsewhere): every return
+        inside the box is there, most of the image is not. A pose estimate crops to such a box
+        anyway, and casting a quarter of a million rays per capture was most of a trial's
+        rendering time.
+        """
         names = self.names if names is None else list(names)
         for n in names:
             self._check(n)
@@ -272,9 +282,31 @@ class CameraRig:
                 continue
             if scene is None:
                 scene, table = self._build_scene()
-            out[n] = self._render(n, scene, table)
+            window = (self._window(self.configs[n], roi) if roi is not None
+                      else (0, self.configs[n].height, 0, self.configs[n].width))
+            out[n] = self._render(n, scene, table, window)
         w.faults.camera_drop_all = False
         return out
+
+    @staticmethod
+    def _window(c: CameraConfig, roi: tuple[np.ndarray, np.ndarray]) -> tuple[int, int, int, int]:
+        """Rows v0:v1 and columns u0:u1 of the pixels that can see the box (possibly empty);
+        the whole image when the box reaches behind the camera."""
+        lo, hi = (np.asarray(b, float).reshape(3) for b in roi)
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                            for z in (lo[2], hi[2])])
+        T = c.T_world_camera()
+        cam = (corners - T[:3, 3]) @ T[:3, :3]
+        if np.any(cam[:, 2] <= 1e-6):
+            return 0, c.height, 0, c.width
+        K = c.K
+        u = K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]
+        v = K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]
+        u0 = int(np.clip(math.floor(u.min()), 0, c.width))
+        u1 = int(np.clip(math.ceil(u.max()) + 1, 0, c.width))
+        v0 = int(np.clip(math.floor(v.min()), 0, c.height))
+        v1 = int(np.clip(math.ceil(v.max()) + 1, 0, c.height))
+        return v0, max(v0, v1), u0, max(u0, u1)
 
     def fused_cloud(self, frames: dict[str, DepthFrame | None] | None = None) -> np.ndarray:
         """All valid points of the given frames (default: a fresh capture) as (N, 3) float32."""
@@ -283,19 +315,30 @@ class CameraRig:
         return np.vstack(pts).astype(np.float32) if pts else np.zeros((0, 3), np.float32)
 
     def _render(
-        self, name: str, scene: o3d.t.geometry.RaycastingScene, table: np.ndarray
+        self, name: str, scene: o3d.t.geometry.RaycastingScene, table: np.ndarray,
+        window: tuple[int, int, int, int],
     ) -> DepthFrame:
         c = self.configs[name]
         eye, dirs, rays, unit = self._rays[name]
-        res = scene.cast_rays(rays, nthreads=self.nthreads)
-        t = res["t_hit"].numpy().reshape(c.height, c.width)
-        gid = res["geometry_ids"].numpy().astype(np.int64)
-        gid = np.where(gid >= len(table) - 1, len(table) - 1, gid)
-        hit = table[gid].reshape(c.height, c.width, 2)
-        normals = res["primitive_normals"].numpy().reshape(-1, 3)
-        true_depth = np.where(np.isfinite(t), t, np.nan).astype(np.float32)
-        depth = self._apply_noise(name, true_depth, unit, normals)
-        pts = eye[None, None, :] + depth[..., None] * dirs.reshape(c.height, c.width, 3)
+        v0, v1, u0, u1 = window
+        H, W = c.height, c.width
+        true_depth = np.full((H, W), np.nan, np.float32)
+        depth = np.full((H, W), np.nan, np.float32)
+        hit = np.full((H, W, 2), -1, np.int32)
+        if v1 > v0 and u1 > u0:
+            full = (v1 - v0, u1 - u0) == (H, W)
+            pixels = (np.arange(v0, v1)[:, None] * W + np.arange(u0, u1)[None, :]).reshape(-1)
+            res = scene.cast_rays(rays if full else o3d.core.Tensor(rays.numpy()[pixels]),
+                                  nthreads=self.nthreads)
+            t = res["t_hit"].numpy().reshape(v1 - v0, u1 - u0)
+            gid = res["geometry_ids"].numpy().astype(np.int64)
+            gid = np.where(gid >= len(table) - 1, len(table) - 1, gid)
+            hit[v0:v1, u0:u1] = table[gid].reshape(v1 - v0, u1 - u0, 2)
+            normals = res["primitive_normals"].numpy().reshape(-1, 3)
+            true_depth[v0:v1, u0:u1] = np.where(np.isfinite(t), t, np.nan)
+            depth[v0:v1, u0:u1] = self._apply_noise(
+                name, true_depth[v0:v1, u0:u1], unit if full else unit[pixels], normals)
+        pts = eye[None, None, :] + depth[..., None] * dirs.reshape(H, W, 3)
         return DepthFrame(
             camera=name,
             stamp_ns=self.world.time_ns,

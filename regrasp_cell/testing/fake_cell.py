@@ -81,6 +81,9 @@ class FakeWorld:
     noise_m: float = 0.0005
     seed: int = 0
     initial_cubes: int | None = None
+    # what an estimate of a box with no cube answers: NO_CLUSTER (some surface noise in it) or
+    # NO_POINTS (none), as the real estimator does by chance
+    empty_box_failure: int = EstimatePose.Response.NO_CLUSTER
 
     def __post_init__(self) -> None:
         self.edge: PlatformEdge = platform_edge(self.scene)
@@ -233,7 +236,7 @@ class FakeWorld:
                 centre = p if roi is None else 0.5 * (roi[0] + roi[1])
                 found.append((float(np.linalg.norm(p - centre)), T))
         if not found:
-            return None, EstimatePose.Response.NO_CLUSTER
+            return None, self.empty_box_failure
         T = np.array(min(found, key=lambda f: f[0])[1])
         T[:3, 3] += self.rng.normal(0.0, self.noise_m, 3)
         T[:3, :3] = Rotation.from_rotvec(self.rng.normal(0.0, 0.004, 3)).as_matrix() @ T[:3, :3]

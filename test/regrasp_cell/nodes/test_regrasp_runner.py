@@ -16,6 +16,7 @@ import yaml
 from rclpy.parameter import Parameter
 from regrasp_cell_interfaces.action import GripperCommand
 from regrasp_cell_interfaces.msg import CellStatus, RegraspTrial, TrialEvent
+from regrasp_cell_interfaces.srv import EstimatePose
 
 from regrasp_cell.bagio import read_campaign
 from regrasp_cell.nodes.bag_recorder import BagRecorder
@@ -283,8 +284,11 @@ def test_cube_fallen_off_is_lost_and_replaced_from_the_queue(ros, tmp_path: Path
     assert world.spawned == 3  # no refill needed
 
 
-def test_empty_queue_is_refilled(ros, tmp_path: Path) -> None:
-    world = FakeWorld(seed=4, initial_cubes=1)
+@pytest.mark.parametrize("empty_box", ["NO_CLUSTER", "NO_POINTS"])
+def test_empty_queue_is_refilled(ros, tmp_path: Path, empty_box: str) -> None:
+    # an empty box holds a few noise points or none: both mean "no cube", not a failure
+    world = FakeWorld(seed=4, initial_cubes=1,
+                      empty_box_failure=getattr(EstimatePose.Response, empty_box))
     world.regrasp_script.extend(["fall", "grasp"])
     start_cell(ros, tmp_path, world)
     runner = start_runner(ros, 2)

@@ -39,7 +39,7 @@ from regrasp_cell.nodes.depth_camera import DepthCamera
 from regrasp_cell.nodes.gripper_driver import GripperDriver
 from regrasp_cell.nodes.robot_driver import RobotDriver
 from regrasp_cell.nodes.sim_world import SimWorldNode
-from regrasp_cell.ros.conversions import ns_from_stamp, points_from_cloud
+from regrasp_cell.ros.conversions import ns_from_stamp, point_from_vector, points_from_cloud
 from regrasp_cell.ros.qos import LATCHED_QOS, SENSOR_QOS, SNAPSHOT_QOS
 
 pytestmark = pytest.mark.ros
@@ -529,6 +529,22 @@ def test_capture_clouds_lie_on_the_cube_and_a_dropped_frame_is_listed(ros):
     assert again.fused.width > 0
     bad = ros.call(capture, CaptureClouds.Request(cameras=["kinect9"]))
     assert not bad.success and "kinect9" in bad.message
+    # a crop box: as many points inside it as the whole views have (up to the noise of a new
+    # capture; the core test compares exactly), few outside
+    lo, hi = centre - 0.04, centre + 0.04
+    box = CaptureClouds.Request(fused_only=True, roi_min=point_from_vector(lo),
+                                roi_max=point_from_vector(hi))
+    cropped = ros.call(capture, box)
+    assert cropped.success, cropped.message
+    cropped_pts = points_from_cloud(cropped.fused)
+    inside = np.all((cropped_pts >= lo) & (cropped_pts <= hi), axis=1).sum()
+    assert inside == pytest.approx(np.all((fused >= lo) & (fused <= hi), axis=1).sum(), rel=0.1)
+    assert len(cropped_pts) < 0.2 * len(fused)
+    for wrong_min in ((math.nan, lo[1], lo[2]), (hi[0] + 0.01, lo[1], lo[2])):  # NaN, min > max
+        wrong = CaptureClouds.Request(roi_min=point_from_vector(wrong_min),
+                                      roi_max=point_from_vector(hi))
+        bad = ros.call(capture, wrong)
+        assert not bad.success and "roi_min/roi_max" in bad.message
     bad = ros.call(fault, InjectFault.Request(kind=InjectFault.Request.CAMERA_DROP,
                                               target="kinect9"))
     assert not bad.success and "kinect9" in bad.message

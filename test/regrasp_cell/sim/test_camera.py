@@ -70,6 +70,38 @@ def test_cube_pixels_lie_on_the_cube_and_match_brute_force(clean_world):
     assert total > 300
 
 
+def test_a_roi_capture_renders_every_return_inside_the_box_and_little_else(clean_world):
+    w = clean_world
+    center, _ = w.pose("cube_0")
+    lo, hi = center - 0.06, center + 0.06
+    full = w.cameras.capture_all()
+    cropped = w.cameras.capture_all(roi=(lo, hi))
+    rendered = 0
+    for name, f in full.items():
+        c = cropped[name]
+        assert c.depth_m.shape == f.depth_m.shape
+        inside = np.all((f.points_world >= lo) & (f.points_world <= hi), axis=-1)
+        assert inside.sum() > 50
+        # the same rays: the same returns where the box is (noise-free cameras)
+        np.testing.assert_array_equal(c.depth_m[inside], f.depth_m[inside])
+        np.testing.assert_array_equal(c.body_ids[inside], f.body_ids[inside])
+        shown = np.isfinite(c.depth_m)
+        np.testing.assert_array_equal(c.depth_m[shown], f.depth_m[shown])
+        assert np.all(c.body_ids[~shown & ~np.isfinite(c.true_depth_m)] == -1)
+        rendered += np.isfinite(c.true_depth_m).sum()
+    assert rendered < 0.1 * sum(np.isfinite(f.true_depth_m).sum() for f in full.values())
+    # a box in front of a camera but out of its view renders nothing; one reaching behind it,
+    # the whole image
+    cam = w.config.cameras[0]
+    T = cam.T_world_camera()
+    aside = T[:3, :3] @ np.array([3.0, 0.0, 1.0]) + T[:3, 3]
+    away = w.cameras.capture_all([cam.name], roi=(aside - 0.05, aside + 0.05))
+    assert not np.isfinite(away[cam.name].true_depth_m).any()
+    eye = np.asarray(cam.eye)
+    around = w.cameras.capture_all([cam.name], roi=(eye - 0.1, eye + 0.1))
+    np.testing.assert_array_equal(around[cam.name].true_depth_m, full[cam.name].true_depth_m)
+
+
 def test_table_and_platform_pixels_lie_on_their_planes(clean_world):
     w = clean_world
     top = w.config.platform.size[2]
