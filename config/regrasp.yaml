@@ -51,6 +51,7 @@ regrasp_runner:
     refill_count: 0               # 0 = the scene's queue size
     clear_lost_on_refill: true    # a refill first removes the cubes lost before
     runner_captures: true
+    platform_settle_s: 0.6        # a let-go cube falls and tumbles: look at the platform after this
     move_timeout_s: 30.0
     gripper_timeout_s: 10.0
     service_timeout_s: 20.0

@@ -279,6 +279,11 @@ class RunnerConfig:
     runner_captures: bool = param(
         True, "capture the fused cloud and send it to the estimator (false: it captures)"
     )
+    platform_settle_s: float = param(
+        0.6, "after a regrasp the hand does not hold, look at the platform no sooner than this "
+        "(node clock s): a cube let go falls and tumbles for a moment, and one measured while "
+        "it still moved was counted lost"
+    )
     move_timeout_s: float = param(
         30.0, "time limit of an arm move, sent to the driver (node clock s); the runner waits "
         "state_timeout_s longer for the driver's answer")
@@ -309,7 +314,8 @@ class RunnerConfig:
                 raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
         for name in ("speed_m_s", "angular_speed_rad_s", "queue_carry_speed_m_s",
                      "transit_speed_m_s",
-                     "transit_angular_speed_rad_s", "pregrasp_open_speed_m_s"):
+                     "transit_angular_speed_rad_s", "pregrasp_open_speed_m_s",
+                     "platform_settle_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"parameter '{name}' must be >= 0, got {v}")
@@ -993,7 +999,12 @@ class RegraspRunner(steps.RunnerSteps, CellNode):
     async def _check_platform(self) -> tuple[Trigger, str]:
         trial = self._need_trial()
         trial.grasped = False
+        let_go_ns = self.get_clock().now().nanoseconds
         await self._move_to(self._measure_pose(), "view of the platform", transit=True)
+        settle_s = (self.config.platform_settle_s
+                    - (self.get_clock().now().nanoseconds - let_go_ns) * 1e-9)
+        if settle_s > 0:
+            await self._sleep(settle_s)
         roi = platform_roi(self.edge, cube_size_m=self.cube_size_m)
         estimate = await self._estimate_cube(roi, "cube on the platform")
         if estimate is None:

@@ -307,6 +307,8 @@ class FakeCell(Node):
         # every gripper goal: what the runner asked for and in what state
         self.move_goals: list[tuple[float, float, bool]] = []
         self.gripper_goals: list[tuple[int, float, bool]] = []
+        # (stamp ns, region) of every estimate request
+        self.estimate_stamps: list[tuple[int, str]] = []
         self.create_timer(0.05, self._publish_state, clock=self._steady)
 
     def sim_now_ns(self) -> int:
@@ -408,6 +410,9 @@ class FakeCell(Node):
         lo = np.array([request.roi_min.x, request.roi_min.y, request.roi_min.z])
         hi = np.array([request.roi_max.x, request.roi_max.y, request.roi_max.z])
         roi = None if not (np.any(lo != 0) or np.any(hi != 0)) else (lo, hi)
+        stamp = self._stamp()
+        self.estimate_stamps.append((stamp.sec * 1_000_000_000 + stamp.nanosec,
+                                     self.world.region(roi)))
         T, failure = self.world.estimate(roi)
         response.failure = failure
         response.success = T is not None

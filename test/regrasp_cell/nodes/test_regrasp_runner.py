@@ -175,6 +175,21 @@ def test_cube_dropped_on_the_platform_gives_a_platform_trial(ros, tmp_path: Path
     assert "REGRASP" in states_of(trials[1]) and "PLACE" not in states_of(trials[1])
 
 
+def test_the_platform_is_looked_at_once_a_let_go_cube_has_settled(ros, tmp_path: Path) -> None:
+    world = FakeWorld(seed=2)
+    world.regrasp_script.extend(["drop", "grasp"])
+    cell = start_cell(ros, tmp_path, world, publish_clock=True)
+    runner = start_runner(ros, 2, platform_settle_s=0.3, use_sim_time=True)
+    finish(ros, runner)
+    trials, _ = read_trials(ros, tmp_path)
+    events = [m.msg for m in trials[0].messages[EVENTS_TOPIC]]
+    let_go_ns = next(e.stamp.sec * 1_000_000_000 + e.stamp.nanosec for e in events
+                     if e.state == "CHECK_PLATFORM")
+    looked_ns = [t for t, region in cell.estimate_stamps if region == "platform"]
+    # the fake's moves are instant: only the settle time lies between the two
+    assert looked_ns and min(t for t in looked_ns if t >= let_go_ns) - let_go_ns >= 0.3e9
+
+
 def test_only_the_empty_hand_moves_at_the_transit_speeds(ros, tmp_path: Path) -> None:
     world = FakeWorld(seed=3)
     world.regrasp_script.extend(["fall", "drop", "grasp"])  # queue picks, a platform view
