@@ -281,8 +281,8 @@ class RunnerConfig:
     )
     platform_settle_s: float = param(
         0.6, "after a regrasp the hand does not hold, look at the platform no sooner than this "
-        "(node clock s): a cube let go falls and tumbles for a moment, and one measured while "
-        "it still moved was counted lost"
+        "(node clock s): a cube let go falls and tumbles for a moment (a real cell's guard; in "
+        "the simulated cell it made no measurable difference)"
     )
     move_timeout_s: float = param(
         30.0, "time limit of an arm move, sent to the driver (node clock s); the runner waits "
