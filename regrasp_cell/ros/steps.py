@@ -19,6 +19,8 @@ from rclpy.clock import Clock
 from rclpy.node import Node
 from rclpy.task import Future
 
+from regrasp_cell.ros.conversions import ns_from_stamp
+
 WALL_BACKSTOP = 10.0
 POLL_S = 0.02  # wall period of the server-ready check
 
@@ -128,8 +130,7 @@ class RunnerSteps:
         start_wall = time.monotonic()
         while True:
             msg = latest()
-            if msg is not None and (msg.header.stamp.sec * 1_000_000_000
-                                    + msg.header.stamp.nanosec) >= since_ns:
+            if msg is not None and ns_from_stamp(msg.header.stamp) >= since_ns:
                 return msg
             left_s = timeout_s - (node.get_clock().now().nanoseconds - since_ns) * 1e-9
             if left_s <= 0.0 or time.monotonic() - start_wall > WALL_BACKSTOP * timeout_s:

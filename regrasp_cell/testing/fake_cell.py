@@ -52,6 +52,7 @@ from regrasp_cell.regrasp.task import PlatformEdge, on_platform, platform_edge, 
 from regrasp_cell.ros.conversions import (
     cloud_from_points,
     matrix_from_pose,
+    ns_from_stamp,
     pose_from_matrix,
     pose_stamped,
     stamp_from_ns,
@@ -410,9 +411,7 @@ class FakeCell(Node):
         lo = np.array([request.roi_min.x, request.roi_min.y, request.roi_min.z])
         hi = np.array([request.roi_max.x, request.roi_max.y, request.roi_max.z])
         roi = None if not (np.any(lo != 0) or np.any(hi != 0)) else (lo, hi)
-        stamp = self._stamp()
-        self.estimate_stamps.append((stamp.sec * 1_000_000_000 + stamp.nanosec,
-                                     self.world.region(roi)))
+        self.estimate_stamps.append((ns_from_stamp(self._stamp()), self.world.region(roi)))
         T, failure = self.world.estimate(roi)
         response.failure = failure
         response.success = T is not None

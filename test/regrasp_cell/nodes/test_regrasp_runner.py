@@ -21,6 +21,7 @@ from regrasp_cell_interfaces.srv import EstimatePose
 from regrasp_cell.bagio import read_campaign
 from regrasp_cell.nodes.bag_recorder import BagRecorder
 from regrasp_cell.nodes.regrasp_runner import RegraspRunner, RunnerConfig, State, load_scene
+from regrasp_cell.ros.conversions import ns_from_stamp
 from regrasp_cell.ros.qos import LATCHED_QOS
 from regrasp_cell.sim.scene import SceneConfig
 from regrasp_cell.testing.fake_cell import FakeCell, FakeWorld
@@ -183,8 +184,7 @@ def test_the_platform_is_looked_at_once_a_let_go_cube_has_settled(ros, tmp_path:
     finish(ros, runner)
     trials, _ = read_trials(ros, tmp_path)
     events = [m.msg for m in trials[0].messages[EVENTS_TOPIC]]
-    let_go_ns = next(e.stamp.sec * 1_000_000_000 + e.stamp.nanosec for e in events
-                     if e.state == "CHECK_PLATFORM")
+    let_go_ns = next(ns_from_stamp(e.stamp) for e in events if e.state == "CHECK_PLATFORM")
     looked_ns = [t for t, region in cell.estimate_stamps if region == "platform"]
     # the fake's moves are instant: only the settle time lies between the two
     assert looked_ns and min(t for t in looked_ns if t >= let_go_ns) - let_go_ns >= 0.3e9
