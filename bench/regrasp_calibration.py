@@ -1,8 +1,10 @@
-"""Calibration of the KDE Bayes classifier P(grasped | s, a): bandwidth criteria compared.
+"""Calibration of the KDE Bayes classifier P(grasped | s, a): bandwidth choices compared.
 
-Paper 000 (III.B) picks each class density's bandwidths by its leave-one-out likelihood
-("likelihood", the anchor).  The option criterion="posterior" picks them by the leave-one-out
-log-loss of the posterior P(grasped | s, a) ("ours").  On the recorded campaign, both
+Paper 000 (III.B) picks each class density's bandwidths h1, h2 by its leave-one-out likelihood
+("likelihood", the anchor).  The options criterion="posterior" (bandwidths by the leave-one-out
+log-loss of the posterior P(grasped | s, a)) and per_coordinate=True (one bandwidth per
+coordinate) give "posterior" and "posterior_per_coordinate" ("ours", the cell's default).
+On the recorded campaign, both
 conditions, the report's hold-out (validation.split, seed 0: 1000 test trials) and, in the full
 run, further random hold-outs (seeds 1..splits-1), it prints accuracy, ECE (10 bins), the
 consistency-resampling p-value (evaluation.calibration_test, rng seeded with the split seed;
@@ -10,11 +12,11 @@ the report's p-value draws from the same seed after its bootstrap, so it differs
 decimal at most), the test log-loss and the median effective number of training trials behind
 a prediction, n_eff = (sum w)^2 / sum w^2 of the kernel weights of the grasped class.
 
-  .venv/bin/python bench/regrasp_calibration.py --bag-root /work/paper_run/bags      # ~4 min
-  .venv/bin/python bench/regrasp_calibration.py --bag-root /work/paper_run/bags --quick
+  .venv/bin/python bench/regrasp_calibration.py --bag-root bags      # ~5 min
+  .venv/bin/python bench/regrasp_calibration.py --bag-root bags --quick
 
---quick: every 6th trial of the campaign, the seed-0 hold-out only, the two criteria with the
-paper's kernels (under a minute).
+--quick: every 6th trial of the campaign, the seed-0 hold-out only, ours and the anchor
+(under a minute).
 Ends with one JSON line per figure: {"figure", "ours", "anchor", "unit", "ratio"}, ratio =
 anchor / ours (for ECE and log-loss > 1 means ours is better; for accuracy, p-value and n_eff
 < 1 means ours is larger).
@@ -42,18 +44,21 @@ from regrasp_cell.regrasp import evaluation as ev
 from regrasp_cell.regrasp.classifier import KDEBayesClassifier
 from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, RegraspDataset, read_campaigns
 from regrasp_cell.regrasp.kernels import column_slices, platform_pose_group, sqdist
+from regrasp_cell.regrasp.models import enough_for_per_coordinate
 from regrasp_cell.regrasp.validation import ValidationConfig, split
 
 CONDITIONS = ((IN_HAND, "in_hand"), (PLATFORM, "platform"))
 VARIANTS = {
     "likelihood": {},                                   # the paper's criterion (the default)
     "posterior": {"criterion": "posterior"},
+    "posterior_per_coordinate": {"criterion": "posterior", "per_coordinate": True},
     "likelihood_shared": {"shared_bandwidth": True},
     "posterior_shared": {"shared_bandwidth": True, "criterion": "posterior"},
     "plain_likelihood": {"plain_gaussian": True},
     "plain_posterior": {"plain_gaussian": True, "criterion": "posterior"},
 }
-QUICK_VARIANTS = ("posterior", "likelihood")  # (ours, anchor)
+QUICK_VARIANTS = ("posterior_per_coordinate", "likelihood")  # (ours, anchor)
+FULL_VARIANTS = ("posterior_per_coordinate", "likelihood", "posterior")
 QUICK_EVERY = 6
 
 
@@ -107,7 +112,11 @@ def run(data: RegraspDataset, seeds: list[int], variants: tuple[str, ...]) -> li
             state = platform_pose_group() if condition == PLATFORM else None
             for v in variants:
                 t0 = time.process_time()
-                m = KDEBayesClassifier(state=state, **VARIANTS[v]).fit(a.s, a.a, a.grasped)
+                options = dict(VARIANTS[v])
+                if options.get("per_coordinate"):  # the cell's rule (RegraspModels)
+                    options["per_coordinate"] = enough_for_per_coordinate(
+                        a.grasped, ValidationConfig().per_coordinate_min_class_trials)
+                m = KDEBayesClassifier(state=state, **options).fit(a.s, a.a, a.grasped)
                 r = evaluate(m, b, seed)
                 r.update(seed=seed, condition=cname, variant=v, n_train=len(a), n_test=len(b),
                          fit_cpu_s=time.process_time() - t0)
@@ -167,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{', '.join(map(str, folders))}{f' (every {every}th)' if args.quick else ''}, "
           f"{time.time() - t0:.0f} s", flush=True)
     seeds = [0] if args.quick else list(range(max(1, args.splits)))
-    variants = QUICK_VARIANTS
+    variants = QUICK_VARIANTS if args.quick else FULL_VARIANTS
     if args.all_variants and not args.quick:
         variants = tuple(VARIANTS)
     rows = run(data, seeds, variants)

@@ -8,9 +8,16 @@ validation:
   c_mm: 25.0
   w_mm: 50.0
   g_mm: 15.0
-  # Bandwidth criterion of each classifier (KDEBayesClassifier.criterion): likelihood =
-  # III.B's leave-one-out likelihood of each class density; posterior = leave-one-out
-  # log-loss of P(grasped | s, a), with which the platform probabilities are calibrated
-  # (docs/regrasp_evidence.md, "Platform calibration").
-  hand_criterion: likelihood
+  # The data-driven classifiers (docs/regrasp_evidence.md, "Choosing the classifier").
+  # criterion (KDEBayesClassifier.criterion): likelihood = III.B's leave-one-out likelihood of
+  # each class density; posterior = leave-one-out log-loss of P(grasped | s, a).
+  # per_coordinate: one bandwidth per coordinate (false: III.B's h1 for D_s, h2 for D_a).
+  # With anything but likelihood + false the report adds III.B's classifier as the column
+  # "data-driven (III.B)".
+  hand_criterion: posterior
+  hand_per_coordinate: true
   platform_criterion: posterior
+  platform_per_coordinate: true
+  # A condition whose smaller class has fewer training trials than this keeps III.B's two
+  # bandwidths (per-coordinate bandwidths overfit the leave-one-out criterion on few trials).
+  per_coordinate_min_class_trials: 30

@@ -48,10 +48,16 @@ class ModelServerConfig:
     grid_half_width_mm: float = param(30.0, "density grid: x and y span +- this around 0 (mm)")
     seed: int = param(0, "seed of fitting and sampling")
     hand_criterion: str = param(
-        "likelihood", "in-hand classifier's bandwidth criterion: likelihood (III.B) or posterior")
+        "posterior", "in-hand classifier's bandwidth criterion: likelihood (III.B) or posterior"
+        " (leave-one-out log-loss of P(grasped | s, a); calibrated, docs/regrasp_evidence.md)")
     platform_criterion: str = param(
-        "posterior", "platform classifier's bandwidth criterion: likelihood (III.B) or posterior"
-        " (calibrated, docs/regrasp_evidence.md)")
+        "posterior", "platform classifier's bandwidth criterion: likelihood (III.B) or posterior")
+    hand_per_coordinate: bool = param(
+        True, "in-hand classifier: one bandwidth per coordinate (false: III.B's h1, h2)")
+    platform_per_coordinate: bool = param(
+        True, "platform classifier: one bandwidth per coordinate (false: III.B's h1, h2)")
+    per_coordinate_min_class_trials: int = param(
+        30, "a condition whose smaller class has fewer training trials keeps III.B's h1, h2")
 
     def __post_init__(self) -> None:
         if self.rho_mm <= 0 or self.max_batch < 1 or self.grid_half_width_mm <= 0:
@@ -187,7 +193,11 @@ class RegraspModelServer(CellNode):
                 models = RegraspModels(
                     rho_mm=self.config.rho_mm, seed=self.config.seed,
                     hand_criterion=self.config.hand_criterion,
-                    platform_criterion=self.config.platform_criterion).fit(data)
+                    platform_criterion=self.config.platform_criterion,
+                    hand_per_coordinate=self.config.hand_per_coordinate,
+                    platform_per_coordinate=self.config.platform_per_coordinate,
+                    per_coordinate_min_class_trials=self.config.per_coordinate_min_class_trials,
+                ).fit(data)
                 models.save(self.config.model_path)
                 outcome["models"], outcome["skipped"] = models, skipped
             except (FitError, ValueError, RegraspModelError, OSError) as error:

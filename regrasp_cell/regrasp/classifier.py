@@ -14,6 +14,11 @@ cancels in the posterior (on the platform: the pick offset d tracks the cube's d
 the edge, and most cube poses sit in a tight cluster); the posterior criterion scores only what
 the classifier outputs, so its probabilities are not made overconfident by that structure.
 
+per_coordinate=True (an option, not in the paper) gives each coordinate its own bandwidth
+with the paper's kernel for it (kernels.per_coordinate).  With the posterior criterion the
+search can then widen the kernel of a coordinate the outcome does not depend on (in hand the
+cube's x along the fingers and the approach angle alpha) instead of blurring the ones it does.
+
 The same class serves the platform condition: pass the platform-pose and pick-action groups.
 """
 
@@ -38,6 +43,7 @@ from .kernels import (
     KernelGroup,
     column_slices,
     log_norm,
+    per_coordinate,
     plain_gaussian,
     sqdist,
     state_action_groups,
@@ -61,6 +67,7 @@ class KDEBayesClassifier:
 
     state/action: kernel groups (default D_s and D_a with rho = cube radius of gyration).
     plain_gaussian: one Gaussian per coordinate with its own bandwidth (statsmodels' kernel).
+    per_coordinate: one bandwidth per coordinate with the paper's kernels (von Mises in theta).
     bandwidth: fixed bandwidths (shape (n_groups,) or (2, n_groups)) instead of the CV search.
     criterion: "likelihood" (the paper's, III.B: each class density's LOO likelihood) or
         "posterior" (LOO log-loss of P(grasped | s, a), started from the paper's bandwidths;
@@ -71,16 +78,21 @@ class KDEBayesClassifier:
 
     def __init__(self, *, state: KernelGroup | None = None, action: KernelGroup | None = None,
                  rho_mm: float = RHO_MM, plain_gaussian: bool = False,
-                 shared_bandwidth: bool = False, bandwidth: Sequence[float] | None = None,
+                 per_coordinate: bool = False, shared_bandwidth: bool = False,
+                 bandwidth: Sequence[float] | None = None,
                  criterion: str = "likelihood", block_rows: int = 512,
                  max_iter: int = 100) -> None:
         if criterion not in self.CRITERIA:
             raise ValueError(f"criterion: expected one of {self.CRITERIA}, got {criterion!r}")
+        if plain_gaussian and per_coordinate:
+            raise ValueError("per_coordinate: plain_gaussian already has one bandwidth per "
+                             "coordinate; set only one of them")
         self.criterion = criterion
         self.state = state
         self.action = action
         self.rho_mm = rho_mm
         self.plain_gaussian = plain_gaussian
+        self.per_coordinate = per_coordinate
         self.shared_bandwidth = shared_bandwidth
         self.bandwidth = bandwidth
         self.block_rows = block_rows
@@ -92,7 +104,9 @@ class KDEBayesClassifier:
 
     def _groups(self) -> tuple[KernelGroup, ...]:
         st, ac = self._blocks()
-        return plain_gaussian([st, ac]) if self.plain_gaussian else (st, ac)
+        if self.plain_gaussian:
+            return plain_gaussian([st, ac])
+        return per_coordinate([st, ac]) if self.per_coordinate else (st, ac)
 
     def _stack(self, s: object, a: object) -> np.ndarray:
         st, ac = self._blocks()
@@ -238,6 +252,7 @@ class KDEBayesClassifier:
         st, ac = self._blocks()
         meta = {"type": "KDEBayesClassifier",
                 "params": {"rho_mm": self.rho_mm, "plain_gaussian": self.plain_gaussian,
+                           "per_coordinate": self.per_coordinate,
                            "shared_bandwidth": self.shared_bandwidth,
                            "criterion": self.criterion, "block_rows": self.block_rows,
                            "max_iter": self.max_iter,
@@ -254,7 +269,9 @@ class KDEBayesClassifier:
         p = meta["params"]
         m = cls(state=KernelGroup.from_dict(p["state"]),
                 action=KernelGroup.from_dict(p["action"]), rho_mm=p["rho_mm"],
-                plain_gaussian=p["plain_gaussian"], shared_bandwidth=p["shared_bandwidth"],
+                plain_gaussian=p["plain_gaussian"],
+                per_coordinate=p.get("per_coordinate", False),
+                shared_bandwidth=p["shared_bandwidth"],
                 criterion=p.get("criterion", "likelihood"), block_rows=p["block_rows"],
                 max_iter=p["max_iter"])
         m.groups_ = m._groups()

@@ -155,6 +155,13 @@ def plain_gaussian(groups: Sequence[KernelGroup]) -> tuple[KernelGroup, ...]:
     return tuple(out)
 
 
+def per_coordinate(groups: Sequence[KernelGroup]) -> tuple[KernelGroup, ...]:
+    """Every coordinate its own group, with the paper's kernel for it (von Mises in theta,
+    alpha scaled by rho), so each gets its own bandwidth: an extension of III.B that lets the
+    bandwidth search widen a coordinate the outcome does not depend on."""
+    return tuple(KernelGroup(f"{g.name}.{c.name}", (c,)) for g in groups for c in g.coords)
+
+
 def total_dim(groups: Sequence[KernelGroup]) -> int:
     return sum(g.dim for g in groups)
 

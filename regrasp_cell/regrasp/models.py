@@ -35,15 +35,31 @@ class FitSummary:
     extra: dict = field(default_factory=dict)
 
 
+def enough_for_per_coordinate(grasped: np.ndarray, min_class_trials: int) -> bool:
+    """Whether both classes have at least min_class_trials trials (per-coordinate bandwidths)."""
+    grasped = np.asarray(grasped, dtype=bool)
+    return min(int(grasped.sum()), int((~grasped).sum())) >= min_class_trials
+
+
 class RegraspModels:
     """P(grasped | s, a) in hand and on the platform, and P(s' | s, a, grasped)."""
 
     def __init__(self, *, rho_mm: float = RHO_MM, seed: int = 0,
-                 hand_criterion: str = "likelihood",
-                 platform_criterion: str = "posterior") -> None:
+                 hand_criterion: str = "posterior",
+                 platform_criterion: str = "posterior",
+                 hand_per_coordinate: bool = True,
+                 platform_per_coordinate: bool = True,
+                 per_coordinate_min_class_trials: int = 30) -> None:
         """hand_criterion, platform_criterion: each classifier's bandwidth criterion
-        (`KDEBayesClassifier.criterion`): "likelihood" is III.B's; the platform default is
-        "posterior", with which its probabilities are calibrated (docs/regrasp_evidence.md)."""
+        (`KDEBayesClassifier.criterion`): "likelihood" is III.B's, "posterior" the leave-one-out
+        log-loss of P(grasped | s, a).  hand_per_coordinate, platform_per_coordinate: one
+        bandwidth per coordinate (`KDEBayesClassifier.per_coordinate`) instead of III.B's h1,
+        h2.  The defaults (posterior, per coordinate) are the more accurate and calibrated
+        classifiers of docs/regrasp_evidence.md; "likelihood" with False is III.B exactly.
+        per_coordinate_min_class_trials: a condition whose smaller class has fewer training
+        trials keeps III.B's two bandwidths: twelve bandwidths overfit the leave-one-out
+        criterion on a few trials (65 platform trials, 13 of them failures: leave-one-out
+        log-loss 0.00, test log-loss 5.8)."""
         for name, value in (("hand_criterion", hand_criterion),
                             ("platform_criterion", platform_criterion)):
             if value not in KDEBayesClassifier.CRITERIA:
@@ -53,6 +69,9 @@ class RegraspModels:
         self.seed = seed
         self.hand_criterion = hand_criterion
         self.platform_criterion = platform_criterion
+        self.hand_per_coordinate = bool(hand_per_coordinate)
+        self.platform_per_coordinate = bool(platform_per_coordinate)
+        self.per_coordinate_min_class_trials = int(per_coordinate_min_class_trials)
         self.in_hand: KDEBayesClassifier | None = None
         self.platform: KDEBayesClassifier | None = None
         self.conditional: ConditionalKDE | None = None
@@ -67,8 +86,10 @@ class RegraspModels:
             raise FitError("no in-hand trials to fit")
         if hand.grasped.all() or not hand.grasped.any():
             raise FitError(f"in-hand trials have one class only ({len(hand)} trials)")
-        in_hand = KDEBayesClassifier(rho_mm=self.rho_mm, criterion=self.hand_criterion).fit(
-            hand.s, hand.a, hand.grasped)
+        in_hand = KDEBayesClassifier(
+            rho_mm=self.rho_mm, criterion=self.hand_criterion,
+            per_coordinate=self._per_coordinate(self.hand_per_coordinate, hand.grasped),
+        ).fit(hand.s, hand.a, hand.grasped)
         keep = hand.grasped & hand.s_next_valid & np.all(np.isfinite(hand.s_next), axis=1)
         if keep.sum() < 3:
             raise FitError(f"only {int(keep.sum())} grasped trials with a measured s'")
@@ -81,6 +102,7 @@ class RegraspModels:
             platform = KDEBayesClassifier(
                 state=platform_pose_group(self.rho_mm), rho_mm=self.rho_mm,
                 criterion=self.platform_criterion,
+                per_coordinate=self._per_coordinate(self.platform_per_coordinate, plat.grasped),
             ).fit(plat.s, plat.a, plat.grasped)
         plat_keep = plat.grasped & plat.s_next_valid & np.all(np.isfinite(plat.s_next), axis=1)
         if plat_keep.sum() >= 3:
@@ -104,6 +126,9 @@ class RegraspModels:
             platform_fitted=platform is not None,
         )
         return self
+
+    def _per_coordinate(self, wanted: bool, grasped: np.ndarray) -> bool:
+        return wanted and enough_for_per_coordinate(grasped, self.per_coordinate_min_class_trials)
 
     def _require(self, condition: int) -> KDEBayesClassifier:
         model = self.in_hand if condition == IN_HAND else self.platform
@@ -142,7 +167,11 @@ class RegraspModels:
         if self.platform_conditional is not None:
             save_model(self.platform_conditional, folder / "platform_conditional")
         meta = {"rho_mm": self.rho_mm, "seed": self.seed, "hand_criterion": self.hand_criterion,
-                "platform_criterion": self.platform_criterion, "summary": self.summary.__dict__}
+                "platform_criterion": self.platform_criterion,
+                "hand_per_coordinate": self.hand_per_coordinate,
+                "platform_per_coordinate": self.platform_per_coordinate,
+                "per_coordinate_min_class_trials": self.per_coordinate_min_class_trials,
+                "summary": self.summary.__dict__}
         (folder / BUNDLE_FILE).write_text(json.dumps(meta, indent=2))
         return folder
 
@@ -152,7 +181,11 @@ class RegraspModels:
         meta = json.loads((folder / BUNDLE_FILE).read_text())
         models = cls(rho_mm=meta["rho_mm"], seed=meta["seed"],
                      hand_criterion=meta.get("hand_criterion", "likelihood"),
-                     platform_criterion=meta.get("platform_criterion", "likelihood"))
+                     platform_criterion=meta.get("platform_criterion", "likelihood"),
+                     hand_per_coordinate=meta.get("hand_per_coordinate", False),
+                     platform_per_coordinate=meta.get("platform_per_coordinate", False),
+                     per_coordinate_min_class_trials=meta.get(
+                         "per_coordinate_min_class_trials", 30))
         models.in_hand = load_model(folder / "in_hand")
         models.conditional = load_model(folder / "conditional")
         if (folder / "platform.json").exists():

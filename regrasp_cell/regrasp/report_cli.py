@@ -100,8 +100,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"(calibration p = {t['p_value']:.2f})")
     print(f"report: {report}")
     if args.save_model is not None:
-        RegraspModels(seed=config.seed, hand_criterion=config.hand_criterion,
-                      platform_criterion=config.platform_criterion).fit(data).save(args.save_model)
+        RegraspModels(**config.model_options()).fit(data).save(args.save_model)
         print(f"model (all {len(data)} trials): {args.save_model}")
     return 0
 

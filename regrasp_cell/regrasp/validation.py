@@ -8,15 +8,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .classifier import KDEBayesClassifier
 from .dataset import IN_HAND, PLATFORM, RegraspDataset
 from .errors import NotFittedError
 from .evaluation import holdout_split
 from .geometric import GeometricModel
+from .kernels import platform_pose_group
 from .models import RegraspModels
-from .report import ConditionResult, DensityExample, density_example
+from .report import DATA_DRIVEN, ConditionResult, DensityExample, density_example
 
 SimulatorPredict = Callable[[int, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 """(condition, s, a) -> (grasped 0/1, s' prediction) of a simulator baseline."""
+
+PAPER_DATA_DRIVEN = "data-driven (III.B)"
+"""Table I column of the paper's classifier, shown when the configured one is an extension."""
 
 
 @dataclass(frozen=True)
@@ -29,8 +34,25 @@ class ValidationConfig:
     c_mm: float = 25.0
     w_mm: float = 50.0
     g_mm: float = 15.0
-    hand_criterion: str = "likelihood"
+    hand_criterion: str = "posterior"
     platform_criterion: str = "posterior"
+    hand_per_coordinate: bool = True
+    platform_per_coordinate: bool = True
+    per_coordinate_min_class_trials: int = 30
+
+    def model_options(self) -> dict:
+        """RegraspModels keyword arguments (seed and each classifier's options)."""
+        return {"seed": self.seed, "hand_criterion": self.hand_criterion,
+                "platform_criterion": self.platform_criterion,
+                "hand_per_coordinate": self.hand_per_coordinate,
+                "platform_per_coordinate": self.platform_per_coordinate,
+                "per_coordinate_min_class_trials": self.per_coordinate_min_class_trials}
+
+    def is_paper_classifier(self, condition: int) -> bool:
+        """Whether the condition's classifier is III.B's exactly (likelihood, h1 and h2)."""
+        if condition == IN_HAND:
+            return self.hand_criterion == "likelihood" and not self.hand_per_coordinate
+        return self.platform_criterion == "likelihood" and not self.platform_per_coordinate
 
 
 @dataclass
@@ -57,8 +79,8 @@ def validate(
 ) -> Validation:
     """Fit on the training trials; predict the test trials with every model, per condition."""
     train, test = split(data, config)
-    models = RegraspModels(seed=config.seed, hand_criterion=config.hand_criterion,
-                           platform_criterion=config.platform_criterion).fit(data.subset(train))
+    trained = data.subset(train)
+    models = RegraspModels(**config.model_options()).fit(trained)
     held = data.subset(test)
     geometric = GeometricModel(c_mm=config.c_mm, w_mm=config.w_mm, g_mm=config.g_mm)
     conditions = []
@@ -68,7 +90,9 @@ def validate(
         if len(rows) == 0 or (condition == PLATFORM and models.platform is None):
             continue
         s, a = rows.s, rows.a
-        p = {"data-driven": models.p_grasped(condition, s, a)}
+        p = {DATA_DRIVEN: models.p_grasped(condition, s, a)}
+        if not config.is_paper_classifier(condition):
+            p[PAPER_DATA_DRIVEN] = _paper_classifier(trained, condition).predict_proba(s, a)
         if condition == IN_HAND:
             p["geometric"] = geometric.predict_proba(s, a).astype(float)
             s_geo = geometric.predict_s_next(s, a)
@@ -98,3 +122,11 @@ def validate(
                 models.conditional, s[k : k + 1], a[k : k + 1], rows.s_next[k]
             )
     return Validation(conditions, density, models, len(train), len(test))
+
+
+def _paper_classifier(trained: RegraspDataset, condition: int) -> KDEBayesClassifier:
+    """III.B's classifier exactly (leave-one-out likelihood, bandwidths h1 and h2) on the
+    condition's training trials."""
+    rows = trained.subset(trained.condition_rows(condition))
+    state = platform_pose_group() if condition == PLATFORM else None
+    return KDEBayesClassifier(state=state).fit(rows.s, rows.a, rows.grasped)

@@ -41,11 +41,18 @@ def test_bundle_fits_saves_and_loads_with_identical_answers(tmp_path: Path) -> N
     assert np.corrcoef(p, probe.p_true)[0, 1] > 0.5
     mean, mode = models.s_next(probe.s, probe.a)
     assert mean.shape == mode.shape == (20, 3)
-    # III.B's criterion in hand, the posterior log-loss on the platform (calibration)
-    assert (models.in_hand.criterion, models.platform.criterion) == ("likelihood", "posterior")
+    # by default both classifiers: posterior log-loss, one bandwidth per coordinate where
+    # both classes have 30 training trials (in hand), III.B's two where not (60 platform trials)
+    assert models.in_hand.criterion == models.platform.criterion == "posterior"
+    assert min(models.platform.class_counts_) < 30 <= min(models.in_hand.class_counts_)
+    assert models.in_hand.per_coordinate and models.in_hand.bandwidth_.shape == (2, 6)
+    assert not models.platform.per_coordinate and models.platform.bandwidth_.shape == (2, 2)
+    lower = RegraspModels(per_coordinate_min_class_trials=5).fit(data)
+    assert lower.platform.per_coordinate and lower.platform.bandwidth_.shape == (2, 6)
     loaded = RegraspModels.load(models.save(tmp_path / "model"))
-    assert (loaded.hand_criterion, loaded.platform_criterion) == ("likelihood", "posterior")
-    assert loaded.platform.criterion == "posterior"
+    assert (loaded.hand_criterion, loaded.platform_criterion) == ("posterior", "posterior")
+    assert loaded.hand_per_coordinate and loaded.platform_per_coordinate
+    assert loaded.platform.criterion == "posterior" and loaded.in_hand.per_coordinate
     np.testing.assert_allclose(loaded.p_grasped(IN_HAND, probe.s, probe.a), p)
     np.testing.assert_allclose(loaded.p_grasped(PLATFORM, probe.s, probe.a),
                                models.p_grasped(PLATFORM, probe.s, probe.a))
@@ -61,11 +68,15 @@ def test_bundle_criteria_are_checked_and_chosen(tmp_path: Path) -> None:
         RegraspModels(platform_criterion="brier")
     write_regrasp_campaign(tmp_path, "e", 120, seed=5, n_platform=60)
     data, _ = read_campaigns([tmp_path / "e"])
-    paper = RegraspModels(platform_criterion="likelihood").fit(data)
-    ours = RegraspModels().fit(data)
-    assert paper.platform.criterion == "likelihood"
+    paper = RegraspModels(platform_criterion="likelihood", platform_per_coordinate=False).fit(
+        data)
+    ours = RegraspModels(platform_per_coordinate=False).fit(data)
+    assert paper.platform.criterion == "likelihood" and paper.platform.bandwidth_.shape == (2, 2)
     assert not np.allclose(paper.platform.bandwidth_, ours.platform.bandwidth_)
     np.testing.assert_allclose(paper.in_hand.bandwidth_, ours.in_hand.bandwidth_)
+    iii_b = RegraspModels(hand_criterion="likelihood", hand_per_coordinate=False).fit(data)
+    assert iii_b.in_hand.criterion == "likelihood" and not iii_b.in_hand.per_coordinate
+    assert iii_b.in_hand.bandwidth_.shape == (2, 2)
 
 
 def test_fit_refuses_data_without_both_classes(tmp_path: Path) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from regrasp_cell.regrasp.dataset import read_campaigns
+from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, read_campaigns
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.report_cli import main
 from regrasp_cell.regrasp.validation import ValidationConfig, split, validate
@@ -32,7 +32,9 @@ def test_validation_compares_models_on_held_out_trials(tmp_path: Path) -> None:
     names = [c.name for c in result.conditions]
     assert names == ["in hand", "platform"]
     hand = result.conditions[0]
-    assert set(hand.p_grasped) == {"data-driven", "geometric"}
+    # the configured classifiers are extensions of III.B: the paper's own is a column too
+    assert set(hand.p_grasped) == {"data-driven", "data-driven (III.B)", "geometric"}
+    assert not np.allclose(hand.p_grasped["data-driven"], hand.p_grasped["data-driven (III.B)"])
     accuracy = float(np.mean((hand.p_grasped["data-driven"] > 0.5) == hand.grasped))
     prior_only = max(hand.grasped.mean(), 1 - hand.grasped.mean())
     assert accuracy > prior_only  # the model learned something beyond the class prior
@@ -41,6 +43,17 @@ def test_validation_compares_models_on_held_out_trials(tmp_path: Path) -> None:
     assert geometric > prior_only
     assert len(hand.s_true) == len(hand.s_pred["data-driven"]) == len(hand.s_pred["geometric"])
     assert result.density is not None and result.density.density.min() >= 0
+
+
+def test_the_paper_classifier_alone_when_configured(tmp_path: Path) -> None:
+    write_regrasp_campaign(tmp_path, "p", 200, seed=4, n_platform=60)
+    data, _ = read_campaigns([tmp_path / "p"])
+    config = ValidationConfig(c_mm=20.0, g_mm=14.0, hand_criterion="likelihood",
+                              hand_per_coordinate=False)
+    assert config.is_paper_classifier(IN_HAND) and not config.is_paper_classifier(PLATFORM)
+    hand, platform = validate(data, config).conditions
+    assert set(hand.p_grasped) == {"data-driven", "geometric"}
+    assert set(platform.p_grasped) == {"data-driven", "data-driven (III.B)", "geometric"}
 
 
 def test_report_command_writes_tables_and_figures(tmp_path: Path, capsys) -> None:
