@@ -3,9 +3,10 @@ validation:
   n_test: 1000          # the paper's hold-out size, used when there are > 2 x n_test trials
   test_fraction: 0.3    # otherwise this fraction is held out
   seed: 0               # hold-out split and fitting
-  # Geometric baseline (V.A), mm: hand centre to platform edge when placing, cube side, and the
-  # largest horizontal miss that still grasps.
-  c_mm: 25.0
+  # Geometric baseline (V.A), mm: hand centre to platform edge when placing (the runner's
+  # place_d_mm, config/regrasp.yaml), cube side, and the largest horizontal miss that still
+  # grasps (half the gripper's 80 mm opening less the cube).
+  c_mm: 30.0
   w_mm: 50.0
   g_mm: 15.0
   # The data-driven classifiers (docs/regrasp_evidence.md, "Choosing the classifier").

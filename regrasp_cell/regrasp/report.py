@@ -144,16 +144,22 @@ def write_report(conditions: list[ConditionResult], out_dir: str | Path, *,
     summ = summarize(conditions, rho_mm=rho_mm)
     figs = []
 
-    fig, ax = plt.subplots(figsize=(5, 5))
-    ax.plot([0, 1], [0, 1], "k--", lw=1, label="ideal")
-    for c in conditions:
+    # one panel per condition; the 0/1 baselines have no curve (their ECE is in the table)
+    fig, axes = plt.subplots(1, len(conditions), figsize=(4.5 * len(conditions), 4.5),
+                             squeeze=False)
+    for ax, c in zip(axes[0], conditions, strict=True):
+        ax.plot([0, 1], [0, 1], "k--", lw=1, label="ideal")
         for m, p in c.p_grasped.items():
+            if np.all((p == 0) | (p == 1)):
+                continue
             cal = ev.calibration_bins(c.grasped, p, 10)
             ok = cal.counts > 0
-            ax.plot(cal.mean_predicted[ok], cal.fraction_grasped[ok], "o-", label=f"{c.name}: {m}")
-    ax.set(xlabel="predicted P(grasped)", ylabel="observed fraction grasped",
-           title="Fig. 5 calibration")
-    ax.legend(fontsize=7)
+            line, = ax.plot(cal.mean_predicted[ok], cal.fraction_grasped[ok], "-", label=m)
+            ax.scatter(cal.mean_predicted[ok], cal.fraction_grasped[ok],
+                       s=8 + 200 * cal.counts[ok] / cal.counts.sum(), color=line.get_color())
+        ax.set(xlabel="predicted P(grasped)", ylabel="observed fraction grasped",
+               title=f"Fig. 5 calibration, {c.name}", xlim=(-0.02, 1.02), ylim=(-0.02, 1.02))
+        ax.legend(fontsize=7, loc="upper left")
     figs.append(_save(fig, out / "fig5_calibration.png"))
 
     fig, ax = plt.subplots(figsize=(5, 5))
@@ -227,8 +233,9 @@ def _evidence_lines(evidence: dict) -> list[str]:
     if not rows:
         return []
     md = ["", "## Evidence", "",
-          "Accuracy of the data-driven model minus each baseline's on the same held-out trials "
-          "(paired bootstrap, 95 % interval); calibration by consistency resampling (p-value "
+          "Accuracy of the data-driven model minus each other model's on the same held-out "
+          "trials (paired bootstrap, 95 % interval); calibration of the data-driven model by "
+          "consistency resampling (p-value "
           "of the observed ECE among ECEs of outcomes drawn from the predicted probabilities; "
           "p >= 0.05: consistent with calibrated).", "",
           "| condition | versus | difference | 95 % interval | verdict |", "|---|---|---|---|---|"]

@@ -31,7 +31,7 @@ class ValidationConfig:
     n_test: int = 1000
     test_fraction: float = 0.3
     seed: int = 0
-    c_mm: float = 25.0
+    c_mm: float = 30.0
     w_mm: float = 50.0
     g_mm: float = 15.0
     hand_criterion: str = "posterior"

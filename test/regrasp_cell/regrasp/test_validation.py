@@ -98,3 +98,13 @@ def test_a_simulator_that_drops_cubes_is_scored_on_the_trials_it_predicts(tmp_pa
     assert "simulation" in hand.p_grasped and "simulation" in hand.s_pred
     table = summarize(result.conditions)["table_ii_mean_pose_error_mm"]["in hand"]
     assert np.isfinite(table["simulation"]) and table["simulation"] > 0
+
+
+def test_geometric_baseline_places_where_the_runner_places() -> None:
+    import yaml
+
+    from regrasp_cell.regrasp.report_cli import DEFAULT_CONFIG, load_config
+
+    runner = yaml.safe_load((DEFAULT_CONFIG.parent / "regrasp.yaml").read_text())
+    place_d_mm = runner["regrasp_runner"]["ros__parameters"]["place_d_mm"]
+    assert load_config(None).c_mm == place_d_mm
