@@ -327,7 +327,11 @@ class LooPosteriorLogLoss:
         self.y = y
         self.shared = bool(shared)
         self.cols = [np.flatnonzero(~y), np.flatnonzero(y)]
-        self.D = _pair_matrices(self.groups, X)
+        # per class: its columns of every group's pair matrix, (G, N, N_k) contiguous, so an
+        # evaluation reads each once (no column gather per call)
+        self.D = [np.stack([sqdist(g, X[:, sl], X[cols][:, sl]) for g, sl in
+                            zip(self.groups, column_slices(self.groups), strict=True)])
+                  for cols in self.cols]
         self.block_rows = int(block_rows)
         self.nfev = 0
 
@@ -336,10 +340,8 @@ class LooPosteriorLogLoss:
         """LOO log P(X_j | pi_k) for rows start:stop, and d/d log h_kg (rows x G)."""
         cols = self.cols[k]
         inv = 1.0 / (2.0 * h * h)
-        E = np.zeros((stop - start, cols.size))
-        Dk = [Dg[start:stop][:, cols] for Dg in self.D]
-        for Dg, ig in zip(Dk, inv, strict=True):
-            E -= Dg * ig
+        Dk = self.D[k][:, start:stop]
+        E = np.tensordot(-inv, Dk, axes=1)
         rows = np.arange(start, stop)
         own = self.y[rows] == bool(k)
         # position of row j among class k's columns (j is in class k exactly when own)
@@ -354,8 +356,9 @@ class LooPosteriorLogLoss:
         if not with_grad:
             return L, None
         dL = np.empty((stop - start, len(self.groups)))
-        for gi, Dg in enumerate(Dk):
-            dL[:, gi] = (P * Dg).sum(axis=1) / s * (2.0 * inv[gi]) - norms[gi][1]
+        for gi in range(len(self.groups)):
+            dL[:, gi] = (np.einsum("ij,ij->i", P, Dk[gi]) / s * (2.0 * inv[gi])
+                         - norms[gi][1])
         return L, dL
 
     def __call__(self, u: np.ndarray, with_grad: bool = True):
