@@ -20,6 +20,9 @@ from .report import DATA_DRIVEN, ConditionResult, DensityExample, density_exampl
 SimulatorPredict = Callable[[int, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 """(condition, s, a) -> (grasped 0/1, s' prediction) of a simulator baseline."""
 
+DATA_DRIVEN_MEAN = "data-driven (mean)"
+"""Table II column of the conditional density's mean (the data-driven column is its mode)."""
+
 PAPER_DATA_DRIVEN = "data-driven (III.B)"
 """Table I column of the paper's classifier, shown when the configured one is an extension."""
 
@@ -107,7 +110,9 @@ def validate(
         measured = rows.grasped & rows.s_next_valid & np.all(np.isfinite(rows.s_next), axis=1)
         s_pred = {k: v[measured] for k, v in s_pred.items()}
         with contextlib.suppress(NotFittedError):
-            s_pred["data-driven"] = models.s_next(s[measured], a[measured], condition)[1]
+            mean, mode = models.s_next(s[measured], a[measured], condition)
+            s_pred[DATA_DRIVEN] = mode
+            s_pred[DATA_DRIVEN_MEAN] = mean
         s_true = rows.s_next[measured]
         conditions.append(
             ConditionResult(

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, read_campaigns
+from regrasp_cell.regrasp.evaluation import pose_errors
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.report_cli import main
 from regrasp_cell.regrasp.validation import ValidationConfig, split, validate
@@ -42,6 +43,12 @@ def test_validation_compares_models_on_held_out_trials(tmp_path: Path) -> None:
     geometric = float(np.mean((hand.p_grasped["geometric"] > 0.5) == hand.grasped))
     assert geometric > prior_only
     assert len(hand.s_true) == len(hand.s_pred["data-driven"]) == len(hand.s_pred["geometric"])
+    # Table II: the density's mode (data-driven) and its mean; the mean has the smaller
+    # expected squared error, so over the held-out trials its D_s is the smaller on average
+    mode, mean = hand.s_pred["data-driven"], hand.s_pred["data-driven (mean)"]
+    assert mean.shape == mode.shape and not np.allclose(mean, mode)
+    squared = [np.mean(pose_errors(p, hand.s_true) ** 2) for p in (mean, mode)]
+    assert squared[0] < squared[1]
     assert result.density is not None and result.density.density.min() >= 0
 
 
