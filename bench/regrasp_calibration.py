@@ -44,7 +44,7 @@ from regrasp_cell.regrasp import evaluation as ev
 from regrasp_cell.regrasp.classifier import KDEBayesClassifier
 from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, RegraspDataset, read_campaigns
 from regrasp_cell.regrasp.kernels import column_slices, platform_pose_group, sqdist
-from regrasp_cell.regrasp.models import enough_for_per_coordinate
+from regrasp_cell.regrasp.models import choose_per_coordinate
 from regrasp_cell.regrasp.validation import ValidationConfig, split
 
 CONDITIONS = ((IN_HAND, "in_hand"), (PLATFORM, "platform"))
@@ -114,8 +114,10 @@ def run(data: RegraspDataset, seeds: list[int], variants: tuple[str, ...]) -> li
                 t0 = time.process_time()
                 options = dict(VARIANTS[v])
                 if options.get("per_coordinate"):  # the cell's rule (RegraspModels)
-                    options["per_coordinate"] = enough_for_per_coordinate(
-                        a.grasped, ValidationConfig().per_coordinate_min_class_trials)
+                    options["per_coordinate"] = choose_per_coordinate(
+                        a.s, a.a, a.grasped, state=state, criterion=options["criterion"],
+                        min_class_trials=ValidationConfig().per_coordinate_min_class_trials,
+                        seed=seed)
                 m = KDEBayesClassifier(state=state, **options).fit(a.s, a.a, a.grasped)
                 r = evaluate(m, b, seed)
                 r.update(seed=seed, condition=cname, variant=v, n_train=len(a), n_test=len(b),

@@ -19,6 +19,7 @@ validation:
   hand_per_coordinate: true
   platform_criterion: posterior
   platform_per_coordinate: true
-  # A condition whose smaller class has fewer training trials than this keeps III.B's two
-  # bandwidths (per-coordinate bandwidths overfit the leave-one-out criterion on few trials).
-  per_coordinate_min_class_trials: 30
+  # A condition whose smaller class has fewer training trials than this gets per-coordinate
+  # bandwidths only where their 5-fold cross-validated log-loss is below h1, h2's (twelve
+  # bandwidths can overfit the leave-one-out criterion on few trials).
+  per_coordinate_min_class_trials: 100

@@ -57,7 +57,8 @@ class ModelServerConfig:
     platform_per_coordinate: bool = param(
         True, "platform classifier: one bandwidth per coordinate (false: III.B's h1, h2)")
     per_coordinate_min_class_trials: int = param(
-        30, "a condition whose smaller class has fewer training trials keeps III.B's h1, h2")
+        100, "a condition whose smaller class has fewer training trials gets one bandwidth per "
+        "coordinate only where 5-fold cross-validation prefers it to h1, h2")
 
     def __post_init__(self) -> None:
         if self.rho_mm <= 0 or self.max_batch < 1 or self.grid_half_width_mm <= 0:

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from sklearn.metrics import log_loss
 
 from .classifier import KDEBayesClassifier
 from .conditional import ConditionalKDE
@@ -35,10 +36,41 @@ class FitSummary:
     extra: dict = field(default_factory=dict)
 
 
-def enough_for_per_coordinate(grasped: np.ndarray, min_class_trials: int) -> bool:
-    """Whether both classes have at least min_class_trials trials (per-coordinate bandwidths)."""
-    grasped = np.asarray(grasped, dtype=bool)
-    return min(int(grasped.sum()), int((~grasped).sum())) >= min_class_trials
+PER_COORDINATE_CV_FOLDS = 5
+"""Folds of the cross-validation that decides for per-coordinate bandwidths on small sets."""
+
+
+def choose_per_coordinate(s: np.ndarray, a: np.ndarray, grasped: np.ndarray, *,
+                          min_class_trials: int, seed: int, **classifier: object) -> bool:
+    """Whether a classifier (`classifier`: KDEBayesClassifier options) should have one
+    bandwidth per coordinate on these training trials.
+
+    Yes when both classes have at least min_class_trials trials.  With fewer, twelve
+    bandwidths can overfit the leave-one-out criterion (the 200-trial demo: 118 in-hand
+    training trials, 37 of them failures: test log-loss 1.9 against 0.30 with h1, h2), so
+    only when their cross-validated log-loss of P(grasped | s, a) (PER_COORDINATE_CV_FOLDS
+    folds stratified by class, each refitting the bandwidths) is below that of h1, h2.
+    """
+    y = np.asarray(grasped, dtype=bool)
+    if min(int(y.sum()), int((~y).sum())) >= min_class_trials:
+        return True
+    rng = np.random.default_rng(seed)
+    fold = np.empty(y.size, dtype=np.int64)
+    for rows in (np.flatnonzero(~y), np.flatnonzero(y)):
+        fold[rng.permutation(rows)] = np.arange(rows.size) % PER_COORDINATE_CV_FOLDS
+    losses = []
+    for per_coordinate in (False, True):
+        held_out_p = np.empty(y.size)
+        try:
+            for k in range(PER_COORDINATE_CV_FOLDS):
+                test = fold == k
+                model = KDEBayesClassifier(per_coordinate=per_coordinate, **classifier).fit(
+                    s[~test], a[~test], y[~test])
+                held_out_p[test] = model.predict_proba(s[test], a[test])
+        except FitError:  # a fold left fewer than two trials of a class to fit on
+            return False
+        losses.append(log_loss(y, held_out_p, labels=[False, True]))
+    return losses[1] < losses[0]
 
 
 class RegraspModels:
@@ -49,7 +81,7 @@ class RegraspModels:
                  platform_criterion: str = "posterior",
                  hand_per_coordinate: bool = True,
                  platform_per_coordinate: bool = True,
-                 per_coordinate_min_class_trials: int = 30) -> None:
+                 per_coordinate_min_class_trials: int = 100) -> None:
         """hand_criterion, platform_criterion: each classifier's bandwidth criterion
         (`KDEBayesClassifier.criterion`): "likelihood" is III.B's, "posterior" the leave-one-out
         log-loss of P(grasped | s, a).  hand_per_coordinate, platform_per_coordinate: one
@@ -57,9 +89,8 @@ class RegraspModels:
         h2.  The defaults (posterior, per coordinate) are the more accurate and calibrated
         classifiers of docs/regrasp_evidence.md; "likelihood" with False is III.B exactly.
         per_coordinate_min_class_trials: a condition whose smaller class has fewer training
-        trials keeps III.B's two bandwidths: twelve bandwidths overfit the leave-one-out
-        criterion on a few trials (65 platform trials, 13 of them failures: leave-one-out
-        log-loss 0.00, test log-loss 5.8)."""
+        trials gets per-coordinate bandwidths only where cross-validation prefers them
+        (`choose_per_coordinate`)."""
         for name, value in (("hand_criterion", hand_criterion),
                             ("platform_criterion", platform_criterion)):
             if value not in KDEBayesClassifier.CRITERIA:
@@ -86,10 +117,10 @@ class RegraspModels:
             raise FitError("no in-hand trials to fit")
         if hand.grasped.all() or not hand.grasped.any():
             raise FitError(f"in-hand trials have one class only ({len(hand)} trials)")
+        options = {"rho_mm": self.rho_mm, "criterion": self.hand_criterion}
         in_hand = KDEBayesClassifier(
-            rho_mm=self.rho_mm, criterion=self.hand_criterion,
-            per_coordinate=self._per_coordinate(self.hand_per_coordinate, hand.grasped),
-        ).fit(hand.s, hand.a, hand.grasped)
+            per_coordinate=self._per_coordinate(self.hand_per_coordinate, hand, options),
+            **options).fit(hand.s, hand.a, hand.grasped)
         keep = hand.grasped & hand.s_next_valid & np.all(np.isfinite(hand.s_next), axis=1)
         if keep.sum() < 3:
             raise FitError(f"only {int(keep.sum())} grasped trials with a measured s'")
@@ -99,11 +130,11 @@ class RegraspModels:
         plat = data.subset(data.condition_rows(PLATFORM))
         platform = platform_conditional = None
         if len(plat) and plat.grasped.any() and not plat.grasped.all():
+            options = {"state": platform_pose_group(self.rho_mm), "rho_mm": self.rho_mm,
+                       "criterion": self.platform_criterion}
             platform = KDEBayesClassifier(
-                state=platform_pose_group(self.rho_mm), rho_mm=self.rho_mm,
-                criterion=self.platform_criterion,
-                per_coordinate=self._per_coordinate(self.platform_per_coordinate, plat.grasped),
-            ).fit(plat.s, plat.a, plat.grasped)
+                per_coordinate=self._per_coordinate(self.platform_per_coordinate, plat, options),
+                **options).fit(plat.s, plat.a, plat.grasped)
         plat_keep = plat.grasped & plat.s_next_valid & np.all(np.isfinite(plat.s_next), axis=1)
         if plat_keep.sum() >= 3:
             # the platform pose and s' are both planar poses with the D_s kernel of III.B
@@ -127,8 +158,10 @@ class RegraspModels:
         )
         return self
 
-    def _per_coordinate(self, wanted: bool, grasped: np.ndarray) -> bool:
-        return wanted and enough_for_per_coordinate(grasped, self.per_coordinate_min_class_trials)
+    def _per_coordinate(self, wanted: bool, rows: RegraspDataset, options: dict) -> bool:
+        return wanted and choose_per_coordinate(
+            rows.s, rows.a, rows.grasped, min_class_trials=self.per_coordinate_min_class_trials,
+            seed=self.seed, **options)
 
     def _require(self, condition: int) -> KDEBayesClassifier:
         model = self.in_hand if condition == IN_HAND else self.platform
@@ -185,7 +218,7 @@ class RegraspModels:
                      hand_per_coordinate=meta.get("hand_per_coordinate", False),
                      platform_per_coordinate=meta.get("platform_per_coordinate", False),
                      per_coordinate_min_class_trials=meta.get(
-                         "per_coordinate_min_class_trials", 30))
+                         "per_coordinate_min_class_trials", 100))
         models.in_hand = load_model(folder / "in_hand")
         models.conditional = load_model(folder / "conditional")
         if (folder / "platform.json").exists():

@@ -41,7 +41,7 @@ class ValidationConfig:
     platform_criterion: str = "posterior"
     hand_per_coordinate: bool = True
     platform_per_coordinate: bool = True
-    per_coordinate_min_class_trials: int = 30
+    per_coordinate_min_class_trials: int = 100
 
     def model_options(self) -> dict:
         """RegraspModels keyword arguments (seed and each classifier's options)."""

@@ -9,7 +9,7 @@ import pytest
 
 from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, read_campaigns
 from regrasp_cell.regrasp.errors import FitError, NotFittedError
-from regrasp_cell.regrasp.models import RegraspModels
+from regrasp_cell.regrasp.models import RegraspModels, choose_per_coordinate
 from regrasp_cell.regrasp.synthetic import make_regrasp_data
 
 from .regrasp_bags import write_regrasp_campaign
@@ -42,17 +42,21 @@ def test_bundle_fits_saves_and_loads_with_identical_answers(tmp_path: Path) -> N
     mean, mode = models.s_next(probe.s, probe.a)
     assert mean.shape == mode.shape == (20, 3)
     # by default both classifiers: posterior log-loss, one bandwidth per coordinate where
-    # both classes have 30 training trials (in hand), III.B's two where not (60 platform trials)
+    # both classes have 100 training trials, else where cross-validation prefers it
     assert models.in_hand.criterion == models.platform.criterion == "posterior"
-    assert min(models.platform.class_counts_) < 30 <= min(models.in_hand.class_counts_)
-    assert models.in_hand.per_coordinate and models.in_hand.bandwidth_.shape == (2, 6)
-    assert not models.platform.per_coordinate and models.platform.bandwidth_.shape == (2, 2)
+    assert min(models.platform.class_counts_) < 100
+    plat = data.subset(data.condition_rows(PLATFORM))
+    assert models.platform.per_coordinate == choose_per_coordinate(
+        plat.s, plat.a, plat.grasped, min_class_trials=100, seed=0, criterion="posterior",
+        state=models.platform.state)
     lower = RegraspModels(per_coordinate_min_class_trials=5).fit(data)
     assert lower.platform.per_coordinate and lower.platform.bandwidth_.shape == (2, 6)
+    assert lower.in_hand.per_coordinate and lower.in_hand.bandwidth_.shape == (2, 6)
     loaded = RegraspModels.load(models.save(tmp_path / "model"))
     assert (loaded.hand_criterion, loaded.platform_criterion) == ("posterior", "posterior")
     assert loaded.hand_per_coordinate and loaded.platform_per_coordinate
-    assert loaded.platform.criterion == "posterior" and loaded.in_hand.per_coordinate
+    assert loaded.platform.criterion == "posterior"
+    assert loaded.in_hand.per_coordinate == models.in_hand.per_coordinate
     np.testing.assert_allclose(loaded.p_grasped(IN_HAND, probe.s, probe.a), p)
     np.testing.assert_allclose(loaded.p_grasped(PLATFORM, probe.s, probe.a),
                                models.p_grasped(PLATFORM, probe.s, probe.a))

@@ -8,6 +8,7 @@ from scipy import stats
 
 from regrasp_cell.regrasp import RHO_MM, KDEBayesClassifier, load_model, save_model
 from regrasp_cell.regrasp.kernels import action_group, per_coordinate, state_group
+from regrasp_cell.regrasp.models import choose_per_coordinate
 from regrasp_cell.regrasp.synthetic import make_regrasp_data
 
 
@@ -73,3 +74,18 @@ def test_option_checks_and_round_trip(tmp_path):
     assert m2.per_coordinate and not m2.plain_gaussian
     np.testing.assert_allclose(m2.predict_proba(d.s, d.a), m.predict_proba(d.s, d.a))
     assert math.isfinite(float(m2.cv_nll_.sum()))
+
+
+def test_cross_validation_decides_below_the_class_size():
+    d = _wide_x(400, seed=23)
+    # enough trials in both classes: per coordinate without asking
+    assert choose_per_coordinate(d.s, d.a, d.grasped, min_class_trials=0, seed=0,
+                                 criterion="posterior")
+    # fewer: cross-validation, which prefers them where x carries no information
+    assert choose_per_coordinate(d.s, d.a, d.grasped, min_class_trials=10_000, seed=0,
+                                 criterion="posterior")
+    # a class too small to leave a fold out of: h1, h2
+    y = np.zeros(40, dtype=bool)
+    y[:2] = True
+    assert not choose_per_coordinate(d.s[:40], d.a[:40], y, min_class_trials=10_000, seed=0,
+                                     criterion="posterior")
