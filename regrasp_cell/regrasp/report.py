@@ -175,17 +175,19 @@ def write_report(conditions: list[ConditionResult], out_dir: str | Path, *,
     if pose_conds:
         for name, cumulative in (("fig7_error_histogram.png", False),
                                  ("fig8_error_cumulative.png", True)):
-            fig, ax = plt.subplots(figsize=(6, 4))
-            for c in pose_conds:
+            fig, axes = plt.subplots(1, len(pose_conds), figsize=(5 * len(pose_conds), 4),
+                                     squeeze=False)
+            for ax, c in zip(axes[0], pose_conds, strict=True):
                 for m, sp in c.s_pred.items():
                     e = _pose_errors(sp, c.s_true, rho_mm)
                     h = ev.error_histogram(e, 2.0, max_mm=40.0)
                     yv = h.cumulative_fraction if cumulative else h.counts / e.size
-                    ax.step(h.edges[1:], yv, where="pre", label=f"{c.name}: {m}")
-            ax.set(xlabel="pose error sqrt(D_s) (mm)",
-                   ylabel="cumulative fraction" if cumulative else "fraction",
-                   title="Fig. 8 cumulative error" if cumulative else "Fig. 7 error histogram")
-            ax.legend(fontsize=7)
+                    ax.step(h.edges[1:], yv, where="pre", label=m)
+                title = "Fig. 8 cumulative error" if cumulative else "Fig. 7 error histogram"
+                ax.set(xlabel="pose error sqrt(D_s) (mm)",
+                       ylabel="cumulative fraction" if cumulative else "fraction",
+                       title=f"{title}, {c.name}")
+                ax.legend(fontsize=7)
             figs.append(_save(fig, out / name))
 
     if density is not None:
