@@ -63,6 +63,8 @@ class ModelServerConfig:
     def __post_init__(self) -> None:
         if self.rho_mm <= 0 or self.max_batch < 1 or self.grid_half_width_mm <= 0:
             raise ValueError("rho_mm, max_batch and grid_half_width_mm must be > 0")
+        if self.per_coordinate_min_class_trials < 0:
+            raise ValueError("per_coordinate_min_class_trials must be >= 0")
         for name in ("hand_criterion", "platform_criterion"):
             if getattr(self, name) not in KDEBayesClassifier.CRITERIA:
                 raise ValueError(f"{name}: expected one of {KDEBayesClassifier.CRITERIA}")

@@ -96,6 +96,9 @@ class RegraspModels:
             if value not in KDEBayesClassifier.CRITERIA:
                 raise ValueError(
                     f"{name}: expected one of {KDEBayesClassifier.CRITERIA}, got {value!r}")
+        if int(per_coordinate_min_class_trials) < 0:
+            raise ValueError(f"per_coordinate_min_class_trials: expected >= 0, got "
+                             f"{per_coordinate_min_class_trials}")
         self.rho_mm = rho_mm
         self.seed = seed
         self.hand_criterion = hand_criterion

@@ -70,6 +70,8 @@ def test_bundle_fits_saves_and_loads_with_identical_answers(tmp_path: Path) -> N
 def test_bundle_criteria_are_checked_and_chosen(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="platform_criterion"):
         RegraspModels(platform_criterion="brier")
+    with pytest.raises(ValueError, match="per_coordinate_min_class_trials"):
+        RegraspModels(per_coordinate_min_class_trials=-1)
     write_regrasp_campaign(tmp_path, "e", 120, seed=5, n_platform=60)
     data, _ = read_campaigns([tmp_path / "e"])
     paper = RegraspModels(platform_criterion="likelihood", platform_per_coordinate=False).fit(
