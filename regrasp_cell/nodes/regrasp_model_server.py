@@ -223,9 +223,12 @@ class RegraspModelServer(CellNode):
         self.models = models
         summary = models.summary
         response.success = True
-        response.message = f"fitted on {summary.trials_used} trials" + (
-            f"; skipped {len(outcome['skipped'])} unreadable bags" if outcome["skipped"] else ""
-        )
+        kinds = {True: "one bandwidth per coordinate", False: "h1, h2", None: "none"}
+        response.message = (
+            f"fitted on {summary.trials_used} trials; in-hand classifier: "
+            f"{kinds[models.in_hand.per_coordinate]}, platform classifier: "
+            f"{kinds[None if models.platform is None else models.platform.per_coordinate]}"
+        ) + (f"; skipped {len(outcome['skipped'])} unreadable bags" if outcome["skipped"] else "")
         response.trials_used = summary.trials_used
         response.n_grasped = summary.n_grasped
         response.n_dropped = summary.n_dropped

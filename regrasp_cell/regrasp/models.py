@@ -73,6 +73,11 @@ def choose_per_coordinate(s: np.ndarray, a: np.ndarray, grasped: np.ndarray, *,
     return losses[1] < losses[0]
 
 
+def bandwidth_names(model: KDEBayesClassifier) -> list[str]:
+    """What each value of np.ravel(model.bandwidth_) is: class, then kernel group."""
+    return [f"{label}:{g.name}" for label in ("not_grasped", "grasped") for g in model.groups_]
+
+
 class RegraspModels:
     """P(grasped | s, a) in hand and on the platform, and P(s' | s, a, grasped)."""
 
@@ -158,6 +163,10 @@ class RegraspModels:
             ],
             fit_time_s=time.perf_counter() - started,
             platform_fitted=platform is not None,
+            extra={"classifier_bandwidth_names": bandwidth_names(in_hand),
+                   "in_hand_per_coordinate": in_hand.per_coordinate,
+                   "platform_per_coordinate": None if platform is None
+                   else platform.per_coordinate},
         )
         return self
 

@@ -74,6 +74,12 @@ def test_fit_predict_status_and_reload(ros, tmp_path: Path) -> None:
     assert answer.trials_used == 240 and answer.n_platform == 40
     assert answer.n_grasped + answer.n_dropped == 200
     assert len(answer.conditional_bandwidths_mm) == 3
+    info = json.loads(ros.call(status, Trigger.Request()).message)
+    names = info["extra"]["classifier_bandwidth_names"]
+    assert len(names) == len(answer.classifier_bandwidths_mm)
+    assert len(names) == (12 if info["extra"]["in_hand_per_coordinate"] else 4)
+    assert ("one bandwidth per coordinate" if info["extra"]["in_hand_per_coordinate"]
+            else "h1, h2") in answer.message
     assert all(h > 0 for h in answer.conditional_bandwidths_mm)
 
     result = ros.call(predict, predict_request(5, grid_size=8, n_samples=16))
