@@ -28,7 +28,7 @@ from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, read_campaigns
 from regrasp_cell.regrasp.errors import FitError, NotFittedError, RegraspModelError
 from regrasp_cell.regrasp.evaluation import holdout_split
 from regrasp_cell.regrasp.kernels import RHO_MM
-from regrasp_cell.regrasp.models import RegraspModels
+from regrasp_cell.regrasp.models import RegraspModels, classifier_options
 from regrasp_cell.ros.futures import wait_until
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
@@ -195,12 +195,7 @@ class RegraspModelServer(CellNode):
                     data = data.subset(train)
                 models = RegraspModels(
                     rho_mm=self.config.rho_mm, seed=self.config.seed,
-                    hand_criterion=self.config.hand_criterion,
-                    platform_criterion=self.config.platform_criterion,
-                    hand_per_coordinate=self.config.hand_per_coordinate,
-                    platform_per_coordinate=self.config.platform_per_coordinate,
-                    per_coordinate_min_class_trials=self.config.per_coordinate_min_class_trials,
-                ).fit(data)
+                    **classifier_options(self.config)).fit(data)
                 models.save(self.config.model_path)
                 outcome["models"], outcome["skipped"] = models, skipped
             except (FitError, ValueError, RegraspModelError, OSError) as error:

@@ -36,6 +36,16 @@ class FitSummary:
     extra: dict = field(default_factory=dict)
 
 
+CLASSIFIER_OPTIONS = ("hand_criterion", "platform_criterion", "hand_per_coordinate",
+                      "platform_per_coordinate", "per_coordinate_min_class_trials")
+"""RegraspModels' classifier options, under the same names in every config that sets them."""
+
+
+def classifier_options(config: object) -> dict:
+    """The CLASSIFIER_OPTIONS of a config object (ValidationConfig, ModelServerConfig)."""
+    return {name: getattr(config, name) for name in CLASSIFIER_OPTIONS}
+
+
 PER_COORDINATE_CV_FOLDS = 5
 """Folds of the cross-validation that decides for per-coordinate bandwidths on small sets."""
 

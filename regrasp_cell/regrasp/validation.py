@@ -14,7 +14,7 @@ from .errors import NotFittedError
 from .evaluation import holdout_split
 from .geometric import GeometricModel
 from .kernels import platform_pose_group
-from .models import RegraspModels
+from .models import RegraspModels, classifier_options
 from .report import DATA_DRIVEN, ConditionResult, DensityExample, density_example
 
 SimulatorPredict = Callable[[int, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -45,11 +45,7 @@ class ValidationConfig:
 
     def model_options(self) -> dict:
         """RegraspModels keyword arguments (seed and each classifier's options)."""
-        return {"seed": self.seed, "hand_criterion": self.hand_criterion,
-                "platform_criterion": self.platform_criterion,
-                "hand_per_coordinate": self.hand_per_coordinate,
-                "platform_per_coordinate": self.platform_per_coordinate,
-                "per_coordinate_min_class_trials": self.per_coordinate_min_class_trials}
+        return {"seed": self.seed, **classifier_options(self)}
 
     def is_paper_classifier(self, condition: int) -> bool:
         """Whether the condition's classifier is III.B's exactly (likelihood, h1 and h2)."""
