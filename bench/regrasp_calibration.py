@@ -17,9 +17,9 @@ a prediction, n_eff = (sum w)^2 / sum w^2 of the kernel weights of the grasped c
 
 --quick: every 6th trial of the campaign, the seed-0 hold-out only, ours and the anchor
 (under a minute).
-Ends with one JSON line per figure: {"figure", "ours", "anchor", "unit", "ratio"}, ratio =
-anchor / ours (for ECE and log-loss > 1 means ours is better; for accuracy, p-value and n_eff
-< 1 means ours is larger).
+Ends with one JSON line per figure: {"figure", "ours", "anchor", "unit", "ratio"}; ratio > 1
+means ours is better: anchor / ours for ECE, log-loss and rejected hold-outs, ours / anchor
+for accuracy, p-value and n_eff.
 """
 
 from __future__ import annotations
@@ -60,6 +60,7 @@ VARIANTS = {
 QUICK_VARIANTS = ("posterior_per_coordinate", "likelihood")  # (ours, anchor)
 FULL_VARIANTS = ("posterior_per_coordinate", "likelihood", "posterior")
 QUICK_EVERY = 6
+HIGHER_IS_BETTER = ("_accuracy_", "_p_value_", "_n_eff_")
 
 
 # -- data -------------------------------------------------------------------------------------
@@ -154,8 +155,10 @@ def figures(rows: list[dict], seeds: list[int]) -> list[dict]:
                             for v in QUICK_VARIANTS)
             out.append({"figure": f"{cname}_splits_with_calibration_rejected_p_lt_0.05",
                         "ours": ours, "anchor": anchor, "unit": f"of {len(seeds)} hold-outs"})
-    for f in out:
-        f["ratio"] = (f["anchor"] / f["ours"]) if f["ours"] else None
+    for f in out:  # rates (higher is better): ours / anchor; costs: anchor / ours
+        higher_better = any(k in f["figure"] for k in HIGHER_IS_BETTER)
+        num, den = (f["ours"], f["anchor"]) if higher_better else (f["anchor"], f["ours"])
+        f["ratio"] = num / den if den else None
     return out
 
 

@@ -135,10 +135,7 @@ class RegraspModels:
             raise FitError("no in-hand trials to fit")
         if hand.grasped.all() or not hand.grasped.any():
             raise FitError(f"in-hand trials have one class only ({len(hand)} trials)")
-        options = {"rho_mm": self.rho_mm, "criterion": self.hand_criterion}
-        in_hand = KDEBayesClassifier(
-            per_coordinate=self._per_coordinate(self.hand_per_coordinate, hand, options),
-            **options).fit(hand.s, hand.a, hand.grasped)
+        in_hand = self.fit_classifier(IN_HAND, hand)
         keep = hand.grasped & hand.s_next_valid & np.all(np.isfinite(hand.s_next), axis=1)
         if keep.sum() < 3:
             raise FitError(f"only {int(keep.sum())} grasped trials with a measured s'")
@@ -148,11 +145,7 @@ class RegraspModels:
         plat = data.subset(data.condition_rows(PLATFORM))
         platform = platform_conditional = None
         if len(plat) and plat.grasped.any() and not plat.grasped.all():
-            options = {"state": platform_pose_group(self.rho_mm), "rho_mm": self.rho_mm,
-                       "criterion": self.platform_criterion}
-            platform = KDEBayesClassifier(
-                per_coordinate=self._per_coordinate(self.platform_per_coordinate, plat, options),
-                **options).fit(plat.s, plat.a, plat.grasped)
+            platform = self.fit_classifier(PLATFORM, plat)
         plat_keep = plat.grasped & plat.s_next_valid & np.all(np.isfinite(plat.s_next), axis=1)
         if plat_keep.sum() >= 3:
             # the platform pose and s' are both planar poses with the D_s kernel of III.B
@@ -180,10 +173,21 @@ class RegraspModels:
         )
         return self
 
-    def _per_coordinate(self, wanted: bool, rows: RegraspDataset, options: dict) -> bool:
-        return wanted and choose_per_coordinate(
+    def fit_classifier(self, condition: int, rows: RegraspDataset) -> KDEBayesClassifier:
+        """P(grasped | s, a) of one condition (IN_HAND or PLATFORM) fitted on `rows`, that
+        condition's trials, with this bundle's options; the bundle itself is unchanged."""
+        if condition == IN_HAND:
+            options = {"rho_mm": self.rho_mm, "criterion": self.hand_criterion}
+            wanted = self.hand_per_coordinate
+        else:
+            options = {"state": platform_pose_group(self.rho_mm), "rho_mm": self.rho_mm,
+                       "criterion": self.platform_criterion}
+            wanted = self.platform_per_coordinate
+        per_coordinate = wanted and choose_per_coordinate(
             rows.s, rows.a, rows.grasped, min_class_trials=self.per_coordinate_min_class_trials,
             seed=self.seed, **options)
+        return KDEBayesClassifier(per_coordinate=per_coordinate, **options).fit(
+            rows.s, rows.a, rows.grasped)
 
     def _require(self, condition: int) -> KDEBayesClassifier:
         model = self.in_hand if condition == IN_HAND else self.platform

@@ -83,6 +83,16 @@ def test_bundle_criteria_are_checked_and_chosen(tmp_path: Path) -> None:
     iii_b = RegraspModels(hand_criterion="likelihood", hand_per_coordinate=False).fit(data)
     assert iii_b.in_hand.criterion == "likelihood" and not iii_b.in_hand.per_coordinate
     assert iii_b.in_hand.bandwidth_.shape == (2, 2)
+    # one condition's classifier alone is the bundle's and leaves the bundle as it was
+    plat = data.subset(data.condition_rows(PLATFORM))
+    alone = paper.fit_classifier(PLATFORM, plat)
+    assert alone is not paper.platform and alone.criterion == "likelihood"
+    np.testing.assert_allclose(alone.bandwidth_, paper.platform.bandwidth_)
+    hand_rows = data.subset(data.condition_rows(IN_HAND))
+    hand = iii_b.fit_classifier(IN_HAND, hand_rows)
+    np.testing.assert_allclose(hand.bandwidth_, iii_b.in_hand.bandwidth_)
+    np.testing.assert_allclose(iii_b.p_grasped(IN_HAND, hand_rows.s, hand_rows.a),
+                               hand.predict_proba(hand_rows.s, hand_rows.a))
 
 
 def test_fit_refuses_data_without_both_classes(tmp_path: Path) -> None:
