@@ -86,16 +86,20 @@ def n_eff_grasped(model: KDEBayesClassifier, s: np.ndarray, a: np.ndarray) -> np
     return w.sum(axis=1) ** 2 / (w * w).sum(axis=1)
 
 
+def score(y: np.ndarray, p: np.ndarray, seed: int) -> dict:
+    """Accuracy, ECE and its consistency-resampling p-value, test log-loss (p clipped 1e-12)."""
+    t = ev.calibration_test(y, p, rng=np.random.default_rng(seed))
+    p = np.clip(p, 1e-12, 1.0 - 1e-12)
+    return {"accuracy": ev.accuracy(y, p), "ece": t.ece, "p_value": t.p_value,
+            "log_loss": float(-np.mean(np.where(y, np.log(p), np.log1p(-p))))}
+
+
 def evaluate(model: KDEBayesClassifier, test: RegraspDataset, seed: int) -> dict:
     p = model.predict_proba(test.s, test.a)
     y = test.grasped
-    t = ev.calibration_test(y, p, rng=np.random.default_rng(seed))
-    eps = 1e-12
-    ll = -np.mean(np.where(y, np.log(np.clip(p, eps, 1)), np.log(np.clip(1 - p, eps, 1))))
     cb = ev.calibration_bins(y, p)
-    return {"accuracy": ev.accuracy(y, p), "ece": t.ece, "p_value": t.p_value,
-            "log_loss": float(ll), "n_eff": float(np.median(n_eff_grasped(model, test.s,
-                                                                              test.a))),
+    return {**score(y, p, seed),
+            "n_eff": float(np.median(n_eff_grasped(model, test.s, test.a))),
             "mid_range": int(np.sum((p > 0.1) & (p < 0.9))),
             "bins": [[round(float(m), 3), round(float(f), 3), int(c)] for m, f, c in
                      zip(cb.mean_predicted, cb.fraction_grasped, cb.counts, strict=True)],
