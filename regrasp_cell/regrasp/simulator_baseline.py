@@ -64,7 +64,9 @@ class SimulatorBaseline:
         for name in list(self.world.object_names):
             if name.startswith("cube_") and name != self.cube:
                 self.world.remove(name)
-        # every replay starts from this exact physics state, so replays are independent
+        # every replay starts from this physics state; what restoreState does not hold still
+        # lets a replay depend slightly on the one before it (s' up to ~0.5 mm in 3 of 60
+        # trials, grasped rarely), so a report's replays are reproducible in its own order
         self._initial_state = p.saveState(physicsClientId=self.world.client_id)
 
     def _move(self, T: np.ndarray) -> bool:
