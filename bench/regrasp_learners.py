@@ -63,7 +63,7 @@ from regrasp_cell.regrasp import evaluation as ev
 from regrasp_cell.regrasp.dataset import IN_HAND, RegraspDataset
 from regrasp_cell.regrasp.kernels import RHO_MM
 from regrasp_cell.regrasp.models import RegraspModels
-from regrasp_cell.regrasp.validation import ValidationConfig, split
+from regrasp_cell.regrasp.validation import ValidationConfig, paper_classifier, split
 
 KNN_NEIGHBOURS = (5, 10, 20, 40)
 OURS = "ours"
@@ -81,12 +81,11 @@ def features(rows: RegraspDataset) -> np.ndarray:
 
 def _kde(paper: bool) -> Callable[..., Callable]:
     def fit(condition: int, rows: RegraspDataset, seed: int):
-        config = ValidationConfig(seed=seed)
         if paper:
-            config = ValidationConfig(seed=seed, hand_criterion="likelihood",
-                                      platform_criterion="likelihood",
-                                      hand_per_coordinate=False, platform_per_coordinate=False)
-        model = RegraspModels(**config.model_options()).fit_classifier(condition, rows)
+            model = paper_classifier(rows, condition)
+        else:
+            options = ValidationConfig(seed=seed).model_options()
+            model = RegraspModels(**options).fit_classifier(condition, rows)
         return lambda test: model.predict_proba(test.s, test.a)
     return fit
 

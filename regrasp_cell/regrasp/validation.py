@@ -91,7 +91,7 @@ def validate(
         s, a = rows.s, rows.a
         p = {DATA_DRIVEN: models.p_grasped(condition, s, a)}
         if not config.is_paper_classifier(condition):
-            p[PAPER_DATA_DRIVEN] = _paper_classifier(trained, condition).predict_proba(s, a)
+            p[PAPER_DATA_DRIVEN] = paper_classifier(trained, condition).predict_proba(s, a)
         if condition == IN_HAND:
             p["geometric"] = geometric.predict_proba(s, a).astype(float)
             s_geo = geometric.predict_s_next(s, a)
@@ -125,7 +125,7 @@ def validate(
     return Validation(conditions, density, models, len(train), len(test))
 
 
-def _paper_classifier(trained: RegraspDataset, condition: int) -> KDEBayesClassifier:
+def paper_classifier(trained: RegraspDataset, condition: int) -> KDEBayesClassifier:
     """III.B's classifier exactly (leave-one-out likelihood, bandwidths h1 and h2) on the
     condition's training trials."""
     rows = trained.subset(trained.condition_rows(condition))
