@@ -166,16 +166,20 @@ def figures(rows: list[dict], seeds: list[int]) -> list[dict]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def campaign_arguments(description: str) -> argparse.ArgumentParser:
+    """Arguments of the benches over the recorded evidence campaign (this one and
+    regrasp_learners.py)."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("campaigns", nargs="*", default=["regrasp_paper", "regrasp_paper_b"])
     ap.add_argument("--bag-root", type=Path, default=Path("bags"))
     ap.add_argument("--quick", action="store_true", help="every 6th trial, one hold-out")
     ap.add_argument("--splits", type=int, default=5, help="hold-outs (seeds 0..n-1), full run")
-    ap.add_argument("--all-variants", action="store_true",
-                    help="also shared and plain-Gaussian variants (plain posterior: ~25 s a fit)")
     ap.add_argument("--json-out", type=Path, default=None, help="also write all rows here")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def campaign_data(args: argparse.Namespace) -> tuple[RegraspDataset, list[int]]:
+    """The campaigns' trials (every QUICK_EVERY-th with --quick) and the hold-out seeds."""
     folders = [args.bag_root / c for c in args.campaigns]
     every = QUICK_EVERY if args.quick else 1
     t0 = time.time()
@@ -184,16 +188,29 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(data)} usable trials ({hand} in hand, {len(data) - hand} platform) from "
           f"{', '.join(map(str, folders))}{f' (every {every}th)' if args.quick else ''}, "
           f"{time.time() - t0:.0f} s", flush=True)
-    seeds = [0] if args.quick else list(range(max(1, args.splits)))
+    return data, [0] if args.quick else list(range(max(1, args.splits)))
+
+
+def report(args: argparse.Namespace, rows: list[dict], figures: list[dict]) -> int:
+    """Every row to --json-out (if given), then one JSON line per figure."""
+    if args.json_out is not None:
+        args.json_out.write_text(json.dumps(rows, indent=1))
+    for f in figures:
+        print(json.dumps(f))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = campaign_arguments(__doc__.splitlines()[0])
+    ap.add_argument("--all-variants", action="store_true",
+                    help="also shared and plain-Gaussian variants (plain posterior: ~25 s a fit)")
+    args = ap.parse_args(argv)
+    data, seeds = campaign_data(args)
     variants = QUICK_VARIANTS if args.quick else FULL_VARIANTS
     if args.all_variants and not args.quick:
         variants = tuple(VARIANTS)
     rows = run(data, seeds, variants)
-    if args.json_out is not None:
-        args.json_out.write_text(json.dumps(rows, indent=1))
-    for f in figures(rows, seeds):
-        print(json.dumps(f))
-    return 0
+    return report(args, rows, figures(rows, seeds))
 
 
 if __name__ == "__main__":

@@ -36,8 +36,6 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
-import argparse
-import json
 import sys
 import time
 import warnings
@@ -57,10 +55,16 @@ from sklearn.preprocessing import StandardScaler
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from regrasp_calibration import CONDITIONS, QUICK_EVERY, load, score  # same trials, scores
+from regrasp_calibration import (  # the same trials, hold-outs and scores
+    CONDITIONS,
+    campaign_arguments,
+    campaign_data,
+    report,
+    score,
+)
 
 from regrasp_cell.regrasp import evaluation as ev
-from regrasp_cell.regrasp.dataset import IN_HAND, RegraspDataset
+from regrasp_cell.regrasp.dataset import RegraspDataset
 from regrasp_cell.regrasp.kernels import RHO_MM
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.validation import ValidationConfig, paper_classifier, split
@@ -200,30 +204,13 @@ def figures(rows: list[dict], seeds: list[int]) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("campaigns", nargs="*", default=["regrasp_paper", "regrasp_paper_b"])
-    ap.add_argument("--bag-root", type=Path, default=Path("bags"))
-    ap.add_argument("--quick", action="store_true", help="every 6th trial, one hold-out")
-    ap.add_argument("--splits", type=int, default=5, help="hold-outs (seeds 0..n-1), full run")
+    ap = campaign_arguments(__doc__.splitlines()[0])
     ap.add_argument("--simulator", action="store_true",
-                    help="also replay every test trial in the nominal simulator (~0.2 s each)")
-    ap.add_argument("--json-out", type=Path, default=None, help="also write all rows here")
+                    help="also replay every test trial in the nominal simulator (~0.4 s each)")
     args = ap.parse_args(argv)
-    folders = [args.bag_root / c for c in args.campaigns]
-    every = QUICK_EVERY if args.quick else 1
-    t0 = time.time()
-    data = load(folders, every)
-    hand = int(np.sum(data.condition == IN_HAND))
-    print(f"{len(data)} usable trials ({hand} in hand, {len(data) - hand} platform) from "
-          f"{', '.join(map(str, folders))}{f' (every {every}th)' if args.quick else ''}, "
-          f"{time.time() - t0:.0f} s", flush=True)
-    seeds = [0] if args.quick else list(range(max(1, args.splits)))
+    data, seeds = campaign_data(args)
     rows = run(data, seeds, replay_tests(data, seeds) if args.simulator else None)
-    if args.json_out is not None:
-        args.json_out.write_text(json.dumps(rows, indent=1))
-    for f in figures(rows, seeds):
-        print(json.dumps(f))
-    return 0
+    return report(args, rows, figures(rows, seeds))
 
 
 if __name__ == "__main__":
