@@ -23,7 +23,6 @@ from regrasp_cell_interfaces.srv import FitRegrasp, PredictRegrasp
 from std_srvs.srv import Trigger
 
 from regrasp_cell.bagio.campaign import validate_campaign_name
-from regrasp_cell.regrasp.classifier import KDEBayesClassifier
 from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, read_campaigns
 from regrasp_cell.regrasp.errors import FitError, NotFittedError, RegraspModelError
 from regrasp_cell.regrasp.evaluation import holdout_split
@@ -63,11 +62,7 @@ class ModelServerConfig:
     def __post_init__(self) -> None:
         if self.rho_mm <= 0 or self.max_batch < 1 or self.grid_half_width_mm <= 0:
             raise ValueError("rho_mm, max_batch and grid_half_width_mm must be > 0")
-        if self.per_coordinate_min_class_trials < 0:
-            raise ValueError("per_coordinate_min_class_trials must be >= 0")
-        for name in ("hand_criterion", "platform_criterion"):
-            if getattr(self, name) not in KDEBayesClassifier.CRITERIA:
-                raise ValueError(f"{name}: expected one of {KDEBayesClassifier.CRITERIA}")
+        RegraspModels(**classifier_options(self))  # its own checks, naming the bad option
 
 
 def _rows(values: Any, field: str, n_max: int) -> np.ndarray:

@@ -13,7 +13,7 @@ from rclpy.parameter import Parameter
 from regrasp_cell_interfaces.srv import FitRegrasp, PredictRegrasp
 from std_srvs.srv import Trigger
 
-from regrasp_cell.nodes.regrasp_model_server import RegraspModelServer
+from regrasp_cell.nodes.regrasp_model_server import ModelServerConfig, RegraspModelServer
 from regrasp_cell.regrasp.dataset import read_campaigns
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.synthetic import make_regrasp_data
@@ -172,3 +172,11 @@ def test_bad_queries_name_the_field(
     answer = ros.call(predict, request)
     assert not answer.success and field in answer.message
     assert ros.call(predict, predict_request(1)).success
+
+
+def test_config_refuses_bad_classifier_options_naming_them() -> None:
+    with pytest.raises(ValueError, match="hand_criterion"):
+        ModelServerConfig(hand_criterion="brier")
+    with pytest.raises(ValueError, match="per_coordinate_min_class_trials"):
+        ModelServerConfig(per_coordinate_min_class_trials=-1)
+    assert ModelServerConfig().per_coordinate_min_class_trials == 100
