@@ -107,8 +107,8 @@ class _Trajectory:
     goal_orientation: np.ndarray | None = None
     settle_steps: int = 0
     free_q: np.ndarray | None = None  # last joint positions checked free of collisions
-    # contact force (N) per static body the move started in and may leave: the reflex fires on
-    # a body only above collision_force_N plus this, which shrinks to the least force seen
+    # contact force (N) per static body the move started pressed on: the reflex fires on such a
+    # body only above collision_force_N plus this, until the arm has left the body (force 0)
     tolerated_N: dict[int, float] = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
 
@@ -526,7 +526,8 @@ class PandaArm:
         limit = T + self.settle_limit_s if timeout_s is None else timeout_s
         h = MoveHandle(target_q=q_goal.copy(), start_time_ns=w.time_ns)
         # an arm left pressed on an obstacle (a real arm after a reflex stop, too) must be able
-        # to move off it: the contact it starts in is tolerated while it does not grow
+        # to move off it: the contact it starts in is tolerated while it does not grow past its
+        # starting force (`_in_collision`)
         pressed = {b: f for b, f in self._contact_forces().items() if f > 0.0}
         self._traj = _Trajectory(
             times=times, qs=qs, handle=h, start_step=w.step_count,
@@ -551,11 +552,19 @@ class PandaArm:
 
     def _in_collision(self, tolerated_N: dict[int, float] | None = None) -> str:
         """The first static body pressed harder than the reflex threshold (plus the force the
-        move started with on it, still tolerated), as a message; "" when free."""
+        move started with on it, while the arm has not yet left it), as a message; "" when free.
+
+        The tolerance is the starting force itself, not the least force seen since: leaving a
+        pressed contact, the force falls unevenly (contact points come and go, 45 N jumps
+        between two steps were seen), and whether such a jump crosses "least seen + threshold"
+        depends on the processor's floating-point paths."""
         for b, f in self._contact_forces().items():
             extra = 0.0
             if tolerated_N is not None and b in tolerated_N:
-                tolerated_N[b] = extra = min(tolerated_N[b], f)
+                if f > 0.0:
+                    extra = tolerated_N[b]
+                else:  # left it: a new contact with it is a collision like any other
+                    del tolerated_N[b]
             if f > self.collision_force_N + extra:
                 return f"{f:.0f} N contact with {self.world.name_of_body(b)}"
         return ""
