@@ -2,7 +2,19 @@ cmake_minimum_required(VERSION 3.8)
 project(regrasp_cell_interfaces)
 
 find_package(ament_cmake REQUIRED)
-find_package(rosidl_default_generators REQUIRED)
+# The Python nodes and the ROS 2 command-line tools use the Python message classes, their C type
+# supports and the interface files under share/; the C++ type supports serve only C++ nodes. The
+# venv setup (tools/build-interfaces.sh) builds without them, a ROS install builds everything.
+option(PYTHON_TYPESUPPORTS_ONLY "generate the C and Python type supports only, no C++ ones" OFF)
+if(PYTHON_TYPESUPPORTS_ONLY)
+  foreach(_generator IN ITEMS rosidl_typesupport_c rosidl_typesupport_fastrtps_c
+      rosidl_typesupport_introspection_c rosidl_generator_c rosidl_generator_py
+      rosidl_generator_type_description)
+    find_package(${_generator} REQUIRED)
+  endforeach()
+else()
+  find_package(rosidl_default_generators REQUIRED)
+endif()
 find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
