@@ -2,19 +2,7 @@ cmake_minimum_required(VERSION 3.8)
 project(regrasp_cell_interfaces)
 
 find_package(ament_cmake REQUIRED)
-# The Python nodes and the ROS 2 command-line tools use the Python message classes, their C type
-# supports and the interface files under share/; the C++ type supports serve only C++ nodes. The
-# venv setup (tools/build-interfaces.sh) builds without them, a ROS install builds everything.
-option(PYTHON_TYPESUPPORTS_ONLY "generate the C and Python type supports only, no C++ ones" OFF)
-if(PYTHON_TYPESUPPORTS_ONLY)
-  foreach(_generator IN ITEMS rosidl_typesupport_c rosidl_typesupport_fastrtps_c
-      rosidl_typesupport_introspection_c rosidl_generator_c rosidl_generator_py
-      rosidl_generator_type_description)
-    find_package(${_generator} REQUIRED)
-  endforeach()
-else()
-  find_package(rosidl_default_generators REQUIRED)
-endif()
+find_package(rosidl_default_generators REQUIRED)
 find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
@@ -26,6 +14,15 @@ file(GLOB _actions RELATIVE ${CMAKE_CURRENT_SOURCE_DIR} action/*.action)
 list(SORT _msgs)
 list(SORT _srvs)
 list(SORT _actions)
+
+# The Python nodes and the ROS 2 command-line tools use the Python message classes, their C type
+# supports and the interface files under share/; the C++ type supports serve only C++ nodes. The
+# venv setup (tools/build-interfaces.sh) skips them, a ROS install builds everything.
+option(PYTHON_TYPESUPPORTS_ONLY "generate no C++ type supports (C and Python ones only)" OFF)
+if(PYTHON_TYPESUPPORTS_ONLY)
+  list(FILTER AMENT_EXTENSIONS_rosidl_generate_idl_interfaces EXCLUDE REGEX
+    "^rosidl_typesupport_(fastrtps_|introspection_)?cpp:")
+endif()
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   ${_msgs} ${_srvs} ${_actions}
