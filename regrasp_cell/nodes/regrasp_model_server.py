@@ -6,6 +6,10 @@ p_grasped, mean and mode of s', optionally a density grid and samples), `~/fit`
 counts) and `~/status` (std_srvs/srv/Trigger: the serving model's summary as JSON). A fit runs
 in a worker thread: queries keep being answered by the previous model, and a failed fit keeps
 it. The fit service reads only campaign folders directly under `bag_root`.
+
+A model whose condition had too few trials (regrasp.sufficiency) is not fitted: the fit still
+succeeds when a classifier could be fitted, and its message, `~/status` ("not_fitted") and
+every predict of that condition (success=false) say why, with the counts and the minimum.
 """
 
 from __future__ import annotations
@@ -128,7 +132,15 @@ class RegraspModelServer(CellNode):
             response.p_grasped = models.p_grasped(request.condition, s, a).tolist()
         except NotFittedError as error:
             raise ValueError(str(error)) from error
-        if request.condition == IN_HAND:
+        note = ""
+        if request.condition == IN_HAND and models.conditional is None:
+            # P(grasped) without s', as a platform query is answered; a density grid or samples
+            # of s' cannot be
+            why = models.not_fitted.get("conditional", "in-hand s' model not fitted")
+            if request.grid_size or request.n_samples:
+                raise ValueError(f"grid_size, n_samples: {why}")
+            note = f"; no s': {why}"
+        elif request.condition == IN_HAND:
             mean, mode = models.s_next(s, a)
             response.s_next_mean = mean.ravel().tolist()
             response.s_next_mode = mode.ravel().tolist()
@@ -156,7 +168,7 @@ class RegraspModelServer(CellNode):
                 ]
                 response.samples = np.concatenate(samples).ravel().tolist()
         response.success = True
-        response.message = f"{len(s)} queries"
+        response.message = f"{len(s)} queries{note}"
         return response
 
     async def _on_fit(
@@ -213,12 +225,14 @@ class RegraspModelServer(CellNode):
         self.models = models
         summary = models.summary
         response.success = True
-        kinds = {True: "one bandwidth per coordinate", False: "h1, h2", None: "none"}
+        kinds = {True: "one bandwidth per coordinate", False: "h1, h2", None: "not fitted"}
         response.message = (
             f"fitted on {summary.trials_used} trials; in-hand classifier: "
-            f"{kinds[models.in_hand.per_coordinate]}, platform classifier: "
+            f"{kinds[None if models.in_hand is None else models.in_hand.per_coordinate]}, "
+            "platform classifier: "
             f"{kinds[None if models.platform is None else models.platform.per_coordinate]}"
-        ) + (f"; skipped {len(outcome['skipped'])} unreadable bags" if outcome["skipped"] else "")
+        ) + "".join(f"; {reason}" for reason in models.not_fitted.values()) + (
+            f"; skipped {len(outcome['skipped'])} unreadable bags" if outcome["skipped"] else "")
         response.trials_used = summary.trials_used
         response.n_grasped = summary.n_grasped
         response.n_dropped = summary.n_dropped
@@ -234,7 +248,8 @@ class RegraspModelServer(CellNode):
         response.success = models is not None
         response.message = json.dumps(
             {"loaded": False} if models is None
-            else {"loaded": True, **models.summary.__dict__}
+            else {"loaded": True, "fitted": models.fitted(),
+                  "not_fitted": list(models.not_fitted.values()), **models.summary.__dict__}
         )
         return response
 

@@ -75,6 +75,9 @@ class KDEBayesClassifier:
     """
 
     CRITERIA = ("likelihood", "posterior")
+    MIN_CLASS_TRIALS = 2
+    """Trials of each class fit() needs: leave-one-out scores each trial by the other trials of
+    its class (sufficiency.MIN_TRIALS_PER_CLASS, the rule RegraspModels and the report use)."""
 
     def __init__(self, *, state: KernelGroup | None = None, action: KernelGroup | None = None,
                  rho_mm: float = RHO_MM, plain_gaussian: bool = False,
@@ -126,8 +129,9 @@ class KDEBayesClassifier:
         y = as_labels("grasped", grasped, X.shape[0])
         groups = self._groups()
         counts = np.array([np.sum(~y), np.sum(y)])
-        if np.any(counts < 2):
-            raise FitError(f"fit: need at least 2 samples of each class, got counts "
+        if np.any(counts < self.MIN_CLASS_TRIALS):
+            raise FitError(f"fit: need at least {self.MIN_CLASS_TRIALS} samples of each class, "
+                           f"got counts "
                            f"(not grasped, grasped) = {tuple(int(c) for c in counts)}")
         Xc = [X[~y], X[y]]
         G = len(groups)

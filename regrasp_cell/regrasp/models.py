@@ -16,13 +16,28 @@ from .dataset import IN_HAND, PLATFORM, RegraspDataset
 from .errors import FitError, NotFittedError
 from .kernels import RHO_MM, platform_pose_group
 from .model_io import load_model, save_model
+from .sufficiency import (
+    CLASSIFIER,
+    CONDITION_LABELS,
+    MODELS,
+    Sufficiency,
+    assess,
+    class_counts_enough,
+    classifier_sufficiency,
+    measured_s_next,
+)
 
 BUNDLE_FILE = "bundle.json"
 
 
 @dataclass
 class FitSummary:
-    """What a fit used and found (bandwidths in mm, CV scores of III.B and III.C)."""
+    """What a fit used and found (bandwidths in mm, CV scores of III.B and III.C).
+
+    The bandwidths and CV scores are the in-hand models' (empty for one not fitted; extra names
+    them).  models: per bundle model (sufficiency.MODELS) whether it was fitted, the counts it
+    was judged on and the minimum (Sufficiency.to_dict); empty in bundles saved before it.
+    """
 
     trials_used: int
     n_grasped: int
@@ -34,6 +49,7 @@ class FitSummary:
     fit_time_s: float
     platform_fitted: bool
     extra: dict = field(default_factory=dict)
+    models: dict = field(default_factory=dict)
 
 
 CLASSIFIER_OPTIONS = ("hand_criterion", "platform_criterion", "hand_per_coordinate",
@@ -59,7 +75,8 @@ def choose_per_coordinate(s: np.ndarray, a: np.ndarray, grasped: np.ndarray, *,
     bandwidths can overfit the leave-one-out criterion (the 200-trial demo: 118 in-hand
     training trials, 37 of them failures: test log-loss 1.9 against 0.30 with h1, h2), so
     only when their cross-validated log-loss of P(grasped | s, a) (PER_COORDINATE_CV_FOLDS
-    folds stratified by class, each refitting the bandwidths) is below that of h1, h2.
+    folds stratified by class, each refitting the bandwidths) is below that of h1, h2.  No
+    when a fold would leave too few trials of a class to fit on (sufficiency).
     """
     y = np.asarray(grasped, dtype=bool)
     if min(int(y.sum()), int((~y).sum())) >= min_class_trials:
@@ -68,17 +85,20 @@ def choose_per_coordinate(s: np.ndarray, a: np.ndarray, grasped: np.ndarray, *,
     fold = np.empty(y.size, dtype=np.int64)
     for rows in (np.flatnonzero(~y), np.flatnonzero(y)):
         fold[rng.permutation(rows)] = np.arange(rows.size) % PER_COORDINATE_CV_FOLDS
+    for k in range(PER_COORDINATE_CV_FOLDS):
+        train = fold != k
+        if not class_counts_enough((~y[train]).sum(), y[train].sum()):
+            return False  # a fold leaves too few trials of a class to fit on (sufficiency)
     losses = []
     for per_coordinate in (False, True):
         held_out_p = np.empty(y.size)
-        try:
-            for k in range(PER_COORDINATE_CV_FOLDS):
-                test = fold == k
-                model = KDEBayesClassifier(per_coordinate=per_coordinate, **classifier).fit(
-                    s[~test], a[~test], y[~test])
-                held_out_p[test] = model.predict_proba(s[test], a[test])
-        except FitError:  # a fold left fewer than two trials of a class to fit on
-            return False
+        for k in range(PER_COORDINATE_CV_FOLDS):
+            test = fold == k
+            if not test.any():  # fewer trials than folds
+                continue
+            model = KDEBayesClassifier(per_coordinate=per_coordinate, **classifier).fit(
+                s[~test], a[~test], y[~test])
+            held_out_p[test] = model.predict_proba(s[test], a[test])
         losses.append(log_loss(y, held_out_p, labels=[False, True]))
     return losses[1] < losses[0]
 
@@ -126,56 +146,73 @@ class RegraspModels:
         self.conditional: ConditionalKDE | None = None
         self.platform_conditional: ConditionalKDE | None = None
         self.summary: FitSummary | None = None
+        self.not_fitted: dict[str, str] = {}
+        """Why each model of MODELS that is None is (key -> "<name> not fitted: <reason>")."""
 
-    def fit(self, data: RegraspDataset) -> RegraspModels:
-        """Fit from recorded trials; FitError when a condition lacks data or has one class."""
+    def fit(self, data: RegraspDataset, *, require_classifier: bool = True) -> RegraspModels:
+        """Fit from recorded trials every model whose condition has enough of them
+        (sufficiency.assess); the others stay None and `not_fitted` says why (their counts and
+        the minimum).  FitError, before any fitting, when neither classifier can be fitted (a
+        bundle without one answers no query), naming the counts; require_classifier=False
+        fits whatever can be (the report, which scores the baselines anyway)."""
         started = time.perf_counter()
-        hand = data.subset(data.condition_rows(IN_HAND))
-        if len(hand) == 0:
-            raise FitError("no in-hand trials to fit")
-        if hand.grasped.all() or not hand.grasped.any():
-            raise FitError(f"in-hand trials have one class only ({len(hand)} trials)")
-        in_hand = self.fit_classifier(IN_HAND, hand)
-        keep = hand.grasped & hand.s_next_valid & np.all(np.isfinite(hand.s_next), axis=1)
-        if keep.sum() < 3:
-            raise FitError(f"only {int(keep.sum())} grasped trials with a measured s'")
-        conditional = ConditionalKDE(rho_mm=self.rho_mm, seed=self.seed).fit(
-            hand.s[keep], hand.a[keep], hand.s_next[keep]
-        )
-        plat = data.subset(data.condition_rows(PLATFORM))
-        platform = platform_conditional = None
-        if len(plat) and plat.grasped.any() and not plat.grasped.all():
-            platform = self.fit_classifier(PLATFORM, plat)
-        plat_keep = plat.grasped & plat.s_next_valid & np.all(np.isfinite(plat.s_next), axis=1)
-        if plat_keep.sum() >= 3:
-            # the platform pose and s' are both planar poses with the D_s kernel of III.B
-            platform_conditional = ConditionalKDE(rho_mm=self.rho_mm, seed=self.seed).fit(
-                plat.s[plat_keep], plat.a[plat_keep], plat.s_next[plat_keep]
-            )
-        self.in_hand, self.platform, self.conditional = in_hand, platform, conditional
-        self.platform_conditional = platform_conditional
+        checks = assess(data)
+        if require_classifier and not (checks["in_hand"].fittable
+                                       or checks["platform"].fittable):
+            raise FitError("nothing to predict with: " + "; ".join(
+                checks[k].message() for k in ("in_hand", "platform")))
+        rows = {IN_HAND: data.subset(data.condition_rows(IN_HAND)),
+                PLATFORM: data.subset(data.condition_rows(PLATFORM))}
+        fitted: dict[str, KDEBayesClassifier | ConditionalKDE | None] = {}
+        for key, (condition, kind) in MODELS.items():
+            if not checks[key].fittable:
+                fitted[key] = None
+            elif kind == CLASSIFIER:
+                fitted[key] = self.fit_classifier(condition, rows[condition])
+            else:  # on the platform too: its pose and s' are planar poses with III.B's D_s
+                fitted[key] = self.fit_conditional(rows[condition])
+        for key, model in fitted.items():
+            setattr(self, key, model)
+        self.not_fitted = {k: c.message() for k, c in checks.items() if not c.fittable}
+        in_hand, conditional, platform = (fitted["in_hand"], fitted["conditional"],
+                                          fitted["platform"])
+        hand = rows[IN_HAND]
+        cv_names = ([] if in_hand is None else ["in_hand:not_grasped", "in_hand:grasped"]) + (
+            [] if conditional is None else ["conditional"])
         self.summary = FitSummary(
-            trials_used=len(hand) + len(plat),
+            trials_used=len(hand) + len(rows[PLATFORM]),
             n_grasped=int(hand.grasped.sum()),
             n_dropped=int((~hand.grasped).sum()),
-            n_platform=len(plat),
-            classifier_bandwidths_mm=[float(v) for v in np.ravel(in_hand.bandwidth_)],
-            conditional_bandwidths_mm=[float(v) for v in np.ravel(conditional.bandwidth_)],
-            cv_scores=[
-                *(float(v) for v in np.ravel(in_hand.cv_nll_)), float(conditional.cv_score_)
-            ],
+            n_platform=len(rows[PLATFORM]),
+            classifier_bandwidths_mm=[] if in_hand is None
+            else [float(v) for v in np.ravel(in_hand.bandwidth_)],
+            conditional_bandwidths_mm=[] if conditional is None
+            else [float(v) for v in np.ravel(conditional.bandwidth_)],
+            cv_scores=[*([] if in_hand is None else (float(v) for v in np.ravel(in_hand.cv_nll_))),
+                       *([] if conditional is None else [float(conditional.cv_score_)])],
             fit_time_s=time.perf_counter() - started,
             platform_fitted=platform is not None,
-            extra={"classifier_bandwidth_names": bandwidth_names(in_hand),
-                   "in_hand_per_coordinate": in_hand.per_coordinate,
+            extra={"classifier_bandwidth_names": [] if in_hand is None
+                   else bandwidth_names(in_hand),
+                   "cv_score_names": cv_names,
+                   "in_hand_per_coordinate": None if in_hand is None else in_hand.per_coordinate,
                    "platform_per_coordinate": None if platform is None
                    else platform.per_coordinate},
+            models={k: c.to_dict() for k, c in checks.items()},
         )
         return self
 
+    def fitted(self) -> list[str]:
+        """The MODELS keys of the models this bundle has."""
+        return [key for key in MODELS if getattr(self, key) is not None]
+
     def fit_classifier(self, condition: int, rows: RegraspDataset) -> KDEBayesClassifier:
         """P(grasped | s, a) of one condition (IN_HAND or PLATFORM) fitted on `rows`, that
-        condition's trials, with this bundle's options; the bundle itself is unchanged."""
+        condition's trials, with this bundle's options; the bundle itself is unchanged.
+        FitError naming the counts when they are too few (sufficiency)."""
+        check = classifier_sufficiency(condition, rows.grasped)
+        if not check.fittable:
+            raise FitError(check.message())
         if condition == IN_HAND:
             options = {"rho_mm": self.rho_mm, "criterion": self.hand_criterion}
             wanted = self.hand_per_coordinate
@@ -189,21 +226,33 @@ class RegraspModels:
         return KDEBayesClassifier(per_coordinate=per_coordinate, **options).fit(
             rows.s, rows.a, rows.grasped)
 
+    def fit_conditional(self, rows: RegraspDataset) -> ConditionalKDE:
+        """P(s' | s, a, grasped) of one condition on its trials `rows` (their grasped trials
+        with a measured s'); FitError when they are too few (sufficiency)."""
+        keep = measured_s_next(rows)
+        return ConditionalKDE(rho_mm=self.rho_mm, seed=self.seed).fit(
+            rows.s[keep], rows.a[keep], rows.s_next[keep])
+
+    def _why_not(self, key: str) -> str:
+        condition, kind = MODELS[key]
+        return self.not_fitted.get(key) or (
+            f"no fitted {CONDITION_LABELS[condition]} {kind}: call fit() or load() first")
+
     def _require(self, condition: int) -> KDEBayesClassifier:
-        model = self.in_hand if condition == IN_HAND else self.platform
+        key = "in_hand" if condition == IN_HAND else "platform"
+        model = getattr(self, key)
         if model is None:
-            which = "in-hand" if condition == IN_HAND else "platform"
-            raise NotFittedError(f"condition: no fitted {which} model")
+            raise NotFittedError(f"condition: {self._why_not(key)}")
         return model
 
     def p_grasped(self, condition: int, s: np.ndarray, a: np.ndarray) -> np.ndarray:
         return self._require(condition).predict_proba(s, a)
 
     def conditional_for(self, condition: int) -> ConditionalKDE:
-        model = self.conditional if condition == IN_HAND else self.platform_conditional
+        key = "conditional" if condition == IN_HAND else "platform_conditional"
+        model = getattr(self, key)
         if model is None:
-            which = "in-hand" if condition == IN_HAND else "platform"
-            raise NotFittedError(f"condition: no fitted {which} model of s'")
+            raise NotFittedError(f"condition: {self._why_not(key)}")
         return model
 
     def s_next(
@@ -214,28 +263,38 @@ class RegraspModels:
         return model.mean(s, a), model.mode_batch(s, a)
 
     def save(self, folder: Path | str) -> Path:
-        """Write the bundle to a folder (npz + json per model, bundle.json), no pickle."""
+        """Write the bundle to a folder (npz + json per fitted model, bundle.json), no pickle.
+
+        bundle.json records which models are in it and why the others are not; files of a
+        model not fitted that an earlier save left in the folder are removed.  NotFittedError
+        when the bundle has no classifier."""
         folder = Path(folder)
+        if self.summary is None or (self.in_hand is None and self.platform is None):
+            raise NotFittedError("nothing fitted to save" + "".join(
+                f"; {m}" for m in self.not_fitted.values()))
         folder.mkdir(parents=True, exist_ok=True)
-        if self.in_hand is None or self.conditional is None or self.summary is None:
-            raise NotFittedError("nothing fitted to save")
-        save_model(self.in_hand, folder / "in_hand")
-        save_model(self.conditional, folder / "conditional")
-        if self.platform is not None:
-            save_model(self.platform, folder / "platform")
-        if self.platform_conditional is not None:
-            save_model(self.platform_conditional, folder / "platform_conditional")
+        for key in MODELS:
+            model = getattr(self, key)
+            if model is not None:
+                save_model(model, folder / key)
+            else:
+                for stale in (folder / f"{key}.npz", folder / f"{key}.json"):
+                    stale.unlink(missing_ok=True)
         meta = {"rho_mm": self.rho_mm, "seed": self.seed, "hand_criterion": self.hand_criterion,
                 "platform_criterion": self.platform_criterion,
                 "hand_per_coordinate": self.hand_per_coordinate,
                 "platform_per_coordinate": self.platform_per_coordinate,
                 "per_coordinate_min_class_trials": self.per_coordinate_min_class_trials,
+                "fitted": {key: getattr(self, key) is not None for key in MODELS},
+                "not_fitted": dict(self.not_fitted),
                 "summary": self.summary.__dict__}
         (folder / BUNDLE_FILE).write_text(json.dumps(meta, indent=2))
         return folder
 
     @classmethod
     def load(cls, folder: Path | str) -> RegraspModels:
+        """Read a bundle written by save, also one from before partial bundles (always both
+        in-hand models, the platform ones where their files exist)."""
         folder = Path(folder)
         meta = json.loads((folder / BUNDLE_FILE).read_text())
         models = cls(rho_mm=meta["rho_mm"], seed=meta["seed"],
@@ -245,11 +304,20 @@ class RegraspModels:
                      platform_per_coordinate=meta.get("platform_per_coordinate", False),
                      per_coordinate_min_class_trials=meta.get(
                          "per_coordinate_min_class_trials", 100))
-        models.in_hand = load_model(folder / "in_hand")
-        models.conditional = load_model(folder / "conditional")
-        if (folder / "platform.json").exists():
-            models.platform = load_model(folder / "platform")
-        if (folder / "platform_conditional.json").exists():
-            models.platform_conditional = load_model(folder / "platform_conditional")
-        models.summary = FitSummary(**meta["summary"])
+        fitted = meta.get("fitted") or {
+            "in_hand": True, "conditional": True,
+            "platform": (folder / "platform.json").exists(),
+            "platform_conditional": (folder / "platform_conditional.json").exists()}
+        for key in MODELS:
+            if fitted.get(key):
+                setattr(models, key, load_model(folder / key))
+        summary = meta["summary"]
+        models.summary = FitSummary(**{k: v for k, v in summary.items()
+                                       if k in FitSummary.__dataclass_fields__})
+        if "not_fitted" in meta:
+            models.not_fitted = dict(meta["not_fitted"])
+        else:
+            models.not_fitted = {
+                key: f"{Sufficiency(key, *MODELS[key]).name} not fitted (the bundle was saved "
+                     f"without its reason)" for key in MODELS if not fitted.get(key)}
         return models

@@ -2,13 +2,16 @@
 
 Inputs are arrays per condition ("in hand", "platform"): outcomes, each model's P(grasped),
 and for grasped trials the true and each model's predicted final pose.  Deterministic models
-(geometric, simulator) give 0/1 probabilities.
+(geometric, simulator) give 0/1 probabilities.  Models that could not be fitted (too few
+training trials, regrasp.sufficiency) are listed per condition with their reason and counts,
+and their table cells read "not fitted".
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +23,7 @@ import numpy as np
 
 from . import evaluation as ev
 from .kernels import RHO_MM
+from .sufficiency import CLASSIFIER, S_NEXT
 
 
 @dataclass
@@ -126,28 +130,49 @@ def _nan_list(a: np.ndarray) -> list:
     return [None if not np.isfinite(v) else float(v) for v in a]
 
 
-def _table(rows: dict, fmt: str) -> list[str]:
-    models = sorted({m for r in rows.values() for m in r})
+def _left_out(not_fitted: Mapping[str, list[dict]], kind: str) -> dict[str, set[str]]:
+    """Per condition, the report columns its not-fitted models of this kind leave out."""
+    return {c: {m for n in notes if n.get("kind") == kind for m in n.get("columns", ())}
+            for c, notes in not_fitted.items()}
+
+
+def _table(rows: dict, fmt: str, left_out: Mapping[str, set[str]] | None = None) -> list[str]:
+    """Markdown table, conditions by models; a column left out of a condition (not fitted)
+    reads "not fitted" there."""
+    left_out = left_out or {}
+    models = sorted({m for r in rows.values() for m in r}
+                    | {m for c in rows for m in left_out.get(c, ())})
     lines = ["| | " + " | ".join(models) + " |", "|---" * (len(models) + 1) + "|"]
     for cond, r in rows.items():
-        cells = [fmt.format(r[m]) if m in r else "-" for m in models]
+        cells = [fmt.format(r[m]) if m in r else
+                 "not fitted" if m in left_out.get(cond, ()) else "-" for m in models]
         lines.append(f"| {cond} | " + " | ".join(cells) + " |")
     return lines
 
 
 def write_report(conditions: list[ConditionResult], out_dir: str | Path, *,
                  density: DensityExample | None = None, title: str = "Regrasp validation",
-                 rho_mm: float = RHO_MM) -> Path:
-    """Write fig5..fig9 PNGs, summary.json and report.md into out_dir; returns report.md."""
+                 rho_mm: float = RHO_MM,
+                 not_fitted: Mapping[str, list[dict]] | None = None) -> Path:
+    """Write fig5..fig9 PNGs, summary.json and report.md into out_dir; returns report.md.
+
+    not_fitted: per condition name, the models not fitted (validation.Validation.not_fitted:
+    records with "reason", "counts", "minimum" and the "columns" they leave out); listed in
+    report.md and summary.json ("not_fitted"), their table cells read "not fitted"."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summ = summarize(conditions, rho_mm=rho_mm)
+    summ["not_fitted"] = {c: list(notes) for c, notes in (not_fitted or {}).items() if notes}
+    left_out = _left_out(summ["not_fitted"], CLASSIFIER)  # Table I, calibration
+    pose_left_out = _left_out(summ["not_fitted"], S_NEXT)  # Table II
     figs = []
 
     # one panel per condition; the 0/1 baselines have no curve (their ECE is in the table)
-    fig, axes = plt.subplots(1, len(conditions), figsize=(4.5 * len(conditions), 4.5),
-                             squeeze=False)
-    for ax, c in zip(axes[0], conditions, strict=True):
+    fig, axes = plt.subplots(1, max(len(conditions), 1),
+                             figsize=(4.5 * max(len(conditions), 1), 4.5), squeeze=False)
+    if not conditions:
+        axes[0][0].text(0.5, 0.5, "no held-out trials", ha="center", va="center")
+    for ax, c in zip(axes[0], conditions, strict=False):
         ax.plot([0, 1], [0, 1], "k--", lw=1, label="ideal")
         for m, p in c.p_grasped.items():
             if np.all((p == 0) | (p == 1)):
@@ -168,7 +193,8 @@ def write_report(conditions: list[ConditionResult], out_dir: str | Path, *,
             pr = ev.precision_recall(c.grasped, p)
             ax.plot(pr.recall, pr.precision, label=f"{c.name}: {m} (AP {pr.average_precision:.2f})")
     ax.set(xlabel="recall", ylabel="precision", title="Fig. 6 precision-recall")
-    ax.legend(fontsize=7)
+    if conditions:
+        ax.legend(fontsize=7)
     figs.append(_save(fig, out / "fig6_precision_recall.png"))
 
     pose_conds = [c for c in conditions if c.s_true is not None and c.s_pred]
@@ -183,10 +209,10 @@ def write_report(conditions: list[ConditionResult], out_dir: str | Path, *,
                     h = ev.error_histogram(e, 2.0, max_mm=40.0)
                     yv = h.cumulative_fraction if cumulative else h.counts / e.size
                     ax.step(h.edges[1:], yv, where="pre", label=m)
-                title = "Fig. 8 cumulative error" if cumulative else "Fig. 7 error histogram"
+                panel = "Fig. 8 cumulative error" if cumulative else "Fig. 7 error histogram"
                 ax.set(xlabel="pose error sqrt(D_s) (mm)",
                        ylabel="cumulative fraction" if cumulative else "fraction",
-                       title=f"{title}, {c.name}")
+                       title=f"{panel}, {c.name}")
                 ax.legend(fontsize=7)
             figs.append(_save(fig, out / name))
 
@@ -203,21 +229,37 @@ def write_report(conditions: list[ConditionResult], out_dir: str | Path, *,
         figs.append(_save(fig, out / "fig9_density.png"))
 
     (out / "summary.json").write_text(json.dumps(summ, indent=2))
-    md = [f"# {title}", "", "Hold-out counts: " + ", ".join(
-        f"{k}: {v['trials']} trials, {v['grasped']} grasped" for k, v in summ["counts"].items()),
-        "", "## Table I: classification accuracy", ""]
-    md += _table(summ["table_i_accuracy"], "{:.1%}")
+    md = [f"# {title}", "", "Hold-out counts: " + (", ".join(
+        f"{k}: {v['trials']} trials, {v['grasped']} grasped" for k, v in summ["counts"].items())
+        or "no held-out trials")]
+    md += _not_fitted_lines(summ["not_fitted"])
+    md += ["", "## Table I: classification accuracy", ""]
+    md += _table(summ["table_i_accuracy"], "{:.1%}", left_out)
     if summ["table_ii_mean_pose_error_mm"]:
         md += ["", "## Table II: mean pose error sqrt(D_s) (mm)", ""]
-        md += _table(summ["table_ii_mean_pose_error_mm"], "{:.1f}")
+        md += _table(summ["table_ii_mean_pose_error_mm"], "{:.1f}", pose_left_out)
     md += ["", "## Calibration (expected calibration error, 10 bins)", ""]
     md += _table({c: {m: v["ece"] for m, v in r.items()}
-                  for c, r in summ["calibration"].items()}, "{:.3f}")
+                  for c, r in summ["calibration"].items()}, "{:.3f}", left_out)
     md += _evidence_lines(summ["evidence"])
     md += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figs]
     path = out / "report.md"
     path.write_text("\n".join(md) + "\n")
     return path
+
+
+def _not_fitted_lines(not_fitted: Mapping[str, list[dict]]) -> list[str]:
+    """One line per model not fitted: its condition, reason (counts, minimum), columns."""
+    if not not_fitted:
+        return []
+    md = ["", "## Not fitted", "",
+          "Models whose training trials were too few for their estimator; their columns are "
+          "left out, the other models are scored as usual.", ""]
+    for c, notes in not_fitted.items():
+        for n in notes:
+            columns = ", ".join(n.get("columns", ()))
+            md.append(f"- {c}: {n['reason']}" + (f" (left out: {columns})" if columns else ""))
+    return md
 
 
 def _verdict(d: dict) -> str:

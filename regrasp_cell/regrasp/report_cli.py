@@ -9,6 +9,12 @@ data-driven models on the rest, and compares them with the geometric baseline (a
 --simulator, the nominal-simulator baseline) on the held-out trials. Writes report.md,
 summary.json and the figures to DIR (default <bag-root>/<first campaign>/report/). With
 --save-model, models fitted on all the trials are saved for regrasp_model_server.
+
+A model whose condition has too few trials for it (regrasp.sufficiency: e.g. one platform
+failure among the training trials) is not fitted: the report says so with the counts and
+the minimum, and everything else (the other models, the baselines, the saved bundle) is still
+produced. The model is not saved only when neither classifier can be fitted (exit status 1,
+after the report).
 """
 
 from __future__ import annotations
@@ -78,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or args.bag_root / names[0] / "report"
     report = write_report(
         result.conditions, out, density=result.density,
-        title=f"Regrasp validation: {', '.join(names)}",
+        title=f"Regrasp validation: {', '.join(names)}", not_fitted=result.not_fitted,
     )
     summary = json.loads((out / "summary.json").read_text())
     hand = data.subset(data.condition_rows(IN_HAND))
@@ -98,11 +104,32 @@ def main(argv: list[str] | None = None) -> int:
             t = evidence["calibration_test"]
             print(f"Evidence {condition:9s}: data-driven {cells}; ECE {t['ece']:.3f} "
                   f"(calibration p = {t['p_value']:.2f})")
-    print(f"report: {report}")
-    if args.save_model is not None:
-        RegraspModels(**config.model_options()).fit(data).save(args.save_model)
-        print(f"model (all {len(data)} trials): {args.save_model}")
+    for condition, notes in result.not_fitted.items():
+        for note in notes:
+            print(f"Not fitted {condition:9s}: {note['reason']}")
+    print(f"report: {report} (summary.json and the figures beside it)")
+    if args.save_model is None:
+        print("next: add --save-model bags/models/regrasp to save models for "
+              "regrasp_model_server")
+        return 0
+    try:
+        models = RegraspModels(**config.model_options()).fit(data)
+    except FitError as error:
+        print(f"error: model not saved: {error}", file=sys.stderr)
+        return 1
+    models.save(args.save_model)
+    print(f"model (all {len(data)} trials): {args.save_model}")
+    for reason in models.not_fitted.values():
+        print(f"  {reason}")
+    print(NEXT.format(model=args.save_model, condition=0 if models.in_hand else 1))
     return 0
+
+
+NEXT = """next: serve it:  .venv/bin/regrasp_model_server --ros-args -p model_path:={model}
+      query it:  ros2 service call /regrasp_model_server/predict \\
+                   regrasp_cell_interfaces/srv/PredictRegrasp \\
+                   "{{condition: {condition}, states: [0.0, 0.0, 0.0], actions: [20.0, 25.0, 0.8]}}"
+      (README.md "Running nodes", docs/nodes.md regrasp_model_server)"""
 
 
 if __name__ == "__main__":

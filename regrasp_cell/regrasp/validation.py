@@ -4,18 +4,25 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .classifier import KDEBayesClassifier
 from .dataset import IN_HAND, PLATFORM, RegraspDataset
-from .errors import NotFittedError
+from .errors import FitError, NotFittedError
 from .evaluation import holdout_split
 from .geometric import GeometricModel
 from .kernels import platform_pose_group
 from .models import RegraspModels, classifier_options
 from .report import DATA_DRIVEN, ConditionResult, DensityExample, density_example
+from .sufficiency import (
+    CLASSIFIER,
+    CONDITION_LABELS,
+    MODELS,
+    Sufficiency,
+    classifier_sufficiency,
+)
 
 SimulatorPredict = Callable[[int, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 """(condition, s, a) -> (grasped 0/1, s' prediction) of a simulator baseline."""
@@ -25,6 +32,9 @@ DATA_DRIVEN_MEAN = "data-driven (mean)"
 
 PAPER_DATA_DRIVEN = "data-driven (III.B)"
 """Table I column of the paper's classifier, shown when the configured one is an extension."""
+
+CONDITIONS = ((IN_HAND, "in hand"), (PLATFORM, "platform"))
+"""Conditions in report order, with their report names."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +71,9 @@ class Validation:
     models: RegraspModels
     n_train: int
     n_test: int
+    not_fitted: dict[str, list[dict]] = field(default_factory=dict)
+    """Per condition (report name): the models the training trials were too few for, as
+    Sufficiency.to_dict records plus the report `columns` each leaves out."""
 
 
 def split(data: RegraspDataset, config: ValidationConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -76,21 +89,32 @@ def validate(
     config: ValidationConfig,
     simulator: SimulatorPredict | None = None,
 ) -> Validation:
-    """Fit on the training trials; predict the test trials with every model, per condition."""
+    """Fit on the training trials; predict the test trials with every model, per condition.
+
+    A model whose condition has too few training trials (sufficiency) is not fitted: its
+    columns are left out, `Validation.not_fitted` says why, and the baselines (geometric,
+    simulator) are still scored on that condition's test trials."""
     train, test = split(data, config)
     trained = data.subset(train)
-    models = RegraspModels(**config.model_options()).fit(trained)
+    models = RegraspModels(**config.model_options()).fit(trained, require_classifier=False)
     held = data.subset(test)
     geometric = GeometricModel(c_mm=config.c_mm, w_mm=config.w_mm, g_mm=config.g_mm)
     conditions = []
     density = None
-    for condition, name in ((IN_HAND, "in hand"), (PLATFORM, "platform")):
+    not_fitted: dict[str, list[dict]] = {}
+    for condition, name in CONDITIONS:
+        notes = not_fitted_notes(models, config, condition)
+        if notes:
+            not_fitted[name] = notes
+        left_out = {c for note in notes for c in note["columns"]}
         rows = held.subset(held.condition_rows(condition))
-        if len(rows) == 0 or (condition == PLATFORM and models.platform is None):
+        if len(rows) == 0:
             continue
         s, a = rows.s, rows.a
-        p = {DATA_DRIVEN: models.p_grasped(condition, s, a)}
-        if not config.is_paper_classifier(condition):
+        p = {}
+        if DATA_DRIVEN not in left_out:
+            p[DATA_DRIVEN] = models.p_grasped(condition, s, a)
+        if not config.is_paper_classifier(condition) and PAPER_DATA_DRIVEN not in left_out:
             p[PAPER_DATA_DRIVEN] = paper_classifier(trained, condition).predict_proba(s, a)
         if condition == IN_HAND:
             p["geometric"] = geometric.predict_proba(s, a).astype(float)
@@ -117,17 +141,45 @@ def validate(
                 s_pred=s_pred if measured.any() else {},
             )
         )
-        if condition == IN_HAND and measured.any():
+        if condition == IN_HAND and measured.any() and models.conditional is not None:
             k = int(np.flatnonzero(measured)[0])
             density = density_example(
                 models.conditional, s[k : k + 1], a[k : k + 1], rows.s_next[k]
             )
-    return Validation(conditions, density, models, len(train), len(test))
+    return Validation(conditions, density, models, len(train), len(test), not_fitted)
+
+
+def not_fitted_notes(models: RegraspModels, config: ValidationConfig,
+                     condition: int) -> list[dict]:
+    """The condition's models that `models` lacks: their Sufficiency.to_dict records with the
+    report columns each leaves out (a classifier's includes III.B's column when the report
+    shows it: the same rule on the same trials)."""
+    notes = []
+    for key, (c, kind) in MODELS.items():
+        if c == condition and getattr(models, key) is None:
+            if kind == CLASSIFIER:
+                columns = [DATA_DRIVEN] + (
+                    [] if config.is_paper_classifier(condition) else [PAPER_DATA_DRIVEN])
+            else:
+                columns = [DATA_DRIVEN, DATA_DRIVEN_MEAN]
+            notes.append({**models.summary.models[key], "columns": columns})
+    return notes
+
+
+def paper_sufficiency(trained: RegraspDataset, condition: int) -> Sufficiency:
+    """The rule (sufficiency) for III.B's classifier of the condition on these trials."""
+    rows = trained.subset(trained.condition_rows(condition))
+    return classifier_sufficiency(
+        condition, rows.grasped, label=f"{CONDITION_LABELS[condition]} classifier (III.B)")
 
 
 def paper_classifier(trained: RegraspDataset, condition: int) -> KDEBayesClassifier:
     """III.B's classifier exactly (leave-one-out likelihood, bandwidths h1 and h2) on the
-    condition's training trials."""
+    condition's training trials; FitError naming the counts when they are too few for it
+    (sufficiency)."""
+    check = paper_sufficiency(trained, condition)
+    if not check.fittable:
+        raise FitError(check.message())
     rows = trained.subset(trained.condition_rows(condition))
     state = platform_pose_group() if condition == PLATFORM else None
     return KDEBayesClassifier(state=state).fit(rows.s, rows.a, rows.grasped)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.synthetic import make_regrasp_data
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "regrasp"))
-from regrasp_bags import write_regrasp_campaign
+from regrasp_bags import small_campaign, write_dataset_campaign, write_regrasp_campaign
 
 
 def server(ros, root: Path, model_path: Path | None = None) -> RegraspModelServer:
@@ -147,6 +148,70 @@ def test_fit_on_one_class_fails_and_says_why(ros, tmp_path: Path) -> None:
     fit, _, _ = clients(ros)
     answer = ros.call(fit, FitRegrasp.Request(campaigns=["empty"]))
     assert not answer.success and "no in-hand trials" in answer.message
+
+
+@pytest.mark.timeout(120)
+def test_a_partial_fit_serves_what_was_fitted_and_says_why_not_the_rest(
+    ros, tmp_path: Path
+) -> None:
+    # one platform failure among 13 platform trials: no platform classifier (the issue)
+    write_dataset_campaign(tmp_path, "few", small_campaign(40, [False] + [True] * 12, seed=3))
+    write_dataset_campaign(tmp_path, "one_class", small_campaign(12, hand_grasped=[True] * 12))
+    server(ros, tmp_path)
+    fit, predict, status = clients(ros)
+    answer = ros.call(fit, FitRegrasp.Request(campaigns=["few"], holdout_fraction=0.2),
+                      timeout_s=90)
+    assert answer.success, answer.message
+    why = (r"platform classifier not fitted: \d failures? and \d+ successes among the training "
+           r"trials, needs at least 2 of each")
+    assert "platform classifier: not fitted" in answer.message
+    assert re.search(why, answer.message), answer.message
+    assert answer.n_platform == answer.trials_used - answer.n_grasped - answer.n_dropped > 0
+    assert len(answer.classifier_bandwidths_mm) > 0 and len(answer.conditional_bandwidths_mm) == 3
+
+    hand = ros.call(predict, predict_request(3, n_samples=4))
+    assert hand.success and len(hand.p_grasped) == 3 and len(hand.s_next_mean) == 9
+    platform = predict_request(3)
+    platform.condition = PredictRegrasp.Request.PLATFORM
+    refused = ros.call(predict, platform)
+    assert not refused.success and refused.message.startswith("condition: ")
+    assert re.search(why, refused.message), refused.message
+    info = json.loads(ros.call(status, Trigger.Request()).message)
+    assert info["fitted"] == ["in_hand", "conditional", "platform_conditional"]
+    (reason,) = info["not_fitted"]
+    assert re.search(why, reason) and not info["models"]["platform"]["fitted"]
+    assert info["models"]["platform"]["minimum"] == 2
+
+    # nothing fittable: the fit fails naming the counts and the partial model stays
+    failed = ros.call(fit, FitRegrasp.Request(campaigns=["one_class"]), timeout_s=60)
+    assert not failed.success and "previous model kept: nothing to predict with" in failed.message
+    assert "0 failures and 12 successes" in failed.message
+    assert ros.call(predict, predict_request(2)).success
+
+    # a new server loads the partial bundle and refuses the platform the same way
+    ros.executor.remove_node(ros.nodes[0])
+    ros.nodes[0].destroy_node()
+    ros.nodes.pop(0)
+    server(ros, tmp_path)
+    again = ros.call(predict, platform)
+    assert not again.success and again.message == refused.message
+    assert ros.call(predict, predict_request(3)).success
+
+
+def test_without_a_model_of_s_prime_predicts_answer_p_grasped_and_say_why(
+    ros, tmp_path: Path
+) -> None:
+    # two grasped in-hand trials: a classifier, but too few for P(s' | s, a, grasped)
+    data = small_campaign(7, [False] * 2 + [True] * 2, hand_grasped=[True] * 2 + [False] * 5)
+    model = RegraspModels(hand_per_coordinate=False, platform_per_coordinate=False).fit(data)
+    assert model.conditional is None
+    server(ros, tmp_path, model.save(tmp_path / "model"))
+    _, predict, _ = clients(ros)
+    answer = ros.call(predict, predict_request(2))
+    assert answer.success and len(answer.p_grasped) == 2 and len(answer.s_next_mean) == 0
+    assert "no s': in-hand s' model not fitted: 2 grasped trials" in answer.message
+    refused = ros.call(predict, predict_request(2, n_samples=3))
+    assert not refused.success and "needs at least 3" in refused.message
 
 
 @pytest.mark.timeout(120)

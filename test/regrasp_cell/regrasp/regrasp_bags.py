@@ -1,4 +1,5 @@
-"""Helper for tests: write synthetic regrasp trials as RegraspTrial messages into a campaign."""
+"""Helpers for tests: synthetic regrasp trials as RegraspTrial messages in a campaign, and
+small in-memory campaigns (RegraspDataset) with chosen outcomes."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import numpy as np
 
 from regrasp_cell.bagio import CampaignRecorder, TopicSpec
 from regrasp_cell.bagio.typestore import cell_typestore
+from regrasp_cell.regrasp.dataset import RegraspDataset
 from regrasp_cell.regrasp.synthetic import make_regrasp_data
 
 TRIALS = TopicSpec("/regrasp/trials", "regrasp_cell_interfaces/msg/RegraspTrial")
@@ -45,6 +47,61 @@ def write_regrasp_campaign(
             outcome="grasped" if grasped else "dropped", reason="",
             fitness_before=0.9, fitness_after=0.9, s_true=np.asarray(s, float),
             s_next_true=np.asarray(s_next, float), s_next_true_valid=valid,
+            hidden_params_json="{}", duration_s=1.0, wall_duration_s=0.1,
+        )
+        recorder.begin_trial(k, k * 10**9, seed=k)
+        cdr = bytes(store.serialize_cdr(message, TRIALS.msgtype))
+        recorder.write(k, TRIALS, k * 10**9 + 1, cdr)
+        recorder.end_trial(k, message.outcome, k * 10**9 + 2)
+
+
+def small_campaign(n_hand: int, platform: list[bool] | tuple[bool, ...] = (), *, seed: int = 0,
+                   hand_grasped: list[bool] | None = None,
+                   hand_s_next_valid: list[bool] | None = None) -> RegraspDataset:
+    """n_hand in-hand trials of make_regrasp_data (their outcomes, or hand_grasped) and one
+    platform trial per entry of `platform` (its outcome), in memory, no physics. s' is measured
+    on grasped trials (in hand: where hand_s_next_valid says, if given)."""
+    syn = make_regrasp_data(n_hand, seed=seed)
+    rng = np.random.default_rng(seed + 1)
+    n_p = len(platform)
+    s_p = np.column_stack([rng.normal(0, 4, n_p), rng.normal(30, 4, n_p),
+                           rng.uniform(-0.7, 0.7, n_p)])
+    a_p = np.column_stack([rng.uniform(0, 40, n_p), rng.uniform(10, 40, n_p),
+                           rng.uniform(0, 1.5, n_p)])
+    sn_p = np.column_stack([s_p[:, 1] - a_p[:, 0], a_p[:, 1] - 25.0, 0.2 * a_p[:, 2]])
+    g_h = syn.grasped if hand_grasped is None else np.asarray(hand_grasped, dtype=bool)
+    assert g_h.shape == (n_hand,)
+    valid_h = g_h if hand_s_next_valid is None else np.asarray(hand_s_next_valid, dtype=bool)
+    grasped = np.concatenate([g_h, np.asarray(platform, dtype=bool)])
+    s = np.vstack([syn.s, s_p])
+    s_next = np.vstack([syn.s_next, sn_p])
+    valid = np.concatenate([valid_h & g_h, np.asarray(platform, dtype=bool)])
+    n = len(grasped)
+    return RegraspDataset(
+        condition=np.r_[np.zeros(n_hand, dtype=int), np.ones(n_p, dtype=int)], s=s,
+        a=np.vstack([syn.a, a_p]), grasped=grasped, s_next=s_next, s_next_valid=valid,
+        s_true=s.copy(), s_next_true=s_next.copy(), s_next_true_valid=valid.copy(),
+        trial_id=np.arange(n), campaign=["small"] * n,
+        outcome=["grasped" if g else "dropped" for g in grasped])
+
+
+def write_dataset_campaign(root: Path, campaign: str, data: RegraspDataset) -> None:
+    """Every trial of `data` as a RegraspTrial message in its own bag of a new campaign."""
+    store = cell_typestore()
+    RegraspTrial = store.types[TRIALS.msgtype]
+    Header = store.types["std_msgs/msg/Header"]
+    Time = store.types["builtin_interfaces/msg/Time"]
+    recorder = CampaignRecorder(root, campaign)
+    for k in range(len(data)):
+        message = RegraspTrial(
+            header=Header(stamp=Time(sec=k, nanosec=0), frame_id="world"),
+            campaign=campaign, trial_id=k, seed=k, condition=int(data.condition[k]),
+            s=np.asarray(data.s[k], float), a=np.asarray(data.a[k], float),
+            grasped=bool(data.grasped[k]), s_next_valid=bool(data.s_next_valid[k]),
+            s_next=np.asarray(data.s_next[k], float), outcome=data.outcome[k], reason="",
+            fitness_before=0.9, fitness_after=0.9, s_true=np.asarray(data.s_true[k], float),
+            s_next_true=np.asarray(data.s_next_true[k], float),
+            s_next_true_valid=bool(data.s_next_true_valid[k]),
             hidden_params_json="{}", duration_s=1.0, wall_duration_s=0.1,
         )
         recorder.begin_trial(k, k * 10**9, seed=k)

@@ -96,12 +96,16 @@ def test_bundle_criteria_are_checked_and_chosen(tmp_path: Path) -> None:
 
 
 def test_fit_refuses_data_without_both_classes(tmp_path: Path) -> None:
+    """Without a classifier a bundle answers nothing: FitError naming the counts (a bundle
+    with one of the two: test_small_campaigns)."""
     write_regrasp_campaign(tmp_path, "d", 40, seed=4)
     data, _ = read_campaigns([tmp_path / "d"])
-    with pytest.raises(FitError, match="one class"):
+    n = int(data.grasped.sum())
+    with pytest.raises(FitError, match=f"in-hand classifier not fitted: 0 failures and {n} "
+                                       "successes among the training trials, needs at least 2"):
         RegraspModels().fit(data.subset(data.grasped))
-    with pytest.raises(FitError, match="no in-hand"):
+    with pytest.raises(FitError, match="no in-hand trials"):
         RegraspModels().fit(data.subset(np.zeros(len(data), dtype=bool)))
     models = RegraspModels().fit(data)
-    with pytest.raises(NotFittedError, match="platform"):
+    with pytest.raises(NotFittedError, match="platform classifier not fitted: no platform"):
         models.p_grasped(PLATFORM, data.s[:2], data.a[:2])
