@@ -47,6 +47,9 @@ class ConditionalKDE:
     plain_gaussian mode one bandwidth per coordinate in the same order (3 + 3 + 3).
     """
 
+    MIN_TRIALS = 3
+    """Grasped trials with a measured s' fit() needs (sufficiency.CONDITIONAL_MIN_TRIALS)."""
+
     def __init__(self, *, state: KernelGroup | None = None, action: KernelGroup | None = None,
                  rho_mm: float = RHO_MM, plain_gaussian: bool = False, method: str = "ls",
                  bandwidth: Sequence[float] | None = None, warm_start_n: int | None = 600,
@@ -98,8 +101,8 @@ class ConditionalKDE:
         if Y.shape[0] != X.shape[0]:
             raise ValueError(f"s_next: expected {X.shape[0]} rows like s, got {Y.shape[0]}")
         n = X.shape[0]
-        if n < 3:
-            raise FitError(f"fit: need at least 3 grasped trials, got {n}")
+        if n < self.MIN_TRIALS:
+            raise FitError(f"fit: need at least {self.MIN_TRIALS} grasped trials, got {n}")
         yg, xg = self._groups()
         n_bw = len(yg) + len(xg)
         d = total_dim(yg) + total_dim(xg)

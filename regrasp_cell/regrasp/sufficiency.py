@@ -19,14 +19,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .classifier import KDEBayesClassifier
+from .conditional import ConditionalKDE
 from .dataset import IN_HAND, PLATFORM, RegraspDataset
 
 MIN_TRIALS_PER_CLASS = KDEBayesClassifier.MIN_CLASS_TRIALS
 """Trials of each class (grasped, not grasped) a classifier needs."""
 
-CONDITIONAL_MIN_TRIALS = 3
-"""Grasped trials with a measured s' a model of s' needs: ConditionalKDE.fit's minimum
-(conditional.py refuses fewer; test_small_campaigns pins the two together)."""
+CONDITIONAL_MIN_TRIALS = ConditionalKDE.MIN_TRIALS
+"""Grasped trials with a measured s' a model of s' needs."""
 
 CLASSIFIER = "classifier"
 S_NEXT = "s' model"

@@ -52,7 +52,7 @@ def test_the_rule_is_the_estimators_own_minimum() -> None:
         else:
             with pytest.raises(FitError, match="each class"):
                 KDEBayesClassifier().fit(d.s[rows], d.a[rows], d.grasped[rows])
-    # ConditionalKDE's own check refuses exactly what the rule calls too few
+    # the estimators refuse exactly what the rule calls too few
     n = CONDITIONAL_MIN_TRIALS
     ConditionalKDE().fit(d.s[ok[:n]], d.a[ok[:n]], d.s_next[ok[:n]])
     with pytest.raises(FitError, match=f"at least {n}"):
