@@ -12,9 +12,14 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
-# Set before rclpy is first imported (its import re-executes the interpreter with this environment;
-# the pid, and so the domain, stays the same). Each test session gets its own domain.
-os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+from regrasp_cell.ros.domains import lease_domain  # noqa: E402 (no rclpy import)
+
+# Set before rclpy is first imported (its import re-executes the interpreter with this environment,
+# which gives up the lease; the re-executed process leases the same domain again). Each test
+# session leases its own domain, one no other process on the host holds (an explicit
+# ROS_DOMAIN_ID is the one tried first).
+_SESSION_LEASE = lease_domain(int(os.environ.get("ROS_DOMAIN_ID", 1 + os.getpid() % 100)))
+os.environ["ROS_DOMAIN_ID"] = str(_SESSION_LEASE.domain_id)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
 
@@ -30,17 +35,19 @@ class RosHarness:
     """Nodes of one test on one executor (the cells' CellExecutor), spun until a condition
     holds or a deadline passes.
 
-    Each harness gets its own DDS domain (and sets ROS_DOMAIN_ID for the processes the test
-    starts): participants of earlier tests, destroyed but still in peers' discovery caches, then
-    cannot confuse this test's discovery.
+    Each harness leases its own DDS domain, the next free one after the last harness's (and sets
+    ROS_DOMAIN_ID for the processes the test starts): participants of earlier tests, destroyed
+    but still in peers' discovery caches, then cannot confuse this test's discovery, and no
+    other test run on the host shares it.
     """
 
     def __init__(self) -> None:
         from regrasp_cell.ros.executor import CellExecutor
 
         global _harnesses
-        self.domain_id = 1 + (_FIRST_DOMAIN + _harnesses) % 100
         _harnesses += 1
+        self.lease = lease_domain(_FIRST_DOMAIN + _harnesses)
+        self.domain_id = self.lease.domain_id
         os.environ["ROS_DOMAIN_ID"] = str(self.domain_id)
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=self.domain_id)
@@ -80,6 +87,8 @@ class RosHarness:
             node.destroy_node()
         self.executor.shutdown()
         self.context.try_shutdown()
+        self.lease.release()
+        os.environ["ROS_DOMAIN_ID"] = str(_SESSION_LEASE.domain_id)
 
 
 @pytest.fixture
