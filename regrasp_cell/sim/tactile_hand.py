@@ -106,8 +106,9 @@ def _check_pose(position, orientation_xyzw) -> tuple[np.ndarray, np.ndarray]:
 class TactileHand:
     """A floating four-finger tactile hand in a pybullet client.
 
-    States (``state``): "open", "opening", "closing", "grasping". Commands return at once; the
-    motion happens over the following :meth:`step` calls.
+    States (``state``): "open", "opening", "closing", "grasping", "stopped" (an opening or
+    closing ended by :meth:`stop`). Commands return at once; the motion happens over the
+    following :meth:`step` calls.
     """
 
     def __init__(self, client_id: int, position, orientation_xyzw=(1.0, 0.0, 0.0, 0.0), *,
@@ -274,6 +275,18 @@ class TactileHand:
         self._stall[:] = 0.0
         self._close_time = 0.0
         self.state = "closing"
+
+    def stop(self) -> None:
+        """End the running command where it is (a canceled command): the palm stays at the pose
+        it has reached, and fingers that are opening or closing hold their present posture
+        (state "stopped"). A grasp keeps its spring, so a held object stays held."""
+        self._goal_p, self._goal_q = self._cmd_p.copy(), self._cmd_q.copy()
+        if self.state in ("opening", "closing"):
+            self._target_q = self.joint_positions()
+            self._stopped[:] = True
+            self._touched[:] = False
+            self._spring[:] = False
+            self.state = "stopped"
 
     # -----------------------------------------------------------------------------------------
     # Queries

@@ -79,6 +79,28 @@ def test_move_to_follows_the_target_at_bounded_speed(client):
     assert (Rotation.from_quat(q).inv() * Rotation.from_quat(q_goal)).magnitude() < 0.01
 
 
+def test_stop_holds_the_palm_and_the_fingers_where_they_are(client):
+    hand = TactileHand(client, [0, 0, 0.5])
+    run(client, hand, 30)
+    hand.move_to([0.2, 0.0, 0.5], speed_m_s=0.1)
+    hand.close(threshold_N=0.3, grasp_force_N=5.0)
+    run(client, hand, 48)  # 0.2 s into a 2 s move and a close that takes longer
+    assert hand.is_moving and hand.state == "closing"
+    hand.stop()
+    assert not hand.is_moving and hand.state == "stopped"
+    p_stop, q_stop = hand.pose()[0], hand.joint_positions()
+    run(client, hand, 240)
+    # the palm settles where its target was at the stop (20 mm on), the fingers do not close
+    assert np.linalg.norm(hand.pose()[0] - p_stop) < 3e-3
+    assert abs(hand.pose()[0][0] - 0.02) < 3e-3
+    np.testing.assert_allclose(hand.joint_positions(), q_stop, atol=0.02)
+    assert hand.state == "stopped" and not hand.fingers_in_spring.any()
+    # a stopped hand takes the next command
+    hand.open()
+    run(client, hand, 240)
+    assert hand.state == "open"
+
+
 def test_no_object_no_contacts(client):
     hand = TactileHand(client, [0, 0, 0.4])
     log: list = []
