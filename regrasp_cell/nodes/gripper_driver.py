@@ -8,7 +8,10 @@ Publishes: `/gripper/state` (regrasp_cell_interfaces/msg/GripperState, SENSOR_QO
 `state_rate_hz` in sim time).
 Serves: action `~/command` (regrasp_cell_interfaces/action/GripperCommand): OPEN to a width,
 CLOSE to a width with a force limit; a new goal preempts a running one (the running goal ends
-PREEMPTED, as a real hand driver's preempted move does); feedback with the gap.
+PREEMPTED, as a real hand driver's preempted move does); feedback with the gap. Cancelable
+(also all goals at once, as a restarted runner does): the fingers hold the gap they have reached
+(a command to that gap, of the same kind and force) and the goal ends CANCELED with code
+PREEMPTED and message "canceled"; the next command is taken at once.
 Subscribes: nothing (besides /clock through use_sim_time).
 
 Fault "gripper command ignored" (sim_world `~/inject_fault` GRIPPER_IGNORE): the hand
@@ -23,7 +26,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from rclpy.action import ActionServer
+from rclpy.action import ActionServer, CancelResponse
 from regrasp_cell_interfaces.action import GripperCommand
 from regrasp_cell_interfaces.msg import GripperState
 from std_msgs.msg import Header
@@ -91,6 +94,7 @@ class GripperDriver(CellNode):
         self._steps = StepWaiter(self.world, "gripper_driver_wake")
         self._server = ActionServer(
             self, GripperCommand, "~/command", execute_callback=self._execute,
+            cancel_callback=lambda _request: CancelResponse.ACCEPT,
             result_timeout=self.config.result_timeout_s,
         )
 
@@ -133,12 +137,17 @@ class GripperDriver(CellNode):
             handle = GripperHandle("invalid", math.nan, math.nan)
             handle._finish(GripperResult.INVALID, message, self.world.time_ns)
         generation = self.hardware.generation
+        canceled = False
         while not handle.done and generation == self.hardware.generation:
+            if goal_handle.is_cancel_requested:
+                self._hold(handle)
+                canceled = True
+                break
             goal_handle.publish_feedback(GripperCommand.Feedback(gap_m=self.gripper.gap_m()))
             await self._steps.next_step()
         g = self.gripper
         code = handle.code if handle.code is not None else GripperResult.PREEMPTED
-        message = handle.message
+        message = "canceled" if canceled else handle.message
         if code == GripperResult.SUCCEEDED:
             # the same words whether or not the hand obeyed (see the module docstring)
             message = f"stopped at gap {g.gap_m() * 1e3:.1f} mm"
@@ -148,9 +157,22 @@ class GripperDriver(CellNode):
         )
         if code == GripperResult.SUCCEEDED:
             goal_handle.succeed()
+        elif goal_handle.is_cancel_requested:
+            goal_handle.canceled()
         else:
             goal_handle.abort()
         return result
+
+    def _hold(self, handle: GripperHandle) -> None:
+        """Stop the fingers of a canceled command at the gap they have reached: a command of
+        the same kind to that gap preempts it (a close keeps its force limit, so a grasp
+        stays a grasp)."""
+        gap = min(self.gripper.gap_m(), MAX_WIDTH_M)
+        speed = self.config.default_speed_m_s
+        if handle.command == "close":
+            self.gripper.close(gap, force_N=handle.force_N, speed=speed)
+        else:
+            self.gripper.open(gap, speed=speed)
 
     def destroy_node(self) -> None:
         self._rate.remove()

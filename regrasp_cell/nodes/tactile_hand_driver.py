@@ -9,7 +9,10 @@ Publishes: `/tactile/state` (regrasp_cell_interfaces/msg/TactileState, SENSOR_QO
 Serves: action `~/command` (regrasp_cell_interfaces/action/TactileHandCommand): OPEN, CLOSE
 (each finger until its contact threshold, then the virtual-spring grasp force of paper 003),
 MOVE (palm to a world pose), LIFT (palm up by a height); BUSY while a command runs; TIMEOUT
-after `timeout_s` sim seconds; feedback with the tactile state.
+after `timeout_s` sim seconds; feedback with the tactile state. Cancelable (also all goals at
+once, as a restarted runner does): the hand stops where it is (`TactileHand.stop`) when the
+execute loop next wakes (the next sim tick) and the goal ends CANCELED (result code INVALID,
+message "canceled": the action has no code of its own for it); the next command is taken at once.
 Subscribes: nothing (besides /clock through use_sim_time).
 """
 
@@ -21,7 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from geometry_msgs.msg import Point, Vector3
-from rclpy.action import ActionServer
+from rclpy.action import ActionServer, CancelResponse
 from regrasp_cell_interfaces.action import TactileHandCommand
 from regrasp_cell_interfaces.msg import TactileState
 from std_msgs.msg import Header
@@ -96,6 +99,7 @@ class TactileHandDriver(CellNode):
         self._steps = StepWaiter(self.world, "tactile_hand_driver_wake")
         self._server = ActionServer(
             self, TactileHandCommand, "~/command", execute_callback=self._execute,
+            cancel_callback=lambda _request: CancelResponse.ACCEPT,
             result_timeout=self.config.result_timeout_s,
         )
 
@@ -189,6 +193,9 @@ class TactileHandDriver(CellNode):
             start = self.world.time_s
             next_feedback = -math.inf
             while not done():
+                if goal_handle.is_cancel_requested:
+                    self.hand.stop()
+                    return self._end(goal_handle, Result.INVALID, "canceled")
                 if generation != self.hardware.generation:
                     return self._end(goal_handle, Result.INVALID, "world reset during command")
                 now = self.world.time_s
@@ -212,6 +219,8 @@ class TactileHandDriver(CellNode):
             result.tactile = self.state_msg()
         if code == Result.SUCCEEDED:
             goal_handle.succeed()
+        elif goal_handle.is_cancel_requested:
+            goal_handle.canceled()
         else:
             goal_handle.abort()
         return result

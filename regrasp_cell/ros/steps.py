@@ -6,18 +6,24 @@ while they wait, so the drivers' answers and the simulated clock keep arriving. 
 the node's clock (simulated seconds under use_sim_time: a physical motion takes the same budget
 however fast the simulator runs) or, with `steady`, in wall seconds; a node-clock deadline also
 has a wall backstop of `WALL_BACKSTOP` times its length, for a simulated clock that has stopped.
+
+At start or resume a runner first settles its drivers (`_settle_leftover_goals`): a runner that
+was killed in the middle of a command leaves that goal running on the driver, which then answers
+the new runner's first command BUSY, or moves under it.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from rclpy.action import ActionClient
+from rclpy.action.client import ClientGoalHandle
 from rclpy.clock import Clock
 from rclpy.node import Node
 from rclpy.task import Future
+from unique_identifier_msgs.msg import UUID
 
 from regrasp_cell.ros.conversions import ns_from_stamp
 
@@ -165,3 +171,35 @@ class RunnerSteps:
             handle.cancel_goal_async()
             raise
         return wrapped.result
+
+    async def _settle_leftover_goals(self: Any, clients: Mapping[str, ActionClient],
+                                     timeout_s: float, *, ready_timeout_s: float,
+                                     ready_steady: bool = False) -> None:
+        """Cancel every goal each action server still has and wait for their results: the
+        commands a killed runner left running, which must end before this runner commands.
+
+        For each client (keyed by what names it in a failure): its server within
+        `ready_timeout_s` (wall seconds with `ready_steady`), then a cancel of all goals (a zero
+        goal id and stamp) and the results of the goals it reports canceling, all within
+        `timeout_s` (node clock, wall backstop). A server that does not settle is a
+        `step_failed` naming it. Goals whose cancel their own client already requested are not
+        in the cancel answer, so they are not waited for."""
+        node: Node = self
+        clock = node.get_clock()
+        for what, client in clients.items():
+            await self._ready(client, what, ready_timeout_s, steady=ready_steady)
+            start_ns = clock.now().nanoseconds
+            every_goal = ClientGoalHandle(client, UUID(), None)
+            answer = await self._wait(every_goal.cancel_goal_async(), timeout_s,
+                                      f"{what}: cancel of the goals left running")
+            ends = [ClientGoalHandle(client, info.goal_id, None).get_result_async()
+                    for info in answer.goals_canceling]
+            for ended in ends:
+                left_s = timeout_s - (clock.now().nanoseconds - start_ns) * 1e-9
+                if not ended.done() and (left_s <= 0 or not await self._settled(ended, left_s)):
+                    raise self.step_failed(
+                        f"{what}: {len(ends)} command(s) left running by an earlier runner did "
+                        f"not end within {timeout_s:g} s of their cancel", self.timeout_outcome)
+            if answer.goals_canceling:
+                node.get_logger().info(
+                    f"{what}: canceled {len(answer.goals_canceling)} command(s) left running")

@@ -155,3 +155,91 @@ def test_fresh_waits_for_a_message_stamped_after_the_call(ros) -> None:
     error = run(ros, runner._fresh(lambda: stale, "/tactile/state", 0.2))
     assert isinstance(error, Failed) and error.outcome == "timeout"
     assert "no fresh /tactile/state within 0.2 s" in str(error)
+
+
+class OneAtATime:
+    """A fake driver action server: a goal runs until it is canceled (unless `stubborn`), and
+    a goal that comes while another runs ends at once, aborted, as the tactile hand's BUSY."""
+
+    def __init__(self, node: Node, name: str, *, stubborn: bool = False) -> None:
+        self.node, self.stubborn = node, stubborn
+        self.running = 0
+        self.ended: list[str] = []
+        ActionServer(node, GripperCommand, name, self._execute,
+                     cancel_callback=lambda _h: CancelResponse.ACCEPT,
+                     callback_group=ReentrantCallbackGroup())
+
+    async def _execute(self, handle) -> GripperCommand.Result:
+        if self.running:
+            self.ended.append("busy")
+            handle.abort()
+            return GripperCommand.Result(code=GripperCommand.Result.BUSY)
+        self.running += 1
+        try:
+            while not handle.is_cancel_requested or self.stubborn:
+                if handle.request.command == GripperCommand.Goal.OPEN:  # a short command
+                    self.ended.append("succeeded")
+                    handle.succeed()
+                    return GripperCommand.Result(code=GripperCommand.Result.SUCCEEDED)
+                await steps_sleep(self.node, 0.01)
+            self.ended.append("canceled")
+            handle.canceled()
+            return GripperCommand.Result(code=GripperCommand.Result.PREEMPTED)
+        finally:
+            self.running -= 1
+
+
+def _leave_a_goal_running(ros, name: str) -> Node:
+    """A client node (an earlier runner) sends a goal that keeps running, then is destroyed."""
+    killed = ros.node("killed_runner")
+    client = ActionClient(killed, GripperCommand, name)
+    assert ros.spin_until(client.server_is_ready, 5.0)
+    sent = client.send_goal_async(GripperCommand.Goal(command=GripperCommand.Goal.CLOSE))
+    assert ros.spin_until(sent.done, 5.0) and sent.result().accepted
+    ros.executor.remove_node(killed)
+    ros.nodes.remove(killed)
+    killed.destroy_node()
+
+
+def test_settle_cancels_a_goal_left_running_so_the_next_goal_is_taken(ros) -> None:
+    server = OneAtATime(ros.node("driver"), "/steps_test/hand")
+    runner = ros.add(Runner(context=ros.context))
+    client = ActionClient(runner, GripperCommand, "/steps_test/hand",
+                          callback_group=ReentrantCallbackGroup())
+    # nothing running: settles at once, nothing canceled
+    assert run(ros, runner._settle_leftover_goals({"hand": client}, 1.0,
+                                                  ready_timeout_s=5.0)) is None
+    assert server.ended == []
+    _leave_a_goal_running(ros, "/steps_test/hand")
+    assert ros.spin_until(lambda: server.running == 1, 5.0)
+    open_goal = GripperCommand.Goal(command=GripperCommand.Goal.OPEN)
+    # unsettled, the next command is BUSY (as the haptic runner's after its kill)
+    result = run(ros, runner._action_result(client, open_goal, "open", 2.0, goal_timeout_s=5.0))
+    assert result.code == GripperCommand.Result.BUSY
+    assert run(ros, runner._settle_leftover_goals({"hand": client}, 2.0,
+                                                  ready_timeout_s=5.0)) is None
+    assert server.ended == ["busy", "canceled"] and server.running == 0
+    result = run(ros, runner._action_result(client, open_goal, "open", 2.0, goal_timeout_s=5.0))
+    assert result.code == GripperCommand.Result.SUCCEEDED
+    assert server.ended == ["busy", "canceled", "succeeded"]
+
+
+def test_a_server_that_does_not_settle_fails_the_start_naming_it(ros) -> None:
+    server = OneAtATime(ros.node("driver"), "/steps_test/stuck", stubborn=True)
+    runner = ros.add(Runner(context=ros.context))
+    client = ActionClient(runner, GripperCommand, "/steps_test/stuck",
+                          callback_group=ReentrantCallbackGroup())
+    _leave_a_goal_running(ros, "/steps_test/stuck")
+    assert ros.spin_until(lambda: server.running == 1, 5.0)
+    t0 = time.monotonic()
+    error = run(ros, runner._settle_leftover_goals({"tactile hand driver": client}, 0.3,
+                                                   ready_timeout_s=5.0))
+    assert isinstance(error, Failed) and error.outcome == "timeout"
+    assert str(error) == ("tactile hand driver: 1 command(s) left running by an earlier runner "
+                          "did not end within 0.3 s of their cancel")
+    assert 0.3 <= time.monotonic() - t0 < 3.0
+    missing = ActionClient(runner, GripperCommand, "/steps_test/missing",
+                           callback_group=ReentrantCallbackGroup())
+    error = run(ros, runner._settle_leftover_goals({"gripper driver": missing}, 0.3,
+                                                   ready_timeout_s=0.2))
+    assert isinstance(error, Failed) and "gripper driver: not available within 0.2 s" in str(error)
