@@ -164,13 +164,17 @@ class ExpertRunnerConfig:
     service_timeout_s: float = param(30.0, "longest service answer (sim s; wall backstop 10x)")
     state_timeout_s: float = param(2.0, "longest wait for a fresh gripper state (sim s)")
     recorder_timeout_s: float = param(30.0, "wait for the recorder at start (wall s)")
+    leftover_timeout_s: float = param(
+        5.0, "at start and resume: longest wait for a driver to end the commands a killed runner "
+        "left running, after canceling them (node clock s)")
     show_progress: bool = param(True, "tqdm progress bar on stderr")
     exit_when_done: bool = param(True, "end the cell when the campaign is done")
 
     def __post_init__(self) -> None:
         for name in ("settle_s", "approach_m", "grip_force_N", "lift_m", "lift_s", "speed_m_s",
                      "move_timeout_s", "gripper_timeout_s", "service_timeout_s",
-                     "state_timeout_s", "recorder_timeout_s", "plane_distance_m",
+                     "state_timeout_s", "recorder_timeout_s", "leftover_timeout_s",
+                     "plane_distance_m",
                      "plane_min_extent_m", "cluster_eps_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -383,6 +387,10 @@ class ExpertGraspRunner(steps.RunnerSteps, CellNode):
                 if time.monotonic() > deadline:
                     raise StepFailed("nobody subscribes to /trial_events and /expert/trials")
                 await self._sleep(0.02, steady=True)
+            await self._settle_leftover_goals(
+                {"robot_driver (/robot_driver/move)": self._move,
+                 "gripper_driver (/gripper_driver/command)": self._grip},
+                self.config.leftover_timeout_s, ready_timeout_s=self.config.service_timeout_s)
         except StepFailed as error:
             self.get_logger().error(f"cannot start the campaign: {error}")
             self.finished = True

@@ -133,6 +133,9 @@ class GraspDropConfig:
     gripper_timeout_s: float = param(10.0, "longest wait for a gripper command (node clock s)")
     service_timeout_s: float = param(30.0, "longest wait for a service answer (wall s)")
     recorder_timeout_s: float = param(30.0, "longest wait for the bag recorder (wall s)")
+    leftover_timeout_s: float = param(
+        5.0, "at start and resume: longest wait for a driver to end the commands a killed runner "
+        "left running, after canceling them (node clock s)")
     max_consecutive_failures: int = param(20, "failed trials in a row that end the campaign")
     status_period_s: float = param(1.0, "CellStatus period (wall s)")
     show_progress: bool = param(True, "progress bar on stderr")
@@ -147,7 +150,8 @@ class GraspDropConfig:
             if getattr(self, name) < 1:
                 raise ValueError(f"parameter '{name}' must be >= 1, got {getattr(self, name)}")
         for name in ("move_timeout_s", "move_answer_grace_s", "gripper_timeout_s",
-                     "service_timeout_s", "recorder_timeout_s", "status_period_s",
+                     "service_timeout_s", "recorder_timeout_s", "leftover_timeout_s",
+                     "status_period_s",
                      "drop_height_m", "approach_m", "lift_m", "settle_s", "object_margin_m",
                      "transit_height_m"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
@@ -764,6 +768,11 @@ class GraspDropRunner(steps.RunnerSteps, CellNode):
                 if time.monotonic() > deadline:
                     raise StepFailed(f"nobody subscribes to /trial_events and {TRIALS_TOPIC}")
                 await self._sleep(0.02, steady=True)
+            await self._settle_leftover_goals(
+                {"robot_driver (/robot_driver/move)": self._move,
+                 "gripper_driver (/gripper_driver/command)": self._grip},
+                self.config.leftover_timeout_s, ready_timeout_s=self.config.service_timeout_s,
+                ready_steady=True)
         except StepFailed as error:
             self.get_logger().error(f"cannot start the campaign: {error}")
             self._finish_reason, self.finished = str(error), True

@@ -233,6 +233,9 @@ class HapticRunnerConfig:
     service_timeout_s: float = param(20.0, "longest wait for a service answer (node clock s)")
     state_timeout_s: float = param(2.0, "longest wait for a fresh tactile state (node clock s)")
     recorder_timeout_s: float = param(30.0, "longest wait for the bag recorder (wall s)")
+    leftover_timeout_s: float = param(
+        5.0, "at start and resume: longest wait for a driver to end the commands a killed runner "
+        "left running, after canceling them (node clock s)")
     max_consecutive_failures: int = param(5, "failed runs in a row that end the campaign")
     status_period_s: float = param(1.0, "CellStatus period (wall s)")
     show_progress: bool = param(True, "progress bar on stderr")
@@ -262,7 +265,7 @@ class HapticRunnerConfig:
                          "contact_threshold_n", "grasp_force_n", "lift_height_m",
                          "min_load_n", "hold_fraction", "speed_m_s", "hand_timeout_s",
                          "open_timeout_s", "service_timeout_s", "state_timeout_s",
-                         "recorder_timeout_s", "status_period_s"))
+                         "recorder_timeout_s", "leftover_timeout_s", "status_period_s"))
         _non_negative(self, ("safe_height_m", "ubo_input_sigma_m", "probe_object_sigma_m",
                              "lift_object_sigma_m", "object_yaw_sigma_rad", "hand_sigma_m",
                              "settle_s", "lift_settle_s"))
@@ -787,6 +790,9 @@ class HapticRunner(steps.RunnerSteps, CellNode):
                 if time.monotonic() > deadline:
                     raise StepFailed("nobody subscribes to /trial_events and /haptic/*")
                 await self._sleep(0.02, steady=True)
+            await self._settle_leftover_goals(
+                {"tactile_hand_driver (/tactile_hand_driver/command)": self._hand},
+                cfg.leftover_timeout_s, ready_timeout_s=cfg.service_timeout_s)
         except StepFailed as error:
             self.get_logger().error(f"cannot start the campaign: {error}")
             self._finish_reason = str(error)

@@ -291,6 +291,9 @@ class RunnerConfig:
     service_timeout_s: float = param(20.0, "longest wait for a service answer (node clock s)")
     state_timeout_s: float = param(2.0, "longest wait for a fresh gripper state (node clock s)")
     recorder_timeout_s: float = param(30.0, "longest wait for the bag recorder (wall s)")
+    leftover_timeout_s: float = param(
+        5.0, "at start and resume: longest wait for a driver to end the commands a killed runner "
+        "left running, after canceling them (node clock s)")
     max_consecutive_failures: int = param(20, "failed trials in a row that end the campaign")
     status_period_s: float = param(1.0, "CellStatus period (wall s)")
     show_progress: bool = param(True, "progress bar on stderr")
@@ -309,7 +312,8 @@ class RunnerConfig:
             if getattr(self, name) < 0:
                 raise ValueError(f"parameter '{name}' must be >= 0, got {getattr(self, name)}")
         for name in ("move_timeout_s", "gripper_timeout_s", "service_timeout_s",
-                     "state_timeout_s", "recorder_timeout_s", "status_period_s"):
+                     "state_timeout_s", "recorder_timeout_s", "leftover_timeout_s",
+                     "status_period_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
         for name in ("speed_m_s", "angular_speed_rad_s", "queue_carry_speed_m_s",
@@ -749,6 +753,10 @@ class RegraspRunner(steps.RunnerSteps, CellNode):
                 if time.monotonic() > deadline:
                     raise StepFailed("nobody subscribes to /trial_events and /regrasp/trials")
                 await self._sleep(0.02, steady=True)
+            await self._settle_leftover_goals(
+                {"robot_driver (/robot_driver/move)": self._move,
+                 "gripper_driver (/gripper_driver/command)": self._grip},
+                self.config.leftover_timeout_s, ready_timeout_s=self.config.service_timeout_s)
         except StepFailed as error:
             self.get_logger().error(f"cannot start the campaign: {error}")
             self._finish_reason = str(error)

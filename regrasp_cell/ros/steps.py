@@ -117,6 +117,16 @@ class RunnerSteps:
                                        self.timeout_outcome)
             await self._sleep(POLL_S, steady=True)
 
+    async def _clock_started(self: Any, timeout_s: float) -> None:
+        """Wait (wall seconds) until the node clock runs: under use_sim_time it reads 0 until the
+        first /clock, and a deadline taken then expires at once when that message comes."""
+        node: Node = self
+        start_wall = time.monotonic()
+        while node.get_clock().now().nanoseconds == 0:
+            if time.monotonic() - start_wall > timeout_s:
+                raise self.step_failed(f"no /clock within {timeout_s:g} s", self.timeout_outcome)
+            await self._sleep(POLL_S, steady=True)
+
     def _message_arrived(self: Any) -> None:
         """Wake the `_fresh` waits: a subscription callback stored a new message."""
         waiters, self._arrival_waiters = getattr(self, "_arrival_waiters", []), []
@@ -182,10 +192,12 @@ class RunnerSteps:
         `ready_timeout_s` (wall seconds with `ready_steady`), then a cancel of all goals (a zero
         goal id and stamp) and the results of the goals it reports canceling, all within
         `timeout_s` (node clock, wall backstop). A server that does not settle is a
-        `step_failed` naming it. Goals whose cancel their own client already requested are not
-        in the cancel answer, so they are not waited for."""
+        `step_failed` naming it. First the node clock must run (`_clock_started`, within
+        `ready_timeout_s` wall seconds). Goals whose cancel their own client already requested
+        are not in the cancel answer, so they are not waited for."""
         node: Node = self
         clock = node.get_clock()
+        await self._clock_started(ready_timeout_s)
         for what, client in clients.items():
             await self._ready(client, what, ready_timeout_s, steady=ready_steady)
             start_ns = clock.now().nanoseconds

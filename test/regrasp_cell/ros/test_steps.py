@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
+from builtin_interfaces.msg import Time
 from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
@@ -243,3 +244,28 @@ def test_a_server_that_does_not_settle_fails_the_start_naming_it(ros) -> None:
     error = run(ros, runner._settle_leftover_goals({"gripper driver": missing}, 0.3,
                                                    ready_timeout_s=0.2))
     assert isinstance(error, Failed) and "gripper driver: not available within 0.2 s" in str(error)
+
+
+def test_settle_waits_for_the_first_clock_before_it_cancels(ros) -> None:
+    from rosgraph_msgs.msg import Clock as ClockMsg
+
+    server = OneAtATime(ros.node("driver"), "/steps_test/arm")
+    runner = ros.add(Runner(context=ros.context,
+                            parameter_overrides=[Parameter("use_sim_time", value=True)]))
+    client = ActionClient(runner, GripperCommand, "/steps_test/arm",
+                          callback_group=ReentrantCallbackGroup())
+    _leave_a_goal_running(ros, "/steps_test/arm")
+    assert ros.spin_until(lambda: server.running == 1, 5.0)
+    task = ros.executor.create_task(runner._settle_leftover_goals(
+        {"arm": client}, 1.0, ready_timeout_s=5.0))
+    # sim time reads 0 until /clock: a deadline taken now would expire at the first message
+    ros.spin_until(task.done, 0.3)
+    assert not task.done() and server.ended == []
+    clock = ros.node("sim").create_publisher(ClockMsg, "/clock", 10)
+    clock.publish(ClockMsg(clock=Time(sec=100)))
+    assert ros.spin_until(task.done, 5.0)
+    assert task.result() is None and server.ended == ["canceled"]
+    silent = ros.add(Runner(context=ros.context, parameter_overrides=[
+        Parameter("use_sim_time", value=True)]))
+    error = run(ros, silent._clock_started(0.2))
+    assert isinstance(error, Failed) and str(error) == "no /clock within 0.2 s"
