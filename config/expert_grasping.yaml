@@ -70,5 +70,6 @@ expert_grasp_runner:
     service_timeout_s: 30.0
     state_timeout_s: 2.0
     recorder_timeout_s: 30.0
+    leftover_timeout_s: 5.0  # sim s: at start, for the drivers to end a killed runner's commands
     show_progress: true
     exit_when_done: true

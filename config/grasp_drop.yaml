@@ -62,6 +62,7 @@ grasp_drop_runner:
     gripper_timeout_s: 10.0
     service_timeout_s: 30.0       # wall s: services compute while the sim runs on
     recorder_timeout_s: 30.0      # wall s
+    leftover_timeout_s: 5.0       # sim s: at start, for the drivers to end a killed runner's commands
     max_consecutive_failures: 20
     status_period_s: 1.0
     show_progress: true

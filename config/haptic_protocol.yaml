@@ -65,6 +65,7 @@ haptic_runner:
     service_timeout_s: 20.0
     state_timeout_s: 2.0
     recorder_timeout_s: 30.0          # wall s
+    leftover_timeout_s: 5.0           # sim s: at start, for the drivers to end a killed runner's commands
     max_consecutive_failures: 5
     status_period_s: 1.0
     show_progress: true
