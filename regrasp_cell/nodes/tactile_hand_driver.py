@@ -11,8 +11,8 @@ Serves: action `~/command` (regrasp_cell_interfaces/action/TactileHandCommand): 
 MOVE (palm to a world pose), LIFT (palm up by a height); BUSY while a command runs; TIMEOUT
 after `timeout_s` sim seconds; feedback with the tactile state. Cancelable (also all goals at
 once, as a restarted runner does): the hand stops where it is (`TactileHand.stop`) when the
-execute loop next wakes (the next sim tick) and the goal ends CANCELED (result code INVALID,
-message "canceled": the action has no code of its own for it); the next command is taken at once.
+execute loop next wakes (the next sim tick) and the goal ends CANCELED (result code CANCELED);
+the next command is taken at once.
 Subscribes: nothing (besides /clock through use_sim_time).
 """
 
@@ -195,7 +195,7 @@ class TactileHandDriver(CellNode):
             while not done():
                 if goal_handle.is_cancel_requested:
                     self.hand.stop()
-                    return self._end(goal_handle, Result.INVALID, "canceled")
+                    return self._end(goal_handle, Result.CANCELED, "canceled")
                 if generation != self.hardware.generation:
                     return self._end(goal_handle, Result.INVALID, "world reset during command")
                 now = self.world.time_s

@@ -8,4 +8,4 @@ uint32[] contact_finger               # index into fingers
 geometry_msgs/Point[] contact_points
 geometry_msgs/Vector3[] contact_normals   # unit, from fingertip into the object
 geometry_msgs/Pose hand_pose
-string state                          # open, opening, closing, grasping
+string state                          # open, opening, closing, grasping, stopped
