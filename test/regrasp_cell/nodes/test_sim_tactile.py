@@ -124,3 +124,36 @@ def test_tactile_hand_closes_on_a_bottle_reports_forces_and_lifts_it(ros):
     r = run_goal(ros, hand, move)
     assert r.code == Result.SUCCEEDED and r.tactile.hand_pose.position.z == pytest.approx(
         hand_z, abs=5e-3)
+
+
+def test_a_canceled_command_ends_canceled_with_the_hand_where_it_was(ros):
+    params = [
+        Parameter("use_sim_time", value=True),
+        Parameter("scene", value=yaml.safe_dump({"cameras": [], "cubes": {"count": 0}})),
+        Parameter("randomize", value=False), Parameter("steps_per_tick", value=24),
+        Parameter("tactile_hand_pose", value=[*HAND_XY, 0.35, 1.0, 0.0, 0.0, 0.0]),
+    ]
+    ros.add(SimWorldNode(context=ros.context, parameter_overrides=params))
+    driver = ros.add(TactileHandDriver(context=ros.context,
+                                       parameter_overrides=[Parameter("use_sim_time", value=True)]))
+    hand = ActionClient(ros.node("helper"), TactileHandCommand, "/tactile_hand_driver/command")
+    move = Goal(command=Goal.MOVE, speed_m_s=0.02)  # 0.3 m at 2 cm/s: 15 sim s
+    move.target_pose.header.frame_id = "world"
+    target = move.target_pose.pose.position
+    target.x, target.y, target.z = HAND_XY[0] + 0.3, HAND_XY[1], 0.35
+    move.target_pose.pose.orientation.x, move.target_pose.pose.orientation.w = 1.0, 0.0
+    assert ros.spin_until(hand.server_is_ready, 10)
+    sent = hand.send_goal_async(move)
+    assert ros.spin_until(sent.done, 10) and sent.result().accepted
+    assert ros.spin_until(lambda: driver.hand.pose()[0][0] > HAND_XY[0] + 0.01, 20)
+    canceling = sent.result().cancel_goal_async()
+    assert ros.spin_until(canceling.done, 10)
+    result = sent.result().get_result_async()
+    assert ros.spin_until(result.done, 10)
+    r = result.result().result
+    assert r.code == Result.CANCELED, (r.code, r.message)
+    assert not driver.hand.is_moving
+    stopped_x = driver.hand.pose()[0][0]
+    assert stopped_x < HAND_XY[0] + 0.2  # short of the target
+    assert run_goal(ros, hand, Goal(command=Goal.OPEN)).code == Result.SUCCEEDED
+    assert abs(driver.hand.pose()[0][0] - stopped_x) < 1e-3  # and stays there
