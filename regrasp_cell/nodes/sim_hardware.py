@@ -235,6 +235,7 @@ class StepWaiter:
         self.world = world
         self._waiters: list[Future] = []
         self.handle = world.add_step_hook(self._wake, name)
+        _STEP_WAITERS.append(self)
 
     def _wake(self, _world: SimWorld) -> None:
         if self._waiters:
@@ -248,8 +249,25 @@ class StepWaiter:
         self._waiters.append(future)
         return future
 
+    @property
+    def waiting(self) -> bool:
+        """True while a coroutine awaits the next step (a driver's command runs)."""
+        return any(not future.done() for future in self._waiters)
+
     def remove(self) -> None:
         self.world.remove_step_hook(self.handle)
         for future in self._waiters:
             future.cancel()
         self._waiters = []
+        if self in _STEP_WAITERS:
+            _STEP_WAITERS.remove(self)
+
+
+_STEP_WAITERS: list[StepWaiter] = []
+"""The StepWaiters of this process, so that sim_world sees which of its drivers' commands run."""
+
+
+def commands_running(world: SimWorld) -> bool:
+    """True while a driver's command awaits a physics step of `world` (sim_world's
+    `tick_on_demand` ticks for it even when no node has a sim-clock timer)."""
+    return any(w.world is world and w.waiting for w in _STEP_WAITERS)

@@ -3,11 +3,24 @@
 Physics advances in ticks of up to `steps_per_tick` fixed steps; a tick ends early after the
 step at which a move or gripper command finished, so its driver answers at once. With
 `step_when_idle` (the default) the process's spin loop ticks whenever no other callback of the
-process is ready (`regrasp_cell.ros.main.spin_nodes`): a request, its answer and the next
+process is ready (`regrasp_cell.ros.executor.CellExecutor`): a request, its answer and the next
 command between nodes of one process take no simulated time. Otherwise a steady-clock timer
 ticks every `tick_period_s` (0 = as fast as the executor allows). Both can be throttled to
-`real_time_factor`. After every tick the world's time is published on /clock, so every node
-with `use_sim_time` runs on simulated time. The world is registered in-process
+`real_time_factor`.
+
+The rule of `tick_on_demand` (the default): an idle tick happens only while simulated time is
+awaited, i.e. a driver's command runs (it waits for the next physics step) or a node of the
+process has a live timer on the simulated clock (a sleep or a timeout in sim seconds), or /clock
+has readers in other processes (whose waits cannot be seen; then the world ticks whenever
+idle, as without the rule). While every node waits on the wall clock (start-up and discovery,
+the bag recorder, a server-ready poll) the world holds still: otherwise it ran for however many
+idle passes the machine's load allowed, and the same campaign, run idle and beside two CPU
+busy-loops, began its first trial at 2.4 and at 0 sim s. So ticks start and end at command
+boundaries and requests, and a campaign in one process is a function of its seed and
+configuration (`bench/reproducibility.py`).
+
+After every tick the world's time is published on /clock, so every node with `use_sim_time`
+runs on simulated time. The world is registered in-process
 (`regrasp_cell.nodes.sim_hardware`) under `world_name` for the driver nodes, which must run in
 this process.
 
@@ -51,6 +64,7 @@ from std_msgs.msg import Header
 from regrasp_cell.nodes.sim_hardware import (
     SimHardware,
     SimRateHook,
+    commands_running,
     pose_arrays,
     pose_msg,
     positive_or_default,
@@ -99,6 +113,12 @@ class SimWorldConfig:
     step_when_idle: bool = param(
         True, "tick whenever no other callback of the process is ready, so message hops "
         "between its nodes take no simulated time (false: a timer every tick_period_s)"
+    )
+    tick_on_demand: bool = param(
+        True, "with step_when_idle: tick only while a node of the process waits on simulated "
+        "time (a timer on the sim clock, a driver's running command) or /clock has readers in "
+        "other processes, so no sim time passes during waits on the wall clock and a campaign "
+        "does not depend on the machine's load (false: tick whenever idle)"
     )
     real_time_factor: float = param(
         0.0, "upper bound on sim seconds per wall second; 0 = unlimited"
@@ -215,10 +235,10 @@ class SimWorldNode(CellNode):
         self._anchor()
         self._publish_clock()
         self._publish_world_info()
-        self.on_idle: Callable[[], float] | None = None
-        """Called by `spin_nodes` when the process is idle (with `step_when_idle`)."""
+        self.on_idle: Callable[[bool], float | None] | None = None
+        """Called by `CellExecutor` when the process is idle (with `step_when_idle`)."""
         if cfg.step_when_idle:
-            self.on_idle = self._tick
+            self.on_idle = self._idle_tick
         else:
             steady = RclpyClock(clock_type=ClockType.STEADY_TIME)
             self.create_timer(cfg.tick_period_s, self._tick, clock=steady)
@@ -237,6 +257,13 @@ class SimWorldNode(CellNode):
         if not pose or not self.config.tactile_hand:
             return None
         return TactileHand(self.world.client_id, pose[:3], pose[3:])
+
+    def _idle_tick(self, awaited: bool) -> float | None:
+        """A tick unless `tick_on_demand` and nothing waits on simulated time (`awaited`: some
+        node's sim-clock timer, or readers elsewhere; or a driver's command runs): then None."""
+        if self.config.tick_on_demand and not (awaited or commands_running(self.world)):
+            return None
+        return self._tick()
 
     def _tick(self) -> float:
         """One tick; returns the wall seconds until the next is due (0 unless throttled)."""

@@ -11,6 +11,13 @@ ready entity or the set of pending tasks changed (a task started or finished). C
 are only resumed to find their future still pending are no progress: they wait for simulated
 time. In-process DDS delivery is synchronous, so a message published in a pass makes its reader
 ready in the next pass's wait.
+
+Idle work is told whether simulated time is awaited (`sim_time_awaited`): a timer of these
+nodes runs on the simulated clock (a sleep or a timeout in sim seconds), or /clock has readers
+outside these nodes, whose waits cannot be seen from here. A simulator that ticks only then
+(sim_world's `tick_on_demand`) lets no simulated time pass while every node waits on the wall
+clock (start-up, discovery, the recorder): there the number of idle passes depends on the
+machine's load, and it made two runs of one campaign start their first trial 2.4 sim s apart.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from rclpy.clock import ROSClock
 from rclpy.executors import (
     ConditionReachedException,
     ShutdownException,
@@ -33,9 +41,10 @@ cannot stop the simulated clock."""
 class CellExecutor(SingleThreadedExecutor):
     """SingleThreadedExecutor whose `spin_once` runs the nodes' `on_idle` hooks when idle.
 
-    A node offers idle work by an attribute `on_idle`: a callable returning the wall seconds
-    until it next has work (0 = at once; more when throttled), or None for none. Without such
-    nodes this is rclpy's SingleThreadedExecutor.
+    A node offers idle work by an attribute `on_idle`: a callable taking whether simulated time
+    is awaited (`sim_time_awaited`) and returning the wall seconds until it next has work (0 =
+    it did some now; more when throttled), or None when it has none (the executor then waits
+    for a callback). Without such nodes this is rclpy's SingleThreadedExecutor.
     """
 
     def __init__(self, **kwargs: Any) -> None:
@@ -52,11 +61,27 @@ class CellExecutor(SingleThreadedExecutor):
             self._busy_passes += 1
             return
         self._busy_passes = 0
-        wait_s = min(work() for work in idle_work)
-        if wait_s > 0:  # throttled: wait for callbacks meanwhile
+        awaited = self.sim_time_awaited()
+        due = [wait for work in idle_work if (wait := work(awaited)) is not None]
+        wait_s = min(due) if due else timeout_sec  # no idle work: wait for a callback
+        if wait_s is None or wait_s > 0:
             self._run_pass(wait_s if timeout_sec is None else min(wait_s, timeout_sec))
 
-    def _idle_work(self) -> list[Callable[[], float]]:
+    def sim_time_awaited(self) -> bool:
+        """True when a live timer of these nodes runs on simulated time (a sleep or a timeout),
+        or /clock has more readers than these nodes' subscriptions (nodes elsewhere, whose
+        waits this executor cannot see)."""
+        clock_publishers, clock_subscriptions = [], 0
+        for node in self.get_nodes():
+            for timer in node.timers:
+                if (isinstance(timer.clock, ROSClock) and timer.clock.ros_time_is_active
+                        and not timer.is_canceled()):
+                    return True
+            clock_subscriptions += sum(s.topic_name == "/clock" for s in node.subscriptions)
+            clock_publishers += [p for p in node.publishers if p.topic_name == "/clock"]
+        return any(p.get_subscription_count() > clock_subscriptions for p in clock_publishers)
+
+    def _idle_work(self) -> list[Callable[[bool], float | None]]:
         return [work for node in self.get_nodes()
                 if (work := getattr(node, "on_idle", None)) is not None]
 

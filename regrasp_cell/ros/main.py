@@ -9,6 +9,7 @@ destroyed in order, so they can close their files.
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 from collections.abc import Callable, Sequence
 
@@ -52,11 +53,31 @@ def share_clock_subscription(nodes: Sequence[Node]) -> int:
     return len(on_sim_time) - 1
 
 
+def single_threaded_open3d() -> bool:
+    """Limit Open3D to one thread in this process if a node uses it (has imported it); True
+    then.
+
+    Open3D sums its reductions (the normal equations of ICP, the fitness and RMSE of
+    evaluate_registration) in parallel with TBB, which combines the partial sums in whatever
+    order its threads finish: the same cloud gave up to 19 bit-different poses in 40 estimates,
+    and one with one thread, at the same cost (35 vs 33 ms an estimate). A grasp pose 1e-16 m
+    off grew to millimetres of contact physics within a trial, so two runs of one campaign
+    differed with the machine's load. Checked after the nodes are built, so that a process
+    without Open3D does not pay its import.
+    """
+    open3d = sys.modules.get("open3d")
+    if open3d is None:
+        return False
+    open3d.utility.set_max_threads(1)
+    return True
+
+
 def spin_nodes(nodes: Sequence[Node], stop: threading.Event) -> None:
     """Spin nodes on one executor until `stop` is set or a node ends the context, then destroy
     them (which closes their files) and shut rclpy down. Idle work (the simulator's physics
     tick) runs when no callback is ready (`CellExecutor`)."""
     share_clock_subscription(nodes)
+    single_threaded_open3d()
     executor = CellExecutor()
     for node in nodes:
         executor.add_node(node)

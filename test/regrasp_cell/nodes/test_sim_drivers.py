@@ -67,6 +67,9 @@ def sim_params(**values) -> list[Parameter]:
 def make_world(ros, cameras: list | None = None, **values) -> SimWorldNode:
     values.setdefault("scene", scene_yaml(cameras))
     values.setdefault("steps_per_tick", 24)
+    # these tests watch the world from a wall-clock loop (spin_until), not from a sim-clock
+    # wait, so the world ticks whenever idle (tick_on_demand: test/regrasp_cell/ros/)
+    values.setdefault("tick_on_demand", False)
     return ros.add(SimWorldNode(context=ros.context, parameter_overrides=sim_params(**values)))
 
 

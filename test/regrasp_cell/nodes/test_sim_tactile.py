@@ -55,6 +55,7 @@ def test_tactile_hand_closes_on_a_bottle_reports_forces_and_lifts_it(ros):
         Parameter("scene", value=yaml.safe_dump({"cameras": [], "cubes": {"count": 0}})),
         Parameter("randomize", value=False),  # nominal world: the bottle has its catalog mass
         Parameter("steps_per_tick", value=24),
+        Parameter("tick_on_demand", value=False),  # watched from a wall-clock loop
         Parameter("tactile_hand_pose", value=[*HAND_XY, hand_z + 0.05, 1.0, 0.0, 0.0, 0.0]),
     ]
     ros.add(SimWorldNode(context=ros.context, parameter_overrides=params))
