@@ -39,3 +39,24 @@ def test_sim_time_nodes_share_one_clock_subscription_and_all_follow_it(ros) -> N
     assert fired[0] == 7_000_000_000
     assert wall.get_clock().now().nanoseconds > 1_000_000_000_000_000_000  # still wall time
     assert share_clock_subscription([wall]) == 0
+
+
+def test_a_process_with_open3d_runs_it_single_threaded_and_its_sums_repeat_exactly() -> None:
+    import numpy as np
+    import open3d as o3d
+
+    from regrasp_cell.ros.main import single_threaded_open3d
+
+    rng = np.random.default_rng(0)
+    scene = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rng.normal(size=(20000, 3))))
+    model = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rng.normal(size=(20000, 3))))
+    move = np.eye(4)
+    move[:3, 3] = [0.01, -0.02, 0.005]
+    try:
+        assert single_threaded_open3d()
+        assert o3d.utility.get_max_threads() == 1
+        results = {o3d.pipelines.registration.evaluate_registration(
+            scene, model, 0.2, move).inlier_rmse for _ in range(20)}
+    finally:
+        o3d.utility.set_max_threads(0)  # the other tests of this process as before
+    assert len(results) == 1  # with TBB's threads the last bits varied between repeats
