@@ -13,6 +13,7 @@ sim_world:
     tick_period_s: 0.0        # wall s between physics ticks; 0 = as fast as possible
     steps_per_tick: 48        # most steps per tick; a move or gripper command's end ends one early
     step_when_idle: true      # tick when no other callback of the process is ready (hops are free)
+    tick_on_demand: true      # ... and only while sim time is awaited: no ticks during wall waits
     real_time_factor: 0.0     # 0 = unlimited
     ground_truth_rate_hz: 10.0
     sleep_threshold: 0.0      # > 0: resting free objects sleep (cheaper steps); 0 = never

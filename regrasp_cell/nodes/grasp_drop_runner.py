@@ -771,8 +771,7 @@ class GraspDropRunner(steps.RunnerSteps, CellNode):
             await self._settle_leftover_goals(
                 {"robot_driver (/robot_driver/move)": self._move,
                  "gripper_driver (/gripper_driver/command)": self._grip},
-                self.config.leftover_timeout_s, ready_timeout_s=self.config.service_timeout_s,
-                ready_steady=True)
+                self.config.leftover_timeout_s, ready_timeout_s=self.config.service_timeout_s)
         except StepFailed as error:
             self.get_logger().error(f"cannot start the campaign: {error}")
             self._finish_reason, self.finished = str(error), True

@@ -778,7 +778,7 @@ class HapticRunner(steps.RunnerSteps, CellNode):
         self._start_timer.cancel()
         cfg = self.config
         try:
-            await self._ready(self._index, "bag recorder", cfg.recorder_timeout_s, steady=True)
+            await self._ready(self._index, "bag recorder", cfg.recorder_timeout_s)
             answer = await self._wait(
                 self._index.call_async(GetCampaignIndex.Request(campaign=cfg.campaign)),
                 cfg.recorder_timeout_s, "bag recorder index", steady=True)

@@ -738,8 +738,7 @@ class RegraspRunner(steps.RunnerSteps, CellNode):
     async def _run(self) -> None:
         self._start_timer.cancel()
         try:
-            await self._ready(self._index, "bag recorder", self.config.recorder_timeout_s,
-                              steady=True)
+            await self._ready(self._index, "bag recorder", self.config.recorder_timeout_s)
             answer = await self._wait(
                 self._index.call_async(GetCampaignIndex.Request(campaign=self.config.campaign)),
                 self.config.recorder_timeout_s, "bag recorder index", steady=True,

@@ -102,30 +102,30 @@ class RunnerSteps:
             raise self.step_failed(f"{what}: the call failed")
         return result
 
-    async def _ready(self: Any, client: Any, what: str, timeout_s: float, *,
-                     steady: bool = False) -> None:
-        """Wait until a service client's or action client's server is available."""
-        node: Node = self
+    async def _ready(self: Any, client: Any, what: str, timeout_s: float) -> None:
+        """Wait until a service client's or action client's server is available, at most
+        `timeout_s` wall seconds: discovery runs on the wall clock, and a simulator that ticks
+        only while simulated time is awaited (sim_world's tick_on_demand) holds still meanwhile."""
         is_ready = (client.server_is_ready if isinstance(client, ActionClient)
                     else client.service_is_ready)
-        start_wall, start_ns = time.monotonic(), node.get_clock().now().nanoseconds
+        start_wall = time.monotonic()
         while not is_ready():
-            wall = time.monotonic() - start_wall
-            waited = wall if steady else (node.get_clock().now().nanoseconds - start_ns) * 1e-9
-            if waited > timeout_s or wall > WALL_BACKSTOP * timeout_s:
+            if time.monotonic() - start_wall > timeout_s:
                 raise self.step_failed(f"{what}: not available within {timeout_s:g} s",
                                        self.timeout_outcome)
             await self._sleep(POLL_S, steady=True)
 
     async def _clock_started(self: Any, timeout_s: float) -> None:
-        """Wait (wall seconds) until the node clock runs: under use_sim_time it reads 0 until the
-        first /clock, and a deadline taken then expires at once when that message comes."""
+        """Wait (at most `timeout_s` wall seconds) until the node clock runs: under use_sim_time
+        it reads 0 until the first /clock, and a deadline taken then expires at once when that
+        message comes. Each poll waits on the node clock (with its wall backstop), which also
+        asks a simulator that ticks only while simulated time is awaited for time."""
         node: Node = self
         start_wall = time.monotonic()
         while node.get_clock().now().nanoseconds == 0:
             if time.monotonic() - start_wall > timeout_s:
                 raise self.step_failed(f"no /clock within {timeout_s:g} s", self.timeout_outcome)
-            await self._sleep(POLL_S, steady=True)
+            await self._settled(Future(), POLL_S)
 
     def _message_arrived(self: Any) -> None:
         """Wake the `_fresh` waits: a subscription callback stored a new message."""
@@ -158,19 +158,20 @@ class RunnerSteps:
 
     async def _service_answer(self: Any, client: Any, request: Any, what: str,
                               timeout_s: float, *, steady: bool = False) -> Any:
-        """Wait for the server, call it, wait for the answer (each within `timeout_s`; wall
-        seconds with `steady`, for a service that computes while the simulator runs on)."""
-        await self._ready(client, what, timeout_s, steady=steady)
+        """Wait for the server (`_ready`), call it, wait for the answer (each within
+        `timeout_s`; the answer in wall seconds with `steady`, for a service that computes while
+        the simulator runs on)."""
+        await self._ready(client, what, timeout_s)
         return await self._wait(client.call_async(request), timeout_s, what, steady=steady)
 
     async def _action_result(self: Any, client: ActionClient, goal: Any, what: str,
                              timeout_s: float, *, goal_timeout_s: float,
                              goal_steady: bool = False,
                              rejected_outcome: str | None = None) -> Any:
-        """Send the goal (server and acceptance within `goal_timeout_s`, wall seconds with
-        `goal_steady`) and wait `timeout_s` (node clock: a physical motion) for its result; a
-        goal whose result does not come is canceled."""
-        await self._ready(client, what, goal_timeout_s, steady=goal_steady)
+        """Send the goal (server within `goal_timeout_s` wall seconds, acceptance within
+        `goal_timeout_s`, wall seconds with `goal_steady`) and wait `timeout_s` (node clock: a
+        physical motion) for its result; a goal whose result does not come is canceled."""
+        await self._ready(client, what, goal_timeout_s)
         handle = await self._wait(client.send_goal_async(goal), goal_timeout_s, f"{what} (goal)",
                                   steady=goal_steady)
         if not handle.accepted:
@@ -183,13 +184,12 @@ class RunnerSteps:
         return wrapped.result
 
     async def _settle_leftover_goals(self: Any, clients: Mapping[str, ActionClient],
-                                     timeout_s: float, *, ready_timeout_s: float,
-                                     ready_steady: bool = False) -> None:
+                                     timeout_s: float, *, ready_timeout_s: float) -> None:
         """Cancel every goal each action server still has and wait for their results: the
         commands a killed runner left running, which must end before this runner commands.
 
         For each client (keyed by what names it in a failure): its server within
-        `ready_timeout_s` (wall seconds with `ready_steady`), then a cancel of all goals (a zero
+        `ready_timeout_s` wall seconds, then a cancel of all goals (a zero
         goal id and stamp) and the results of the goals it reports canceling, all within
         `timeout_s` (node clock, wall backstop). A server that does not settle is a
         `step_failed` naming it. First the node clock must run (`_clock_started`, within
@@ -199,7 +199,7 @@ class RunnerSteps:
         clock = node.get_clock()
         await self._clock_started(ready_timeout_s)
         for what, client in clients.items():
-            await self._ready(client, what, ready_timeout_s, steady=ready_steady)
+            await self._ready(client, what, ready_timeout_s)
             start_ns = clock.now().nanoseconds
             every_goal = ClientGoalHandle(client, UUID(), None)
             answer = await self._wait(every_goal.cancel_goal_async(), timeout_s,
