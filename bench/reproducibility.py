@@ -2,8 +2,9 @@
 once on an idle machine and once beside CPU busy-loops, must record the same trials.
 
 Runs `cell regrasp` (all nodes in one process, as the main job does) twice, each in its own
-temporary bag root and its own DDS domain: first idle, then with `--load` busy-loop processes
-started by this bench (bounded in time, killed at the end, also on error). The two campaigns
+temporary bag root, on a DDS domain leased for it (`regrasp_cell.ros.domains`): first idle,
+then with `--load` busy-loop processes started by this bench (bounded in time, killed at the
+end, also on error). The two campaigns
 are compared record by record: outcome, condition, grasped, s, a, s' (to `--tol-m` in the
 positions, mm coordinates, and `--tol-rad` in the angles), and the simulated start and end of
 each trial (the world's clock counts physics steps, so a difference there is a difference in
@@ -38,6 +39,7 @@ sys.path.insert(0, str(REPO))
 from regrasp_cell.bagio import read_campaign  # noqa: E402
 from regrasp_cell.bagio.campaign import read_index  # noqa: E402
 from regrasp_cell.regrasp.dataset import TRIALS_TOPIC  # noqa: E402
+from regrasp_cell.ros.domains import lease_domain  # noqa: E402
 
 CAMPAIGN = "reproducibility"
 BUSY_LOOP = "import time\nend = time.monotonic() + {bound}\nwhile time.monotonic() < end: pass\n"
@@ -171,8 +173,6 @@ def main() -> None:
     parser.add_argument("--load", type=int, default=2, help="CPU busy-loops in the loaded run")
     parser.add_argument("--load-bound-s", type=float, default=1800.0,
                         help="wall seconds after which a busy-loop ends by itself")
-    parser.add_argument("--domains", type=int, nargs=2, default=[87, 88],
-                        metavar=("IDLE", "LOADED"), help="DDS domain ids of the two runs")
     parser.add_argument("--tol-m", type=float, default=1e-6,
                         help="largest difference of a position coordinate that counts as equal")
     parser.add_argument("--tol-rad", type=float, default=1e-6,
@@ -184,14 +184,16 @@ def main() -> None:
     args = parser.parse_args()
     trials = args.trials or (4 if args.quick else 30)
     tol = np.where(ANGLE, args.tol_rad, args.tol_m * 1e3)
+    lease = lease_domain()  # one domain of its own on this host, for both runs in turn
     with tempfile.TemporaryDirectory() as tmp:
         roots = {"idle": Path(tmp) / "idle", "loaded": Path(tmp) / "loaded"}
-        walls = {"idle": run_campaign(roots["idle"], trials, args.domains[0], args.set)}
+        walls = {"idle": run_campaign(roots["idle"], trials, lease.domain_id, args.set)}
         loops = start_busy_loops(args.load, args.load_bound_s)
         try:
-            walls["loaded"] = run_campaign(roots["loaded"], trials, args.domains[1], args.set)
+            walls["loaded"] = run_campaign(roots["loaded"], trials, lease.domain_id, args.set)
         finally:
             stop(loops)
+            lease.release()
         runs = {name: read_trials(root) for name, root in roots.items()}
         if args.keep is not None:
             for name, root in roots.items():
