@@ -28,12 +28,15 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def timed(command: list[str], cwd: Path, env: dict[str, str] | None = None) -> float:
-    """Wall seconds of one command; exits with its output tail if it fails."""
+    """Wall seconds of one command (also printed on stderr); exits with its output tail if it
+    fails."""
     started = time.monotonic()
     done = subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True)
     if done.returncode != 0:
         sys.exit(f"{' '.join(command)} failed:\n{(done.stdout + done.stderr)[-3000:]}")
-    return time.monotonic() - started
+    seconds = time.monotonic() - started
+    print(f"{seconds:7.1f} s  {' '.join(command)[:120]}", file=sys.stderr)
+    return seconds
 
 
 def figure(name: str, ours: float, anchor: float | None, unit: str = "s") -> None:
@@ -48,7 +51,7 @@ def full_rosidl_build(clone: Path, scratch: Path) -> float:
     build = scratch / "full-build"
     build.mkdir()
     env = {**os.environ, "PATH": f"{venv / 'bin'}:{os.environ['PATH']}",
-           "CMAKE_PREFIX_PATH": str(venv)}
+           "CMAKE_PREFIX_PATH": str(venv), "AMENT_PREFIX_PATH": str(venv)}
     source = clone / "interfaces" / "regrasp_cell_interfaces"
     return timed(["sh", "-c",
                   f"cmake {source} -DCMAKE_INSTALL_PREFIX={scratch / 'prefix'} "
