@@ -74,6 +74,19 @@ class RosHarness:
             self.executor.spin_once(timeout_sec=0.01)
         return condition()
 
+    def run(self, coroutine, timeout_s: float = 10.0):
+        """Run `coroutine` as a task of this executor until it ends (within `timeout_s` wall
+        seconds); its result, or the exception it raised, for the test to inspect."""
+        async def captured():
+            try:
+                return await coroutine
+            except Exception as error:  # the test inspects it
+                return error
+
+        task = self.executor.create_task(captured())
+        assert self.spin_until(task.done, timeout_s), "the task did not end"
+        return task.result()
+
     def call(self, client, request, timeout_s: float = 10.0):
         """Wait for the service, call it, spin until the answer arrives."""
         assert self.spin_until(client.service_is_ready, timeout_s), f"{client.srv_name} not ready"

@@ -77,18 +77,6 @@ class Runner(steps.RunnerSteps, Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
 
 
-def run(ros, coroutine, timeout_s: float = 30.0):
-    async def captured():
-        try:
-            return await coroutine
-        except Exception as error:  # the test inspects it
-            return error
-
-    task = ros.executor.create_task(captured())
-    assert ros.spin_until(task.done, timeout_s)
-    return task.result()
-
-
 def _cell(ros, kind: str):
     """sim_world (at most real time, so the killed command outlasts the restart by far) and
     the driver of `kind`; returns the driver."""
@@ -134,7 +122,8 @@ def test_a_killed_runners_command_is_canceled_at_the_next_start(ros, kind):
                     "gripper": (GripperCommand, "/gripper_driver/command"),
                     "hand": (TactileHandCommand, "/tactile_hand_driver/command")}[kind]
     client = ActionClient(runner, action, name, callback_group=group)
-    settled = run(ros, runner._settle_leftover_goals({name: client}, 5.0, ready_timeout_s=10.0))
+    settled = ros.run(runner._settle_leftover_goals({name: client}, 5.0, ready_timeout_s=10.0),
+                      timeout_s=30.0)
     assert settled is None, settled
     # stopped where it was, far short of the killed command's target
     if kind == "arm":
@@ -159,6 +148,6 @@ def test_a_killed_runners_command_is_canceled_at_the_next_start(ros, kind):
         "hand": lambda: (TactileHandCommand.Goal(command=TactileHandCommand.Goal.OPEN),
                          TactileHandCommand.Result.SUCCEEDED),
     }[kind]()
-    result = run(ros, runner._action_result(client, goal, "next command", 20.0,
-                                            goal_timeout_s=5.0))
+    result = ros.run(runner._action_result(client, goal, "next command", 20.0,
+                                           goal_timeout_s=5.0), timeout_s=30.0)
     assert result.code == ok, result.message

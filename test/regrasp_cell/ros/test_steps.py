@@ -32,30 +32,17 @@ class Runner(steps.RunnerSteps, Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
 
 
-def run(ros, coroutine, timeout_s: float = 10.0):
-    """Run `coroutine` as an executor task; its result, or the exception it raised."""
-    async def captured():
-        try:
-            return await coroutine
-        except Exception as error:  # the test inspects it
-            return error
-
-    task = ros.executor.create_task(captured())
-    assert ros.spin_until(task.done, timeout_s)
-    return task.result()
-
-
 def test_wait_gives_the_result_or_a_timeout_naming_the_step(ros) -> None:
     runner = ros.add(Runner(context=ros.context))
     done = Future()
     done.set_result(7)
-    assert run(ros, runner._wait(done, 1.0, "ready")) == 7
-    error = run(ros, runner._wait(Future(), 0.2, "gripper close"))
+    assert ros.run(runner._wait(done, 1.0, "ready")) == 7
+    error = ros.run(runner._wait(Future(), 0.2, "gripper close"))
     assert isinstance(error, Failed) and error.outcome == "timeout"
     assert "gripper close: no answer within 0.2 s" in str(error)
     failed = Future()
     failed.set_result(None)
-    error = run(ros, runner._wait(failed, 1.0, "move"))
+    error = ros.run(runner._wait(failed, 1.0, "move"))
     assert isinstance(error, Failed) and error.outcome == "not_counted"
 
 
@@ -63,7 +50,7 @@ def test_a_stopped_simulated_clock_ends_the_wait_at_the_wall_backstop(ros) -> No
     runner = ros.add(Runner(context=ros.context,
                             parameter_overrides=[Parameter("use_sim_time", value=True)]))
     t0 = time.monotonic()
-    error = run(ros, runner._wait(Future(), 0.05, "lift"), timeout_s=5.0)
+    error = ros.run(runner._wait(Future(), 0.05, "lift"), timeout_s=5.0)
     waited = time.monotonic() - t0
     assert isinstance(error, Failed) and error.outcome == "timeout"
     # no /clock: only the wall backstop (10 x 0.05 s) can end it
@@ -77,10 +64,10 @@ def test_service_answer_and_a_missing_server(ros) -> None:
                           lambda _req, res: setattr(res, "success", True) or res)
     client = runner.create_client(Trigger, "/steps_test/ok",
                                   callback_group=ReentrantCallbackGroup())
-    answer = run(ros, runner._service_answer(client, Trigger.Request(), "ok", 5.0))
+    answer = ros.run(runner._service_answer(client, Trigger.Request(), "ok", 5.0))
     assert answer.success
     missing = runner.create_client(Trigger, "/steps_test/missing")
-    error = run(ros, runner._service_answer(missing, Trigger.Request(), "platform pose", 0.2))
+    error = ros.run(runner._service_answer(missing, Trigger.Request(), "platform pose", 0.2))
     assert isinstance(error, Failed) and error.outcome == "timeout"
     assert "platform pose: not available within 0.2 s" in str(error)
 
@@ -105,11 +92,11 @@ def test_rejected_goal_and_a_result_that_does_not_come_is_canceled(ros) -> None:
                  callback_group=ReentrantCallbackGroup())
     client = ActionClient(runner, GripperCommand, "/steps_test/gripper",
                           callback_group=ReentrantCallbackGroup())
-    error = run(ros, runner._action_result(client, GripperCommand.Goal(command=0), "open", 1.0,
+    error = ros.run(runner._action_result(client, GripperCommand.Goal(command=0), "open", 1.0,
                                            goal_timeout_s=5.0, rejected_outcome="hand_failed"))
     assert isinstance(error, Failed) and error.outcome == "hand_failed"
     assert "open: goal rejected" in str(error)
-    error = run(ros, runner._action_result(client, GripperCommand.Goal(command=1), "close", 0.3,
+    error = ros.run(runner._action_result(client, GripperCommand.Goal(command=1), "close", 0.3,
                                            goal_timeout_s=5.0))
     assert isinstance(error, Failed) and error.outcome == "timeout"
     assert ros.spin_until(lambda: canceled == [True], 5.0)
@@ -147,13 +134,13 @@ def test_fresh_waits_for_a_message_stamped_after_the_call(ros) -> None:
 
     # a message stamped now arrives 0.1 s after the wait begins; the older one does not count
     timer = helper.create_timer(0.1, lambda: arrive("new"))
-    got = run(ros, runner._fresh(latest_state, "/gripper/state", 5.0))
+    got = ros.run(runner._fresh(latest_state, "/gripper/state", 5.0))
     helper.destroy_timer(timer)
     assert isinstance(got, JointState) and got.name == ["new"]
     # checked when the wait began and when the message arrived, not on a poll in between
     assert checked == ["old", "new"]
     stale = state("stale")
-    error = run(ros, runner._fresh(lambda: stale, "/tactile/state", 0.2))
+    error = ros.run(runner._fresh(lambda: stale, "/tactile/state", 0.2))
     assert isinstance(error, Failed) and error.outcome == "timeout"
     assert "no fresh /tactile/state within 0.2 s" in str(error)
 
@@ -208,19 +195,19 @@ def test_settle_cancels_a_goal_left_running_so_the_next_goal_is_taken(ros) -> No
     client = ActionClient(runner, GripperCommand, "/steps_test/hand",
                           callback_group=ReentrantCallbackGroup())
     # nothing running: settles at once, nothing canceled
-    assert run(ros, runner._settle_leftover_goals({"hand": client}, 1.0,
+    assert ros.run(runner._settle_leftover_goals({"hand": client}, 1.0,
                                                   ready_timeout_s=5.0)) is None
     assert server.ended == []
     _leave_a_goal_running(ros, "/steps_test/hand")
     assert ros.spin_until(lambda: server.running == 1, 5.0)
     open_goal = GripperCommand.Goal(command=GripperCommand.Goal.OPEN)
     # unsettled, the next command is BUSY (as the haptic runner's after its kill)
-    result = run(ros, runner._action_result(client, open_goal, "open", 2.0, goal_timeout_s=5.0))
+    result = ros.run(runner._action_result(client, open_goal, "open", 2.0, goal_timeout_s=5.0))
     assert result.code == GripperCommand.Result.BUSY
-    assert run(ros, runner._settle_leftover_goals({"hand": client}, 2.0,
+    assert ros.run(runner._settle_leftover_goals({"hand": client}, 2.0,
                                                   ready_timeout_s=5.0)) is None
     assert server.ended == ["busy", "canceled"] and server.running == 0
-    result = run(ros, runner._action_result(client, open_goal, "open", 2.0, goal_timeout_s=5.0))
+    result = ros.run(runner._action_result(client, open_goal, "open", 2.0, goal_timeout_s=5.0))
     assert result.code == GripperCommand.Result.SUCCEEDED
     assert server.ended == ["busy", "canceled", "succeeded"]
 
@@ -233,7 +220,7 @@ def test_a_server_that_does_not_settle_fails_the_start_naming_it(ros) -> None:
     _leave_a_goal_running(ros, "/steps_test/stuck")
     assert ros.spin_until(lambda: server.running == 1, 5.0)
     t0 = time.monotonic()
-    error = run(ros, runner._settle_leftover_goals({"tactile hand driver": client}, 0.3,
+    error = ros.run(runner._settle_leftover_goals({"tactile hand driver": client}, 0.3,
                                                    ready_timeout_s=5.0))
     assert isinstance(error, Failed) and error.outcome == "timeout"
     assert str(error) == ("tactile hand driver: 1 command(s) left running by an earlier runner "
@@ -241,7 +228,7 @@ def test_a_server_that_does_not_settle_fails_the_start_naming_it(ros) -> None:
     assert 0.3 <= time.monotonic() - t0 < 3.0
     missing = ActionClient(runner, GripperCommand, "/steps_test/missing",
                            callback_group=ReentrantCallbackGroup())
-    error = run(ros, runner._settle_leftover_goals({"gripper driver": missing}, 0.3,
+    error = ros.run(runner._settle_leftover_goals({"gripper driver": missing}, 0.3,
                                                    ready_timeout_s=0.2))
     assert isinstance(error, Failed) and "gripper driver: not available within 0.2 s" in str(error)
 
@@ -267,5 +254,5 @@ def test_settle_waits_for_the_first_clock_before_it_cancels(ros) -> None:
     assert task.result() is None and server.ended == ["canceled"]
     silent = ros.add(Runner(context=ros.context, parameter_overrides=[
         Parameter("use_sim_time", value=True)]))
-    error = run(ros, silent._clock_started(0.2))
+    error = ros.run(silent._clock_started(0.2))
     assert isinstance(error, Failed) and str(error) == "no /clock within 0.2 s"
