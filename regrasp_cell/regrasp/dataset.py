@@ -10,12 +10,12 @@ import numpy as np
 
 from regrasp_cell.bagio import read_campaign
 
+from .records import USABLE_OUTCOMES, Condition
+
 TRIALS_TOPIC = "/regrasp/trials"
-USABLE_OUTCOMES = frozenset({"grasped", "on_platform", "lost", "out_of_plane", "dropped"})
-"""Outcomes of trials that measured what the models learn; failed trials (perception, motion,
-gripper) are recorded for audit but not fitted."""
-IN_HAND = 0
-PLATFORM = 1
+IN_HAND = int(Condition.IN_HAND)
+PLATFORM = int(Condition.PLATFORM)
+"""The conditions as the dataset's `condition` array holds them."""
 
 
 @dataclass

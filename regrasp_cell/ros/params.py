@@ -11,6 +11,10 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from regrasp_cell.campaign.config import param
+
+__all__ = ["declare_config", "param"]
+
 ConfigT = TypeVar("ConfigT")
 
 _EMPTY_LIST_TYPES = {
@@ -19,19 +23,6 @@ _EMPTY_LIST_TYPES = {
     int: Parameter.Type.INTEGER_ARRAY,
     bool: Parameter.Type.BOOL_ARRAY,
 }
-
-
-def param(default: Any, description: str, *, read_only: bool = True) -> Any:
-    """A config field that becomes a declared ROS parameter with this description."""
-    if isinstance(default, list):
-        value = list(default)
-        return dataclasses.field(
-            default_factory=lambda: list(value),
-            metadata={"description": description, "read_only": read_only},
-        )
-    return dataclasses.field(
-        default=default, metadata={"description": description, "read_only": read_only}
-    )
 
 
 def _default(field: dataclasses.Field) -> Any:

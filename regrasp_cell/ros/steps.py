@@ -25,20 +25,20 @@ from rclpy.node import Node
 from rclpy.task import Future
 from unique_identifier_msgs.msg import UUID
 
+from regrasp_cell import campaign
 from regrasp_cell.ros.conversions import ns_from_stamp
 
 WALL_BACKSTOP = 10.0
 POLL_S = 0.02  # wall period of the server-ready check
 
 
-class StepFailed(Exception):  # noqa: N818 (a step's outcome, not only an error)
-    """A step of a trial could not be done; `outcome` and the message go into the record."""
+class StepFailed(campaign.StepFailed):
+    """A runner's StepFailed whose outcome, when not given, is its `default_outcome`."""
 
     default_outcome = "failed"
 
     def __init__(self, reason: str, outcome: str | None = None) -> None:
-        super().__init__(reason)
-        self.outcome = outcome or self.default_outcome
+        super().__init__(reason, outcome or self.default_outcome)
 
 
 class RunnerSteps:
@@ -50,7 +50,7 @@ class RunnerSteps:
     its constructor; its subscription callbacks call `_message_arrived` after storing a message
     that `_fresh` may wait for."""
 
-    step_failed: type[StepFailed] = StepFailed
+    step_failed: type[campaign.StepFailed] = StepFailed
     timeout_outcome = "timeout"
     _steady: Clock
 
@@ -178,7 +178,7 @@ class RunnerSteps:
             raise self.step_failed(f"{what}: goal rejected", rejected_outcome)
         try:
             wrapped = await self._wait(handle.get_result_async(), timeout_s, what)
-        except StepFailed:
+        except campaign.StepFailed:
             handle.cancel_goal_async()
             raise
         return wrapped.result

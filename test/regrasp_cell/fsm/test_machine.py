@@ -127,7 +127,7 @@ def test_mermaid_has_one_edge_per_transition() -> None:
 
 
 def test_regrasp_runner_table_is_well_formed() -> None:
-    from regrasp_cell.nodes.regrasp_runner import REGRASP_TRANSITIONS, State, Trigger
+    from regrasp_cell.regrasp.trials import REGRASP_TRANSITIONS, State, Trigger
 
     machine = Machine(REGRASP_TRANSITIONS, State.IDLE)
     sources = {t.source for t in REGRASP_TRANSITIONS}

@@ -20,7 +20,9 @@ from regrasp_cell_interfaces.srv import EstimatePose
 
 from regrasp_cell.bagio import read_campaign
 from regrasp_cell.nodes.bag_recorder import BagRecorder
-from regrasp_cell.nodes.regrasp_runner import RegraspRunner, RunnerConfig, State, load_scene
+from regrasp_cell.nodes.regrasp_runner import RegraspRunner, load_scene
+from regrasp_cell.regrasp.trials import RegraspConfig as RunnerConfig
+from regrasp_cell.regrasp.trials import State
 from regrasp_cell.ros.conversions import ns_from_stamp
 from regrasp_cell.ros.qos import LATCHED_QOS
 from regrasp_cell.sim.scene import SceneConfig
@@ -75,11 +77,11 @@ def _stack(ros) -> str:
 
 def finish(ros, runner: RegraspRunner, timeout_s: float = 60.0) -> None:
     ok = ros.spin_until(lambda: runner.finished, timeout_s)
-    assert ok, (runner.machine.snapshot, _stack(ros))
+    assert ok, (runner.campaign.machine.snapshot, _stack(ros))
     # the recorder has indexed every trial the runner ended (their last messages are in flight)
     recorder = next(n for n in ros.nodes if isinstance(n, BagRecorder))
     campaign = recorder.router.campaign(runner.config.campaign)
-    ended = set(range(runner.next_trial_id or 0))
+    ended = set(range(runner.campaign.next_trial_id or 0))
     assert ros.spin_until(lambda: ended <= set(campaign.index), timeout_s), campaign.index
 
 
@@ -114,7 +116,7 @@ def test_in_hand_sequence_is_recorded(ros, tmp_path: Path) -> None:
     runner = start_runner(ros, 4, status_period_s=0.05, place_d_mm=60.0, use_sim_time=True,
                           **ranges)
     finish(ros, runner)
-    assert runner.outcomes == {"grasped": 4}
+    assert runner.campaign.outcomes == {"grasped": 4}
     trials, records = read_trials(ros, tmp_path)
     assert [t.trial_id for t in trials] == [0, 1, 2, 3]
     space = RunnerConfig(action_d_mm=ranges["action_d_mm"],
@@ -198,7 +200,7 @@ def test_only_the_empty_hand_moves_at_the_transit_speeds(ros, tmp_path: Path) ->
                           transit_angular_speed_rad_s=2.0, pregrasp_open_speed_m_s=0.1,
                           queue_carry_speed_m_s=0.3)
     finish(ros, runner)
-    assert runner.outcomes == {"lost": 1, "on_platform": 1, "grasped": 1}
+    assert runner.campaign.outcomes == {"lost": 1, "on_platform": 1, "grasped": 1}
     moves = cell.move_goals
     transit = [held for v, w, held in moves if (v, w) == (0.6, 2.0)]
     protocol = [held for v, w, held in moves if (v, w) == (0.2, 1.5)]
@@ -273,7 +275,7 @@ def test_a_held_cube_that_blocks_the_way_down_is_let_go_by_the_recovery(ros, tmp
     assert any(command == GripperCommand.Goal.OPEN and held
                for command, _, held in cell.gripper_goals)
     assert cell.move_stalls == 0 and records[-1].outcome == "grasped"
-    assert runner.outcomes.get("move_failed") == 1
+    assert runner.campaign.outcomes.get("move_failed") == 1
 
 
 def test_cube_fallen_off_is_lost_and_replaced_from_the_queue(ros, tmp_path: Path) -> None:
@@ -283,7 +285,7 @@ def test_cube_fallen_off_is_lost_and_replaced_from_the_queue(ros, tmp_path: Path
     runner = start_runner(ros, 2)
     finish(ros, runner)
     first_cube = "cube_0" if not world.cube_on_platform("cube_0") else None
-    assert runner.lost == 1
+    assert runner.trials.lost == 1
     trials, records = read_trials(ros, tmp_path)
     assert records[0].outcome == "lost" and not records[0].grasped
     assert records[1].condition == RegraspTrial.IN_HAND and records[1].grasped
@@ -308,7 +310,7 @@ def test_empty_queue_is_refilled(ros, tmp_path: Path, empty_box: str) -> None:
     start_cell(ros, tmp_path, world)
     runner = start_runner(ros, 2)
     finish(ros, runner)
-    assert runner.lost == 1
+    assert runner.trials.lost == 1
     assert world.spawned == 1 + SceneConfig().cubes.count
     # the lost cube was removed before the refill: only the new queue (less the one in play)
     assert sorted(world.cubes) == [f"cube_{k}" for k in range(1, world.spawned)]
@@ -326,7 +328,7 @@ def test_without_clearing_lost_cubes_pile_up(ros, tmp_path: Path) -> None:
     start_cell(ros, tmp_path, world)
     runner = start_runner(ros, 2, clear_lost_on_refill=False)
     finish(ros, runner)
-    assert runner.lost == 1 and "cube_0" in world.cubes
+    assert runner.trials.lost == 1 and "cube_0" in world.cubes
     assert len(world.cubes) == world.spawned
 
 
@@ -403,7 +405,7 @@ def test_a_cube_that_cannot_be_measured_on_the_platform_is_given_up(ros, tmp_pat
     start_cell(ros, tmp_path, world)
     runner = start_runner(ros, 3, perception_retries=2)
     finish(ros, runner)
-    assert runner.lost == 1
+    assert runner.trials.lost == 1
     trials, records = read_trials(ros, tmp_path)
     assert [r.outcome for r in records] == ["perception_failed", "on_platform", "grasped"]
     assert "failed 3 times" in records[0].reason and "counted lost" in records[0].reason
@@ -422,8 +424,8 @@ def test_killed_campaign_resumes_without_losing_or_duplicating(ros, tmp_path: Pa
     first = start_runner(ros, 6)
     # kill it in the middle of trial 3, after the place, before the record
     assert ros.spin_until(
-        lambda: first.trial is not None and first.trial.trial_id == 3
-        and first.machine.state is State.REGRASP, 20.0
+        lambda: first.trials.trial is not None and first.trials.trial.trial_id == 3
+        and first.campaign.machine.state is State.REGRASP, 20.0
     )
     ros.nodes.remove(first)
     ros.executor.remove_node(first)
@@ -431,7 +433,7 @@ def test_killed_campaign_resumes_without_losing_or_duplicating(ros, tmp_path: Pa
     ros.spin_until(lambda: False, 0.3)
     second = start_runner(ros, 6)
     finish(ros, second)
-    assert second.trials_done == 3  # trials 3, 4, 5
+    assert second.campaign.trials_done == 3  # trials 3, 4, 5
     trials, records = read_trials(ros, tmp_path)
     assert [t.trial_id for t in trials] == list(range(6))
     assert [r.trial_id for r in records] == list(range(6))
@@ -446,7 +448,7 @@ def test_killed_campaign_resumes_without_losing_or_duplicating(ros, tmp_path: Pa
 def test_docs_show_the_current_machine_and_every_parameter() -> None:
     import dataclasses
 
-    from regrasp_cell.nodes.regrasp_runner import regrasp_machine
+    from regrasp_cell.regrasp.trials import regrasp_machine
 
     doc = (REPO / "docs" / "regrasp_runner.md").read_text()
     block = doc.split("```mermaid\n", 1)[1].split("```", 1)[0]

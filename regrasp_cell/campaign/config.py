@@ -1,0 +1,56 @@
+"""Configuration fields of the cells: a dataclass field per parameter, with its description.
+
+The ROS adapter (`regrasp_cell.ros.params.declare_config`) declares each field as a ROS
+parameter; plain modules (trial logic, tests) build the same dataclasses directly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from regrasp_cell.campaign.runner import CampaignSettings
+
+
+def param(default: Any, description: str, *, read_only: bool = True) -> Any:
+    """A config field that becomes a declared ROS parameter with this description."""
+    if isinstance(default, list):
+        value = list(default)
+        return dataclasses.field(
+            default_factory=lambda: list(value),
+            metadata={"description": description, "read_only": read_only},
+        )
+    return dataclasses.field(
+        default=default, metadata={"description": description, "read_only": read_only}
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class CampaignConfig:
+    """The parameters every campaign runner has; a cell's config adds its own (and may give
+    these other defaults by declaring them again)."""
+
+    cell: str = param("cell", "cell name in events and status")
+    campaign: str = param("campaign", "campaign name: folder under the recorder's bag root")
+    seed: int = param(0, "campaign seed; trial k draws its randomness from seed + k")
+    service_timeout_s: float = param(20.0, "longest wait for a service answer (node clock s)")
+    recorder_timeout_s: float = param(30.0, "longest wait for the bag recorder (wall s)")
+    leftover_timeout_s: float = param(
+        5.0, "at start and resume: longest wait for a driver to end the commands a killed runner "
+        "left running, after canceling them (node clock s)")
+    max_consecutive_failures: int = param(20, "failed trials in a row that end the campaign")
+    status_period_s: float = param(1.0, "CellStatus period (wall s)")
+    show_progress: bool = param(True, "progress bar on stderr")
+    exit_when_done: bool = param(True, "end the process when the campaign has ended")
+
+    def __post_init__(self) -> None:
+        for name in ("service_timeout_s", "recorder_timeout_s", "leftover_timeout_s",
+                     "status_period_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
+        if self.max_consecutive_failures < 1:
+            raise ValueError("parameter 'max_consecutive_failures' must be >= 1")
+
+    def campaign_settings(self) -> CampaignSettings:
+        return CampaignSettings(self.cell, self.campaign, self.max_consecutive_failures,
+                                self.show_progress)

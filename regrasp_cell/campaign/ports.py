@@ -1,0 +1,247 @@
+"""What a cell's trial logic talks to, as Protocols over plain records (no ROS types).
+
+A campaign's trial logic (`regrasp_cell.regrasp.trials` and the other methods' `trials`
+modules) only awaits these ports. `regrasp_cell.ros.ports` implements them over the drivers'
+actions and services; `regrasp_cell.testing.fake_ports` implements them over scripted worlds,
+so every recovery path is a unit test without ROS or physics.
+
+Conventions: poses are 4x4 homogeneous matrices in the `world` frame (T_world_x), lengths in
+metres unless a name says mm, angles in rad, times in the cell clock's seconds (simulated
+seconds under use_sim_time). A port raises `StepFailed` when the other side did not answer in
+time or the call itself failed; a command that was answered returns its result code, for the
+trial logic to judge.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+
+class MoveCode(enum.IntEnum):
+    """How an arm move ended (the MoveArm action's result codes)."""
+
+    SUCCEEDED = 0
+    UNREACHABLE = 1
+    IK_FAILED = 2
+    COLLISION = 3
+    TIMEOUT = 4
+    BUSY = 5
+    INVALID = 6
+    CANCELED = 7
+
+
+@dataclass(frozen=True)
+class MoveRequest:
+    """A straight-line (or joint-interpolated, `linear` False) move of the tool frame."""
+
+    T_world_hand: np.ndarray
+    linear: bool = True
+    speed_m_s: float = 0.0  # 0: the driver's default
+    angular_speed_rad_s: float = 0.0  # 0: the driver's default
+    timeout_s: float = 0.0  # the driver's time limit; 0: its default
+
+
+@dataclass(frozen=True)
+class MoveResult:
+    code: MoveCode
+    message: str
+    T_world_hand: np.ndarray | None  # where the move ended, when the driver says
+
+
+class GripperAction(enum.IntEnum):
+    """The GripperCommand action's commands."""
+
+    OPEN = 0
+    CLOSE = 1
+
+
+class GripperCode(enum.IntEnum):
+    """How a gripper command ended (the GripperCommand action's result codes)."""
+
+    SUCCEEDED = 0
+    INVALID = 1
+    PREEMPTED = 2
+    TIMEOUT = 3
+    BUSY = 4
+
+
+@dataclass(frozen=True)
+class GripperRequest:
+    action: GripperAction
+    width_m: float = 0.0  # target opening
+    speed_m_s: float = 0.0  # 0: the driver's default
+
+
+@dataclass(frozen=True)
+class GripperResult:
+    code: GripperCode
+    message: str
+    gap_m: float
+    object_held: bool
+
+
+@dataclass(frozen=True)
+class GripperReading:
+    """The gripper's published state."""
+
+    stamp_ns: int
+    gap_m: float
+    object_held: bool
+
+
+class EstimateFailure(enum.IntEnum):
+    """Why a pose estimate failed (the EstimatePose service's failure codes)."""
+
+    NONE = 0
+    NO_POINTS = 1
+    NO_CLUSTER = 2
+    TOO_FEW_POINTS = 3
+    POOR_FITNESS = 4
+    BAD_INPUT = 5
+
+
+@dataclass(frozen=True)
+class Capture:
+    """A fused capture of the cameras; `cloud` is the adapter's own cloud, passed on to the
+    estimator as it is."""
+
+    success: bool
+    message: str
+    cloud: Any = None
+
+
+@dataclass(frozen=True)
+class EstimateQuery:
+    """Where and what to look for; `cloud` None lets the estimator capture by itself."""
+
+    object: str
+    roi_min: np.ndarray
+    roi_max: np.ndarray
+    cloud: Any = None
+    T_world_hand: np.ndarray | None = None  # in-hand: the hand whose fingers are removed
+    finger_gap_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    success: bool
+    failure: EstimateFailure
+    message: str
+    T_world_object: np.ndarray | None
+    fitness: float
+
+
+class Clock(Protocol):
+    """The cell's clock (simulated under use_sim_time)."""
+
+    def now_ns(self) -> int: ...
+
+    async def sleep(self, seconds: float) -> None: ...
+
+
+class Arm(Protocol):
+    async def move(self, request: MoveRequest, what: str) -> MoveResult: ...
+
+    def tool_pose(self) -> np.ndarray | None:
+        """The latest published tool pose (T_world_hand), None before the first."""
+        ...
+
+
+class Gripper(Protocol):
+    async def command(self, request: GripperRequest, what: str) -> GripperResult: ...
+
+    async def fresh_state(self) -> GripperReading:
+        """A reading stamped at or after now: the state after the last command."""
+        ...
+
+    def latest_state(self) -> GripperReading | None: ...
+
+
+class Cameras(Protocol):
+    async def capture(self, roi_min: np.ndarray, roi_max: np.ndarray, what: str) -> Capture: ...
+
+
+class PoseEstimator(Protocol):
+    async def estimate(self, query: EstimateQuery, what: str) -> PoseEstimate: ...
+
+
+class World(Protocol):
+    """The simulated world's operator services (on real hardware: a technician's tools)."""
+
+    async def spawn(self, kind: str, T_world_object: np.ndarray, what: str) -> str:
+        """Spawn an object; its name. StepFailed when the world refuses."""
+        ...
+
+    async def remove(self, name: str, what: str) -> None: ...
+
+    async def randomize(self, seed: int, what: str) -> str:
+        """Draw the hidden world parameters from `seed`; them as JSON."""
+        ...
+
+    async def true_poses(self) -> dict[str, np.ndarray] | None:
+        """Ground truth of every object (for records only); None when nobody answers."""
+        ...
+
+    async def object_names(self, what: str) -> list[str]:
+        """The objects in the world (StepFailed when the world does not answer)."""
+        ...
+
+    def hidden_params(self) -> str:
+        """The latest published hidden parameters (JSON), "" before any."""
+        ...
+
+
+class EventKind(enum.IntEnum):
+    """The kinds of a campaign's trial events (TrialEvent's constants)."""
+
+    TRIAL_STARTED = 0
+    STATE_ENTERED = 1
+    TRIAL_ENDED = 2
+    CAMPAIGN_ENDED = 3
+
+
+@dataclass(frozen=True)
+class TrialEvent:
+    kind: EventKind
+    trial_id: int
+    seed: int
+    state: str
+    outcome: str = ""
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class CampaignStatus:
+    state: str
+    trials_done: int
+    trials_target: int
+    trials_per_s: float
+    last_outcome: str
+    message: str
+
+
+class CampaignLog(Protocol):
+    """Where a campaign announces itself: the recorder's index and the event stream."""
+
+    async def open(self) -> int:
+        """Wait until the recorder listens; the id of the campaign's next trial (its index's
+        next id: 0 for a new campaign). StepFailed when the recorder is not there."""
+        ...
+
+    async def settle(self) -> None:
+        """End the commands an earlier (killed) runner left running on the drivers."""
+        ...
+
+    def event(self, event: TrialEvent) -> None: ...
+
+    def status(self, status: CampaignStatus) -> None: ...
+
+    def info(self, message: str) -> None: ...
+
+    def warning(self, message: str) -> None: ...
+
+    def error(self, message: str) -> None: ...

@@ -1,0 +1,243 @@
+"""One campaign engine for every cell: start, resume, the state-machine loop, the stop rules.
+
+A cell's trial logic (`TrialLogic`) brings its state machine, one async handler per state and
+its records; `CampaignRunner` does the rest, the same way for every cell: asks the recorder
+where the campaign stands (resume), settles what a killed runner left running, runs the
+machine (each handler returns the trigger to fire; a `StepFailed` ends the trial with its
+outcome and sends the machine to the failure trigger), opens a trial whenever the machine
+enters the logic's begin state, closes it in the record state (the logic publishes its record,
+the engine its TRIAL_ENDED event, counts and progress), ends the campaign after
+`max_consecutive_failures` failed trials in a row, and publishes status and events.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Generic, Protocol, TypeVar
+
+from tqdm import tqdm
+
+from regrasp_cell.campaign.errors import StepFailed
+from regrasp_cell.campaign.ports import CampaignLog, CampaignStatus, Clock, EventKind, TrialEvent
+from regrasp_cell.fsm.machine import Machine, Snapshot
+
+S = TypeVar("S", bound=Enum)
+T = TypeVar("T", bound=Enum)
+
+Handler = Callable[[], Awaitable[tuple[T, str]]]
+
+
+@dataclass
+class Trial:
+    """What every cell's trial carries; a cell's trial type adds its own fields."""
+
+    trial_id: int
+    seed: int
+    started_ns: int
+    started_wall_s: float = field(default_factory=time.monotonic)
+    outcome: str = ""
+    reason: str = ""
+    failed: bool = False  # a step failed: the trial counts towards the failures in a row
+
+
+@dataclass(frozen=True)
+class Roles(Generic[S, T]):
+    """Which of a cell's states and triggers the engine drives."""
+
+    idle: S  # the machine's initial state
+    begin: S  # entering it opens the next trial (when there is one)
+    record: S  # the engine's handler: the trial's record, then next or abort
+    finished: S
+    start: T  # idle -> begin
+    failed: T  # fired when a handler raises StepFailed
+    next: T  # record -> begin
+    abort: T  # record -> finished: too many failures in a row
+
+
+class TrialLogic(Protocol[S, T]):
+    """A cell's own part of a campaign (see `regrasp_cell.regrasp.trials` for one)."""
+
+    roles: Roles[S, T]
+    failure_outcome: str  # a StepFailed without an outcome ends its trial with this one
+    unit: str  # what the progress bar counts ("trial", "run")
+    trial: Trial | None  # the open trial (None between trials; the engine clears it)
+
+    def machine(self) -> Machine[S, T]: ...
+
+    def handlers(self) -> Mapping[S, Handler]:
+        """One handler per state except idle, record and finished."""
+        ...
+
+    def planned(self) -> int:
+        """Trials in the campaign (0: not known in advance); the progress bar's total."""
+        ...
+
+    def open_trial(self, trial_id: int) -> Trial | None:
+        """Open trial `trial_id` (it becomes `trial`) with the reason of its start event;
+        None when the campaign has no such trial (it is complete)."""
+        ...
+
+    def start_reason(self, trial: Trial) -> str: ...
+
+    async def close_trial(self, trial: Trial) -> None:
+        """Publish the trial's record and note what the next trial needs."""
+        ...
+
+    def counts_as_failure(self, trial: Trial) -> bool: ...
+
+    def status_message(self) -> str: ...
+
+    def progress_note(self) -> str: ...
+
+
+@dataclass(frozen=True)
+class CampaignSettings:
+    cell: str
+    campaign: str
+    max_consecutive_failures: int
+    show_progress: bool = True
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    """How a campaign ended: `complete` False when it could not start or was aborted."""
+
+    complete: bool
+    reason: str
+    trials_done: int
+    outcomes: Mapping[str, int]
+
+
+class CampaignRunner(Generic[S, T]):
+    """Runs one campaign of `logic` over `log` (recorder and events) and `clock`."""
+
+    def __init__(self, logic: TrialLogic[S, T], log: CampaignLog, clock: Clock,
+                 settings: CampaignSettings) -> None:
+        self.logic = logic
+        self.log = log
+        self.clock = clock
+        self.settings = settings
+        self.machine = logic.machine()
+        self.machine.on_enter_any(self._on_enter)
+        self._handlers: dict[S, Handler] = dict(logic.handlers())
+        self._handlers[logic.roles.record] = self._record
+        missing = set(self.machine.states()) - set(self._handlers) - {
+            logic.roles.idle, logic.roles.finished}
+        if missing:
+            raise ValueError(f"no handler for {sorted(s.name for s in missing)}")
+        self.next_trial_id: int | None = None
+        self.trials_done = 0  # this session
+        self.outcomes: dict[str, int] = {}
+        self.last_outcome = ""
+        self.failures_in_row = 0
+        self.finish_reason = ""
+        self.result: CampaignResult | None = None
+        self._started_wall: float | None = None
+        self._progress: tqdm | None = None
+
+    # ------------------------------------------------------------------ the campaign
+    async def run(self) -> CampaignResult:
+        """Start (or resume) the campaign, run it to its end; how it ended."""
+        try:
+            self.next_trial_id = await self.log.open()
+            await self.log.settle()
+        except StepFailed as error:
+            self.log.error(f"cannot start the campaign: {error}")
+            return self._finish(False, f"cannot start the campaign: {error}")
+        if self.next_trial_id:
+            self.log.info(f"resuming {self.settings.campaign} at {self.logic.unit} "
+                          f"{self.next_trial_id}")
+        self._started_wall = time.monotonic()
+        planned = self.logic.planned()
+        self._progress = tqdm(
+            total=planned or None, initial=min(self.next_trial_id, planned or self.next_trial_id),
+            desc=f"campaign {self.settings.campaign}", unit=self.logic.unit,
+            disable=not self.settings.show_progress, file=sys.stderr)
+        roles = self.logic.roles
+        complete = True
+        self.machine.fire(roles.start, f"campaign {self.settings.campaign}")
+        while self.machine.state is not roles.finished:
+            handler = self._handlers[self.machine.state]
+            try:
+                trigger, reason = await handler()
+            except StepFailed as error:
+                trial = self.logic.trial
+                if trial is not None and not trial.failed:
+                    trial.failed = True
+                    trial.outcome = error.outcome or self.logic.failure_outcome
+                    trial.reason = str(error)
+                trigger, reason = roles.failed, str(error)
+            if trigger is roles.abort:
+                complete = False
+            self.machine.fire(trigger, reason)
+        self._progress.close()
+        return self._finish(complete, self.finish_reason or "done")
+
+    def _finish(self, complete: bool, reason: str) -> CampaignResult:
+        self.finish_reason = reason
+        self.log.event(TrialEvent(EventKind.CAMPAIGN_ENDED, self.next_trial_id or 0, 0,
+                                  self.logic.roles.finished.name, "", reason))
+        self.publish_status()
+        self.result = CampaignResult(complete, reason, self.trials_done, dict(self.outcomes))
+        self.log.info(f"campaign {self.settings.campaign} ended ({reason}): {self.outcomes}"
+                      + (f"; {note}" if (note := self.logic.status_message()) else ""))
+        return self.result
+
+    async def _record(self) -> tuple[T, str]:
+        roles, trial = self.logic.roles, self.logic.trial
+        if trial is None:
+            raise StepFailed("internal: no trial is open")
+        if not trial.outcome:
+            trial.outcome = self.logic.failure_outcome
+        await self.logic.close_trial(trial)
+        self._event(EventKind.TRIAL_ENDED, roles.record.name, trial.outcome,
+                    trial.reason or self.machine.snapshot.reason)
+        outcome = str(trial.outcome)
+        self.outcomes[outcome] = self.outcomes.get(outcome, 0) + 1
+        self.last_outcome = outcome
+        self.trials_done += 1
+        self.next_trial_id = trial.trial_id + 1
+        self.logic.trial = None
+        if self._progress is not None:
+            self._progress.update(1)
+            if note := self.logic.progress_note():
+                self._progress.set_postfix_str(note, refresh=False)
+        if self.logic.counts_as_failure(trial):
+            self.failures_in_row += 1
+            if self.failures_in_row >= self.settings.max_consecutive_failures:
+                self.finish_reason = (f"{self.failures_in_row} failed {self.logic.unit}s in "
+                                      "a row")
+                return roles.abort, self.finish_reason
+        else:
+            self.failures_in_row = 0
+        return roles.next, f"{self.logic.unit} {trial.trial_id} recorded: {trial.outcome}"
+
+    # ------------------------------------------------------------------ events and status
+    def _on_enter(self, snap: Snapshot) -> None:
+        if snap.state is self.logic.roles.begin and self.next_trial_id is not None:
+            trial = self.logic.open_trial(self.next_trial_id)
+            if trial is not None:
+                self._event(EventKind.TRIAL_STARTED, snap.state.name,
+                            reason=self.logic.start_reason(trial))
+        if self.logic.trial is not None:
+            self._event(EventKind.STATE_ENTERED, snap.state.name, reason=snap.reason)
+
+    def _event(self, kind: EventKind, state: str, outcome: str = "", reason: str = "") -> None:
+        trial = self.logic.trial
+        self.log.event(TrialEvent(
+            kind, trial.trial_id if trial else (self.next_trial_id or 0),
+            trial.seed if trial else 0, state, outcome, reason))
+
+    def publish_status(self) -> None:
+        """Publish where the campaign stands (the node calls this on its status period)."""
+        rate = 0.0
+        if self._started_wall is not None and self.trials_done:
+            rate = self.trials_done / max(time.monotonic() - self._started_wall, 1e-9)
+        self.log.status(CampaignStatus(
+            state=self.machine.state.name, trials_done=self.next_trial_id or 0,
+            trials_target=self.logic.planned(), trials_per_s=rate,
+            last_outcome=self.last_outcome, message=self.logic.status_message()))
