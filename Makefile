@@ -16,7 +16,7 @@ TRIALS ?= 200
 
 INTERFACE_SRC := $(shell find interfaces -type f -not -path '*/build/*' 2>/dev/null)
 PACKAGE_SRC := setup.py setup.cfg package.xml $(wildcard resource/*) \
-	$(shell find regrasp_cell grasp_density haptic_explore config launch -type f \
+	$(shell find regrasp_cell grasp_density box_grasping haptic_explore config launch -type f \
 	  -not -name '*.pyc' -not -path '*/__pycache__/*' 2>/dev/null)
 
 .PHONY: setup demo test lint bench clean-env

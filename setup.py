@@ -28,9 +28,9 @@ EXECUTABLES = {
     "box_grasp_planner": "regrasp_cell.nodes.box_grasp_planner:main",
     "expert_grasp_runner": "regrasp_cell.nodes.expert_grasp_runner:main",
     "demonstration_recorder": "regrasp_cell.nodes.demonstration_recorder:main",
-    "expert_demonstrate": "grasp_density.expert_demo_cli:main",
-    "expert_demos_from_bags": "grasp_density.expert_demo_bags:main",
-    "expert_grasp_report": "grasp_density.expert_report:main",
+    "expert_demonstrate": "box_grasping.cli:main",
+    "expert_demos_from_bags": "box_grasping.demo_bags:main",
+    "expert_grasp_report": "box_grasping.report:main",
     "haptic_explorer": "regrasp_cell.nodes.haptic_explorer:main",
     "haptic_runner": "regrasp_cell.nodes.haptic_runner:main",
     "haptic_report": "haptic_explore.report_cli:main",
@@ -51,7 +51,9 @@ def _tree(folder: str) -> list[tuple[str, list[str]]]:
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=find_packages(include=["regrasp_cell*", "grasp_density*", "haptic_explore*"]),
+    packages=find_packages(
+        include=["regrasp_cell*", "grasp_density*", "box_grasping*", "haptic_explore*"]
+    ),
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -1,7 +1,7 @@
 """Benchmark: MVBB decomposition and box-grasp planning time at about 5,000 points (paper 002).
 
-Ours: grasp_density.mvbb.decompose (hull-flush boxes on directional extremes, O(n log n) cut
-sweep) and grasp_density.box_planner.plan_grasp (k-d-tree collision counting, expert tree
+Ours: box_grasping.mvbb.decompose (hull-flush boxes on directional extremes, O(n log n) cut
+sweep) and box_grasping.planner.plan_grasp (k-d-tree collision counting, expert tree
 trained on the synthetic protocol).  Anchor: the naive decomposition - Open3D's minimal oriented
 bounding box on the raw points at every split and a brute-force cut search that recomputes both
 sub-rectangles for every cut - followed by the same selection with brute-force point counting.
@@ -31,11 +31,11 @@ from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from grasp_density import box_planner as bp
-from grasp_density.demonstrations import synthetic_demonstrations
-from grasp_density.expert_tree import ExpertTree, holdout_mse
-from grasp_density.hand_collision import count_points_in_hand
-from grasp_density.mvbb import Box, Cut, decompose, fit_box
+from box_grasping import planner as bp
+from box_grasping.demonstrations import synthetic_demonstrations
+from box_grasping.expert_tree import ExpertTree, holdout_mse
+from box_grasping.mvbb import Box, Cut, decompose, fit_box
+from regrasp_cell.geometry import count_points_in_hand
 
 
 def _box_surface(n: int, ext, rng: np.random.Generator, center=(0.0, 0.0, 0.0)) -> np.ndarray:

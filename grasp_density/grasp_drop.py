@@ -31,9 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from grasp_density.hand_collision import HandCollisionChecker, HandModel
 from regrasp_cell.fsm.machine import Machine, Transition
-from regrasp_cell.regrasp.task import top_down_hand
+from regrasp_cell.geometry import HandCollisionChecker, HandModel, top_down_hand
 
 # ----------------------------------------------------------------------------- outcomes
 SUCCESS = "success"
@@ -198,20 +197,6 @@ def _unfittable(phase: Phase, initial_s: dict[str, int]) -> bool:
 
 
 # ----------------------------------------------------------------------------- geometry
-def retreat(T_world_grasp: np.ndarray, distance_m: float) -> np.ndarray:
-    """The pre-grasp pose: the grasp moved back along its approach axis z by `distance_m`."""
-    T = np.array(T_world_grasp, dtype=float)
-    T[:3, 3] -= distance_m * T[:3, 2]
-    return T
-
-
-def lifted(T_world_grasp: np.ndarray, height_m: float) -> np.ndarray:
-    """The grasp moved straight up (world z) by `height_m`, orientation kept."""
-    T = np.array(T_world_grasp, dtype=float)
-    T[2, 3] += height_m
-    return T
-
-
 def object_frame(T_world_object: np.ndarray, T_world_grasp: np.ndarray) -> np.ndarray:
     """T_object_grasp: the grasp in the (perceived) object frame."""
     return np.linalg.inv(T_world_object) @ T_world_grasp

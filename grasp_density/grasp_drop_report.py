@@ -17,18 +17,16 @@ import argparse
 import json
 import math
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from grasp_density import grasp_drop as gd
+from grasp_density.data import TrialRow, read_trials
 from grasp_density.projection import integrated_along_axis
 from grasp_density.se3_density import SE3Density
 from regrasp_cell.perception.symmetry import SymmetryGroup, rotation_angle_rad
 
-TRIALS_TOPIC = "/grasp_drop/trials"
 MODE_LABELS = {"initial": "initial densities", "demo": "demonstration-based initial",
                "empirical": "empirical densities", "best": "best achievable grasp"}
 DISPLAY_GAMMA = 0.3
@@ -41,57 +39,6 @@ VIEWS = {  # fixed gripper orientations of the projections: approach direction, 
     "top, close along y": ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0)),
     "side (+x), close along y": ((-1.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
 }
-
-
-@dataclass(frozen=True)
-class TrialRow:
-    """What the report needs of one recorded trial (poses as 4x4, m)."""
-
-    trial_id: int
-    object: str
-    mode: str
-    outcome: str
-    T_object_grasp: np.ndarray | None
-    T_world_perceived: np.ndarray | None
-    T_world_true: np.ndarray | None
-    wall_duration_s: float
-    duration_s: float
-
-
-def _matrix(pose: object) -> np.ndarray:
-    p, q = pose.position, pose.orientation
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-    T[:3, 3] = [p.x, p.y, p.z]
-    return T
-
-
-def read_trials(folder: Path) -> tuple[list[TrialRow], list[str]]:
-    """The campaign's trial records in trial order and notes on skipped bags."""
-    from regrasp_cell.bagio import read_campaign
-
-    read = read_campaign(folder, topics=[TRIALS_TOPIC])
-    rows = []
-    for record in read.trials:
-        msg = record.first(TRIALS_TOPIC)
-        if msg is None:
-            read.skipped.append(f"trial {record.trial_id}: no {TRIALS_TOPIC} record")
-            continue
-        rows.append(TrialRow(
-            int(msg.trial_id), msg.object, msg.mode, msg.outcome,
-            _matrix(msg.grasp_object) if msg.grasp_valid else None,
-            _matrix(msg.object_perceived) if msg.pose_valid else None,
-            _matrix(msg.object_true) if msg.object_true_valid else None,
-            float(msg.wall_duration_s), float(msg.duration_s)))
-    return rows, read.skipped
-
-
-def successful_grasps(folder: Path, object_name: str, mode: str) -> list[np.ndarray]:
-    """T_object_grasp (m) of the successful trials of one object and mode: the set T' of
-    section 4.2 (eq. 10), read back from the campaign's bags."""
-    rows, _ = read_trials(Path(folder))
-    return [r.T_object_grasp for r in rows if r.object == object_name and r.mode == mode
-            and r.outcome == gd.SUCCESS and r.T_object_grasp is not None]
 
 
 def fig15(rows: list[TrialRow]) -> dict[str, dict[str, gd.Counts]]:

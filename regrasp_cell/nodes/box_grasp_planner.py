@@ -11,9 +11,9 @@ Calls `reachability_service` (regrasp_cell_interfaces/srv/CheckReachability, the
 batch IK check) for the kinematic feasibility of each box's grasps, unless
 `check_reachability` is false (every collision-free grasp is then feasible).
 
-The planner is `grasp_density.box_planner.plan_grasp_steps`; its grasp poses come from the expert
-tree saved at `expert_tree_path` (`grasp_density.expert_tree.ExpertTree` npz) or, when the path is
-empty, from the geometric `grasp_density.box_candidates.CenteredPredictor`. The planner yields
+The planner is `box_grasping.planner.plan_grasp_steps`; its grasp poses come from the expert
+tree saved at `expert_tree_path` (`box_grasping.expert_tree.ExpertTree` npz) or, when the path is
+empty, from the geometric `box_grasping.candidates.CenteredPredictor`. The planner yields
 once per box the poses whose feasibility it needs; the service callback sends them to the
 reachability service and awaits the answer, so the executor keeps spinning meanwhile. The
 planning itself runs in the executor's thread: a worker thread was starved of the GIL by a
@@ -34,16 +34,16 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from grasp_density.box_candidates import CenteredPredictor, PosePredictor
-from grasp_density.box_planner import (
+from box_grasping.candidates import CenteredPredictor, PosePredictor
+from box_grasping.expert_tree import ExpertTree
+from box_grasping.mvbb import MIN_EXTENT_M, Box, SplitRule
+from box_grasping.planner import (
     PlannerConfig,
     PlanResult,
     plan_grasp_steps,
     pose7_from_matrix,
 )
-from grasp_density.expert_tree import ExpertTree
-from grasp_density.hand_collision import HandModel
-from grasp_density.mvbb import MIN_EXTENT_M, Box, SplitRule
+from regrasp_cell.geometry import HandModel
 from regrasp_cell.ros.conversions import points_from_cloud
 from regrasp_cell.ros.futures import wait_for, wait_until
 from regrasp_cell.ros.main import run_node
@@ -61,7 +61,7 @@ _T_MEANINGS = ("min_child_volume_m3", "abs_gain_m3", "rel_gain")
 class BoxGraspPlannerConfig:
     frame_id: str = param("world", "frame of the clouds, the grasps and the box markers")
     expert_tree_path: str = param(
-        "", "ExpertTree npz (grasp_density.expert_tree); empty = geometric CenteredPredictor"
+        "", "ExpertTree npz (box_grasping.expert_tree); empty = geometric CenteredPredictor"
     )
     centered_depth_mm: float = param(
         20.0, "CenteredPredictor: TCP depth into the box behind the face (mm, capped at half)"
@@ -183,7 +183,7 @@ def _box_poses(boxes: list[Box]) -> list[Pose]:
 
 
 class BoxGraspPlanner(CellNode):
-    """Answers BoxGraspPlan requests with `grasp_density.box_planner.plan_grasp_steps`."""
+    """Answers BoxGraspPlan requests with `box_grasping.planner.plan_grasp_steps`."""
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("box_grasp_planner", **node_kwargs)

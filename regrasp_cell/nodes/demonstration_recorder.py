@@ -12,7 +12,7 @@ discards it.
 Bags: one rosbag2/MCAP bag per demonstration in `<bag_root>/<campaign>/trial_NNNNNN`, through
 regrasp_cell.bagio.CampaignRecorder (crash-safe index, resumes numbering after a restart),
 with topics `/demo/hand_pose`, `/demo/box_pose` (PoseStamped) and `/demo/events`
-(ExpertDemoEvent).  `expert_demos_from_bags` (grasp_density.expert_demo_bags) turns a campaign
+(ExpertDemoEvent).  `expert_demos_from_bags` (box_grasping.demo_bags) turns a campaign
 into the demonstrations file the expert tree trains on.
 """
 
@@ -28,7 +28,7 @@ from rclpy.serialization import serialize_message
 from regrasp_cell_interfaces.msg import ExpertDemoEvent
 from regrasp_cell_interfaces.srv import ExpertDemoMark
 
-from grasp_density.box_candidates import FACES, SIDES
+from box_grasping.candidates import FACES, SIDES
 from regrasp_cell.bagio import CampaignRecorder, TopicSpec
 from regrasp_cell.ros.conversions import stamp_from_ns
 from regrasp_cell.ros.main import run_node

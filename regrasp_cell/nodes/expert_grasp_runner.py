@@ -4,7 +4,7 @@ A finite-state machine (`EXPERT_TRANSITIONS`, executed by regrasp_cell.fsm) runs
 trial: reset the world with the placement's seed (hidden friction, mass, size, noise), spawn the
 object at its seeded position and yaw (the operator placing it), capture the clouds of the depth
 cameras, split them into object and environment clouds (RANSAC table removal,
-`grasp_density.expert_eval.split_object_environment`), plan, execute (open, pre-grasp
+`box_grasping.evaluation.split_object_environment`), plan, execute (open, pre-grasp
 `approach_m` behind the grasp along the approach axis, straight descent, close), lift
 `lift_m` in `lift_s` and decide success from the gripper alone: the fingers are still apart
 after the lift (GripperState.object_held, the finger-gap test).  Ground truth (the object's
@@ -15,7 +15,7 @@ Methods, on the same placements (trials alternate methods placement by placement
   arm's reachability) -> its chosen grasp;
 - `baseline`: the geometric grasp in the spirit of the paper's [20]: the top-ranked box of the
   same planner's decomposition, TCP at its centre, closing across its shortest side
-  (`expert_eval.baseline_grasps`), the first pose the arm can reach.
+  (`box_grasping.evaluation.baseline_grasps`), the first pose the arm can reach.
 
 Every trial is recorded (TrialEvents for bag_recorder, ExpertGraspTrial on `/expert/trials`,
 the object and environment clouds on `/expert/object_cloud`, `/expert/environment_cloud`); the
@@ -57,7 +57,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 from tqdm import tqdm
 
-from grasp_density.expert_eval import (
+from box_grasping.evaluation import (
     Placement,
     SplitConfig,
     baseline_grasps,

@@ -48,9 +48,9 @@ from regrasp_cell_interfaces.srv import (
 from std_srvs.srv import Trigger
 
 from grasp_density import quaternion as quat
+from grasp_density.data import successful_grasps
 from grasp_density.errors import GraspDensityError
 from grasp_density.grasp_drop import MODES
-from grasp_density.grasp_drop_report import successful_grasps
 from grasp_density.importance import effective_sample_size, empirical_density, resolve_constant
 from grasp_density.se3_density import DEFAULT_SIGMA_R_RAD, DEFAULT_SIGMA_T_MM, SE3Density
 from grasp_density.visual_cues import initial_density

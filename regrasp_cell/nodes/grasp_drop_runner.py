@@ -59,7 +59,7 @@ from tqdm import tqdm
 from grasp_density import grasp_drop as gd
 from grasp_density.grasp_drop import State, Trigger
 from regrasp_cell.fsm.machine import Snapshot
-from regrasp_cell.regrasp.task import top_down_hand
+from regrasp_cell.geometry import lifted, retreat, top_down_hand
 from regrasp_cell.ros import steps
 from regrasp_cell.ros.conversions import (
     cloud_from_points,
@@ -545,7 +545,7 @@ class GraspDropRunner(steps.RunnerSteps, CellNode):
         density; the first feasible candidate is executed. None reachable: not counted; every
         reachable one colliding: E_p, recorded with the densest reachable one."""
         trial = self._need_trial()
-        pairs = [(gd.retreat(T, self.config.approach_m), T) for T, _ in trial.candidates]
+        pairs = [(retreat(T, self.config.approach_m), T) for T, _ in trial.candidates]
         poses = PoseArray(poses=[pose_from_matrix(T) for pair in pairs for T in pair])
         poses.header.frame_id = "world"
         answer = await self._call(self._reach, CheckReachability.Request(poses=poses),
@@ -591,7 +591,7 @@ class GraspDropRunner(steps.RunnerSteps, CellNode):
         trial = self._need_trial()
         T = trial.T_world_grasp
         await self._gripper(GripperCommand.Goal.OPEN, "open")
-        pre = gd.retreat(T, self.config.approach_m)
+        pre = retreat(T, self.config.approach_m)
         via = np.array(pre)
         via[2, 3] = max(pre[2, 3], self.config.transit_height_m)
         result = await self._move_to(via, "above the pre-grasp", linear=False)
@@ -619,7 +619,7 @@ class GraspDropRunner(steps.RunnerSteps, CellNode):
 
     async def _lift(self) -> tuple[Trigger, str]:
         trial = self._need_trial()
-        result = await self._move_to(gd.lifted(trial.T_world_grasp, self.config.lift_m), "lift",
+        result = await self._move_to(lifted(trial.T_world_grasp, self.config.lift_m), "lift",
                                      linear=True)
         failure = self._move_failure(result, "lift")
         if failure is not None:

@@ -63,21 +63,20 @@ from std_msgs.msg import Header
 from tqdm import tqdm
 
 from regrasp_cell.fsm.machine import Machine, Snapshot, Transition
+from regrasp_cell.geometry import lifted, retreat, top_down_hand
 from regrasp_cell.perception.state import regrasp_state
 from regrasp_cell.regrasp.task import (
+    MM,
     ActionSpace,
     PlacePose,
     hand_pose,
     hand_roi,
-    lifted,
     platform_edge,
     platform_roi,
     platform_state,
     queue_roi,
-    retreat,
     sample_platform_pick,
     top_down_grasp,
-    top_down_hand,
 )
 from regrasp_cell.ros import steps
 from regrasp_cell.ros.conversions import (
@@ -870,16 +869,16 @@ class RegraspRunner(steps.RunnerSteps, CellNode):
     async def _grasp_and_lift(self, T_grasp: np.ndarray, what: str) -> GripperCommand.Result:
         await self._gripper(GripperCommand.Goal.OPEN, f"open before {what}",
                             speed_m_s=self.config.pregrasp_open_speed_m_s)
-        await self._move_to(retreat(T_grasp, self.config.approach_mm), f"{what} approach",
+        await self._move_to(retreat(T_grasp, self.config.approach_mm * MM), f"{what} approach",
                             transit=True)
         await self._move_to(T_grasp, what)
         result = await self._gripper(GripperCommand.Goal.CLOSE, f"close at {what}")
-        await self._move_to(lifted(T_grasp, self.config.lift_mm), f"{what} lift")
+        await self._move_to(lifted(T_grasp, self.config.lift_mm * MM), f"{what} lift")
         return result
 
     def _measure_pose(self) -> np.ndarray:
         """Where in-hand states are measured: above the place pose, in view of the cameras."""
-        return lifted(self.place.pose(self.edge), self.config.lift_mm)
+        return lifted(self.place.pose(self.edge), self.config.lift_mm * MM)
 
     async def _pick_queue(self) -> tuple[Trigger, str]:
         self._pick_attempts += 1
@@ -909,10 +908,10 @@ class RegraspRunner(steps.RunnerSteps, CellNode):
 
     async def _release(self) -> tuple[Trigger, str]:
         T_place = self.place.pose(self.edge)
-        await self._move_to(lifted(T_place, self.config.lift_mm), "above the place pose")
+        await self._move_to(lifted(T_place, self.config.lift_mm * MM), "above the place pose")
         await self._move_to(T_place, "place pose")
         await self._gripper(GripperCommand.Goal.OPEN, "release")
-        await self._move_to(retreat(T_place, self.config.approach_mm), "retreat", transit=True)
+        await self._move_to(retreat(T_place, self.config.approach_mm * MM), "retreat", transit=True)
         self.cube, self.s_in_hand, self.platform_estimate = Cube.ON_PLATFORM, None, None
         return Trigger.RELEASED, "cube released onto the platform"
 
@@ -925,11 +924,11 @@ class RegraspRunner(steps.RunnerSteps, CellNode):
         trial.a = self.space.sample(trial.rng)
         self._along_edge_mm = self.place.along_edge_mm
         T_place = self.place.pose(self.edge)
-        await self._move_to(lifted(T_place, self.config.lift_mm), "above the place pose")
+        await self._move_to(lifted(T_place, self.config.lift_mm * MM), "above the place pose")
         await self._move_to(T_place, "place pose")
         await self._gripper(GripperCommand.Goal.OPEN, "release on the platform")
-        await self._move_to(retreat(T_place, self.config.approach_mm), "retreat from the place",
-                            transit=True)
+        await self._move_to(retreat(T_place, self.config.approach_mm * MM),
+                            "retreat from the place", transit=True)
         self.cube, self.s_in_hand, self.platform_estimate = Cube.ON_PLATFORM, None, None
         return Trigger.PLACED, "released from the place height"
 

@@ -17,13 +17,14 @@ import numpy as np
 import pybullet as p
 from scipy.spatial.transform import Rotation
 
+from regrasp_cell.geometry import lifted, retreat
 from regrasp_cell.perception.state import regrasp_state
 from regrasp_cell.sim.robot import FINGER_JOINTS
 from regrasp_cell.sim.scene import SceneConfig
 from regrasp_cell.sim.world import SimWorld
 
 from .dataset import IN_HAND, PLATFORM
-from .task import PlacePose, hand_pose, lifted, platform_edge, retreat
+from .task import PlacePose, hand_pose, platform_edge
 
 MM = 1e-3
 
@@ -100,10 +101,10 @@ class SimulatorBaseline:
         self._gripper(close=True)
         self._gripper(close=False)
         world.step_for(self.settle_s)
-        if not self._move(retreat(T_place, self.approach_mm)):
+        if not self._move(retreat(T_place, self.approach_mm * MM)):
             return False, np.full(3, np.nan)
         T_grasp = hand_pose(self.edge, a, along_edge_mm=self.place.along_edge_mm)
-        if not self._move(retreat(T_grasp, self.approach_mm)):
+        if not self._move(retreat(T_grasp, self.approach_mm * MM)):
             return False, np.full(3, np.nan)
         return self._grasp_and_lift(T_grasp)
 
@@ -121,7 +122,7 @@ class SimulatorBaseline:
         T_cube = self.edge.T_world_edge @ T_edge_cube
         world.set_pose(self.cube, T_cube[:3, 3], Rotation.from_matrix(T_cube[:3, :3]).as_quat())
         T_grasp = hand_pose(self.edge, a, along_edge_mm=y_mm)
-        T_approach = retreat(T_grasp, self.approach_mm)
+        T_approach = retreat(T_grasp, self.approach_mm * MM)
         solution = robot.inverse_kinematics(
             T_approach[:3, 3], Rotation.from_matrix(T_approach[:3, :3]).as_quat()
         )
@@ -135,7 +136,7 @@ class SimulatorBaseline:
         if not self._move(T_grasp):
             return False, np.full(3, np.nan)
         self._gripper(close=True)
-        self._move(lifted(T_grasp, self.lift_mm))
+        self._move(lifted(T_grasp, self.lift_mm * MM))
         if not world.gripper.object_held():
             return False, np.full(3, np.nan)
         position, quat = robot.tool_pose()

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from regrasp_cell.geometry import top_down_hand
 from regrasp_cell.perception.state import fold_theta
 from regrasp_cell.sim.scene import CubeQueueConfig, SceneConfig
 
@@ -109,20 +110,6 @@ def action_of_hand(edge: PlatformEdge, T_world_hand: np.ndarray) -> tuple[np.nda
     alpha = math.atan2(-R[0, 2], -R[2, 2])
     p = T[:3, 3] / MM
     return np.array([p[0], p[2], alpha]), float(p[1])
-
-
-def retreat(T_world_hand: np.ndarray, distance_mm: float) -> np.ndarray:
-    """The hand pose backed off by `distance_mm` along -hand z (approach / pre-grasp pose)."""
-    T = np.array(T_world_hand, dtype=float)
-    T[:3, 3] -= distance_mm * MM * T[:3, 2]
-    return T
-
-
-def lifted(T_world_hand: np.ndarray, height_mm: float) -> np.ndarray:
-    """The hand pose raised by `height_mm` in world z."""
-    T = np.array(T_world_hand, dtype=float)
-    T[2, 3] += height_mm * MM
-    return T
 
 
 @dataclass(frozen=True)
@@ -244,16 +231,6 @@ def sample_platform_pick(
     z = rng.uniform(*space.z_mm)
     alpha = rng.uniform(*space.alpha_rad)
     return np.array([d, z, alpha])
-
-
-def top_down_hand(position_m: object, yaw_rad: float = 0.0) -> np.ndarray:
-    """T_world_hand at `position_m` with the approach axis z straight down and the hand x axis
-    turned `yaw_rad` about world z from world x (home poses, drops, top-down grasps)."""
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    hand = np.eye(4)
-    hand[:3, :3] = [[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]]
-    hand[:3, 3] = np.asarray(position_m, dtype=float)
-    return hand
 
 
 def top_down_grasp(T_world_cube: np.ndarray) -> np.ndarray:

@@ -48,7 +48,8 @@ from rosgraph_msgs.msg import Clock as RosClock
 from scipy.spatial.transform import Rotation
 from std_msgs.msg import Header
 
-from regrasp_cell.regrasp.task import PlatformEdge, on_platform, platform_edge, top_down_hand
+from regrasp_cell.geometry import top_down_hand
+from regrasp_cell.regrasp.task import PlatformEdge, on_platform, platform_edge
 from regrasp_cell.ros.conversions import (
     cloud_from_points,
     matrix_from_pose,

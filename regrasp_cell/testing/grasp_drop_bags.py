@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from grasp_density.data import TRIALS_TOPIC
 from grasp_density.grasp_drop import error_class
-from grasp_density.grasp_drop_report import TRIALS_TOPIC
 from regrasp_cell.bagio import CampaignRecorder, TopicSpec
 from regrasp_cell.bagio.typestore import cell_typestore
 

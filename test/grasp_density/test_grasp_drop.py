@@ -114,8 +114,6 @@ def test_planner_reports_floor_and_object_collisions():
 
 def test_geometry_helpers():
     T = _top_down(0.5, 0.0, 0.1)
-    assert gd.retreat(T, 0.08)[:3, 3] == pytest.approx([0.5, 0.0, 0.18])
-    assert gd.lifted(T, 0.15)[:3, 3] == pytest.approx([0.5, 0.0, 0.25])
     T_obj = _top_down(0.4, 0.1, 0.0)
     assert T_obj @ gd.object_frame(T_obj, T) == pytest.approx(T)
     drop = gd.drop_pose(np.random.default_rng(1), (0.5, 0.0), 0.05, 0.5)

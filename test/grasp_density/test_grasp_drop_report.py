@@ -10,14 +10,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from grasp_density.grasp_drop_report import (
-    TrialRow,
-    fig15,
-    main,
-    pose_errors,
-    read_trials,
-    successful_grasps,
-)
+from grasp_density.data import TrialRow, read_trials, successful_grasps
+from grasp_density.grasp_drop_report import fig15, main, pose_errors
 from grasp_density.se3_density import SE3Density
 from regrasp_cell.testing.grasp_drop_bags import write_grasp_drop_campaign
 

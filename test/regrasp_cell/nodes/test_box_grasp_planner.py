@@ -13,9 +13,9 @@ from regrasp_cell_interfaces.srv import BoxGraspPlan, CheckReachability
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
-from grasp_density.box_planner import PlannerConfig, plan_grasp, pose7_from_matrix
-from grasp_density.demonstrations import synthetic_demonstrations
-from grasp_density.expert_tree import ExpertTree
+from box_grasping.demonstrations import synthetic_demonstrations
+from box_grasping.expert_tree import ExpertTree
+from box_grasping.planner import PlannerConfig, plan_grasp, pose7_from_matrix
 from regrasp_cell.nodes.box_grasp_planner import BoxGraspPlanner, BoxGraspPlannerConfig
 from regrasp_cell.ros.conversions import (
     cloud_from_points,

@@ -8,7 +8,7 @@ from rclpy.parameter import Parameter
 from regrasp_cell_interfaces.srv import ExpertDemoMark
 from scipy.spatial.transform import Rotation
 
-from grasp_density.expert_demo_bags import demonstrations_from_campaign
+from box_grasping.demo_bags import demonstrations_from_campaign
 from regrasp_cell.bagio import read_index
 from regrasp_cell.nodes.demonstration_recorder import DemonstrationRecorder
 from regrasp_cell.ros.qos import COMMAND_QOS

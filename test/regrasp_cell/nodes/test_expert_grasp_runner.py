@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from grasp_density.box_candidates import face_frame, pose_from_vector, tree_input
-from grasp_density.demonstrations import Demonstration, protocol
-from grasp_density.expert_tree import ExpertTree
-from grasp_density.sim_demonstrator import DemonstratorConfig, aimed_face_pose
+from box_grasping.candidates import face_frame, pose_from_vector, tree_input
+from box_grasping.demonstrations import Demonstration, protocol
+from box_grasping.expert_tree import ExpertTree
+from box_grasping.sim_demonstrator import DemonstratorConfig, aimed_face_pose
 from regrasp_cell.bagio import read_campaign
 from regrasp_cell.ros.conversions import points_from_cloud
 

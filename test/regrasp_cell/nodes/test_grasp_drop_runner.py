@@ -19,7 +19,7 @@ from regrasp_cell_interfaces.srv import GraspDensityEvaluate, GraspDensitySetPar
 from scipy.spatial.transform import Rotation
 
 from grasp_density import grasp_drop as gd
-from grasp_density.grasp_drop_report import TRIALS_TOPIC, read_trials
+from grasp_density.data import TRIALS_TOPIC, read_trials
 from grasp_density.se3_density import SE3Density
 from regrasp_cell.bagio import read_campaign
 from regrasp_cell.nodes.grasp_density_server import GraspDensityServer

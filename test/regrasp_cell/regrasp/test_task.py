@@ -16,16 +16,13 @@ from regrasp_cell.regrasp.task import (
     PlacePose,
     action_of_hand,
     hand_pose,
-    lifted,
     on_platform,
     platform_edge,
     platform_roi,
     platform_state,
     queue_roi,
-    retreat,
     sample_platform_pick,
     top_down_grasp,
-    top_down_hand,
 )
 from regrasp_cell.sim.scene import PlatformConfig, SceneConfig
 from regrasp_cell.sim.world import SimWorld
@@ -133,14 +130,6 @@ def test_action_of_hand_inverts_hand_pose() -> None:
         assert along_back == pytest.approx(along, abs=1e-9)
 
 
-def test_retreat_and_lift() -> None:
-    edge = platform_edge(SceneConfig())
-    T = hand_pose(edge, [20.0, 40.0, math.pi / 2])
-    np.testing.assert_allclose(retreat(T, 50.0)[:3, 3] - T[:3, 3], 0.05 * -T[:3, 2], atol=1e-12)
-    np.testing.assert_allclose(lifted(T, 80.0)[:3, 3] - T[:3, 3], [0, 0, 0.08], atol=1e-12)
-    np.testing.assert_allclose(retreat(T, 50.0)[:3, :3], T[:3, :3])
-
-
 def test_platform_state_by_hand() -> None:
     edge = platform_edge(SceneConfig())
     st = platform_state(edge, cube_on_edge(edge, 30.0, along_mm=-12.0, yaw=0.3))
@@ -219,13 +208,3 @@ def test_crop_boxes_hold_what_they_should() -> None:
     table_cube[2, 3] = 0.025
     assert not np.all(lo <= table_cube[:3, 3])
     assert not on_platform(edge, table_cube, cube_size_mm=50.0)
-
-
-def test_top_down_hand_is_the_yawed_downward_hand() -> None:
-    for yaw in (0.0, 0.7, -2.5):
-        T = top_down_hand([0.4, -0.1, 0.3], yaw)
-        c, s = np.cos(yaw), np.sin(yaw)
-        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        np.testing.assert_allclose(T[:3, :3], Rz @ np.diag([1.0, -1.0, -1.0]), atol=1e-15)
-        np.testing.assert_allclose(T[:3, 3], [0.4, -0.1, 0.3])
-        assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0)

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from grasp_density.box_planner import baseline_center_grasps
-from grasp_density.mvbb import Box
+from box_grasping.mvbb import Box
+from box_grasping.planner import baseline_center_grasps
 from regrasp_cell.perception.segmentation import dbscan_clusters, remove_planes
 from regrasp_cell.sim.objects import object_mesh
 

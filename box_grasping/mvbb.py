@@ -31,7 +31,7 @@ import open3d as o3d
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.transform import Rotation
 
-from grasp_density.mvbb_errors import CloudError
+from box_grasping.errors import CloudError
 
 __all__ = [
     "Box",

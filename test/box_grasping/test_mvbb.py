@@ -5,8 +5,8 @@ import open3d as o3d
 import pytest
 from scipy.spatial.transform import Rotation
 
-from grasp_density.mvbb import MIN_EXTENT_M, SplitRule, best_cut, decompose, fit_box
-from grasp_density.mvbb_errors import CloudError
+from box_grasping.errors import CloudError
+from box_grasping.mvbb import MIN_EXTENT_M, SplitRule, best_cut, decompose, fit_box
 
 
 def box_surface(n, ext, rng, center=(0.0, 0.0, 0.0)):

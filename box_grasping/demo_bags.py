@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from grasp_density.demonstrations import Demonstration, save_demonstrations
+from box_grasping.demonstrations import Demonstration, save_demonstrations
 from regrasp_cell.bagio import read_bag, read_index
 from regrasp_cell.bagio.errors import BagReadError
 

@@ -1,6 +1,6 @@
 """`expert_demonstrate`: the Sec. III protocol in simulation, then the Sec. II-B tree and its MSE.
 
-Runs the scripted demonstrator (`grasp_density.sim_demonstrator`) over the protocol (56 boxes,
+Runs the scripted demonstrator (`box_grasping.sim_demonstrator`) over the protocol (56 boxes,
 216 grasps x repetitions), writes the kept demonstrations (`demonstrations.json`, the format of
 real ones, source "synthetic_sim"), every attempt (`attempts.jsonl`), the tree fitted on them
 (`expert_tree.npz`, what box_grasp_planner loads) and `summary.json` with the counts and the
@@ -19,9 +19,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from grasp_density.demonstrations import load_demonstrations, protocol, save_demonstrations
-from grasp_density.expert_tree import ExpertTree, holdout_mse
-from grasp_density.sim_demonstrator import DemonstratorConfig, SimDemonstrator
+from box_grasping.demonstrations import load_demonstrations, protocol, save_demonstrations
+from box_grasping.expert_tree import ExpertTree, holdout_mse
+from box_grasping.sim_demonstrator import DemonstratorConfig, SimDemonstrator
 
 
 def _parser() -> argparse.ArgumentParser:

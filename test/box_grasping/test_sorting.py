@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from grasp_density.box_sorting import sort_boxes
-from grasp_density.mvbb import Box
+from box_grasping.mvbb import Box
+from box_grasping.sorting import sort_boxes
 
 
 def cube_box(center, edge):

@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from grasp_density.box_planner import (
+from box_grasping.mvbb import MIN_EXTENT_M, SplitRule, fit_box
+from box_grasping.planner import (
     PlannerConfig,
     baseline_center_grasps,
     plan_grasp,
     plan_grasp_steps,
 )
-from grasp_density.hand_collision import HandModel, count_points_in_hand
-from grasp_density.mvbb import MIN_EXTENT_M, SplitRule, fit_box
+from regrasp_cell.geometry import HandModel, count_points_in_hand
 
 
 def box_on_table(rng, ext=(0.05, 0.04, 0.12), n=3000, yaw=0.6):
@@ -164,7 +164,7 @@ def test_baseline_center_grasps():
 def test_pose7_and_box_quaternion():
     from scipy.spatial.transform import Rotation
 
-    from grasp_density.box_planner import pose7_from_matrix
+    from box_grasping.planner import pose7_from_matrix
 
     R = Rotation.from_euler("xyz", [0.1, 0.2, 0.3])
     T = np.eye(4)

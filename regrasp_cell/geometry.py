@@ -1,5 +1,11 @@
-"""Collision test of Algorithm 3 (paper 002, Sec. II-C): points inside boxes approximating the hand.
+"""Hand geometry shared by the cells, in metres: hand poses and the hand's collision volume.
 
+Pose helpers (4x4 ``T_world_hand``, hand z the approach axis): `top_down_hand` (home poses,
+drops, top-down grasps), `retreat` (the pre-grasp pose backed off along the approach axis) and
+`lifted` (raised in world z).  Used by the regrasp cell (paper 000), grasp-and-drop (paper 001)
+and the box planner (paper 002).
+
+Collision test of Algorithm 3 (paper 002, Sec. II-C): points inside boxes approximating the hand.
 The paper approximates the hand by one virtual cuboid and discards a grasp when more than a
 threshold of object-cloud points (or of environment-cloud points) lie inside it.  For the
 Panda's parallel-jaw hand the volume between the open jaws must stay free for the object, so
@@ -7,19 +13,60 @@ the default model is three cuboids in the TCP frame (x_h, y_h closing axis, z_h 
 between the fingertip pads): the hand body ("palm") behind the fingers and the two fingers at
 full opening; `HandModel.single_box` gives the paper's single cuboid.  Dimensions approximate
 franka_panda/panda.urdf (TCP 103.4 mm beyond the flange, finger base 58.4 mm beyond it,
-80 mm maximum opening).
+80 mm maximum opening).  Grasp-and-drop (paper 001) uses the same test for its planner check.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from grasp_density.mvbb import as_cloud
+__all__ = [
+    "HandCollisionChecker",
+    "HandModel",
+    "count_points_in_hand",
+    "lifted",
+    "retreat",
+    "top_down_hand",
+]
 
-__all__ = ["HandCollisionChecker", "HandModel", "count_points_in_hand"]
+
+def top_down_hand(position_m: object, yaw_rad: float = 0.0) -> np.ndarray:
+    """T_world_hand at `position_m` with the approach axis z straight down and the hand x axis
+    turned `yaw_rad` about world z from world x (home poses, drops, top-down grasps)."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    hand = np.eye(4)
+    hand[:3, :3] = [[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]]
+    hand[:3, 3] = np.asarray(position_m, dtype=float)
+    return hand
+
+
+def retreat(T_world_hand: np.ndarray, distance_m: float) -> np.ndarray:
+    """The pre-grasp pose: the hand backed off by `distance_m` along -hand z (its approach axis)."""
+    T = np.array(T_world_hand, dtype=float)
+    T[:3, 3] -= distance_m * T[:3, 2]
+    return T
+
+
+def lifted(T_world_hand: np.ndarray, height_m: float) -> np.ndarray:
+    """The hand raised by `height_m` in world z, orientation kept."""
+    T = np.array(T_world_hand, dtype=float)
+    T[2, 3] += height_m
+    return T
+
+
+def _cloud(points: object) -> np.ndarray:
+    """The (n, 3) finite cloud of `points`, or ValueError naming what is wrong."""
+    arr = np.asarray(points, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"points must have shape (n, 3), got {arr.shape}")
+    finite = np.isfinite(arr).all(axis=1)
+    if not finite.all():
+        raise ValueError(f"points holds {int((~finite).sum())} non-finite rows")
+    return arr
 
 
 @dataclass(frozen=True)
@@ -87,7 +134,7 @@ class HandCollisionChecker:
 
     def __init__(self, points: np.ndarray, hand: HandModel | None = None, *, cell_m: float = 0.04):
         self.hand = hand or HandModel.panda()
-        self.points = as_cloud(points)
+        self.points = _cloud(points)
         self.tree = cKDTree(self.points) if len(self.points) else None
         centers, radii, inner = [], [], []
         for c, e in zip(self.hand.centers, self.hand.extents, strict=True):
@@ -166,7 +213,7 @@ def count_points_in_hand(
     faster when one cloud is tested against many poses.
     """
     hand = hand or HandModel.panda()
-    pts = as_cloud(points)
+    pts = _cloud(points)
     T = np.asarray(T_world_hand, dtype=float)
     if T.ndim == 2:
         T = T[None]

@@ -38,8 +38,9 @@ import pybullet as p
 import pybullet_data
 from scipy.spatial.transform import Rotation
 
-from grasp_density.box_candidates import face_frame, pose_from_vector, tree_input
-from grasp_density.demonstrations import Demonstration, DemoSpec
+from box_grasping.candidates import face_frame, pose_from_vector, tree_input
+from box_grasping.demonstrations import Demonstration, DemoSpec
+from regrasp_cell import geometry
 
 __all__ = ["AttemptLog", "DemonstratorConfig", "SimDemonstrator", "aimed_face_pose"]
 
@@ -286,8 +287,7 @@ class SimDemonstrator:
         T_world_box[:3, 3] = (0.0, 0.0, 0.5)
         self._place_box(dims, T_world_box)
         T_world_aim = T_world_box @ T_box_aim
-        T_pre = T_world_aim.copy()
-        T_pre[:3, 3] -= cfg.approach_m * T_world_aim[:3, 2]
+        T_pre = geometry.retreat(T_world_aim, cfg.approach_m)
         self._teleport(T_pre)
         self._fingers(2 * MAX_FINGER_M, cfg.grip_force_N)
         self._step(0.05)
@@ -299,8 +299,7 @@ class SimDemonstrator:
         z0 = self._box_pose()[2, 3]
         self._release_box()
         T_start = self._tcp_pose()
-        T_lift = T_start.copy()
-        T_lift[2, 3] += cfg.lift_m
+        T_lift = geometry.lifted(T_start, cfg.lift_m)
         self._move_tcp(T_start, T_lift, cfg.lift_s)
         rise = float(self._box_pose()[2, 3] - z0)
         gap = self._gap_m()

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from grasp_density.box_candidates import (
+from box_grasping.candidates import (
     CenteredPredictor,
     candidate_grasps,
     canonicalize_face_pose,
@@ -13,7 +13,7 @@ from grasp_density.box_candidates import (
     pose_to_vector,
     tree_input,
 )
-from grasp_density.mvbb import Box
+from box_grasping.mvbb import Box
 
 
 @pytest.fixture

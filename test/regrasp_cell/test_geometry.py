@@ -1,10 +1,22 @@
-"""Point counting inside the boxes approximating the hand (Alg. 3, CheckCollisions)."""
+"""Shared hand geometry: the pose helpers (m) and point counting inside the boxes approximating
+the hand (Alg. 3, CheckCollisions)."""
+
+import math
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from grasp_density.hand_collision import HandCollisionChecker, HandModel, count_points_in_hand
+from regrasp_cell.geometry import (
+    HandCollisionChecker,
+    HandModel,
+    count_points_in_hand,
+    lifted,
+    retreat,
+    top_down_hand,
+)
+from regrasp_cell.regrasp.task import MM, hand_pose, platform_edge
+from regrasp_cell.sim.scene import SceneConfig
 
 
 def pose(R, t):
@@ -67,3 +79,29 @@ def test_single_box_and_validation():
         count_points_in_hand(pts, np.eye(3), hand)
     with pytest.raises(ValueError, match="extents"):
         HandModel(np.zeros((1, 3)), np.array([[0.1, -0.1, 0.1]]))
+
+
+def test_top_down_hand_is_the_yawed_downward_hand() -> None:
+    for yaw in (0.0, 0.7, -2.5):
+        T = top_down_hand([0.4, -0.1, 0.3], yaw)
+        c, s = np.cos(yaw), np.sin(yaw)
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        np.testing.assert_allclose(T[:3, :3], Rz @ np.diag([1.0, -1.0, -1.0]), atol=1e-15)
+        np.testing.assert_allclose(T[:3, 3], [0.4, -0.1, 0.3])
+        assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0)
+
+
+def test_retreat_and_lift_of_a_regrasp_hand_pose() -> None:
+    """The regrasp cell's call: its mm parameters converted at the call site."""
+    edge = platform_edge(SceneConfig())
+    T = hand_pose(edge, [20.0, 40.0, math.pi / 2])
+    np.testing.assert_allclose(retreat(T, 50.0 * MM)[:3, 3] - T[:3, 3], 0.05 * -T[:3, 2],
+                               atol=1e-12)
+    np.testing.assert_allclose(lifted(T, 80.0 * MM)[:3, 3] - T[:3, 3], [0, 0, 0.08], atol=1e-12)
+    np.testing.assert_allclose(retreat(T, 50.0 * MM)[:3, :3], T[:3, :3])
+
+
+def test_retreat_and_lift_of_a_top_down_grasp() -> None:
+    T = top_down_hand([0.5, 0.0, 0.1])
+    assert retreat(T, 0.08)[:3, 3] == pytest.approx([0.5, 0.0, 0.18])
+    assert lifted(T, 0.15)[:3, 3] == pytest.approx([0.5, 0.0, 0.25])

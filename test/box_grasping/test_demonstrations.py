@@ -5,7 +5,7 @@ import itertools
 import numpy as np
 import pytest
 
-from grasp_density.demonstrations import (
+from box_grasping.demonstrations import (
     EDGE_VALUES_MM,
     Demonstration,
     load_demonstrations,

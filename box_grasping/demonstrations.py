@@ -10,7 +10,7 @@ three repetitions: 648 demonstrations, the paper's count.
 
 Box frame: origin at the box centre, axes along its edges, `box_dims_m` the edge lengths along
 x, y, z (the protocol lists them in decreasing order).  The hand pose is T_box_hand of the
-gripper's TCP frame (see box_candidates for the hand axes).  `source` labels where a record
+gripper's TCP frame (see box_grasping.candidates for the hand axes).  `source` labels where a record
 comes from: "human_mocap" (tracked real demonstrations), "synthetic_sim" (the scripted
 demonstrator in the simulator), "synthetic_model" (`synthetic_demonstrations`, a parametric
 stand-in used by tests and benchmarks).
@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from grasp_density.box_candidates import face_frame, pose_from_vector, tree_input
+from box_grasping.candidates import face_frame, pose_from_vector, tree_input
 
 __all__ = [
     "EDGE_VALUES_MM",

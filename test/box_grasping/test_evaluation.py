@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from grasp_density.expert_eval import (
+from box_grasping.evaluation import (
     SplitConfig,
     baseline_grasps,
     placements,
@@ -13,7 +13,7 @@ from grasp_density.expert_eval import (
     split_object_environment,
     trial_schedule,
 )
-from grasp_density.expert_report import TrialRow, summarize, wilson_interval
+from box_grasping.report import TrialRow, summarize, wilson_interval
 from regrasp_cell.sim.objects import object_names
 
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from grasp_density.box_candidates import face_frame
-from grasp_density.demonstrations import DemoSpec, load_demonstrations, save_demonstrations
-from grasp_density.expert_demo_cli import main as demo_cli
-from grasp_density.sim_demonstrator import DemonstratorConfig, SimDemonstrator
+from box_grasping.candidates import face_frame
+from box_grasping.cli import main as demo_cli
+from box_grasping.demonstrations import DemoSpec, load_demonstrations, save_demonstrations
+from box_grasping.sim_demonstrator import DemonstratorConfig, SimDemonstrator
 
 FITS = DemoSpec((60, 45, 30), "+z", "other")      # jaws close across 45 mm
 TOO_WIDE = DemoSpec((90, 90, 90), "+z", "short")  # 90 mm across the 80 mm opening

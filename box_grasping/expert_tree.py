@@ -1,10 +1,10 @@
 """The expert model of paper 002, Sec. II-B: a Decision Tree Regressor from box to hand pose.
 
 x (3, mm): the box as seen from the grasped face, (extent along the thumb axis, extent across
-the jaws, extent along the face normal) - see box_candidates.tree_input; one demonstration gives
+the jaws, extent along the face normal) - see candidates.tree_input; one demonstration gives
 one sample whatever face it used, so the tree learns "how to grasp a face of this box".
 y (6): the TCP pose in the face frame, position in mm and rotation vector in rad, after folding
-the face's rotational symmetry (box_candidates.canonicalize_face_pose) so that the same grasp
+the face's rotational symmetry (candidates.canonicalize_face_pose) so that the same grasp
 demonstrated with the hand turned by 180 deg gives the same target.
 
 scikit-learn DecisionTreeRegressor(max_depth=8) as in the paper (multi-output: squared error
@@ -21,14 +21,14 @@ from pathlib import Path
 import numpy as np
 from sklearn.tree import DecisionTreeRegressor
 
-from grasp_density.box_candidates import (
+from box_grasping.candidates import (
     canonicalize_face_pose,
     face_frame,
     pose_to_vector,
     tree_input,
 )
-from grasp_density.demonstrations import Demonstration
-from grasp_density.mvbb_errors import NotFittedError
+from box_grasping.demonstrations import Demonstration
+from box_grasping.errors import NotFittedError
 
 __all__ = ["ExpertTree", "holdout_mse", "training_set"]
 

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from sklearn.tree import DecisionTreeRegressor
 
-from grasp_density.box_candidates import face_frame
-from grasp_density.demonstrations import Demonstration, synthetic_demonstrations
-from grasp_density.expert_tree import ExpertTree, holdout_mse, training_set
-from grasp_density.mvbb_errors import NotFittedError
+from box_grasping.candidates import face_frame
+from box_grasping.demonstrations import Demonstration, synthetic_demonstrations
+from box_grasping.errors import NotFittedError
+from box_grasping.expert_tree import ExpertTree, holdout_mse, training_set
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from grasp_density.mvbb import Box, as_cloud
+from box_grasping.mvbb import Box, as_cloud
 
 __all__ = ["BoxRanking", "sort_boxes"]
 

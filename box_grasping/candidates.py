@@ -32,7 +32,7 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from grasp_density.mvbb import Box
+from box_grasping.mvbb import Box
 
 __all__ = [
     "FACES",

@@ -9,7 +9,7 @@ Algorithm 3: discard grasps with more than a threshold of object-cloud or enviro
 points inside the hand boxes (and, for the parallel jaw, grasps whose jaw span is below the box
 width); CandGraspSelection takes "the one with the thumb aligned with the longest side of
 BoxCand": the order is |x_h . longest box axis| decreasing (x_h is the thumb axis, see
-box_candidates), then fewer colliding points, then approach closest to straight down (our
+candidates), then fewer colliding points, then approach closest to straight down (our
 tie-breaks; the paper names none); KinFeasibility is the `feasible` callback.  The paper calls it
 on one grasp at a time and removes rejected ones; we pass all remaining grasps of the box in
 selection order in one call and take the first accepted one - the same choice with one
@@ -27,10 +27,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from grasp_density.box_candidates import FACES, SIDES, PosePredictor, candidate_grasps
-from grasp_density.box_sorting import sort_boxes
-from grasp_density.hand_collision import HandCollisionChecker, HandModel
-from grasp_density.mvbb import Box, SplitRule, decompose
+from box_grasping.candidates import FACES, SIDES, PosePredictor, candidate_grasps
+from box_grasping.mvbb import Box, SplitRule, decompose
+from box_grasping.sorting import sort_boxes
+from regrasp_cell.geometry import HandCollisionChecker, HandModel
 
 __all__ = [
     "PlanResult",
@@ -165,7 +165,7 @@ def plan_grasp(
 
     feasible(poses (n, 4, 4)) -> bool (n,): kinematic feasibility (the robot driver's
     reachability service); None accepts every pose.  predictor: the expert tree (anything with
-    predict(X (n, 3) mm) -> (n, 6)); None uses box_candidates.CenteredPredictor.
+    predict(X (n, 3) mm) -> (n, 6)); None uses candidates.CenteredPredictor.
     Bad clouds (wrong shape) raise ValueError; empty or too small clouds, and no feasible
     grasp, return ok=False with a reason.  Non-finite rows are dropped and counted; clouds above
     the caps are randomly subsampled (seeded).
