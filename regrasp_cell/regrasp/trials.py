@@ -50,22 +50,21 @@ from regrasp_cell.campaign import (
 )
 from regrasp_cell.campaign.config import CampaignConfig
 from regrasp_cell.fsm.machine import Machine, Transition
+from regrasp_cell.geometry import lifted, retreat, top_down_hand
 from regrasp_cell.perception.state import regrasp_state
 from regrasp_cell.regrasp.records import Condition, Outcome, RegraspTrialRecord
 from regrasp_cell.regrasp.task import (
+    MM,
     ActionSpace,
     PlacePose,
     hand_pose,
     hand_roi,
-    lifted,
     platform_edge,
     platform_roi,
     platform_state,
     queue_roi,
-    retreat,
     sample_platform_pick,
     top_down_grasp,
-    top_down_hand,
 )
 from regrasp_cell.sim.scene import SceneConfig
 
@@ -569,7 +568,7 @@ class RegraspTrials:
 
     def _measure_pose(self) -> np.ndarray:
         """Where in-hand states are measured: above the place pose, in view of the cameras."""
-        return lifted(self.place.pose(self.edge), self.config.lift_mm)
+        return lifted(self.place.pose(self.edge), self.config.lift_mm * MM)
 
     def _view_poses(self) -> list[np.ndarray]:
         """In-hand view poses: the measure pose, then turned about the vertical through the
@@ -689,11 +688,11 @@ class RegraspTrials:
     async def _grasp_and_lift(self, T_grasp: np.ndarray, what: str) -> GripperResult:
         await self._gripper(GripperAction.OPEN, f"open before {what}",
                             speed_m_s=self.config.pregrasp_open_speed_m_s)
-        await self._move_to(retreat(T_grasp, self.config.approach_mm), f"{what} approach",
+        await self._move_to(retreat(T_grasp, self.config.approach_mm * MM), f"{what} approach",
                             transit=True)
         await self._move_to(T_grasp, what)
         result = await self._gripper(GripperAction.CLOSE, f"close at {what}")
-        await self._move_to(lifted(T_grasp, self.config.lift_mm), f"{what} lift")
+        await self._move_to(lifted(T_grasp, self.config.lift_mm * MM), f"{what} lift")
         return result
 
     async def _pick_queue(self) -> tuple[Trigger, str]:
@@ -726,10 +725,10 @@ class RegraspTrials:
     async def _put_down(self, release_what: str, retreat_what: str) -> None:
         """Carry the held cube to the place pose, open, and back off."""
         T_place = self.place.pose(self.edge)
-        await self._move_to(lifted(T_place, self.config.lift_mm), "above the place pose")
+        await self._move_to(lifted(T_place, self.config.lift_mm * MM), "above the place pose")
         await self._move_to(T_place, "place pose")
         await self._gripper(GripperAction.OPEN, release_what)
-        await self._move_to(retreat(T_place, self.config.approach_mm), retreat_what,
+        await self._move_to(retreat(T_place, self.config.approach_mm * MM), retreat_what,
                             transit=True)
         self.cube, self.s_in_hand, self.platform_estimate = Cube.ON_PLATFORM, None, None
 
