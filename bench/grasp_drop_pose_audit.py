@@ -39,9 +39,9 @@ from regrasp_cell.perception.cloud import Box  # noqa: E402
 from regrasp_cell.perception.estimator import PoseEstimator, PoseEstimatorConfig  # noqa: E402
 from regrasp_cell.perception.model import ObjectModel  # noqa: E402
 from regrasp_cell.perception.symmetry import SymmetryGroup, rotation_angle_rad  # noqa: E402
+from regrasp_cell.sim.cell import build_cell  # noqa: E402
 from regrasp_cell.sim.objects import model_points  # noqa: E402
 from regrasp_cell.sim.scene import scene_config_from_dict  # noqa: E402
-from regrasp_cell.sim.world import SimWorld  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SYMMETRY = {"basket": SymmetryGroup.cyclic(2, "z")}
@@ -75,21 +75,22 @@ def drops(name: str, n: int, seed: int, runner: dict) -> list[tuple[np.ndarray, 
     scene = scene_config_from_dict({"platform": None, "cubes": {"count": 0},
                                     "with_robot": False})
     out = []
-    with SimWorld(scene, seed=seed) as world:
+    with build_cell(scene, seed=seed) as cell:
+        world = cell.world
         lo, hi = np.array(runner["workspace_min_m"]), np.array(runner["workspace_max_m"])
         for k in range(n):
             rng = np.random.default_rng(seed + k)
-            world.rerandomize(seed + k)
+            cell.rerandomize(seed + k)
             T = gd.drop_pose(rng, runner["workspace_centre_xy_m"], runner["drop_spread_m"],
                              runner["drop_height_m"] * 0.5)
             q = Rotation.random(random_state=int(rng.integers(2**31))).as_quat()
             body = world.spawn(name, T[:3, 3], q)
-            world.step_for(runner["settle_s"])
+            cell.physics.step_for(runner["settle_s"])
             p, q = world.pose(body)
             T_true = np.eye(4)
             T_true[:3, :3] = Rotation.from_quat(q).as_matrix()
             T_true[:3, 3] = p
-            cloud = world.cameras.fused_cloud().astype(float)
+            cloud = cell.cameras.fused_cloud().astype(float)
             out.append((cloud[np.all((cloud >= lo) & (cloud <= hi), axis=1)], T_true))
             world.remove(body)
     return out

@@ -4,7 +4,7 @@ Run as ``.venv/bin/python bench/sim.py [--quick]``. Single-threaded (OMP/BLAS pi
 Open3D ray casting with one thread). Figures:
 
 - ``physics_steps_per_s``: a Panda holding the 50 mm cube 15 cm above the table, stepped
-  through ``SimWorld.step`` (arm and gripper hooks active); anchor: the raw
+  through ``Physics.step`` (arm and gripper hooks active); anchor: the raw
   ``pybullet.stepSimulation`` loop on the same world without hooks.
 - ``camera_set_ms``: one set of the cell's 4 depth views (320 x 240, ray cast with noise and
   organized world-frame clouds); anchor: pybullet ER_TINY_RENDERER depth + segmentation for
@@ -31,32 +31,32 @@ from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from regrasp_cell.sim.cell import SimCell, build_cell
 from regrasp_cell.sim.scene import SceneConfig
-from regrasp_cell.sim.world import SimWorld
 
 
-def holding_world() -> SimWorld:
-    w = SimWorld(SceneConfig(), seed=0)
-    arm, hand = w.robot, w.gripper
-    c, _ = w.pose("cube_0")
+def holding_world() -> SimCell:
+    w = build_cell(SceneConfig(), seed=0)
+    arm, hand = w.arm, w.gripper
+    c, _ = w.world.pose("cube_0")
     for target, speed in ((c + np.array([0, 0, 0.10]), 0.4), (c + np.array([0, 0, 0.004]), 0.15)):
         if not arm.execute(arm.move_to_pose(target, speed=speed)).succeeded:
             raise RuntimeError("approach failed")
     hand.execute(hand.close(force_N=20.0))
     if not arm.execute(arm.move_to_pose(c + np.array([0, 0, 0.15]), speed=0.2)).succeeded:
         raise RuntimeError("lift failed")
-    w.step(240)
+    w.physics.step(240)
     if not hand.object_held():
         raise RuntimeError("cube not held")
     return w
 
 
-def bench_physics(w: SimWorld, steps: int, repeats: int) -> tuple[float, float]:
+def bench_physics(w: SimCell, steps: int, repeats: int) -> tuple[float, float]:
     ours, raw = [], []
-    cid = w.client_id
+    cid = w.physics.client_id
     for _ in range(repeats):
         t = time.perf_counter()
-        w.step(steps)
+        w.physics.step(steps)
         ours.append(steps / (time.perf_counter() - t))
         t = time.perf_counter()
         for _ in range(steps):
@@ -67,10 +67,10 @@ def bench_physics(w: SimWorld, steps: int, repeats: int) -> tuple[float, float]:
     return statistics.median(ours), statistics.median(raw)
 
 
-def bench_cameras(w: SimWorld, repeats: int) -> tuple[float, float]:
+def bench_cameras(w: SimCell, repeats: int) -> tuple[float, float]:
     rig = w.cameras
     rig.nthreads = 1
-    cams = list(w.config.cameras)
+    cams = list(w.world.config.cameras)
     ours, tiny = [], []
     rig.capture_all()
     for _ in range(repeats):
@@ -84,7 +84,7 @@ def bench_cameras(w: SimWorld, repeats: int) -> tuple[float, float]:
             view = p.computeViewMatrix(c.eye, c.target, c.up)
             proj = p.computeProjectionMatrixFOV(c.fov_y_deg, c.width / c.height, c.near_m, c.far_m)
             p.getCameraImage(c.width, c.height, view, proj, renderer=p.ER_TINY_RENDERER,
-                             physicsClientId=w.client_id)
+                             physicsClientId=w.physics.client_id)
         tiny.append((time.perf_counter() - t) * 1e3)
     return statistics.median(ours), statistics.median(tiny)
 

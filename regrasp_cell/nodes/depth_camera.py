@@ -59,8 +59,7 @@ class DepthCamera(CellNode):
         self.config = declare_config(self, DepthCameraConfig)
         cfg = self.config
         self.hardware = require_node_world(self, cfg.world_name)
-        self.world = self.hardware.world
-        rig = self.world.cameras
+        rig = self.hardware.cell.cameras
         available = rig.names if rig is not None else []
         if not available:
             raise ValueError(f"parameter 'world_name': world {cfg.world_name!r} has no cameras")
@@ -92,7 +91,7 @@ class DepthCamera(CellNode):
         if len(set(names)) != len(names):
             raise ValueError(f"cameras: each camera at most once, got {names!r}")
         roi = crop_bounds(request.roi_min, request.roi_max)
-        frames = self.world.cameras.capture_all(names, roi=roi)
+        frames = self.hardware.cell.cameras.capture_all(names, roi=roi)
         stamp = stamp_from_ns(self.hardware.time_ns())
         frame_id = self.config.frame_id
         for name in names:
@@ -107,7 +106,7 @@ class DepthCamera(CellNode):
             if not request.fused_only:
                 response.cameras.append(name)
                 response.clouds.append(cloud)
-        fused = cloud_from_points(self.world.cameras.fused_cloud(frames), frame_id, stamp)
+        fused = cloud_from_points(self.hardware.cell.cameras.fused_cloud(frames), frame_id, stamp)
         self._fused_pub.publish(fused)
         response.fused = fused
         delivered = len(names) - len(response.dropped)

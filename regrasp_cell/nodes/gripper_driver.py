@@ -80,18 +80,18 @@ class GripperDriver(CellNode):
         super().__init__("gripper_driver", **node_kwargs)
         self.config = declare_config(self, GripperDriverConfig)
         self.hardware = require_node_world(self, self.config.world_name)
-        self.world = self.hardware.world
-        if self.world.gripper is None:
+        self.physics = self.hardware.cell.physics
+        if self.hardware.cell.gripper is None:
             raise ValueError(
                 f"parameter 'world_name': world {self.config.world_name!r} has no gripper"
             )
-        self.gripper = self.world.gripper
+        self.gripper = self.hardware.cell.gripper
         self._state_pub = self.create_publisher(GripperState, "/gripper/state", SENSOR_QOS)
         self._rate = SimRateHook(
-            self.world, rate_period_ns(self.config.state_rate_hz, "state_rate_hz"),
+            self.physics, rate_period_ns(self.config.state_rate_hz, "state_rate_hz"),
             self._publish_state, "gripper_driver_state", self._state_pub,
         )
-        self._steps = StepWaiter(self.world, "gripper_driver_wake")
+        self._steps = StepWaiter(self.physics, "gripper_driver_wake")
         self._server = ActionServer(
             self, GripperCommand, "~/command", execute_callback=self._execute,
             cancel_callback=lambda _request: CancelResponse.ACCEPT,
@@ -135,7 +135,7 @@ class GripperDriver(CellNode):
             message = str(error) if isinstance(error, ValueError) else (
                 f"internal error: {type(error).__name__}: {error}")
             handle = GripperHandle("invalid", math.nan, math.nan)
-            handle._finish(GripperResult.INVALID, message, self.world.time_ns)
+            handle._finish(GripperResult.INVALID, message, self.physics.time_ns)
         generation = self.hardware.generation
         canceled = False
         while not handle.done and generation == self.hardware.generation:

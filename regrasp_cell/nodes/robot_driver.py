@@ -84,19 +84,20 @@ class RobotDriver(CellNode):
         self.config = declare_config(self, RobotDriverConfig)
         cfg = self.config
         self.hardware = require_node_world(self, cfg.world_name)
-        self.world = self.hardware.world
-        if self.world.robot is None:
+        self.physics = self.hardware.cell.physics
+        if self.hardware.cell.arm is None:
             raise ValueError(f"parameter 'world_name': world {cfg.world_name!r} has no robot")
-        self.arm = self.world.robot
+        self.arm = self.hardware.cell.arm
         self._joint_pub = self.create_publisher(JointState, "/joint_states", SENSOR_QOS)
         self._tool_pub = self.create_publisher(PoseStamped, "/robot/tool_pose", SENSOR_QOS)
         self._hooks = [
-            SimRateHook(self.world, rate_period_ns(cfg.joint_state_rate_hz, "joint_state_rate_hz"),
+            SimRateHook(self.physics,
+                        rate_period_ns(cfg.joint_state_rate_hz, "joint_state_rate_hz"),
                         self._publish_joint_state, "robot_driver_joint_states", self._joint_pub),
-            SimRateHook(self.world, rate_period_ns(cfg.tool_pose_rate_hz, "tool_pose_rate_hz"),
+            SimRateHook(self.physics, rate_period_ns(cfg.tool_pose_rate_hz, "tool_pose_rate_hz"),
                         self._publish_tool_pose, "robot_driver_tool_pose", self._tool_pub),
         ]
-        self._steps = StepWaiter(self.world, "robot_driver_wake")
+        self._steps = StepWaiter(self.physics, "robot_driver_wake")
         self._move_server = ActionServer(
             self, MoveArm, "~/move", execute_callback=self._execute,
             cancel_callback=lambda _request: CancelResponse.ACCEPT,
@@ -160,7 +161,7 @@ class RobotDriver(CellNode):
             message = str(error) if isinstance(error, ValueError) else (
                 f"internal error: {type(error).__name__}: {error}")
             handle = MoveHandle()
-            handle._finish(MoveResult.INVALID, message, self.world.time_ns)
+            handle._finish(MoveResult.INVALID, message, self.physics.time_ns)
         if handle.code == MoveResult.INVALID:
             self.get_logger().warning(f"move rejected: {handle.message}")
         q0 = self.arm.joint_positions()
@@ -169,7 +170,7 @@ class RobotDriver(CellNode):
             if goal_handle.is_cancel_requested and self.arm.busy:
                 self.arm.cancel()
                 break
-            now = self.world.time_s
+            now = self.physics.time_s
             if now >= next_feedback:
                 next_feedback = now + self.config.feedback_period_s
                 goal_handle.publish_feedback(

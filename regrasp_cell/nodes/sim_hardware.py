@@ -1,7 +1,8 @@
 """In-process registry of simulated worlds and helpers shared by the simulated driver nodes.
 
-The drivers follow the Gazebo-plugin model: only `sim_world` owns a :class:`SimWorld`; it
-registers it here under its `world_name`, and the driver nodes (`robot_driver`,
+The drivers follow the Gazebo-plugin model: only `sim_world` owns a simulated cell
+(:func:`regrasp_cell.sim.cell.build_cell`: physics, world, arm, gripper, cameras, tactile hand);
+it registers it here under its `world_name`, and the driver nodes (`robot_driver`,
 `gripper_driver`, `depth_camera`, `tactile_hand_driver`) look it up by the same name. They must
 therefore run in sim_world's process (same `group` in a cell file). A driver whose world is not
 registered fails at start with a ValueError that says so.
@@ -24,23 +25,23 @@ from rclpy.publisher import Publisher
 from rclpy.task import Future
 
 from regrasp_cell.ros.params import param
-from regrasp_cell.sim.tactile_hand import TactileHand
-from regrasp_cell.sim.world import SimWorld
+from regrasp_cell.sim.cell import SimCell
+from regrasp_cell.sim.physics import Physics
 
 ResetListener = Callable[["SimHardware"], None]
 
 
 @dataclass
 class SimHardware:
-    """One registered world, the optional tactile hand living in it, and reset listeners.
+    """One registered cell (its world, arm, gripper, cameras and tactile hand) and reset
+    listeners.
 
     ``generation`` counts world resets: a driver that started a command in an older generation
     knows the world was rebuilt under it.
     """
 
     name: str
-    world: SimWorld
-    tactile_hand: TactileHand | None = None
+    cell: SimCell
     generation: int = 0
     time_offset_ns: int = 0
     _listeners: dict[int, ResetListener] = field(default_factory=dict)
@@ -52,11 +53,12 @@ class SimHardware:
         A reset restarts the world's own step counter at 0; the published clock goes on from
         where it was (a real cell's clock never runs backwards between trials).
         """
-        return self.time_offset_ns + self.world.time_ns
+        return self.time_offset_ns + self.cell.physics.time_ns
 
     def advance_epoch(self) -> None:
         """Call just before a world reset: later times continue after the current one."""
-        self.time_offset_ns += self.world.time_ns + round(1e9 * self.world.dt)
+        physics = self.cell.physics
+        self.time_offset_ns += physics.time_ns + round(1e9 * physics.dt)
 
     def add_reset_listener(self, listener: ResetListener) -> int:
         """Call ``listener(hardware)`` after every world reset; returns a handle."""
@@ -77,15 +79,13 @@ class SimHardware:
 _REGISTRY: dict[str, SimHardware] = {}
 
 
-def register_world(
-    name: str, world: SimWorld, *, tactile_hand: TactileHand | None = None
-) -> SimHardware:
-    """Make ``world`` findable by drivers under ``name``; ValueError if the name is taken."""
+def register_world(name: str, cell: SimCell) -> SimHardware:
+    """Make ``cell`` findable by drivers under ``name``; ValueError if the name is taken."""
     if not isinstance(name, str) or not name:
         raise ValueError(f"world_name must be a non-empty string, got {name!r}")
     if name in _REGISTRY:
         raise ValueError(f"a simulated world named {name!r} is already registered in this process")
-    hw = SimHardware(name, world, tactile_hand)
+    hw = SimHardware(name, cell)
     _REGISTRY[name] = hw
     return hw
 
@@ -104,11 +104,6 @@ def hardware_for(name: str) -> SimHardware:
             f"parameter 'world_name': no simulated world {name!r} is registered in this process "
             f"(registered: {known}); start sim_world first, in the same process (same cell group)"
         ) from None
-
-
-def world_for(name: str) -> SimWorld:
-    """The :class:`SimWorld` registered under ``name`` (ValueError when there is none)."""
-    return hardware_for(name).world
 
 
 def registered_worlds() -> list[str]:
@@ -189,22 +184,22 @@ class SimRateHook:
     on): the regrasp cell reads neither /joint_states nor /sim/ground_truth.
     """
 
-    def __init__(self, world: SimWorld, period_ns: int, callback: Callable[[], None],
+    def __init__(self, physics: Physics, period_ns: int, callback: Callable[[], None],
                  name: str, publisher: Publisher | None = None) -> None:
-        self.world = world
+        self.physics = physics
         self.period_ns = period_ns
         self.callback = callback
         self.publisher = publisher
-        self._next_ns = world.time_ns
-        self.handle = world.add_step_hook(self._on_step, name)
-        self.event_handle = world.add_event_hook(lambda _world: self._publish(), name)
+        self._next_ns = physics.time_ns
+        self.handle = physics.add_step_hook(self._on_step, name)
+        self.event_handle = physics.add_event_hook(lambda _physics: self._publish(), name)
 
     def _publish(self) -> None:
         if self.publisher is None or self.publisher.get_subscription_count() > 0:
             self.callback()
 
-    def _on_step(self, world: SimWorld) -> None:
-        now = world.time_ns
+    def _on_step(self, physics: Physics) -> None:
+        now = physics.time_ns
         if now < self._next_ns - self.period_ns:  # the world was reset: time went back
             self._next_ns = now
         if now >= self._next_ns:
@@ -212,8 +207,8 @@ class SimRateHook:
             self._publish()
 
     def remove(self) -> None:
-        self.world.remove_step_hook(self.handle)
-        self.world.remove_event_hook(self.event_handle)
+        self.physics.remove_step_hook(self.handle)
+        self.physics.remove_event_hook(self.event_handle)
 
 
 def require_node_world(node: Node, world_name: str) -> SimHardware:
@@ -231,13 +226,13 @@ class StepWaiter:
     requests) while a motion runs.
     """
 
-    def __init__(self, world: SimWorld, name: str) -> None:
-        self.world = world
+    def __init__(self, physics: Physics, name: str) -> None:
+        self.physics = physics
         self._waiters: list[Future] = []
-        self.handle = world.add_step_hook(self._wake, name)
+        self.handle = physics.add_step_hook(self._wake, name)
         _STEP_WAITERS.append(self)
 
-    def _wake(self, _world: SimWorld) -> None:
+    def _wake(self, _physics: Physics) -> None:
         if self._waiters:
             waiters, self._waiters = self._waiters, []
             for future in waiters:
@@ -255,7 +250,7 @@ class StepWaiter:
         return any(not future.done() for future in self._waiters)
 
     def remove(self) -> None:
-        self.world.remove_step_hook(self.handle)
+        self.physics.remove_step_hook(self.handle)
         for future in self._waiters:
             future.cancel()
         self._waiters = []
@@ -267,7 +262,7 @@ _STEP_WAITERS: list[StepWaiter] = []
 """The StepWaiters of this process, so that sim_world sees which of its drivers' commands run."""
 
 
-def commands_running(world: SimWorld) -> bool:
-    """True while a driver's command awaits a physics step of `world` (sim_world's
-    `tick_on_demand` ticks for it even when no node has a sim-clock timer)."""
-    return any(w.world is world and w.waiting for w in _STEP_WAITERS)
+def commands_running(physics: Physics) -> bool:
+    """True while a driver's command awaits a step of `physics` (sim_world's `tick_on_demand`
+    ticks for it even when no node has a sim-clock timer)."""
+    return any(w.physics is physics and w.waiting for w in _STEP_WAITERS)

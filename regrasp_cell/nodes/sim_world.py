@@ -1,4 +1,5 @@
-"""sim_world: owns the simulated cell (a pybullet SimWorld), steps it and publishes sim time.
+"""sim_world: owns the simulated cell (`regrasp_cell.sim.cell.build_cell`), steps its physics
+and publishes sim time.
 
 Physics advances in ticks of up to `steps_per_tick` fixed steps; a tick ends early after the
 step at which a move or gripper command finished, so its driver answers at once. With
@@ -20,7 +21,7 @@ boundaries and requests, and a campaign in one process is a function of its seed
 configuration (`bench/reproducibility.py`).
 
 After every tick the world's time is published on /clock, so every node with `use_sim_time`
-runs on simulated time. The world is registered in-process
+runs on simulated time. The cell is registered in-process
 (`regrasp_cell.nodes.sim_hardware`) under `world_name` for the driver nodes, which must run in
 this process.
 
@@ -78,10 +79,9 @@ from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import COMMAND_QOS, LATCHED_QOS
 from regrasp_cell.ros.services import guarded
+from regrasp_cell.sim.cell import build_cell
 from regrasp_cell.sim.errors import SimError
 from regrasp_cell.sim.scene import SceneConfig, scene_config_from_dict
-from regrasp_cell.sim.tactile_hand import TactileHand
-from regrasp_cell.sim.world import SimWorld
 
 CLOCK_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -208,20 +208,21 @@ class SimWorldNode(CellNode):
         scene = load_scene(cfg.scene)
         self._seed = int(cfg.seed)
         self._randomized = bool(cfg.randomize)
-        self.world = SimWorld(scene, seed=self._seed, nominal=not self._randomized,
-                              sleep_threshold=cfg.sleep_threshold)
+        hand_pose = cfg.tactile_hand_pose if cfg.tactile_hand and cfg.tactile_hand_pose else None
+        self.cell = build_cell(scene, seed=self._seed, nominal=not self._randomized,
+                               sleep_threshold=cfg.sleep_threshold, hand_pose=hand_pose)
+        self.world = self.cell.world
+        self.physics = self.cell.physics
         try:
-            self.hardware: SimHardware = register_world(
-                cfg.world_name, self.world, tactile_hand=self._make_hand()
-            )
+            self.hardware: SimHardware = register_world(cfg.world_name, self.cell)
         except ValueError:
-            self.world.close()
+            self.cell.close()
             raise
         self._clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS)
         self._truth_pub = self.create_publisher(ObjectPoses, "/sim/ground_truth", COMMAND_QOS)
         self._info_pub = self.create_publisher(WorldInfo, "/sim/world_info", LATCHED_QOS)
         self._truth_hook = SimRateHook(
-            self.world, rate_period_ns(cfg.ground_truth_rate_hz, "ground_truth_rate_hz"),
+            self.physics, rate_period_ns(cfg.ground_truth_rate_hz, "ground_truth_rate_hz"),
             self._publish_ground_truth, "sim_world_ground_truth", self._truth_pub,
         )
         self.create_service(ResetWorld, "~/reset", guarded(self, self._on_reset))
@@ -250,18 +251,12 @@ class SimWorldNode(CellNode):
     # ------------------------------------------------------------------------- stepping
     def _anchor(self) -> None:
         self._wall0 = time.monotonic()
-        self._sim0 = self.world.time_s
-
-    def _make_hand(self) -> TactileHand | None:
-        pose = self.config.tactile_hand_pose
-        if not pose or not self.config.tactile_hand:
-            return None
-        return TactileHand(self.world.client_id, pose[:3], pose[3:])
+        self._sim0 = self.physics.time_s
 
     def _idle_tick(self, awaited: bool) -> float | None:
         """A tick unless `tick_on_demand` and nothing waits on simulated time (`awaited`: some
         node's sim-clock timer, or readers elsewhere; or a driver's command runs): then None."""
-        if self.config.tick_on_demand and not (awaited or commands_running(self.world)):
+        if self.config.tick_on_demand and not (awaited or commands_running(self.physics)):
             return None
         return self._tick()
 
@@ -269,12 +264,12 @@ class SimWorldNode(CellNode):
         """One tick; returns the wall seconds until the next is due (0 unless throttled)."""
         rtf = self.config.real_time_factor
         if rtf > 0:
-            ahead = (self.world.time_s - self._sim0) - rtf * (time.monotonic() - self._wall0)
+            ahead = (self.physics.time_s - self._sim0) - rtf * (time.monotonic() - self._wall0)
             if ahead > 0:
                 return ahead / rtf
-            if ahead < -self.config.steps_per_tick * self.world.dt:
+            if ahead < -self.config.steps_per_tick * self.physics.dt:
                 self._anchor()  # fell behind (a long callback): go on at rtf, do not catch up
-        self.world.tick(self.config.steps_per_tick)
+        self.physics.tick(self.config.steps_per_tick)
         self._publish_clock()
         return 0.0
 
@@ -317,10 +312,8 @@ class SimWorldNode(CellNode):
             raise ValueError(f"seed must be < 2**63, got {seed}")
         hw = self.hardware
         hw.advance_epoch()
-        self.world._nominal = not request.randomize  # the core's nominal flag, read by reset
-        self.world.reset(seed)
+        self.cell.reset(seed, nominal=not request.randomize)
         self._seed, self._randomized = seed, bool(request.randomize)
-        hw.tactile_hand = self._make_hand()
         hw.notify_reset()
         self._anchor()
         self._publish_clock()
@@ -336,7 +329,7 @@ class SimWorldNode(CellNode):
         seed = int(request.seed)
         if seed >= 2**63:
             raise ValueError(f"seed must be < 2**63, got {seed}")
-        self.world.rerandomize(seed)
+        self.cell.rerandomize(seed)
         self._seed = seed
         self._publish_world_info()
         response.success = True
@@ -417,7 +410,7 @@ class SimWorldNode(CellNode):
     def destroy_node(self) -> None:
         self._truth_hook.remove()
         unregister_world(self.config.world_name)
-        self.world.close()
+        self.cell.close()
         super().destroy_node()
 
 

@@ -82,21 +82,21 @@ class TactileHandDriver(CellNode):
         super().__init__("tactile_hand_driver", **node_kwargs)
         self.config = declare_config(self, TactileHandDriverConfig)
         self.hardware = require_node_world(self, self.config.world_name)
-        if self.hardware.tactile_hand is None:
+        if self.hardware.cell.hand is None:
             raise ValueError(
                 f"parameter 'world_name': world {self.config.world_name!r} has no tactile hand "
                 "(set sim_world's parameter 'tactile_hand_pose')"
             )
-        self.world = self.hardware.world
+        self.physics = self.hardware.cell.physics
         self._active = False
         self._command_done: Callable[[], bool] | None = None
-        self._hand_hook = self.world.add_step_hook(self._step_hand, "tactile_hand")
+        self._hand_hook = self.physics.add_step_hook(self._step_hand, "tactile_hand")
         self._state_pub = self.create_publisher(TactileState, "/tactile/state", SENSOR_QOS)
         self._rate = SimRateHook(
-            self.world, rate_period_ns(self.config.state_rate_hz, "state_rate_hz"),
+            self.physics, rate_period_ns(self.config.state_rate_hz, "state_rate_hz"),
             self._publish_state, "tactile_hand_driver_state", self._state_pub,
         )
-        self._steps = StepWaiter(self.world, "tactile_hand_driver_wake")
+        self._steps = StepWaiter(self.physics, "tactile_hand_driver_wake")
         self._server = ActionServer(
             self, TactileHandCommand, "~/command", execute_callback=self._execute,
             cancel_callback=lambda _request: CancelResponse.ACCEPT,
@@ -105,14 +105,14 @@ class TactileHandDriver(CellNode):
 
     @property
     def hand(self) -> TactileHand:
-        hand = self.hardware.tactile_hand
+        hand = self.hardware.cell.hand
         if hand is None:
             raise ValueError("the world has no tactile hand any more")
         return hand
 
     def _step_hand(self, world: Any) -> None:
-        if self.hardware.tactile_hand is not None:
-            self.hardware.tactile_hand.step()
+        if self.hardware.cell.hand is not None:
+            self.hardware.cell.hand.step()
             if self._command_done is not None and self._command_done():
                 self._command_done = None
                 world.signal_event()  # the tick ends here: the command's answer goes out now
@@ -141,7 +141,7 @@ class TactileHandDriver(CellNode):
         return msg
 
     def _publish_state(self) -> None:
-        if self.hardware.tactile_hand is not None:
+        if self.hardware.cell.hand is not None:
             self._state_pub.publish(self.state_msg())
 
     def _start(self, goal: Any) -> Any:
@@ -190,7 +190,7 @@ class TactileHandDriver(CellNode):
         self._command_done = done
         try:
             generation = self.hardware.generation
-            start = self.world.time_s
+            start = self.physics.time_s
             next_feedback = -math.inf
             while not done():
                 if goal_handle.is_cancel_requested:
@@ -198,7 +198,7 @@ class TactileHandDriver(CellNode):
                     return self._end(goal_handle, Result.CANCELED, "canceled")
                 if generation != self.hardware.generation:
                     return self._end(goal_handle, Result.INVALID, "world reset during command")
-                now = self.world.time_s
+                now = self.physics.time_s
                 if now - start > timeout_s:
                     return self._end(goal_handle, Result.TIMEOUT,
                                      f"not done after {timeout_s:g} sim s")
@@ -215,7 +215,7 @@ class TactileHandDriver(CellNode):
 
     def _end(self, goal_handle: Any, code: int, message: str) -> Any:
         result = Result(code=code, message=message)
-        if self.hardware.tactile_hand is not None:
+        if self.hardware.cell.hand is not None:
             result.tactile = self.state_msg()
         if code == Result.SUCCEEDED:
             goal_handle.succeed()
@@ -226,7 +226,7 @@ class TactileHandDriver(CellNode):
         return result
 
     def destroy_node(self) -> None:
-        self.world.remove_step_hook(self._hand_hook)
+        self.physics.remove_step_hook(self._hand_hook)
         self._rate.remove()
         self._steps.remove()
         self._server.destroy()

@@ -18,9 +18,9 @@ import pybullet as p
 from scipy.spatial.transform import Rotation
 
 from regrasp_cell.perception.state import regrasp_state
+from regrasp_cell.sim.cell import build_cell
 from regrasp_cell.sim.robot import FINGER_JOINTS
 from regrasp_cell.sim.scene import SceneConfig
-from regrasp_cell.sim.world import SimWorld
 
 from .dataset import IN_HAND, PLATFORM
 from .task import PlacePose, hand_pose, lifted, platform_edge, retreat
@@ -58,7 +58,8 @@ class SimulatorBaseline:
     move_timeout_s: float = 10.0
 
     def __post_init__(self) -> None:
-        self.world = SimWorld(self.scene, nominal=True, seed=0)
+        self.cell = build_cell(self.scene, nominal=True, seed=0)
+        self.world = self.cell.world
         self.edge = platform_edge(self.scene)
         self.cube = "cube_0"
         for name in list(self.world.object_names):
@@ -70,20 +71,20 @@ class SimulatorBaseline:
         self._initial_state = p.saveState(physicsClientId=self.world.client_id)
 
     def _move(self, T: np.ndarray) -> bool:
-        robot = self.world.robot
+        robot = self.cell.arm
         orientation = Rotation.from_matrix(T[:3, :3]).as_quat()
         handle = robot.move_to_pose(T[:3, 3], orientation, timeout_s=self.move_timeout_s)
         robot.execute(handle)
         return handle.code.name == "SUCCEEDED"
 
     def _gripper(self, close: bool) -> None:
-        gripper = self.world.gripper
+        gripper = self.cell.gripper
         handle = gripper.close(force_N=self.grip_force_N) if close else gripper.open()
-        self.world.run_until(lambda: handle.done, 5.0)
+        self.cell.physics.run_until(lambda: handle.done, 5.0)
 
     def replay(self, s: np.ndarray, a: np.ndarray) -> tuple[bool, np.ndarray]:
         """(grasped, s') of one trial; s' is NaN when not grasped."""
-        world, robot = self.world, self.world.robot
+        world, robot = self.world, self.cell.arm
         robot.cancel()
         p.restoreState(self._initial_state, physicsClientId=world.client_id)
         T_place = self.place.pose(self.edge)
@@ -99,7 +100,7 @@ class SimulatorBaseline:
                               physicsClientId=world.client_id)
         self._gripper(close=True)
         self._gripper(close=False)
-        world.step_for(self.settle_s)
+        self.cell.physics.step_for(self.settle_s)
         if not self._move(retreat(T_place, self.approach_mm)):
             return False, np.full(3, np.nan)
         T_grasp = hand_pose(self.edge, a, along_edge_mm=self.place.along_edge_mm)
@@ -111,7 +112,7 @@ class SimulatorBaseline:
         """(grasped, s') of a platform trial: platform state s = (x_mm from the edge, y_mm
         along it, theta_rad yaw), the cube flat on the platform; the hand comes from the
         approach pose of action a (at the cube's y along the edge, as the runner does)."""
-        world, robot = self.world, self.world.robot
+        world, robot = self.world, self.cell.arm
         robot.cancel()
         p.restoreState(self._initial_state, physicsClientId=world.client_id)
         x_mm, y_mm, theta = (float(v) for v in s)
@@ -127,16 +128,16 @@ class SimulatorBaseline:
         )
         robot.set_joint_positions(solution.q)
         self._gripper(close=False)
-        world.step_for(self.settle_s)
+        self.cell.physics.step_for(self.settle_s)
         return self._grasp_and_lift(T_grasp)
 
     def _grasp_and_lift(self, T_grasp: np.ndarray) -> tuple[bool, np.ndarray]:
-        world, robot = self.world, self.world.robot
+        world, robot = self.world, self.cell.arm
         if not self._move(T_grasp):
             return False, np.full(3, np.nan)
         self._gripper(close=True)
         self._move(lifted(T_grasp, self.lift_mm))
-        if not world.gripper.object_held():
+        if not self.cell.gripper.object_held():
             return False, np.full(3, np.nan)
         position, quat = robot.tool_pose()
         cube_position, cube_quat = world.pose(self.cube)
@@ -162,6 +163,6 @@ class SimulatorBaseline:
         return grasped, s_next
 
     def close(self) -> None:
-        self.world.close()
+        self.cell.close()
 
 

@@ -9,7 +9,8 @@ hit. Depth agrees with ER_TINY_RENDERER to < 0.1 mm on boxes (test_camera.py). I
 rendered only when asked, never on ordinary steps.
 
 Not modelled: lateral noise and flying pixels at depth edges, IR shadows between projector
-and sensor, multipath; the robot is seen through its convex collision hulls.
+and sensor, multipath; the robot is seen through its convex collision hulls. The rig reads
+the scene through :class:`CameraScene` (a :class:`~regrasp_cell.sim.world.SimWorld` is one).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 import open3d as o3d
@@ -25,10 +26,9 @@ import pybullet as p
 from scipy.spatial import ConvexHull, QhullError
 
 from regrasp_cell.sim.errors import UnknownObjectError
+from regrasp_cell.sim.physics import Physics
+from regrasp_cell.sim.randomization import HiddenParams
 from regrasp_cell.sim.scene import CameraConfig, CameraNoiseConfig
-
-if TYPE_CHECKING:
-    from regrasp_cell.sim.world import SimWorld
 
 Mesh = tuple[np.ndarray, np.ndarray]  # vertices (n, 3) float, triangles (m, 3) int
 
@@ -170,6 +170,17 @@ class _SceneMesher:
         return np.vstack(verts), np.vstack(tris)
 
 
+class CameraScene(Protocol):
+    """What the cameras read of the scene: its bodies, the trial's noise, the armed drops."""
+
+    hidden: HiddenParams
+    bodies_version: int
+
+    def body_ids(self) -> list[int]: ...
+
+    def take_camera_drops(self, cameras: list[str]) -> list[bool]: ...
+
+
 class CameraRig:
     """The world's N depth cameras; renders on request only.
 
@@ -179,25 +190,29 @@ class CameraRig:
 
     nthreads: int = 1
 
-    def __init__(self, world: SimWorld, configs: tuple[CameraConfig, ...]) -> None:
+    def __init__(self, physics: Physics, world: CameraScene,
+                 configs: tuple[CameraConfig, ...]) -> None:
+        self.physics = physics
         self.world = world
         self.configs = {c.name: c for c in configs}
         self._rays = {c.name: self._pixel_rays(c) for c in configs}
-        self._reset()
+        self.reset()
 
     @property
     def names(self) -> list[str]:
         return list(self.configs)
 
-    def _reset(self) -> None:
-        self._mesher = _SceneMesher(self.world.client_id)
-        self._rngs = {
-            n: np.random.default_rng([self.world.hidden.noise_seed, k])
-            for k, n in enumerate(self.configs)
-        }
+    def reset(self) -> None:
+        """Forget the meshes of the old scene and reseed the noise (after a world rebuild)."""
+        self._mesher = _SceneMesher(self.physics.client_id)
+        self._bodies_version = self.world.bodies_version
+        self.reseed(self.world.hidden.noise_seed)
 
-    def _invalidate(self) -> None:
-        self._mesher.cache.clear()
+    def reseed(self, noise_seed: int) -> None:
+        """One noise generator per camera from the trial's ``noise_seed``."""
+        self._rngs = {
+            n: np.random.default_rng([noise_seed, k]) for k, n in enumerate(self.configs)
+        }
 
     @staticmethod
     def _pixel_rays(c: CameraConfig) -> tuple[np.ndarray, np.ndarray, o3d.core.Tensor, np.ndarray]:
@@ -216,11 +231,12 @@ class CameraRig:
         return self.world.hidden.camera_noise()
 
     def _build_scene(self) -> tuple[o3d.t.geometry.RaycastingScene, np.ndarray]:
-        w = self.world
-        cid = w.client_id
-        bodies = [rec.body_id for rec in w._objects.values()]
-        if w.robot is not None:
-            bodies.append(w.robot.body_id)
+        cid = self.physics.client_id
+        if self.world.bodies_version != self._bodies_version:
+            # a body was added or removed: pybullet may give a new body an old one's id
+            self._mesher.cache.clear()
+            self._bodies_version = self.world.bodies_version
+        bodies = self.world.body_ids()
         scene = o3d.t.geometry.RaycastingScene()
         ids: list[tuple[int, int]] = []
         for b in bodies:
@@ -273,11 +289,10 @@ class CameraRig:
         names = self.names if names is None else list(names)
         for n in names:
             self._check(n)
-        w = self.world
         out: dict[str, DepthFrame | None] = {}
         scene = table = None
-        for n in names:
-            if w._consume_camera_drop(n):
+        for n, dropped in zip(names, self.world.take_camera_drops(names), strict=True):
+            if dropped:
                 out[n] = None
                 continue
             if scene is None:
@@ -285,7 +300,6 @@ class CameraRig:
             window = (self._window(self.configs[n], roi) if roi is not None
                       else (0, self.configs[n].height, 0, self.configs[n].width))
             out[n] = self._render(n, scene, table, window)
-        w.faults.camera_drop_all = False
         return out
 
     @staticmethod
@@ -341,7 +355,7 @@ class CameraRig:
         pts = eye[None, None, :] + depth[..., None] * dirs.reshape(H, W, 3)
         return DepthFrame(
             camera=name,
-            stamp_ns=self.world.time_ns,
+            stamp_ns=self.physics.time_ns,
             depth_m=depth,
             points_world=pts.astype(np.float32),
             body_ids=np.ascontiguousarray(hit[..., 0]),

@@ -3,7 +3,9 @@
 A JOINT_GEAR constraint (gearRatio -1) couples the two finger joints so they stay symmetric and
 a grasped object does not creep between them for numerical reasons (measured: 0.5 mm slip in
 5 s without it, none with it). The finger motors are position controlled with the force limit
-as their maximum force, so the grip force on an object is the commanded force.
+as their maximum force, so the grip force on an object is the commanded force. The gripper
+reads the trial's force scale and the armed "command ignored" faults through
+:class:`GripperScene` (a :class:`~regrasp_cell.sim.world.SimWorld` is one).
 """
 
 from __future__ import annotations
@@ -11,16 +13,14 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 import pybullet as p
 
-from regrasp_cell.sim.robot import FINGER_JOINTS
-
-if TYPE_CHECKING:
-    from regrasp_cell.sim.robot import PandaArm
-    from regrasp_cell.sim.world import SimWorld
+from regrasp_cell.sim.physics import Physics
+from regrasp_cell.sim.randomization import HiddenParams
+from regrasp_cell.sim.robot import FINGER_JOINTS, PandaArm
 
 MAX_WIDTH_M = 0.08
 MAX_FORCE_N = 70.0  # the Panda hand's continuous force
@@ -53,22 +53,33 @@ class GripperHandle:
         self.code, self.message, self.done, self.end_time_ns = code, message, True, time_ns
 
 
+class GripperScene(Protocol):
+    """What the gripper reads of the scene: this trial's parameters and the armed faults."""
+
+    hidden: HiddenParams
+
+    def take_gripper_ignore(self) -> bool: ...
+
+
 class PandaGripper:
     """Finger gap (m), effort (N) and the gap test of paper 001 for "object held"."""
 
     open_force_N: float = 20.0
     timeout_s: float = 3.0
 
-    def __init__(self, world: SimWorld, arm: PandaArm) -> None:
+    def __init__(self, physics: Physics, world: GripperScene, arm: PandaArm) -> None:
+        self.physics = physics
         self.world = world
         self.arm = arm
-        self._load()
-        self._hook = world.add_step_hook(self._on_step, "panda_gripper")
+        self._active: GripperHandle | None = None
+        self.load()
+        self._hook = physics.add_step_hook(self._on_step, "panda_gripper")
 
-    def _load(self) -> None:
-        w, b = self.world, self.arm.body_id
+    def load(self) -> None:
+        """Couple and open the fingers of the (re)loaded arm; a running command is preempted."""
+        w, b = self.physics, self.arm.body_id
         cid = w.client_id
-        old = getattr(self, "_active", None)
+        old = self._active
         if old is not None:
             old._finish(GripperResult.PREEMPTED, "world reset", w.time_ns)
         for j in FINGER_JOINTS:
@@ -78,24 +89,26 @@ class PandaGripper:
             [0, 0, 0], physicsClientId=cid,
         )
         p.changeConstraint(self.gear, gearRatio=-1, erp=0.1, maxForce=50, physicsClientId=cid)
-        self._active: GripperHandle | None = None
+        self._active = None
         self._last_command = "open"
         self._target_width = MAX_WIDTH_M
         self._still_steps = 0
         self._start_step = w.step_count
-        self._drive(MAX_WIDTH_M, self.open_force_N, 0.1)
+        self.drive(MAX_WIDTH_M, self.open_force_N, 0.1)
 
-    def _drive(self, width: float, force: float, speed: float) -> None:
+    def drive(self, width: float, force: float, speed: float) -> None:
+        """Set the finger motors: target gap ``width`` (m), force limit (N), gap speed (m/s);
+        not a command (no handle, no fault), e.g. to hold a copied world's fingers."""
         for j in FINGER_JOINTS:
             p.setJointMotorControl2(
                 self.arm.body_id, j, p.POSITION_CONTROL, targetPosition=width / 2, force=force,
-                maxVelocity=speed / 2, physicsClientId=self.world.client_id,
+                maxVelocity=speed / 2, physicsClientId=self.physics.client_id,
             )
 
     # ----------------------------------------------------------------- state
     def finger_positions(self) -> np.ndarray:
         st = p.getJointStates(self.arm.body_id, list(FINGER_JOINTS),
-                              physicsClientId=self.world.client_id)
+                              physicsClientId=self.physics.client_id)
         return np.array([s[0] for s in st])
 
     def gap_m(self) -> float:
@@ -106,7 +119,7 @@ class PandaGripper:
     def effort(self) -> float:
         """Mean magnitude of the two finger motor forces (the grip force when holding)."""
         st = p.getJointStates(self.arm.body_id, list(FINGER_JOINTS),
-                              physicsClientId=self.world.client_id)
+                              physicsClientId=self.physics.client_id)
         return float(np.mean([abs(s[3]) for s in st]))
 
     @property
@@ -126,7 +139,7 @@ class PandaGripper:
 
     # ----------------------------------------------------------------- commands
     def _command(self, kind: str, width: float, force: float, speed: float) -> GripperHandle:
-        w = self.world
+        w = self.physics
         h = GripperHandle(kind, float(width) if np.isscalar(width) else math.nan,
                           float(force) if np.isscalar(force) else math.nan)
         for nm, v, lo, hi in (("width_m", width, 0.0, MAX_WIDTH_M),
@@ -141,12 +154,13 @@ class PandaGripper:
         self._active = h
         self._start_step = w.step_count
         self._still_steps = 0
-        if w._consume_gripper_ignore():
+        if self.world.take_gripper_ignore():
             h.message = "ignored"
             return h
         self._last_command = kind
         self._target_width = float(width)
-        self._drive(float(width), float(force) * w.hidden.gripper_force_scale, float(speed))
+        self.drive(float(width), float(force) * self.world.hidden.gripper_force_scale,
+                   float(speed))
         return h
 
     def open(self, width_m: float = MAX_WIDTH_M, *, speed: float = 0.1) -> GripperHandle:
@@ -160,25 +174,25 @@ class PandaGripper:
         return self._command("close", width_m, force_N, speed)
 
     def execute(self, handle: GripperHandle, margin_s: float = 10.0) -> GripperHandle:
-        self.world.run_until(lambda: handle.done, margin_s)
+        self.physics.run_until(lambda: handle.done, margin_s)
         return handle
 
-    def _on_step(self, world: SimWorld) -> None:
+    def _on_step(self, physics: Physics) -> None:
         h = self._active
         if h is None:
             return
-        k = world.step_count - self._start_step
+        k = physics.step_count - self._start_step
         st = p.getJointStates(self.arm.body_id, list(FINGER_JOINTS),
-                              physicsClientId=world.client_id)
+                              physicsClientId=physics.client_id)
         v = max(abs(s[1]) for s in st)
         self._still_steps = self._still_steps + 1 if v < 2e-3 else 0
         if k >= 12 and self._still_steps >= 12:
             self._active = None
             gap = self.gap_m()
             msg = h.message or f"stopped at gap {gap * 1e3:.1f} mm"
-            h._finish(GripperResult.SUCCEEDED, msg, world.time_ns)
-            world.signal_event()
-        elif k >= self.timeout_s * world.rate_hz:
+            h._finish(GripperResult.SUCCEEDED, msg, physics.time_ns)
+            physics.signal_event()
+        elif k >= self.timeout_s * physics.rate_hz:
             self._active = None
-            h._finish(GripperResult.TIMEOUT, "fingers still moving", world.time_ns)
-            world.signal_event()
+            h._finish(GripperResult.TIMEOUT, "fingers still moving", physics.time_ns)
+            physics.signal_event()

@@ -5,7 +5,9 @@ arm) so that queries never disturb the physics world: pybullet's damped-least-sq
 null space (joint limits, rest pose), seeded from the rest pose and refined from its own answer
 until the forward-kinematics residual is below 0.2 mm (pybullet alone stops near 1 mm).
 Moves are executed by a step hook that tracks an interpolated joint trajectory with position
-control, so they run deterministically inside :meth:`SimWorld.step`.
+control, so they run deterministically inside :meth:`Physics.step`. The arm reads the scene it
+stands in through :class:`ArmScene` (a :class:`~regrasp_cell.sim.world.SimWorld` is one), so this
+module does not import the world.
 """
 
 from __future__ import annotations
@@ -15,14 +17,15 @@ import math
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 import pybullet as p
 import pybullet_data
 
-if TYPE_CHECKING:
-    from regrasp_cell.sim.world import SimWorld
+from regrasp_cell.sim.physics import Physics
+from regrasp_cell.sim.randomization import HiddenParams
+from regrasp_cell.sim.scene import SceneConfig
 
 PANDA_URDF = os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf")
 ARM_JOINTS = tuple(range(7))
@@ -137,6 +140,21 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
     return (math.sin((1 - s) * th) * q0 + math.sin(s * th) * q1) / math.sin(th)
 
 
+class ArmScene(Protocol):
+    """What the arm reads of the scene it stands in."""
+
+    config: SceneConfig
+    hidden: HiddenParams
+
+    def body_id(self, name: str) -> int: ...
+
+    def static_body_ids(self) -> list[int]: ...
+
+    def name_of_body(self, body_id: int) -> str | None: ...
+
+    def wake(self) -> None: ...
+
+
 class PandaArm:
     """The arm: joint states, tool pose, IK, reachability, and moves run as a step hook."""
 
@@ -146,7 +164,8 @@ class PandaArm:
     waypoint_rate_hz: float = 30.0
     settle_limit_s: float = 1.5
 
-    def __init__(self, world: SimWorld) -> None:
+    def __init__(self, physics: Physics, world: ArmScene) -> None:
+        self.physics = physics
         self.world = world
         self._twin = p.connect(p.DIRECT)
         self._twin_body = p.loadURDF(
@@ -159,45 +178,48 @@ class PandaArm:
         self.max_force = np.array([info[j][10] for j in ARM_JOINTS])
         self.max_velocity = np.array([info[j][11] for j in ARM_JOINTS])
         self.rest_q = np.array(REST_Q)
-        self._load()
-        self._hook = world.add_step_hook(self._on_step, "panda_arm")
+        self._traj: _Trajectory | None = None
+        self.load()
+        self._hook = physics.add_step_hook(self._on_step, "panda_arm")
 
-    def _load(self) -> None:
-        w = self.world
-        old = getattr(self, "_traj", None)
+    def load(self) -> None:
+        """Put the arm into the (rebuilt) scene at its rest pose; a running move is canceled."""
+        w, cid = self.world, self.physics.client_id
+        old = self._traj
         if old is not None:
-            old.handle._finish(MoveResult.CANCELED, "world reset", w.time_ns)
+            old.handle._finish(MoveResult.CANCELED, "world reset", self.physics.time_ns)
         base = w.config.robot_base_xyz
         self.body_id = p.loadURDF(
             PANDA_URDF, basePosition=list(base), useFixedBase=True,
-            flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=w.client_id,
+            flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid,
         )
         for j, q in zip(ARM_JOINTS, self.rest_q, strict=True):
-            p.resetJointState(self.body_id, j, q, 0.0, physicsClientId=w.client_id)
+            p.resetJointState(self.body_id, j, q, 0.0, physicsClientId=cid)
         if w.config.table.foam_depth_m > 0.0:
             # the foam on the table: the arm's links pass through the table top to the base
-            table = w.object_record("table").body_id
-            for link in range(-1, p.getNumJoints(self.body_id, physicsClientId=w.client_id)):
-                p.setCollisionFilterPair(self.body_id, table, link, -1, 0,
-                                         physicsClientId=w.client_id)
+            table = w.body_id("table")
+            for link in range(-1, p.getNumJoints(self.body_id, physicsClientId=cid)):
+                p.setCollisionFilterPair(self.body_id, table, link, -1, 0, physicsClientId=cid)
         self._hold(self.rest_q)
-        self._traj: _Trajectory | None = None
+        self._traj = None
 
-    def _close(self) -> None:
+    def close(self) -> None:
+        """Disconnect the kinematic twin (the physics client is the cell's)."""
         if self._twin >= 0:
             p.disconnect(physicsClientId=self._twin)
             self._twin = -1
 
     # ----------------------------------------------------------------- state
     def joint_positions(self) -> np.ndarray:
-        st = p.getJointStates(self.body_id, list(ARM_JOINTS), physicsClientId=self.world.client_id)
+        st = p.getJointStates(self.body_id, list(ARM_JOINTS),
+                              physicsClientId=self.physics.client_id)
         return np.array([s[0] for s in st])
 
     def joint_state(self, include_fingers: bool = False) -> JointStateSample:
         """Positions (rad, m), velocities and efforts (N m, N) as a JointState message has them."""
         joints = list(ARM_JOINTS) + (list(FINGER_JOINTS) if include_fingers else [])
         names = ARM_JOINT_NAMES + (FINGER_JOINT_NAMES if include_fingers else ())
-        st = p.getJointStates(self.body_id, joints, physicsClientId=self.world.client_id)
+        st = p.getJointStates(self.body_id, joints, physicsClientId=self.physics.client_id)
         return JointStateSample(
             names=names,
             position=np.array([s[0] for s in st]),
@@ -208,7 +230,7 @@ class PandaArm:
     def tool_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World pose (position m, quaternion x y z w) of the grasp target between the fingers."""
         ls = p.getLinkState(self.body_id, TOOL_LINK, computeForwardKinematics=True,
-                            physicsClientId=self.world.client_id)
+                            physicsClientId=self.physics.client_id)
         return np.array(ls[4]), np.array(ls[5])
 
     @property
@@ -378,7 +400,7 @@ class PandaArm:
         p.setJointMotorControlArray(
             self.body_id, list(ARM_JOINTS), p.POSITION_CONTROL,
             targetPositions=list(map(float, q)), targetVelocities=[0.0] * 7,
-            forces=list(self.max_force), physicsClientId=self.world.client_id,
+            forces=list(self.max_force), physicsClientId=self.physics.client_id,
         )
 
     def set_joint_positions(self, q: Iterable[float]) -> None:
@@ -389,19 +411,20 @@ class PandaArm:
         if self._traj is not None:
             self.cancel()
         for j, v in zip(ARM_JOINTS, qa, strict=True):
-            p.resetJointState(self.body_id, j, float(v), 0.0, physicsClientId=self.world.client_id)
+            p.resetJointState(self.body_id, j, float(v), 0.0,
+                              physicsClientId=self.physics.client_id)
         self._hold(qa)
         self.world.wake()  # a cube asleep against the teleported arm must feel it
 
     def cancel(self) -> None:
         if self._traj is not None:
-            self._traj.handle._finish(MoveResult.CANCELED, "canceled", self.world.time_ns)
+            self._traj.handle._finish(MoveResult.CANCELED, "canceled", self.physics.time_ns)
             self._traj = None
             self._hold(self.joint_positions())
 
     def _reject(self, code: MoveResult, message: str) -> MoveHandle:
-        h = MoveHandle(start_time_ns=self.world.time_ns)
-        h._finish(code, message, self.world.time_ns)
+        h = MoveHandle(start_time_ns=self.physics.time_ns)
+        h._finish(code, message, self.physics.time_ns)
         return h
 
     def move_to_pose(
@@ -446,7 +469,7 @@ class PandaArm:
                 f"target is {reach:.3f} m from the shoulder (max {MAX_REACH_M})",
             )
         sigma = self.world.hidden.actuation_sigma_m
-        goal = pos + (self.world.rng.normal(0.0, sigma, 3) if sigma > 0 else 0.0)
+        goal = pos + (self.physics.rng.normal(0.0, sigma, 3) if sigma > 0 else 0.0)
         q0 = self.joint_positions()
         final = self.inverse_kinematics(goal, orn)
         if final.position_error_m > 0.01:
@@ -521,7 +544,7 @@ class PandaArm:
         return self._start(qs, times, qa, None, None, timeout_s)
 
     def _start(self, qs, times, q_goal, goal_pos, goal_orn, timeout_s) -> MoveHandle:
-        w = self.world
+        w = self.physics
         T = float(times[-1])
         limit = T + self.settle_limit_s if timeout_s is None else timeout_s
         h = MoveHandle(target_q=q_goal.copy(), start_time_ns=w.time_ns)
@@ -538,14 +561,14 @@ class PandaArm:
 
     def execute(self, handle: MoveHandle, margin_s: float = 30.0) -> MoveHandle:
         """Step the world until ``handle`` is done (a blocking call for scripts and tests)."""
-        self.world.run_until(lambda: handle.done, margin_s)
+        self.physics.run_until(lambda: handle.done, margin_s)
         return handle
 
     def _contact_forces(self) -> dict[int, float]:
         """Total normal force (N) of the arm's contacts with each static body."""
         forces = dict.fromkeys(self.world.static_body_ids(), 0.0)
         # one query for all bodies (this runs every other step of a move)
-        for c in p.getContactPoints(bodyA=self.body_id, physicsClientId=self.world.client_id):
+        for c in p.getContactPoints(bodyA=self.body_id, physicsClientId=self.physics.client_id):
             if c[2] in forces:
                 forces[c[2]] += c[9]
         return forces
@@ -569,29 +592,29 @@ class PandaArm:
                 return f"{f:.0f} N contact with {self.world.name_of_body(b)}"
         return ""
 
-    def _on_step(self, world: SimWorld) -> None:
+    def _on_step(self, physics: Physics) -> None:
         tr = self._traj
         if tr is None:
             return
-        k = world.step_count - tr.start_step
-        t = (k + 1) * world.dt
+        k = physics.step_count - tr.start_step
+        t = (k + 1) * physics.dt
         what = self._in_collision(tr.tolerated_N) if k % 2 == 0 else ""
         if what:
             # a reflex like a real arm's: stop and back off to the last collision-free joint
             # positions, so that the arm does not stay pressed against the obstacle
             self._traj = None
             self._hold(tr.free_q if tr.free_q is not None else self.joint_positions())
-            tr.handle._finish(MoveResult.COLLISION, what, world.time_ns)
-            world.signal_event()
+            tr.handle._finish(MoveResult.COLLISION, what, physics.time_ns)
+            physics.signal_event()
             return
         if k % 2 == 0:
             tr.free_q = self.joint_positions()
-        if world.step_count >= tr.deadline_step:
+        if physics.step_count >= tr.deadline_step:
             self._traj = None
             self._hold(self.joint_positions())
             tr.handle._finish(MoveResult.TIMEOUT, "time limit reached before the target",
-                              world.time_ns)
-            world.signal_event()
+                              physics.time_ns)
+            physics.signal_event()
             return
         T = float(tr.times[-1])
         if t <= T:
@@ -604,10 +627,10 @@ class PandaArm:
             p.setJointMotorControlArray(
                 self.body_id, list(ARM_JOINTS), p.POSITION_CONTROL,
                 targetPositions=q.tolist(), targetVelocities=v.tolist(),
-                forces=list(self.max_force), physicsClientId=world.client_id,
+                forces=list(self.max_force), physicsClientId=physics.client_id,
             )
             return
-        if k == math.ceil(T * world.rate_hz):
+        if k == math.ceil(T * physics.rate_hz):
             self._hold(tr.qs[-1])
         st = self.joint_state()
         err = float(np.max(np.abs(st.position - tr.qs[-1])))
@@ -621,5 +644,5 @@ class PandaArm:
             if tr.goal_position is not None:
                 pos, _ = self.tool_pose()
                 h.final_position_error_m = float(np.linalg.norm(pos - tr.goal_position))
-            h._finish(MoveResult.SUCCEEDED, "reached", world.time_ns)
-            world.signal_event()
+            h._finish(MoveResult.SUCCEEDED, "reached", physics.time_ns)
+            physics.signal_event()

@@ -10,7 +10,7 @@ fingers on the +x side, thumb on the -x side opposing them, y across the fingers
 grasp therefore has the hand's z axis along world -z.
 
 Control, run by :meth:`TactileHand.step` once per physics step (call it before each
-``stepSimulation``):
+:meth:`Physics.step <regrasp_cell.sim.physics.Physics.step>`, e.g. from a step hook):
 - the floating base follows a fixed constraint whose target pose is moved towards the goal of
   :meth:`move_to` at a bounded speed (``changeConstraint`` with a maximum force);
 - ``close``: each finger flexes (velocity motors, limited torque) until its fingertip reports
@@ -39,6 +39,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as pb
 from scipy.spatial.transform import Rotation, Slerp
+
+from regrasp_cell.sim.physics import Physics
 
 FINGER_NAMES = ("thumb", "index", "middle", "ring")
 N_FINGERS = 4
@@ -111,21 +113,16 @@ class TactileHand:
     following :meth:`step` calls.
     """
 
-    def __init__(self, client_id: int, position, orientation_xyzw=(1.0, 0.0, 0.0, 0.0), *,
-                 config: HandConfig | None = None, time_step_s: float | None = None) -> None:
-        self.client_id = int(client_id)
+    def __init__(self, physics: Physics, position, orientation_xyzw=(1.0, 0.0, 0.0, 0.0), *,
+                 config: HandConfig | None = None) -> None:
+        self.client_id = physics.client_id
         self.config = config or HandConfig()
         if self.config.virtual_frame not in ("centroid", "midpoint"):
             raise ValueError("config.virtual_frame must be 'centroid' or 'midpoint', got "
                              f"{self.config.virtual_frame!r}")
         p, q = _check_pose(position, orientation_xyzw)
         cid = self.client_id
-        if time_step_s is None:
-            time_step_s = float(pb.getPhysicsEngineParameters(physicsClientId=cid)
-                                ["fixedTimeStep"])
-        if not (math.isfinite(time_step_s) and time_step_s > 0):
-            raise ValueError(f"time_step_s must be positive, got {time_step_s!r}")
-        self.dt = float(time_step_s)
+        self.dt = physics.dt
         self.body_id = self._build(p, q)
         self.tip_links = [f * _LINKS_PER_FINGER + JOINTS_PER_FINGER for f in range(N_FINGERS)]
         self.finger_joints = [[f * _LINKS_PER_FINGER + j for j in range(JOINTS_PER_FINGER)]

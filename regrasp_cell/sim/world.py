@@ -1,23 +1,25 @@
-"""The simulated cell: a pybullet DIRECT world stepped at a fixed rate with step hooks.
+"""The scene of the simulated cell: table, edged platform, cube queue and catalog objects.
 
-Every pybullet call carries this world's ``physicsClientId`` so several worlds can live in one
-process without interfering. Controllers (the arm's trajectory tracker, the gripper) register
-step hooks that run before each physics step, so motions are executed deterministically inside
-the step loop and sim time advances only through :meth:`SimWorld.step`.
+The world tracks its objects by name, draws the hidden "real world" parameters of a trial
+(:mod:`regrasp_cell.sim.randomization`) and holds the armed faults. It steps nothing itself: it
+lives in a :class:`~regrasp_cell.sim.physics.Physics`, and the arm, gripper, cameras and tactile
+hand beside it are built by :func:`regrasp_cell.sim.cell.build_cell`; none of them is imported
+here.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pybullet as p
 
-from regrasp_cell.sim.errors import SimError, UnknownObjectError
+from regrasp_cell.sim.errors import UnknownObjectError
+from regrasp_cell.sim.physics import Physics
 from regrasp_cell.sim.randomization import (
     HiddenParams,
     nominal_hidden_params,
@@ -25,9 +27,9 @@ from regrasp_cell.sim.randomization import (
 )
 from regrasp_cell.sim.scene import SceneConfig
 
-StepHook = Callable[["SimWorld"], None]
 BASIC_KINDS = ("cube",)
 WOOD_RGBA = (0.80, 0.62, 0.40, 1.0)
+ROBOT_NAME = "robot"
 
 
 @dataclass
@@ -102,7 +104,7 @@ def build_box(
 
 
 class SimWorld:
-    """A simulated grasp cell: table, edged platform, cube queue, Panda arm and hand, cameras.
+    """A simulated grasp cell's scene: table, edged platform, cube queue, catalog objects.
 
     ``seed`` draws the hidden "real world" parameters (:mod:`regrasp_cell.sim.randomization`);
     ``nominal=True`` builds the same scene with the config's nominal values (simulator
@@ -114,10 +116,15 @@ class SimWorld:
     the sum of squared base velocities (m/s, rad/s); 1e-6 is about 1 mm/s. A teleport does not
     wake a body in Bullet, so every method here that moves, adds, removes or changes objects
     wakes them all (:meth:`wake`).
+
+    ``robot_body_id`` is the arm's body, set by the cell after the arm is loaded: not a tracked
+    object, but named "robot" and rendered by the cameras. ``bodies_version`` counts changes
+    of the set of bodies (spawn, remove, rebuild), so caches keyed by body id know when to go.
     """
 
     def __init__(
         self,
+        physics: Physics,
         config: SceneConfig | None = None,
         *,
         seed: int | None = 0,
@@ -131,22 +138,20 @@ class SimWorld:
         self.sleep_threshold = float(sleep_threshold)
         self.config = config if config is not None else SceneConfig()
         self.config.validate()
+        self.physics = physics
         self._nominal = bool(nominal)
         self._seed = seed
         self._fixed_hidden = hidden
-        self.client_id: int = p.connect(p.DIRECT)
-        if self.client_id < 0:
-            raise SimError("pybullet could not open a DIRECT client")
-        self._hooks: dict[int, tuple[str, StepHook]] = {}
-        self._event_hooks: dict[int, tuple[str, StepHook]] = {}
-        self._event = False
-        self._next_hook = 0
-        self.robot: Any = None
-        self.gripper: Any = None
-        self.cameras: Any = None
+        self.robot_body_id: int | None = None
+        self.bodies_version = 0
         self._build()
 
     # ----------------------------------------------------------------- lifecycle
+    @property
+    def nominal(self) -> bool:
+        """True when the hidden parameters are the config's nominal values."""
+        return self._nominal
+
     def _draw_hidden(self) -> HiddenParams:
         if self._fixed_hidden is not None:
             return self._fixed_hidden
@@ -155,20 +160,13 @@ class SimWorld:
         return sample_hidden_params(self.config, int(self._seed))
 
     def _build(self) -> None:
-        cid = self.client_id
+        cid = self.physics.client_id
         cfg = self.config
         self.hidden: HiddenParams = self._draw_hidden()
-        self.rng = np.random.default_rng(self.hidden.noise_seed)
-        p.resetSimulation(physicsClientId=cid)
-        p.setPhysicsEngineParameter(
-            fixedTimeStep=1.0 / cfg.time_step_hz,
-            numSolverIterations=cfg.solver_iterations,
-            numSubSteps=0,
-            deterministicOverlappingPairs=1,
-            physicsClientId=cid,
-        )
-        p.setGravity(0.0, 0.0, cfg.gravity, physicsClientId=cid)
-        self._steps = 0
+        self.physics.reseed(self.hidden.noise_seed)
+        self.physics.restart()
+        self.robot_body_id = None
+        self.bodies_version += 1
         self._objects: dict[str, ObjectRecord] = {}
         self.faults = FaultState()
         t = cfg.table
@@ -206,40 +204,27 @@ class SimWorld:
         q = (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
         for k, (x, y) in enumerate(cfg.cubes.positions()):
             self.spawn("cube", (x, y, 0.5 * s), q, name=f"cube_{k}")
-        if cfg.with_robot:
-            from regrasp_cell.sim.gripper import PandaGripper
-            from regrasp_cell.sim.robot import PandaArm
 
-            if self.robot is None:
-                self.robot = PandaArm(self)
-                self.gripper = PandaGripper(self, self.robot)
-            else:
-                self.robot._load()
-                self.gripper._load()
-        if self.config.cameras:
-            from regrasp_cell.sim.camera import CameraRig
-
-            if self.cameras is None:
-                self.cameras = CameraRig(self, self.config.cameras)
-            else:
-                self.cameras._reset()
-
-    def reset(self, seed: int | None = None) -> HiddenParams:
-        """Rebuild the scene at t = 0; a new ``seed`` draws new hidden parameters."""
+    def reset(self, seed: int | None = None, *, nominal: bool | None = None) -> HiddenParams:
+        """Rebuild the scene at t = 0 (the physics restarts empty); a new ``seed`` draws new
+        hidden parameters, ``nominal`` switches between nominal and randomized ones."""
         if seed is not None:
             if not isinstance(seed, int | np.integer) or isinstance(seed, bool) or seed < 0:
                 raise ValueError(f"seed must be a non-negative int, got {seed!r}")
             self._seed = int(seed)
             self._fixed_hidden = None
+        if nominal is not None:
+            self._nominal = bool(nominal)
         self._build()
         return self.hidden
 
     def rerandomize(self, seed: int) -> HiddenParams:
         """Draw the next trial's hidden parameters and apply them in place, moving nothing.
 
-        Friction, mass, gripper force, actuation and camera noise change at once; every cube
-        keeps its size (a property of that physical cube), and ``object_size_m`` applies to
-        cubes spawned from now on. A nominal world stays nominal.
+        Friction, mass, gripper force and actuation noise change at once (the cameras reseed
+        their noise through the cell); every cube keeps its size (a property of that physical
+        cube), and ``object_size_m`` applies to cubes spawned from now on. A nominal world
+        stays nominal.
         """
         if not isinstance(seed, int | np.integer) or isinstance(seed, bool) or seed < 0:
             raise ValueError(f"seed must be a non-negative int, got {seed!r}")
@@ -285,148 +270,14 @@ class SimWorld:
                     )
         self.hidden = new
         self._seed = int(seed)
-        self.rng = np.random.default_rng(new.noise_seed)
+        self.physics.reseed(new.noise_seed)
         self.wake()
-        if self.cameras is not None:
-            self.cameras._rngs = {
-                n: np.random.default_rng([new.noise_seed, k])
-                for k, n in enumerate(self.cameras.configs)
-            }
         return new
 
-    def nominal_copy(self) -> SimWorld:
-        """A new world with the nominal parameters, in this world's current state.
-
-        Same config, objects (by name and kind) at the same poses, arm and fingers at the same
-        joint angles, at rest: the simulator baseline that does not know the hidden parameters.
-        """
-        twin = SimWorld(self.config, nominal=True)
-        for name in list(twin.object_names):
-            if name not in self._objects:
-                twin.remove(name)
-        for name, rec in self._objects.items():
-            pos, q = self.pose(name)
-            if name not in twin._objects:
-                twin.spawn(rec.kind, pos, q, name=name)
-            twin.set_pose(name, pos, q)
-        if self.robot is not None and twin.robot is not None:
-            twin.robot.set_joint_positions(self.robot.joint_positions())
-            g = self.gripper.finger_positions()
-            for j, v in zip((9, 10), g, strict=True):
-                p.resetJointState(twin.robot.body_id, j, float(v), 0.0,
-                                  physicsClientId=twin.client_id)
-            twin.gripper._drive(float(np.sum(g)), self.gripper.open_force_N, 0.1)
-        return twin
-
-    def set_seed(self, seed: int) -> HiddenParams:
-        """Set the random seed and reset (the ``set_seed`` service)."""
-        return self.reset(seed)
-
-    def close(self) -> None:
-        if self.client_id >= 0:
-            if self.robot is not None:
-                self.robot._close()
-            p.disconnect(physicsClientId=self.client_id)
-            self.client_id = -1
-
-    def __enter__(self) -> SimWorld:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    # ----------------------------------------------------------------- time
     @property
-    def rate_hz(self) -> int:
-        return self.config.time_step_hz
-
-    @property
-    def dt(self) -> float:
-        return 1.0 / self.config.time_step_hz
-
-    @property
-    def step_count(self) -> int:
-        return self._steps
-
-    @property
-    def time_ns(self) -> int:
-        """Sim time in integer nanoseconds, computed from the step count (no drift)."""
-        return self._steps * 1_000_000_000 // self.config.time_step_hz
-
-    @property
-    def time_s(self) -> float:
-        return self._steps / self.config.time_step_hz
-
-    def add_step_hook(self, hook: StepHook, name: str = "") -> int:
-        """Register ``hook(world)``, called before every physics step; returns a handle."""
-        return self._register(self._hooks, hook, name)
-
-    def remove_step_hook(self, handle: int) -> None:
-        self._hooks.pop(handle, None)
-
-    def add_event_hook(self, hook: StepHook, name: str = "") -> int:
-        """Register ``hook(world)``, called after the last step of a tick that an event ended
-        (the drivers publish their state right after a command); returns a handle."""
-        return self._register(self._event_hooks, hook, name)
-
-    def remove_event_hook(self, handle: int) -> None:
-        self._event_hooks.pop(handle, None)
-
-    def _register(self, hooks: dict[int, tuple[str, StepHook]], hook: StepHook,
-                  name: str) -> int:
-        if not callable(hook):
-            raise ValueError(f"hook must be callable, got {hook!r}")
-        handle = self._next_hook
-        self._next_hook += 1
-        hooks[handle] = (name, hook)
-        return handle
-
-    def step(self, n: int = 1) -> int:
-        """Advance ``n`` fixed physics steps (hooks first in each); returns the step count."""
-        if not isinstance(n, int | np.integer) or n < 0:
-            raise ValueError(f"n must be a non-negative int, got {n!r}")
-        for _ in range(int(n)):
-            self._step_once()
-        return self._steps
-
-    def _step_once(self) -> None:
-        for _name, hook in list(self._hooks.values()):
-            hook(self)
-        p.stepSimulation(physicsClientId=self.client_id)
-        self._steps += 1
-
-    def signal_event(self) -> None:
-        """Mark that something a node waits for happened in this step (a move or gripper
-        command finished): `tick` ends after it, so the node can answer without waiting out
-        the rest of the tick."""
-        self._event = True
-
-    def tick(self, max_steps: int) -> int:
-        """Advance up to ``max_steps`` steps, ending early after a step with an event (see
-        `signal_event`; then the event hooks run); returns the steps taken."""
-        if not isinstance(max_steps, int | np.integer) or max_steps < 1:
-            raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
-        self._event = False
-        start = self._steps
-        while self._steps - start < max_steps and not self._event:
-            self._step_once()
-        if self._event:
-            self._event = False
-            for _name, hook in list(self._event_hooks.values()):
-                hook(self)
-        return self._steps - start
-
-    def step_for(self, seconds: float) -> int:
-        return self.step(round(seconds * self.config.time_step_hz))
-
-    def run_until(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
-        """Step until ``predicate()`` holds (True) or ``timeout_s`` of sim time passed (False)."""
-        end = self._steps + math.ceil(timeout_s * self.config.time_step_hz)
-        while not predicate():
-            if self._steps >= end:
-                return False
-            self.step()
-        return True
+    def client_id(self) -> int:
+        """The pybullet client of this world's physics."""
+        return self.physics.client_id
 
     # ----------------------------------------------------------------- objects
     @property
@@ -446,8 +297,8 @@ class SimWorld:
             raise UnknownObjectError(f"no object named {name!r} in the world") from None
 
     def name_of_body(self, body_id: int) -> str | None:
-        if self.robot is not None and body_id == self.robot.body_id:
-            return "robot"
+        if self.robot_body_id is not None and body_id == self.robot_body_id:
+            return ROBOT_NAME
         for rec in self._objects.values():
             if rec.body_id == body_id:
                 return rec.name
@@ -455,6 +306,13 @@ class SimWorld:
 
     def static_body_ids(self) -> list[int]:
         return [r.body_id for r in self._objects.values() if r.static]
+
+    def body_ids(self) -> list[int]:
+        """Every body in the scene: the tracked objects in their order, then the robot's."""
+        bodies = [rec.body_id for rec in self._objects.values()]
+        if self.robot_body_id is not None:
+            bodies.append(self.robot_body_id)
+        return bodies
 
     def spawn(
         self,
@@ -527,9 +385,8 @@ class SimWorld:
         if self.sleep_threshold > 0 and not static:
             p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING,
                              sleepThreshold=self.sleep_threshold, physicsClientId=self.client_id)
+        self.bodies_version += 1
         self.wake()
-        if self.cameras is not None:
-            self.cameras._invalidate()
         return name
 
     def _randomize_body(self, body: int, mass: bool, friction: bool) -> None:
@@ -552,9 +409,8 @@ class SimWorld:
         rec = self.object_record(name)
         p.removeBody(rec.body_id, physicsClientId=self.client_id)
         del self._objects[name]
+        self.bodies_version += 1
         self.wake()  # what rested on it must fall
-        if self.cameras is not None:
-            self.cameras._invalidate()
 
     def pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """Ground-truth (position m, quaternion x y z w) of the object's base frame."""
@@ -620,7 +476,7 @@ class SimWorld:
         if camera is None:
             self.faults.camera_drop_all = True
             return
-        if self.cameras is None or camera not in self.cameras.names:
+        if camera not in {c.name for c in self.config.cameras}:
             raise UnknownObjectError(f"no camera named {camera!r}")
         self.faults.camera_drop.add(camera)
 
@@ -648,14 +504,22 @@ class SimWorld:
         p.resetBaseVelocity(b, lin, ang, physicsClientId=self.client_id)
         return self.pose(name)
 
-    def _consume_camera_drop(self, camera: str) -> bool:
+    def take_camera_drops(self, cameras: list[str]) -> list[bool]:
+        """Per camera of a capture, in order, whether its frame is dropped; the faults armed
+        for them (one each) and a drop of every camera are spent."""
         f = self.faults
-        if camera in f.camera_drop:
-            f.camera_drop.discard(camera)
-            return True
-        return bool(f.camera_drop_all)
+        dropped = []
+        for camera in cameras:
+            if camera in f.camera_drop:
+                f.camera_drop.discard(camera)
+                dropped.append(True)
+            else:
+                dropped.append(f.camera_drop_all)
+        f.camera_drop_all = False
+        return dropped
 
-    def _consume_gripper_ignore(self) -> bool:
+    def take_gripper_ignore(self) -> bool:
+        """True when the gripper command being given now is to be ignored (spends one)."""
         if self.faults.gripper_ignore > 0:
             self.faults.gripper_ignore -= 1
             return True

@@ -319,10 +319,10 @@ def test_angular_speed_sets_the_peak_rotation_speed_of_a_cartesian_move(ros):
     durations = {}
     for yaw, angular_speed in ((math.pi / 2, 0.0), (0.0, 3.0)):
         q = Rotation.from_euler("xyz", [math.pi, 0.0, yaw]).as_quat()
-        start = world.world.time_s
+        start = world.physics.time_s
         r = run_goal(ros, move, pose_goal(position, q, angular_speed=angular_speed))
         assert r.code == MoveArm.Result.SUCCEEDED, r.message
-        durations[angular_speed] = world.world.time_s - start
+        durations[angular_speed] = world.physics.time_s - start
     # a quarter turn in place: the quintic profile takes 1.875 * angle / peak speed, plus the
     # settling and a tick or two of ROS round trips
     turn_s = 1.875 * (math.pi / 2)
@@ -591,8 +591,8 @@ def test_finished_goals_leave_the_status_messages_after_result_timeout_s(ros):
     first, _ = send(ros, grip, Goal(command=Goal.CLOSE))
     assert ros.spin_until(lambda: statuses and len(statuses[-1].status_list) == 1
                           and statuses[-1].status_list[0].status == 4, 20)
-    finished_ns = sim.world.time_ns
-    assert ros.spin_until(lambda: sim.world.time_ns > finished_ns + 1_500_000_000, 20)
+    finished_ns = sim.physics.time_ns
+    assert ros.spin_until(lambda: sim.physics.time_ns > finished_ns + 1_500_000_000, 20)
     last, result = send(ros, grip, Goal(command=Goal.OPEN))
     assert ros.spin_until(result.done, 20)
     assert ros.spin_until(lambda: statuses[-1].status_list

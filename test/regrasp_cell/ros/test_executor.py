@@ -101,10 +101,10 @@ def sim_ns_of_calls(ros, world: SimWorldNode, calls: int = 5) -> list[int]:
     assert ros.spin_until(client.service_is_ready, 10)
     took = []
     for _ in range(calls):
-        start = world.world.time_ns
+        start = world.physics.time_ns
         future = client.call_async(GetObjectPoses.Request(names=["cube_0"]))
         assert ros.spin_until(future.done, 10) and future.result().success
-        took.append(world.world.time_ns - start)
+        took.append(world.physics.time_ns - start)
     return took
 
 
@@ -121,16 +121,16 @@ def test_on_a_timer_every_round_trip_lets_the_world_run_on(ros):
 def test_sim_world_holds_still_until_sim_time_is_awaited(ros):
     world = make_world(ros, steps_per_tick=24)
     ros.spin_until(lambda: False, 0.3)
-    assert world.world.time_ns == 0
+    assert world.physics.time_ns == 0
     fired = []
-    sim_node(ros, "waiter").create_timer(0.5, lambda: fired.append(world.world.time_ns))
+    sim_node(ros, "waiter").create_timer(0.5, lambda: fired.append(world.physics.time_ns))
     assert ros.spin_until(lambda: bool(fired), 10)
     assert 500_000_000 <= fired[0] < 500_000_000 + 2 * 24 * 1_000_000_000 // 240
 
 
 def test_without_tick_on_demand_sim_world_ticks_whenever_idle(ros):
     world = make_world(ros, steps_per_tick=24, tick_on_demand=False)
-    assert ros.spin_until(lambda: world.world.time_ns >= 1_000_000_000, 10)
+    assert ros.spin_until(lambda: world.physics.time_ns >= 1_000_000_000, 10)
 
 
 def test_an_always_ready_timer_does_not_stop_the_simulated_clock(ros):
@@ -139,8 +139,8 @@ def test_an_always_ready_timer_does_not_stop_the_simulated_clock(ros):
     busy = ros.node("busy")
     fired = []
     busy.create_timer(0.0, lambda: fired.append(1))
-    start = world.world.time_ns
-    assert ros.spin_until(lambda: world.world.time_ns - start >= 1_000_000_000, 20)
+    start = world.physics.time_ns
+    assert ros.spin_until(lambda: world.physics.time_ns - start >= 1_000_000_000, 20)
     assert len(fired) > 100
 
 

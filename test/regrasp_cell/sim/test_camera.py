@@ -11,17 +11,17 @@ import pybullet as p
 import pytest
 from scipy.spatial.transform import Rotation
 
+from regrasp_cell.sim.cell import SimCell, build_cell
 from regrasp_cell.sim.scene import CameraConfig, CameraNoiseConfig, SceneConfig, ring_of_cameras
-from regrasp_cell.sim.world import SimWorld
 
 CLEAN = CameraNoiseConfig(sigma_a_m=0.0, sigma_b_per_m=0.0, dropout=0.0,
                           grazing_dropout_deg=None, quantization_m=0.0)
 
 
-def make_world(noise: CameraNoiseConfig = CLEAN, cameras=None, robot: bool = True) -> SimWorld:
+def make_world(noise: CameraNoiseConfig = CLEAN, cameras=None, robot: bool = True) -> SimCell:
     cams = ring_of_cameras(4) if cameras is None else cameras
     cfg = SceneConfig(cameras=cams, camera_noise=noise, with_robot=robot)
-    return SimWorld(cfg, nominal=True)
+    return build_cell(cfg, nominal=True)
 
 
 def slab_depth(eye: np.ndarray, dirs: np.ndarray, center: np.ndarray, R: np.ndarray,
@@ -41,17 +41,17 @@ def slab_depth(eye: np.ndarray, dirs: np.ndarray, center: np.ndarray, R: np.ndar
 @pytest.fixture(scope="module")
 def clean_world():
     w = make_world()
-    w.step(60)
+    w.physics.step(60)
     yield w
     w.close()
 
 
 def test_cube_pixels_lie_on_the_cube_and_match_brute_force(clean_world):
     w = clean_world
-    cube = w.body_id("cube_0")
-    center, q = w.pose("cube_0")
+    cube = w.world.body_id("cube_0")
+    center, q = w.world.pose("cube_0")
     R = Rotation.from_quat(q).as_matrix()
-    half = w.hidden.object_size_m / 2
+    half = w.world.hidden.object_size_m / 2
     frames = w.cameras.capture_all()
     total = 0
     for name, f in frames.items():
@@ -72,7 +72,7 @@ def test_cube_pixels_lie_on_the_cube_and_match_brute_force(clean_world):
 
 def test_a_roi_capture_renders_every_return_inside_the_box_and_little_else(clean_world):
     w = clean_world
-    center, _ = w.pose("cube_0")
+    center, _ = w.world.pose("cube_0")
     lo, hi = center - 0.06, center + 0.06
     full = w.cameras.capture_all()
     cropped = w.cameras.capture_all(roi=(lo, hi))
@@ -92,7 +92,7 @@ def test_a_roi_capture_renders_every_return_inside_the_box_and_little_else(clean
     assert rendered < 0.1 * sum(np.isfinite(f.true_depth_m).sum() for f in full.values())
     # a box in front of a camera but out of its view renders nothing; one reaching behind it,
     # the whole image
-    cam = w.config.cameras[0]
+    cam = w.world.config.cameras[0]
     T = cam.T_world_camera()
     aside = T[:3, :3] @ np.array([3.0, 0.0, 1.0]) + T[:3, 3]
     away = w.cameras.capture_all([cam.name], roi=(aside - 0.05, aside + 0.05))
@@ -104,14 +104,14 @@ def test_a_roi_capture_renders_every_return_inside_the_box_and_little_else(clean
 
 def test_table_and_platform_pixels_lie_on_their_planes(clean_world):
     w = clean_world
-    top = w.config.platform.size[2]
+    top = w.world.config.platform.size[2]
     f = w.cameras.capture("cam0")
-    table = f.body_ids == w.body_id("table")
-    plat = f.body_ids == w.body_id("platform")
+    table = f.body_ids == w.world.body_id("table")
+    plat = f.body_ids == w.world.body_id("platform")
     assert table.sum() > 10000 and plat.sum() > 200
-    boxes = ((table, "table", w.config.table), (plat, "platform", w.config.platform))
+    boxes = ((table, "table", w.world.config.table), (plat, "platform", w.world.config.platform))
     for mask, name, cfg in boxes:
-        center, _ = w.pose(name)
+        center, _ = w.world.pose(name)
         half = np.asarray(cfg.size) / 2
         a = np.abs(f.points_world[mask] - center)
         assert np.all(a <= half + 2e-4)  # inside the box's bounds ...
@@ -136,16 +136,16 @@ def test_depth_agrees_with_pybullet_tiny_renderer():
     base: CameraConfig = ring_of_cameras(4)[1]
     c = dataclasses.replace(base, cx=base.width / 2, cy=base.height / 2 - 1)
     w = make_world(cameras=(c,))
-    w.step(60)
+    w.physics.step(60)
     f = w.cameras.capture(c.name)
     view = p.computeViewMatrix(c.eye, c.target, c.up)
     proj = p.computeProjectionMatrixFOV(c.fov_y_deg, c.width / c.height, c.near_m, c.far_m)
     img = p.getCameraImage(c.width, c.height, view, proj, renderer=p.ER_TINY_RENDERER,
-                           physicsClientId=w.client_id)
+                           physicsClientId=w.physics.client_id)
     zbuf = np.reshape(img[3], (c.height, c.width))
     seg = np.reshape(img[4], (c.height, c.width)) & ((1 << 24) - 1)
     depth_gl = c.far_m * c.near_m / (c.far_m - (c.far_m - c.near_m) * zbuf)
-    boxes = [w.body_id(n) for n in ("table", "platform", "cube_0", "cube_1")]
+    boxes = [w.world.body_id(n) for n in ("table", "platform", "cube_0", "cube_1")]
     both = np.isin(f.body_ids, boxes) & (seg == f.body_ids)
     assert both.mean() > 0.4
     diff = np.abs(depth_gl[both] - f.depth_m[both])
@@ -154,7 +154,7 @@ def test_depth_agrees_with_pybullet_tiny_renderer():
     # they agree on what they see (up to edge pixels)
     assert np.mean(seg[np.isin(f.body_ids, boxes)] == f.body_ids[np.isin(f.body_ids, boxes)]) > 0.95
     # the robot is drawn from visual meshes there and collision hulls here: looser agreement
-    robot = (f.body_ids == w.robot.body_id) & (seg == w.robot.body_id)
+    robot = (f.body_ids == w.arm.body_id) & (seg == w.arm.body_id)
     if robot.sum() > 50:
         assert np.median(np.abs(depth_gl[robot] - f.depth_m[robot])) < 0.01
     w.close()
@@ -208,7 +208,7 @@ def test_grazing_angle_dropout_removes_oblique_surfaces():
     cam = CameraConfig(name="low", eye=(1.4, 0.0, 0.25), target=(0.4, 0.0, 0.0))
     w = make_world(noise, cameras=(cam,), robot=False)
     f = w.cameras.capture("low")
-    table = f.body_ids == w.body_id("table")
+    table = f.body_ids == w.world.body_id("table")
     _, dirs, _, _ = w.cameras._rays["low"]
     incidence = np.degrees(np.arccos(np.abs(dirs[:, 2]) / np.linalg.norm(dirs, axis=1)))
     incidence = incidence.reshape(f.depth_m.shape)
@@ -220,11 +220,11 @@ def test_grazing_angle_dropout_removes_oblique_surfaces():
 
 def test_dropped_frames_and_fused_cloud():
     w = make_world(cameras=ring_of_cameras(3), robot=False)
-    w.inject_camera_drop("cam1")
+    w.world.inject_camera_drop("cam1")
     frames = w.cameras.capture_all()
     assert frames["cam1"] is None and frames["cam0"] is not None and frames["cam2"] is not None
     assert all(f is not None for f in w.cameras.capture_all().values())
-    w.inject_camera_drop()
+    w.world.inject_camera_drop()
     assert all(f is None for f in w.cameras.capture_all().values())
     frames = w.cameras.capture_all()
     cloud = w.cameras.fused_cloud(frames)
@@ -242,9 +242,9 @@ def test_no_rendering_on_ordinary_steps(monkeypatch):
     calls = []
     orig = w.cameras._build_scene
     monkeypatch.setattr(w.cameras, "_build_scene", lambda: calls.append(1) or orig())
-    h = w.robot.move_to_pose((0.5, 0.0, 0.3))
-    w.robot.execute(h)
-    w.step(100)
+    h = w.arm.move_to_pose((0.5, 0.0, 0.3))
+    w.arm.execute(h)
+    w.physics.step(100)
     assert h.succeeded and calls == []
     w.cameras.capture_all()
     assert calls == [1]  # one scene snapshot serves all views of a set
@@ -254,17 +254,17 @@ def test_no_rendering_on_ordinary_steps(monkeypatch):
 def test_camera_sees_the_moved_robot_and_spawned_objects():
     w = make_world(cameras=(CameraConfig(name="top", eye=(0.45, 0.0, 1.4), target=(0.45, 0, 0),
                                          up=(1.0, 0.0, 0.0)),))
-    robot = w.robot.body_id
+    robot = w.arm.body_id
     before = (w.cameras.capture("top").body_ids == robot).sum()
-    name = w.spawn("cube", (0.3, 0.35, 0.2), size_m=0.08)
-    assert (w.cameras.capture("top").body_ids == w.body_id(name)).sum() > 100
-    w.robot.execute(w.robot.move_to_pose((0.6, -0.25, 0.15), speed=0.5))
+    name = w.world.spawn("cube", (0.3, 0.35, 0.2), size_m=0.08)
+    assert (w.cameras.capture("top").body_ids == w.world.body_id(name)).sum() > 100
+    w.arm.execute(w.arm.move_to_pose((0.6, -0.25, 0.15), speed=0.5))
     after = w.cameras.capture("top")
     assert (after.body_ids == robot).sum() != before
     # the robot's fingers are seen where they are
     fingers = (after.body_ids == robot) & np.isin(after.link_ids, [9, 10])
     if fingers.any():
-        tool, _ = w.robot.tool_pose()
+        tool, _ = w.arm.tool_pose()
         pts = after.points_world[fingers]
         assert np.median(np.linalg.norm(pts[:, :2] - tool[:2], axis=1)) < 0.06
     assert math.isfinite(float(np.nanmean(after.depth_m)))
@@ -273,13 +273,13 @@ def test_camera_sees_the_moved_robot_and_spawned_objects():
 
 def test_noisy_cube_cloud_lies_on_the_cube_within_the_noise():
     """Default Kinect-like noise: the cube's points are off its true surface by ~sigma(z)."""
-    w = SimWorld(SceneConfig(cameras=ring_of_cameras(4)), seed=4)
-    w.step(60)
+    w = build_cell(SceneConfig(cameras=ring_of_cameras(4)), seed=4)
+    w.physics.step(60)
     noise = w.cameras.noise()
-    center, q = w.pose("cube_0")
+    center, q = w.world.pose("cube_0")
     R = Rotation.from_quat(q).as_matrix()
-    half = w.hidden.object_size_m / 2
-    cube = w.body_id("cube_0")
+    half = w.world.hidden.object_size_m / 2
+    cube = w.world.body_id("cube_0")
     resid, sig = [], []
     for f in w.cameras.capture_all().values():
         m = (f.body_ids == cube) & f.valid
@@ -304,11 +304,11 @@ def test_compound_objects_are_seen_part_by_part():
     top = CameraConfig(name="top", eye=(0.45, 0.0, 1.2), target=(0.45, 0.0, 0.0),
                        up=(1.0, 0.0, 0.0))
     w = make_world(cameras=(top,), robot=False)
-    name = w.spawn("basket", (0.45, 0.0, 0.002))
-    w.step(120)
-    (x, y, _), _ = w.pose(name)
+    name = w.world.spawn("basket", (0.45, 0.0, 0.002))
+    w.physics.step(120)
+    (x, y, _), _ = w.world.pose(name)
     shot = w.cameras.capture("top")
-    basket = shot.body_ids == w.body_id(name)
+    basket = shot.body_ids == w.world.body_id(name)
     pts = shot.points_world[basket]
     # a patch inside the walls, away from the handle across the middle
     inside = (np.abs(pts[:, 0] - x - 0.06) < 0.03) & (np.abs(pts[:, 1] - y) < 0.04)

@@ -6,22 +6,22 @@ import numpy as np
 import pybullet as p
 import pytest
 
+from regrasp_cell.sim.cell import SimCell, build_cell
 from regrasp_cell.sim.gripper import MAX_WIDTH_M, GripperResult
 from regrasp_cell.sim.robot import FINGER_JOINTS
 from regrasp_cell.sim.scene import SceneConfig
-from regrasp_cell.sim.world import SimWorld
 
 G = 9.81
 
 
-def make_world(**kw) -> SimWorld:
-    return SimWorld(SceneConfig(cameras=()), **kw)
+def make_world(**kw) -> SimCell:
+    return build_cell(SceneConfig(cameras=()), **kw)
 
 
-def grasp_cube(w: SimWorld, name: str = "cube_0", force: float = 20.0, lift: float = 0.15):
+def grasp_cube(w: SimCell, name: str = "cube_0", force: float = 20.0, lift: float = 0.15):
     """Approach from above, close, lift; returns the lift's move handle."""
-    arm, hand = w.robot, w.gripper
-    c, _ = w.pose(name)
+    arm, hand = w.arm, w.gripper
+    c, _ = w.world.pose(name)
     assert arm.execute(arm.move_to_pose(c + np.array([0, 0, 0.10]), speed=0.4)).succeeded
     assert arm.execute(arm.move_to_pose(c + np.array([0, 0, 0.004]), speed=0.15)).succeeded
     gh = hand.execute(hand.close(force_N=force))
@@ -32,45 +32,45 @@ def grasp_cube(w: SimWorld, name: str = "cube_0", force: float = 20.0, lift: flo
 @pytest.mark.parametrize("seed", [0, 7])
 def test_pick_and_lift_the_cube(seed):
     w = make_world(seed=seed)
-    size = w.hidden.object_size_m
+    size = w.world.hidden.object_size_m
     assert grasp_cube(w).succeeded
-    w.step_for(1.0)
-    cube, _ = w.pose("cube_0")
-    tool, _ = w.robot.tool_pose()
+    w.physics.step_for(1.0)
+    cube, _ = w.world.pose("cube_0")
+    tool, _ = w.arm.tool_pose()
     assert cube[2] > size / 2 + 0.12  # lifted off the table
     assert np.linalg.norm(cube - tool) < 0.01  # and it sits between the fingers
     assert w.gripper.object_held()
     # the pads are apart by the cube's width (plus contact penetration of about F / k)
     assert w.gripper.gap_m() == pytest.approx(size, abs=2e-3)
     # motor effort equals the commanded force times this trial's hidden force scale
-    assert w.gripper.effort() == pytest.approx(20.0 * w.hidden.gripper_force_scale, rel=0.1)
+    assert w.gripper.effort() == pytest.approx(20.0 * w.world.hidden.gripper_force_scale, rel=0.1)
     # held still for 2 s: no creep (gear constraint)
     rel0 = cube - tool
-    w.step_for(2.0)
-    rel1 = w.pose("cube_0")[0] - w.robot.tool_pose()[0]
+    w.physics.step_for(2.0)
+    rel1 = w.world.pose("cube_0")[0] - w.arm.tool_pose()[0]
     assert np.linalg.norm(rel1 - rel0) < 5e-4
     # open: the cube drops back to the table and the test says "not held"
     w.gripper.execute(w.gripper.open())
-    w.step_for(1.0)
+    w.physics.step_for(1.0)
     assert not w.gripper.object_held()
-    assert w.pose("cube_0")[0][2] == pytest.approx(size / 2, abs=2e-3)
+    assert w.world.pose("cube_0")[0][2] == pytest.approx(size / 2, abs=2e-3)
     w.close()
 
 
 def test_gear_constraint_keeps_fingers_symmetric():
     w = make_world(nominal=True)
-    cid, body = w.client_id, w.robot.body_id
+    cid, body = w.physics.client_id, w.arm.body_id
     info = p.getConstraintInfo(w.gripper.gear, physicsClientId=cid)
     assert info[4] == p.JOINT_GEAR and (info[1], info[3]) == FINGER_JOINTS
     # push one finger off-centre: the cube grasped off-centre must not make the fingers unequal
-    c, _ = w.pose("cube_0")
-    arm = w.robot
+    c, _ = w.world.pose("cube_0")
+    arm = w.arm
     assert arm.execute(arm.move_to_pose(c + np.array([0, 0.008, 0.10]), speed=0.4)).succeeded
     assert arm.execute(arm.move_to_pose(c + np.array([0, 0.008, 0.004]), speed=0.15)).succeeded
     h = w.gripper.close(force_N=20.0)
     asym = []
     while not h.done:
-        w.step(2)
+        w.physics.step(2)
         q = w.gripper.finger_positions()
         asym.append(abs(q[0] - q[1]))
     assert max(asym) < 1.5e-3
@@ -92,7 +92,7 @@ def test_closing_on_nothing_is_not_held():
     h = hand.execute(hand.open(0.05))
     assert hand.gap_m() == pytest.approx(0.05, abs=1e-3)
     for joint in FINGER_JOINTS:  # closed past the limit by solver slack (seen in a campaign)
-        p.resetJointState(w.robot.body_id, joint, -2e-8, physicsClientId=w.client_id)
+        p.resetJointState(w.arm.body_id, joint, -2e-8, physicsClientId=w.physics.client_id)
     assert hand.gap_m() == 0.0
     w.close()
 
@@ -100,19 +100,20 @@ def test_closing_on_nothing_is_not_held():
 def test_grip_holds_only_above_the_coulomb_limit():
     """Two pads with friction mu hold mass m iff 2 mu F > m g (mu = product of coefficients)."""
     w = make_world(nominal=True)
-    mu = 1.0 * w.hidden.object_lateral_friction  # panda.urdf fingers have lateral friction 1.0
+    # panda.urdf fingers have lateral friction 1.0
+    mu = 1.0 * w.world.hidden.object_lateral_friction
     force = 10.0
     m_limit = 2 * mu * force / G
-    light = w.spawn("cube", (0.32, 0.06, 0.025), mass_kg=0.6 * m_limit, name="light")
-    heavy = w.spawn("cube", (0.32, -0.07, 0.025), mass_kg=1.6 * m_limit, name="heavy")
+    light = w.world.spawn("cube", (0.32, 0.06, 0.025), mass_kg=0.6 * m_limit, name="light")
+    heavy = w.world.spawn("cube", (0.32, -0.07, 0.025), mass_kg=1.6 * m_limit, name="heavy")
     results = {}
     for name in (light, heavy):
-        c0, _ = w.pose(name)
+        c0, _ = w.world.pose(name)
         grasp_cube(w, name, force=force, lift=0.12)
-        w.step_for(1.0)
-        results[name] = w.pose(name)[0][2] - c0[2]
+        w.physics.step_for(1.0)
+        results[name] = w.world.pose(name)[0][2] - c0[2]
         w.gripper.execute(w.gripper.open())
-        w.step_for(0.5)
+        w.physics.step_for(0.5)
     assert results[light] > 0.10
     assert results[heavy] < 0.02
     w.close()
@@ -125,7 +126,7 @@ def test_bad_commands_and_ignored_command_fault():
     assert hand.close(width_m=-0.01).code == GripperResult.INVALID
     assert hand.open(float("nan")).code == GripperResult.INVALID
     assert not hand.busy
-    w.inject_gripper_ignore()
+    w.world.inject_gripper_ignore()
     h = hand.execute(hand.close())
     assert h.done and "ignored" in h.message
     assert hand.gap_m() == pytest.approx(MAX_WIDTH_M, abs=1e-3)  # nothing moved
@@ -133,7 +134,7 @@ def test_bad_commands_and_ignored_command_fault():
     assert hand.gap_m() < 2e-3  # the fault was one-shot
     # a new command preempts a running one
     a = hand.open()
-    w.step(5)
+    w.physics.step(5)
     b = hand.close()
     assert a.code == GripperResult.PREEMPTED and not b.done
     hand.execute(b)
@@ -144,10 +145,10 @@ def test_bad_commands_and_ignored_command_fault():
 def test_a_finished_gripper_command_ends_the_tick_at_its_step():
     w = make_world(nominal=True)
     h = w.gripper.close(force_N=10.0)
-    steps = w.tick(240 * 30)
+    steps = w.physics.tick(240 * 30)
     assert h.done and h.code == GripperResult.SUCCEEDED, h.message
     assert steps < 240 * 5
-    assert w.time_ns - h.end_time_ns <= 1_000_000_000 // w.rate_hz + 1  # one step
+    assert w.physics.time_ns - h.end_time_ns <= 1_000_000_000 // w.physics.rate_hz + 1  # one step
     w.close()
 
 
@@ -161,17 +162,17 @@ def shift_in_hand(seed: int, *, target_dxyz: tuple[float, float, float], speed: 
     from regrasp_cell.sim.robot import TOP_DOWN_XYZW
 
     w = make_world(seed=seed)
-    arm, hand = w.robot, w.gripper
-    c, _ = w.pose("cube_0")
+    arm, hand = w.arm, w.gripper
+    c, _ = w.world.pose("cube_0")
     assert arm.execute(arm.move_to_pose(c + np.array([0, 0, 0.10]), speed=0.4)).succeeded
     assert arm.execute(arm.move_to_pose(c + np.array([0, 0, 0.01]), speed=0.15)).succeeded
     assert hand.execute(hand.close(force_N=20.0)).succeeded
     assert arm.execute(arm.move_to_pose([c[0], c[1], 0.2], speed=0.2)).succeeded
-    w.step(60)
+    w.physics.step(60)
 
     def in_hand():
         hp, hq = arm.tool_pose()
-        cp, cq = w.pose("cube_0")
+        cp, cq = w.world.pose("cube_0")
         Rh = Rotation.from_quat(hq)
         return Rh.inv().apply(cp - hp), Rh.inv() * Rotation.from_quat(cq)
 
@@ -180,7 +181,7 @@ def shift_in_hand(seed: int, *, target_dxyz: tuple[float, float, float], speed: 
     target = np.array([c[0], c[1], 0.0]) + np.array(target_dxyz)
     assert arm.execute(arm.move_to_pose(target, turned, speed=speed,
                                         angular_speed=angular_speed)).succeeded
-    w.step(60)
+    w.physics.step(60)
     d1, r1 = in_hand()
     held = hand.object_held()
     w.close()

@@ -9,13 +9,13 @@ import pybullet as p
 import pytest
 from scipy.spatial.transform import Rotation
 
+from regrasp_cell.sim.cell import SimCell, build_cell
 from regrasp_cell.sim.robot import ARM_JOINTS, TOOL_LINK, TOP_DOWN_XYZW, MoveResult, quat_angle
 from regrasp_cell.sim.scene import CubeQueueConfig, SceneConfig, TableConfig
-from regrasp_cell.sim.world import SimWorld
 
 
-def make_world(**kw) -> SimWorld:
-    return SimWorld(SceneConfig(cameras=()), **kw)
+def make_world(**kw) -> SimCell:
+    return build_cell(SceneConfig(cameras=()), **kw)
 
 
 @pytest.fixture
@@ -25,25 +25,25 @@ def world():
     w.close()
 
 
-def world_tool_pose(w: SimWorld, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def world_tool_pose(w: SimCell, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Tool pose by forward kinematics in the physics client itself (not the IK twin)."""
-    w.robot.set_joint_positions(q)
-    ls = p.getLinkState(w.robot.body_id, TOOL_LINK, computeForwardKinematics=True,
-                        physicsClientId=w.client_id)
+    w.arm.set_joint_positions(q)
+    ls = p.getLinkState(w.arm.body_id, TOOL_LINK, computeForwardKinematics=True,
+                        physicsClientId=w.physics.client_id)
     return np.array(ls[4]), np.array(ls[5])
 
 
 def test_ik_is_accurate_on_random_reachable_targets(world):
     """Targets made by FK of random joint configurations are reachable by construction."""
     rng = np.random.default_rng(11)
-    arm = world.robot
+    arm = world.arm
     targets = []
     while len(targets) < 40:
         q = np.clip(arm.rest_q + rng.uniform(-0.7, 0.7, 7), arm.lower + 0.05, arm.upper - 0.05)
         pos, orn = world_tool_pose(world, q)
         if pos[2] > 0.03 and 0.3 < np.hypot(pos[0], pos[1]) < 0.75:
             targets.append((pos, orn))
-    world.robot.set_joint_positions(arm.rest_q)
+    world.arm.set_joint_positions(arm.rest_q)
     pos_err, ang_err = [], []
     for pos, orn in targets:
         sol = arm.inverse_kinematics(pos, orn)
@@ -67,7 +67,7 @@ def test_batch_reachability_over_the_workspace(world):
     # append clearly unreachable poses: too far, under the base, NaN
     P = np.vstack([P, [[1.5, 0.0, 0.3], [0.0, 0.0, -0.5], [np.nan, 0.0, 0.2]]])
     Q = np.vstack([Q, np.tile(TOP_DOWN_XYZW, (3, 1))])
-    res = world.robot.reachability(P, Q)
+    res = world.arm.reachability(P, Q)
     assert res.reachable.shape == (n + 3,)
     assert res.reachable[:n].mean() >= 0.95
     assert not res.reachable[n:].any()
@@ -77,13 +77,13 @@ def test_batch_reachability_over_the_workspace(world):
         assert np.linalg.norm(fp - P[i]) <= 1.5e-3
         assert np.linalg.norm(fp - P[i]) == pytest.approx(res.position_error_m[i], abs=1e-5)
         assert quat_angle(fq, Q[i]) <= math.radians(1.0)
-        assert np.all(res.q[i] >= world.robot.lower) and np.all(res.q[i] <= world.robot.upper)
+        assert np.all(res.q[i] >= world.arm.lower) and np.all(res.q[i] <= world.arm.upper)
     with pytest.raises(ValueError, match="positions"):
-        world.robot.reachability(np.zeros((3, 2)), np.zeros((3, 4)))
+        world.arm.reachability(np.zeros((3, 2)), np.zeros((3, 4)))
 
 
 def test_cartesian_move_reaches_target_along_a_straight_line(world):
-    arm = world.robot
+    arm = world.arm
     start, _ = arm.tool_pose()
     goal = np.array([0.5, 0.15, 0.25])
     orn = Rotation.from_euler("z", 0.4) * Rotation.from_quat(TOP_DOWN_XYZW)
@@ -91,8 +91,8 @@ def test_cartesian_move_reaches_target_along_a_straight_line(world):
     assert not h.done and arm.busy
     dev = []
     u = (goal - start) / np.linalg.norm(goal - start)
-    while not h.done and world.time_s < 10:
-        world.step(4)
+    while not h.done and world.physics.time_s < 10:
+        world.physics.step(4)
         pos, _ = arm.tool_pose()
         rel = pos - start
         dev.append(np.linalg.norm(rel - np.dot(rel, u) * u))
@@ -109,7 +109,7 @@ def test_cartesian_move_reaches_target_along_a_straight_line(world):
 
 
 def test_joint_move_reaches_joint_target(world):
-    arm = world.robot
+    arm = world.arm
     target = arm.rest_q + np.array([0.3, 0.2, -0.2, 0.3, 0.1, -0.2, 0.4])
     h = arm.execute(arm.move_to_joints(target, speed=0.8))
     assert h.code == MoveResult.SUCCEEDED, h.message
@@ -123,7 +123,7 @@ def test_joint_move_reaches_joint_target(world):
 
 
 def test_move_result_codes_for_bad_requests(world):
-    arm = world.robot
+    arm = world.arm
     assert arm.move_to_pose((1.4, 0.0, 0.3)).code == MoveResult.UNREACHABLE
     assert arm.move_to_pose((0.5, 0.0, -0.2)).code == MoveResult.UNREACHABLE
     assert arm.move_to_pose((math.nan, 0.0, 0.3)).code == MoveResult.INVALID
@@ -132,7 +132,7 @@ def test_move_result_codes_for_bad_requests(world):
     assert arm.move_to_pose("abc").code == MoveResult.INVALID
     assert arm.move_to_joints([0.0] * 6).code == MoveResult.INVALID
     assert arm.move_to_joints([0.0, 0, 0, 0.5, 0, 0, 0]).code == MoveResult.UNREACHABLE
-    assert not arm.busy and world.time_ns == 0
+    assert not arm.busy and world.physics.time_ns == 0
     # a target the arm can touch only with a wrist it does not have: IK fails, no motion
     h = arm.move_to_pose((0.05, 0.0, 0.9), TOP_DOWN_XYZW)
     assert h.code in (MoveResult.UNREACHABLE, MoveResult.IK_FAILED)
@@ -143,14 +143,14 @@ def test_move_result_codes_for_bad_requests(world):
 
 
 def test_move_into_the_platform_reports_collision(world):
-    arm = world.robot
-    pl = world.config.platform
+    arm = world.arm
+    pl = world.world.config.platform
     x, y = pl.center_xy
     assert arm.execute(arm.move_to_pose((x, y, pl.size[2] + 0.12), speed=0.3)).succeeded
     h = arm.execute(arm.move_to_pose((x, y, pl.size[2] - 0.03), speed=0.1))
     assert h.code == MoveResult.COLLISION, h.message
     assert "platform" in h.message
-    world.step(120)
+    world.physics.step(120)
     pos, _ = arm.tool_pose()
     assert pos[2] > pl.size[2] - 0.01  # it stopped on the platform instead of pushing through
     # it backed off instead of staying pressed on the platform, so the next move away works
@@ -161,8 +161,8 @@ def test_move_into_the_platform_reports_collision(world):
 def test_an_arm_left_pressed_on_the_platform_can_move_off_it(world):
     # a campaign once ended with every move failing: the arm held pressed on the platform
     # (42 N) and each new move, home included, tripped the reflex at its first step
-    arm = world.robot
-    pl = world.config.platform
+    arm = world.arm
+    pl = world.world.config.platform
     x, y = pl.center_xy
     assert arm.execute(arm.move_to_pose((x, y, pl.size[2] + 0.12), speed=0.3)).succeeded
     arm.collision_force_N = 1e9  # no reflex: push into the platform and stay there
@@ -181,10 +181,10 @@ def test_an_arm_left_pressed_on_the_platform_can_move_off_it(world):
 def test_a_foam_covered_table_lets_the_hand_push_in_down_to_its_base():
     # paper 001's floor: the fingers may go under the surface objects rest on, to the base
     def press(foam_depth_m: float, z: float) -> tuple[MoveResult, str, float]:
-        w = SimWorld(SceneConfig(cameras=(), platform=None, cubes=CubeQueueConfig(count=0),
+        w = build_cell(SceneConfig(cameras=(), platform=None, cubes=CubeQueueConfig(count=0),
                                  table=TableConfig(foam_depth_m=foam_depth_m)), nominal=True)
         try:
-            arm = w.robot
+            arm = w.arm
             assert arm.execute(arm.move_to_pose((0.5, 0.0, 0.1), speed=0.3)).succeeded
             h = arm.execute(arm.move_to_pose((0.5, 0.0, z), speed=0.1))
             return h.code, h.message, float(arm.tool_pose()[0][2])
@@ -205,7 +205,7 @@ def test_a_foam_covered_table_lets_the_hand_push_in_down_to_its_base():
 
 
 def test_timeout_when_the_target_cannot_be_tracked(world):
-    arm = world.robot
+    arm = world.arm
     h = arm.move_to_pose((0.5, 0.0, 0.2), speed=0.3, timeout_s=0.2)
     arm.execute(h)
     assert h.code == MoveResult.TIMEOUT
@@ -214,13 +214,13 @@ def test_timeout_when_the_target_cannot_be_tracked(world):
 
 def test_actuation_noise_is_hidden_and_reproducible():
     a, b = make_world(seed=21), make_world(seed=21)
-    sig = a.hidden.actuation_sigma_m
+    sig = a.world.hidden.actuation_sigma_m
     assert sig > 0
     goal = np.array([0.45, 0.0, 0.2])
     ends = []
     for w in (a, b):
-        assert w.robot.execute(w.robot.move_to_pose(goal, speed=0.3)).succeeded
-        ends.append(w.robot.tool_pose()[0])
+        assert w.arm.execute(w.arm.move_to_pose(goal, speed=0.3)).succeeded
+        ends.append(w.arm.tool_pose()[0])
     np.testing.assert_array_equal(ends[0], ends[1])
     assert 0 < np.linalg.norm(ends[0] - goal) < 6 * sig + 1e-3
     for w in (a, b):
@@ -228,15 +228,16 @@ def test_actuation_noise_is_hidden_and_reproducible():
 
 
 def test_joint_indices_are_the_panda_arm_joints(world):
-    names = [p.getJointInfo(world.robot.body_id, j, physicsClientId=world.client_id)[1].decode()
+    cid = world.physics.client_id
+    names = [p.getJointInfo(world.arm.body_id, j, physicsClientId=cid)[1].decode()
              for j in ARM_JOINTS]
     assert names == [f"panda_joint{i}" for i in range(1, 8)]
 
 
 def test_reset_cancels_a_running_move_and_restores_the_rest_pose(world):
-    arm = world.robot
+    arm = world.arm
     h = arm.move_to_pose((0.5, 0.1, 0.3))
-    world.step(30)
+    world.physics.step(30)
     g = world.gripper.close()
     world.reset()
     assert h.done and h.code == MoveResult.CANCELED
@@ -248,11 +249,12 @@ def test_reset_cancels_a_running_move_and_restores_the_rest_pose(world):
 def test_a_finished_move_ends_the_tick_at_its_step(world):
     """The arm signals its move's end, so a long tick stops one step after it (the driver can
     answer at once instead of after the rest of the tick)."""
-    arm = world.robot
+    arm = world.arm
     start, _ = arm.tool_pose()
     h = arm.move_to_pose(start + np.array([0.0, 0.05, -0.03]), speed=0.25)
-    steps = world.tick(240 * 30)
+    steps = world.physics.tick(240 * 30)
     assert h.done and h.code == MoveResult.SUCCEEDED, h.message
     assert steps < 240 * 5
-    assert world.time_ns - h.end_time_ns <= 1_000_000_000 // world.rate_hz + 1  # one step
-    assert world.tick(24) == 24  # nothing running: a full tick
+    one_step_ns = 1_000_000_000 // world.physics.rate_hz + 1
+    assert world.physics.time_ns - h.end_time_ns <= one_step_ns
+    assert world.physics.tick(24) == 24  # nothing running: a full tick

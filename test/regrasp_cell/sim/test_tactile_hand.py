@@ -9,20 +9,26 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from regrasp_cell.sim import objects as cat
+from regrasp_cell.sim.physics import Physics
 from regrasp_cell.sim.tactile_hand import N_FINGERS, HandConfig, TactileHand
 
 G = 9.81
 
 
 @pytest.fixture
-def client():
-    cid = pb.connect(pb.DIRECT)
-    pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=cid)
-    pb.setGravity(0, 0, -G, physicsClientId=cid)
-    pb.setTimeStep(1 / 240, physicsClientId=cid)
-    pb.loadURDF("plane.urdf", physicsClientId=cid)
-    yield cid
-    pb.disconnect(cid)
+def physics():
+    ph = Physics(240, solver_iterations=50, gravity_m_s2=-G)
+    # pybullet's default pair order, as these tests were tuned with (the cell sorts the pairs)
+    pb.setPhysicsEngineParameter(deterministicOverlappingPairs=0, physicsClientId=ph.client_id)
+    pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=ph.client_id)
+    pb.loadURDF("plane.urdf", physicsClientId=ph.client_id)
+    yield ph
+    ph.close()
+
+
+@pytest.fixture
+def client(physics):
+    return physics.client_id
 
 
 def run(cid: int, hand: TactileHand, steps: int, log=None) -> None:
@@ -41,9 +47,9 @@ def cylinder(cid: int, radius: float, height: float, mass: float, friction: floa
     return body
 
 
-def test_jacobian_matches_finite_differences(client):
+def test_jacobian_matches_finite_differences(physics, client):
     q_hand = Rotation.from_euler("xyz", [2.6, 0.3, -0.7]).as_quat()
-    hand = TactileHand(client, [0.1, 0.2, 0.6], q_hand)
+    hand = TactileHand(physics, [0.1, 0.2, 0.6], q_hand)
     rng = np.random.default_rng(0)
     q = rng.uniform(-0.3, 0.8, size=(N_FINGERS, 4))
     for f in range(N_FINGERS):
@@ -62,8 +68,8 @@ def test_jacobian_matches_finite_differences(client):
             np.testing.assert_allclose(J[f, :, j], (plus - minus) / (2 * eps), atol=2e-4)
 
 
-def test_move_to_follows_the_target_at_bounded_speed(client):
-    hand = TactileHand(client, [0, 0, 0.5])
+def test_move_to_follows_the_target_at_bounded_speed(physics, client):
+    hand = TactileHand(physics, [0, 0, 0.5])
     run(client, hand, 24)
     goal = np.array([0.1, -0.05, 0.45])
     q_goal = Rotation.from_euler("xyz", [np.pi, 0, 0.4]).as_quat()
@@ -79,8 +85,8 @@ def test_move_to_follows_the_target_at_bounded_speed(client):
     assert (Rotation.from_quat(q).inv() * Rotation.from_quat(q_goal)).magnitude() < 0.01
 
 
-def test_stop_holds_the_palm_and_the_fingers_where_they_are(client):
-    hand = TactileHand(client, [0, 0, 0.5])
+def test_stop_holds_the_palm_and_the_fingers_where_they_are(physics, client):
+    hand = TactileHand(physics, [0, 0, 0.5])
     run(client, hand, 30)
     hand.move_to([0.2, 0.0, 0.5], speed_m_s=0.1)
     hand.close(threshold_N=0.3, grasp_force_N=5.0)
@@ -101,8 +107,8 @@ def test_stop_holds_the_palm_and_the_fingers_where_they_are(client):
     assert hand.state == "open"
 
 
-def test_no_object_no_contacts(client):
-    hand = TactileHand(client, [0, 0, 0.4])
+def test_no_object_no_contacts(physics, client):
+    hand = TactileHand(physics, [0, 0, 0.4])
     log: list = []
     run(client, hand, 30, log)
     hand.close(threshold_N=0.3, grasp_force_N=5.0)
@@ -116,9 +122,9 @@ def test_no_object_no_contacts(client):
 
 
 @pytest.mark.parametrize("frame", ["centroid", "midpoint"])
-def test_virtual_spring_forces_are_internal_and_scaled_to_the_grasp_force(client, frame):
+def test_virtual_spring_forces_are_internal_and_scaled_to_the_grasp_force(physics, client, frame):
     body = cylinder(client, 0.03, 0.2, 0.2)
-    hand = TactileHand(client, [0, 0, 0.23], config=HandConfig(virtual_frame=frame))
+    hand = TactileHand(physics, [0, 0, 0.23], config=HandConfig(virtual_frame=frame))
     run(client, hand, 30)
     hand.close(threshold_N=0.3, grasp_force_N=4.0)
     for _ in range(240 * 2):
@@ -147,10 +153,10 @@ def test_virtual_spring_forces_are_internal_and_scaled_to_the_grasp_force(client
 
 
 @pytest.mark.parametrize(("radius", "mass"), [(0.03, 0.2), (0.04, 0.3)])
-def test_grasp_lift_cylinder_fingertip_forces_carry_its_weight(client, radius, mass):
+def test_grasp_lift_cylinder_fingertip_forces_carry_its_weight(physics, client, radius, mass):
     height = 0.2
     body = cylinder(client, radius, height, mass)
-    hand = TactileHand(client, [0, 0, height + 0.03])
+    hand = TactileHand(physics, [0, 0, height + 0.03])
     run(client, hand, 30)
     hand.close(threshold_N=0.3, grasp_force_N=5.0)
     run(client, hand, 240)
@@ -185,11 +191,11 @@ def test_grasp_lift_cylinder_fingertip_forces_carry_its_weight(client, radius, m
     assert not hand.tactile().in_contact.any()
 
 
-def test_grasp_and_lift_the_catalog_bottle(client):
+def test_grasp_and_lift_the_catalog_bottle(physics, client):
     spec = cat.object_spec("bottle")
     body = cat.build_object(client, "bottle", [0, 0, spec.rest_height_m],
                             Rotation.from_euler("z", np.pi / 2).as_quat())
-    hand = TactileHand(client, [0, 0, spec.dimensions_m[2] + 0.03])
+    hand = TactileHand(physics, [0, 0, spec.dimensions_m[2] + 0.03])
     run(client, hand, 30)
     hand.close(threshold_N=0.3, grasp_force_N=5.0)
     run(client, hand, 240)
@@ -205,8 +211,8 @@ def test_grasp_and_lift_the_catalog_bottle(client):
     assert fz == pytest.approx(-spec.nominal_mass_kg * G, rel=0.1)
 
 
-def test_bad_commands_raise_value_error(client):
-    hand = TactileHand(client, [0, 0, 0.4])
+def test_bad_commands_raise_value_error(physics, client):
+    hand = TactileHand(physics, [0, 0, 0.4])
     with pytest.raises(ValueError, match="position"):
         hand.move_to([0, np.nan, 0.3])
     with pytest.raises(ValueError, match="orientation"):
