@@ -258,9 +258,9 @@ def test_real_time_factor_bounds_sim_time_and_bad_parameters_stop_the_node(ros, 
 def test_tactile_hand_false_leaves_the_parked_hand_out(ros):
     pose = [0.30, 0.45, 0.35, 1.0, 0.0, 0.0, 0.0]
     with_hand = make_world(ros, tactile_hand_pose=pose)
-    assert with_hand.hardware.tactile_hand is not None
+    assert with_hand.hardware.cell.hand is not None
     without = make_world(ros, world_name="other", tactile_hand_pose=pose, tactile_hand=False)
-    assert without.hardware.tactile_hand is None
+    assert without.hardware.cell.hand is None
     bodies = [pybullet.getNumBodies(physicsClientId=n.world.client_id)
               for n in (with_hand, without)]
     assert bodies[0] == bodies[1] + 1
@@ -604,9 +604,10 @@ def test_finished_goals_leave_the_status_messages_after_result_timeout_s(ros):
 
 def test_a_stream_nobody_subscribes_to_is_not_built_and_its_schedule_runs_on(ros):
     from regrasp_cell.nodes.sim_hardware import SimRateHook
-    from regrasp_cell.sim.world import SimWorld
+    from regrasp_cell.sim.cell import build_cell
 
-    world = SimWorld(seed=0)  # stepped by the test only
+    cell = build_cell(seed=0)  # stepped by the test only
+    world = cell.physics
     node = ros.node("streamer")
     publisher = node.create_publisher(JointState, "/rate_hook_test", SENSOR_QOS)
     built: list[int] = []
@@ -619,6 +620,6 @@ def test_a_stream_nobody_subscribes_to_is_not_built_and_its_schedule_runs_on(ros
     assert ros.spin_until(lambda: publisher.get_subscription_count() == 1, 5)
     world.step(240)
     hook.remove()
-    world.close()
+    cell.close()
     # on the 10 Hz grid it kept while skipping: one call per 0.1 s from 1 s on
     assert built == [1_000_000_000 + k * 100_000_000 for k in range(10)]
