@@ -27,7 +27,6 @@ from regrasp_cell.sim.randomization import (
 )
 from regrasp_cell.sim.scene import SceneConfig
 
-BASIC_KINDS = ("cube",)
 WOOD_RGBA = (0.80, 0.62, 0.40, 1.0)
 ROBOT_NAME = "robot"
 
