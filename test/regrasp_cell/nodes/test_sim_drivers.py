@@ -258,9 +258,9 @@ def test_real_time_factor_bounds_sim_time_and_bad_parameters_stop_the_node(ros, 
 def test_tactile_hand_false_leaves_the_parked_hand_out(ros):
     pose = [0.30, 0.45, 0.35, 1.0, 0.0, 0.0, 0.0]
     with_hand = make_world(ros, tactile_hand_pose=pose)
-    assert with_hand.hardware.tactile_hand is not None
+    assert with_hand.hardware.cell.hand is not None
     without = make_world(ros, world_name="other", tactile_hand_pose=pose, tactile_hand=False)
-    assert without.hardware.tactile_hand is None
+    assert without.hardware.cell.hand is None
     bodies = [pybullet.getNumBodies(physicsClientId=n.world.client_id)
               for n in (with_hand, without)]
     assert bodies[0] == bodies[1] + 1
@@ -319,10 +319,10 @@ def test_angular_speed_sets_the_peak_rotation_speed_of_a_cartesian_move(ros):
     durations = {}
     for yaw, angular_speed in ((math.pi / 2, 0.0), (0.0, 3.0)):
         q = Rotation.from_euler("xyz", [math.pi, 0.0, yaw]).as_quat()
-        start = world.world.time_s
+        start = world.physics.time_s
         r = run_goal(ros, move, pose_goal(position, q, angular_speed=angular_speed))
         assert r.code == MoveArm.Result.SUCCEEDED, r.message
-        durations[angular_speed] = world.world.time_s - start
+        durations[angular_speed] = world.physics.time_s - start
     # a quarter turn in place: the quintic profile takes 1.875 * angle / peak speed, plus the
     # settling and a tick or two of ROS round trips
     turn_s = 1.875 * (math.pi / 2)
@@ -591,8 +591,8 @@ def test_finished_goals_leave_the_status_messages_after_result_timeout_s(ros):
     first, _ = send(ros, grip, Goal(command=Goal.CLOSE))
     assert ros.spin_until(lambda: statuses and len(statuses[-1].status_list) == 1
                           and statuses[-1].status_list[0].status == 4, 20)
-    finished_ns = sim.world.time_ns
-    assert ros.spin_until(lambda: sim.world.time_ns > finished_ns + 1_500_000_000, 20)
+    finished_ns = sim.physics.time_ns
+    assert ros.spin_until(lambda: sim.physics.time_ns > finished_ns + 1_500_000_000, 20)
     last, result = send(ros, grip, Goal(command=Goal.OPEN))
     assert ros.spin_until(result.done, 20)
     assert ros.spin_until(lambda: statuses[-1].status_list
@@ -604,9 +604,10 @@ def test_finished_goals_leave_the_status_messages_after_result_timeout_s(ros):
 
 def test_a_stream_nobody_subscribes_to_is_not_built_and_its_schedule_runs_on(ros):
     from regrasp_cell.nodes.sim_hardware import SimRateHook
-    from regrasp_cell.sim.world import SimWorld
+    from regrasp_cell.sim.cell import build_cell
 
-    world = SimWorld(seed=0)  # stepped by the test only
+    cell = build_cell(seed=0)  # stepped by the test only
+    world = cell.physics
     node = ros.node("streamer")
     publisher = node.create_publisher(JointState, "/rate_hook_test", SENSOR_QOS)
     built: list[int] = []
@@ -619,6 +620,6 @@ def test_a_stream_nobody_subscribes_to_is_not_built_and_its_schedule_runs_on(ros
     assert ros.spin_until(lambda: publisher.get_subscription_count() == 1, 5)
     world.step(240)
     hook.remove()
-    world.close()
+    cell.close()
     # on the 10 Hz grid it kept while skipping: one call per 0.1 s from 1 s on
     assert built == [1_000_000_000 + k * 100_000_000 for k in range(10)]
