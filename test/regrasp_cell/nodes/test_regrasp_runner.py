@@ -26,7 +26,8 @@ from regrasp_cell.regrasp.trials import State
 from regrasp_cell.ros.conversions import ns_from_stamp
 from regrasp_cell.ros.qos import LATCHED_QOS
 from regrasp_cell.sim.scene import SceneConfig
-from regrasp_cell.testing.fake_cell import FakeCell, FakeWorld
+from regrasp_cell.testing.fake_cell import FakeCell
+from regrasp_cell.testing.fake_world import FakeWorld
 
 REPO = Path(__file__).resolve().parents[3]
 TRIALS_TOPIC = "/regrasp/trials"

@@ -1,0 +1,150 @@
+"""The regrasp cell's trial logic on the campaign engine over fake ports: no ROS, no physics.
+
+Each recovery path is one scripted campaign run by `asyncio.run` in milliseconds; the ROS
+end-to-end versions are in test/regrasp_cell/nodes/test_regrasp_runner.py."""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from regrasp_cell.campaign import CampaignResult, CampaignRunner, EventKind, MoveCode
+from regrasp_cell.regrasp.records import Condition, Outcome
+from regrasp_cell.regrasp.trials import RegraspConfig, RegraspPorts, RegraspTrials
+from regrasp_cell.sim.scene import SceneConfig
+from regrasp_cell.testing.fake_ports import (
+    FakeArm,
+    FakeCameras,
+    FakeCampaignLog,
+    FakeClock,
+    FakeEstimator,
+    FakeGripper,
+    FakeRecords,
+    FakeWorldPorts,
+)
+from regrasp_cell.testing.fake_world import FakeWorld
+
+
+@dataclass
+class Cell:
+    world: FakeWorld
+    clock: FakeClock
+    arm: FakeArm
+    gripper: FakeGripper
+    cameras: FakeCameras
+    world_ports: FakeWorldPorts
+    records: FakeRecords
+    log: FakeCampaignLog
+    logic: RegraspTrials | None = None
+    runner: CampaignRunner | None = None
+
+    def run(self, trials: int, *, next_trial_id: int = 0, **config: object) -> CampaignResult:
+        cfg = RegraspConfig(campaign="c", trials=trials, seed=100, show_progress=False,
+                            **config)
+        self.log.next_trial_id = next_trial_id
+        ports = RegraspPorts(clock=self.clock, arm=self.arm, gripper=self.gripper,
+                             cameras=self.cameras, estimator=FakeEstimator(self.world),
+                             world=self.world_ports, records=self.records)
+        self.logic = RegraspTrials(cfg, SceneConfig(), ports)
+        self.runner = CampaignRunner(self.logic, self.log, self.clock, cfg.campaign_settings())
+        return asyncio.run(self.runner.run())
+
+
+def fake_cell(seed: int = 1, **world: object) -> Cell:
+    w = FakeWorld(seed=seed, **world)
+    clock = FakeClock()
+    return Cell(w, clock, FakeArm(w, clock), FakeGripper(w, clock), FakeCameras(),
+                FakeWorldPorts(w), FakeRecords(), FakeCampaignLog())
+
+
+def test_in_hand_sequence_on_the_fakes() -> None:
+    cell = fake_cell()
+    cell.world.regrasp_script.extend(["grasp"] * 4)
+    result = cell.run(4, place_d_mm=60.0, action_d_mm=[40.0, 80.0], action_z_mm=[20.0, 40.0])
+    assert result.complete and result.outcomes == {"grasped": 4}
+    records = cell.records.records
+    assert [r.trial_id for r in records] == [0, 1, 2, 3]
+    assert all(r.condition is Condition.IN_HAND and r.grasped for r in records)
+    space = cell.logic.config.action_space()
+    for k, r in enumerate(records):
+        np.testing.assert_array_equal(r.a, space.sample(np.random.default_rng(100 + k)))
+    for before, after in itertools.pairwise(records):
+        np.testing.assert_array_equal(after.s, before.s_next)
+    assert cell.log.states(1) == ["BEGIN_TRIAL", "PLACE", "REGRASP", "CHECK_GRASPED",
+                                  "MEASURE_AFTER", "RECORD"]
+    assert cell.world_ports.randomized_seeds == [100, 101, 102, 103]
+    kinds = [e.kind for e in cell.log.events if e.trial_id == 2]
+    assert kinds[0] is EventKind.TRIAL_STARTED and kinds[-1] is EventKind.TRIAL_ENDED
+    assert cell.log.events[-1].kind is EventKind.CAMPAIGN_ENDED
+    # each record's duration is the simulated time its commands took
+    assert all(r.duration_s > 0 for r in records)
+
+
+def test_a_failed_move_is_recovered_and_recorded_as_move_failed() -> None:
+    cell = fake_cell(seed=3)
+    cell.world.regrasp_script.extend(["grasp"] * 3)
+    cell.arm.failures.extend([MoveCode.COLLISION])
+    # the first move that goes down to the platform for a regrasp collides
+    cell.arm.fail_when = lambda world, target: target[2, 3] < 0.2 and world.held is None
+    result = cell.run(3)
+    outcomes = [r.outcome for r in cell.records.records]
+    assert Outcome.MOVE_FAILED in outcomes and result.complete
+    failed = cell.records.records[outcomes.index(Outcome.MOVE_FAILED)]
+    assert "COLLISION" in failed.reason and not failed.grasped
+    assert "RECOVER" in cell.log.states(failed.trial_id)
+
+
+def test_perception_failures_end_the_trial_after_the_retries() -> None:
+    cell = fake_cell(seed=5)
+    cell.world.regrasp_script.extend(["grasp", "grasp"])
+    cell.world.estimate_failures["hand"] = 3
+    cell.run(2, perception_retries=2)
+    first = cell.records.records[0]
+    assert first.outcome == Outcome.PERCEPTION_FAILED and "failed 3 times" in first.reason
+    assert cell.records.records[1].condition is Condition.PLATFORM
+
+
+def test_failures_in_a_row_abort_the_campaign_as_incomplete() -> None:
+    cell = fake_cell(seed=2)
+    cell.arm.failures.extend([MoveCode.UNREACHABLE] * 1000)
+    result = cell.run(10, max_consecutive_failures=3)
+    assert not result.complete and result.reason == "3 failed trials in a row"
+    assert result.trials_done == 3 and [e.trial_id for e in cell.log.ended()] == [0, 1, 2]
+
+
+def test_a_resumed_campaign_starts_at_the_index_and_settles_the_drivers_first() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["grasp"] * 2)
+    result = cell.run(5, next_trial_id=3)
+    assert [r.trial_id for r in cell.records.records] == [3, 4]
+    assert result.trials_done == 2 and cell.log.settled == 1
+    assert cell.log.states(3)[:2] == ["BEGIN_TRIAL", "CHECK_HAND"]
+
+
+def test_no_recorder_means_no_campaign() -> None:
+    cell = fake_cell()
+    cell.log.refuse = "no index service"
+    result = cell.run(3)
+    assert not result.complete and "cannot start the campaign" in result.reason
+    assert cell.records.records == [] and cell.arm.requests == []
+
+
+def test_a_refused_refill_is_a_refill_failure() -> None:
+    cell = fake_cell(initial_cubes=0)
+    cell.world_ports.refuse["spawn"] = "spawning is switched off"
+    cell.run(1)
+    (record,) = cell.records.records
+    assert record.outcome == Outcome.REFILL_FAILED
+    assert "spawning is switched off" in record.reason
+
+
+def test_a_close_that_times_out_lets_the_held_test_decide() -> None:
+    cell = fake_cell(seed=6)
+    cell.world.regrasp_script.extend(["grasp"] * 2)
+    cell.gripper.close_timeouts = 5
+    result = cell.run(2)
+    assert result.outcomes.get("gripper_failed", 0) == 0
+    assert result.outcomes.get("grasped", 0) >= 1
