@@ -32,11 +32,12 @@ from regrasp_cell_interfaces.msg import GripperState, TrialEvent, WorldInfo
 from regrasp_cell_interfaces.srv import CaptureClouds, GetCampaignIndex
 from scipy.spatial.transform import Rotation
 
-from regrasp_cell.nodes.sim_world import load_scene
+from regrasp_cell.ros.cell import config_dirs
 from regrasp_cell.ros.main import request_shutdown, run_node
 from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import EVENT_QOS, LATCHED_QOS, SENSOR_QOS
+from regrasp_cell.sim.scene import load_scene
 
 
 @dataclass(frozen=True)
@@ -170,7 +171,7 @@ class PickDemo(CellNode):
     async def _cube_location(self) -> tuple[np.ndarray, np.ndarray]:
         """Centre and a top-down grasp orientation of the first queue cube (scene config)."""
         answer = await self._params.call_async(GetParameters.Request(names=["scene"]))
-        scene = load_scene(answer.values[0].string_value if answer.values else "")
+        scene = load_scene(answer.values[0].string_value if answer.values else "", config_dirs())
         cubes = scene.cubes
         if cubes.count < 1:
             raise ValueError("the scene has no cube queue")

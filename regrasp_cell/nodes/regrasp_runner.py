@@ -18,15 +18,14 @@ trial's hidden parameters from its seed), `/sim/world_info` (WorldInfo),
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any
 
-import yaml
 from regrasp_cell_interfaces.msg import RegraspTrial
 from std_msgs.msg import Header
 
 from regrasp_cell.regrasp.records import RegraspTrialRecord
 from regrasp_cell.regrasp.trials import RegraspConfig, RegraspPorts, RegraspTrials
+from regrasp_cell.ros.cell import config_dirs
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.params import declare_config
 from regrasp_cell.ros.ports import (
@@ -40,25 +39,9 @@ from regrasp_cell.ros.ports import (
 )
 from regrasp_cell.ros.qos import EVENT_QOS
 from regrasp_cell.ros.runner_node import RunnerNode
-from regrasp_cell.sim.scene import SceneConfig, scene_config_from_dict
+from regrasp_cell.sim.scene import load_scene
 
 TRIALS_TOPIC = "/regrasp/trials"
-
-
-def load_scene(text: str) -> SceneConfig:
-    """The scene config from a YAML mapping or a YAML file path (empty: defaults)."""
-    if not text.strip():
-        return SceneConfig()
-    path = Path(text)
-    data = yaml.safe_load(path.read_text()) if "\n" not in text and path.is_file() else (
-        yaml.safe_load(text)
-    )
-    if isinstance(data, dict) and "scene" in data and len(data) == 1:
-        data = data["scene"]
-    try:
-        return scene_config_from_dict(data or {})
-    except ValueError as error:
-        raise ValueError(f"parameter 'scene': {error}") from error
 
 
 def _triple(values: Any | None) -> list[float]:
@@ -82,7 +65,7 @@ class RegraspRunner(RunnerNode):
             cameras=RosCameras(self, timeout_s=cfg.service_timeout_s),
             estimator=RosPoseEstimator(self, timeout_s=cfg.service_timeout_s),
             world=RosWorld(self, timeout_s=cfg.service_timeout_s), records=self)
-        self.trials = RegraspTrials(cfg, load_scene(cfg.scene), ports)
+        self.trials = RegraspTrials(cfg, load_scene(cfg.scene, config_dirs()), ports)
         self.start_campaign(
             self.trials, cfg, status_topic="/regrasp/status",
             record_publishers=[self._records] if cfg.wait_for_recorder_topics else [],

@@ -42,11 +42,9 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from rclpy.clock import Clock as RclpyClock
 from rclpy.clock import ClockType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -73,6 +71,7 @@ from regrasp_cell.nodes.sim_hardware import (
     register_world,
     unregister_world,
 )
+from regrasp_cell.ros.cell import config_dirs
 from regrasp_cell.ros.conversions import stamp_from_ns
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
@@ -81,7 +80,7 @@ from regrasp_cell.ros.qos import COMMAND_QOS, LATCHED_QOS
 from regrasp_cell.ros.services import guarded
 from regrasp_cell.sim.cell import build_cell
 from regrasp_cell.sim.errors import SimError
-from regrasp_cell.sim.scene import SceneConfig, scene_config_from_dict
+from regrasp_cell.sim.scene import load_scene
 
 CLOCK_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -169,35 +168,6 @@ class SimWorldConfig:
                 )
 
 
-def load_scene(text: str) -> SceneConfig:
-    """Scene config from a YAML string or file path ('' = defaults); ValueError names 'scene'."""
-    if not text.strip():
-        return SceneConfig()
-    data: Any
-    candidate = text.strip()
-    if "\n" not in candidate and candidate.endswith((".yaml", ".yml")):
-        path = Path(candidate)
-        if not path.is_absolute() and not path.exists():
-            from regrasp_cell.ros.cell import config_dirs
-
-            for folder in config_dirs():
-                if (folder / path).exists():
-                    path = folder / path
-                    break
-        if not path.exists():
-            raise ValueError(f"parameter 'scene': file {candidate!r} not found")
-        data = yaml.safe_load(path.read_text())
-    else:
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as error:
-            raise ValueError(f"parameter 'scene' is not valid YAML: {error}") from None
-    try:
-        return scene_config_from_dict(data or {})
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"parameter 'scene': {error}") from None
-
-
 class SimWorldNode(CellNode):
     """The simulator process's world: physics ticks, /clock, ground truth and world services."""
 
@@ -205,7 +175,7 @@ class SimWorldNode(CellNode):
         super().__init__("sim_world", **node_kwargs)
         self.config = declare_config(self, SimWorldConfig)
         cfg = self.config
-        scene = load_scene(cfg.scene)
+        scene = load_scene(cfg.scene, config_dirs())
         self._seed = int(cfg.seed)
         self._randomized = bool(cfg.randomize)
         hand_pose = cfg.tactile_hand_pose if cfg.tactile_hand and cfg.tactile_hand_pose else None

@@ -20,12 +20,12 @@ from regrasp_cell_interfaces.srv import EstimatePose
 
 from regrasp_cell.bagio import read_campaign
 from regrasp_cell.nodes.bag_recorder import BagRecorder
-from regrasp_cell.nodes.regrasp_runner import RegraspRunner, load_scene
+from regrasp_cell.nodes.regrasp_runner import RegraspRunner
 from regrasp_cell.regrasp.trials import RegraspConfig as RunnerConfig
 from regrasp_cell.regrasp.trials import State
 from regrasp_cell.ros.conversions import ns_from_stamp
 from regrasp_cell.ros.qos import LATCHED_QOS
-from regrasp_cell.sim.scene import SceneConfig
+from regrasp_cell.sim.scene import SceneConfig, load_scene
 from regrasp_cell.testing.fake_cell import FakeCell
 from regrasp_cell.testing.fake_world import FakeWorld
 
