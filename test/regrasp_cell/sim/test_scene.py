@@ -24,7 +24,7 @@ def test_text_file_and_section_give_the_same_scene(tmp_path: Path) -> None:
 
 
 def test_bad_scenes_are_refused_naming_the_parameter(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match="'scene': file 'missing.yaml' not found"):
+    with pytest.raises(ValueError, match=r"'scene': file 'missing\.yaml' not found"):
         load_scene("missing.yaml", [tmp_path])
     with pytest.raises(ValueError, match="'scene' is not valid YAML"):
         load_scene("platform: {center_xy: [0.5")
