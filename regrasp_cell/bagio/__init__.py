@@ -6,10 +6,13 @@ Front doors:
   crash loses at most the trial in flight and a restart neither overwrites nor duplicates trials.
 - `read_bag`, `read_campaign`: typed messages and trial records for offline fitting; corrupt or
   truncated bags are reported and skipped.
+- `campaign_folder`: the one way to join a bag root and a campaign name; it refuses names that
+  are not plain folder names and folders (symlinks) that resolve outside the root.
 """
 
+from regrasp_cell.bagio.boundary import campaign_folder
 from regrasp_cell.bagio.campaign import CampaignRecorder, TrialIndexRecord, read_index
-from regrasp_cell.bagio.errors import BagError, BagReadError, BagWriteError
+from regrasp_cell.bagio.errors import BagBoundaryError, BagError, BagReadError, BagWriteError
 from regrasp_cell.bagio.reader import (
     BagMessage,
     CampaignRead,
@@ -22,6 +25,7 @@ from regrasp_cell.bagio.values import QosSpec, TopicSpec
 from regrasp_cell.bagio.writer import BagWriter
 
 __all__ = [
+    "BagBoundaryError",
     "BagError",
     "BagMessage",
     "BagReadError",
@@ -33,6 +37,7 @@ __all__ = [
     "TopicSpec",
     "TrialIndexRecord",
     "TrialRecord",
+    "campaign_folder",
     "cell_typestore",
     "message_definition",
     "read_bag",

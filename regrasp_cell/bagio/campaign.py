@@ -21,27 +21,18 @@ from pathlib import Path
 
 import yaml
 
-from regrasp_cell.bagio.errors import BagWriteError
+from regrasp_cell.bagio.boundary import campaign_folder, inside, validate_campaign_name
+from regrasp_cell.bagio.errors import BagBoundaryError, BagWriteError
 from regrasp_cell.bagio.values import TopicSpec
 from regrasp_cell.bagio.writer import BagWriter
 
 INDEX_FILE = "index.jsonl"
 INCOMPLETE_DIR = "_incomplete"
-_CAMPAIGN_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 _TRIAL_DIR = re.compile(r"^trial_(\d{6,})$")
 
 
 def trial_bag_name(trial_id: int) -> str:
     return f"trial_{trial_id:06d}"
-
-
-def validate_campaign_name(campaign: str) -> str:
-    """A campaign name is one folder name: letters, digits, `_ . -`, no path separators."""
-    if not _CAMPAIGN_NAME.match(campaign) or ".." in campaign:
-        raise ValueError(
-            f"campaign must be a plain folder name ([A-Za-z0-9_.-], no '..'), got {campaign!r}"
-        )
-    return campaign
 
 
 @dataclass(frozen=True)
@@ -58,8 +49,10 @@ class TrialIndexRecord:
 
 
 def read_index(folder: Path | str) -> tuple[dict[int, TrialIndexRecord], list[str]]:
-    """Index records by trial id, and a note for each line that could not be parsed."""
-    path = Path(folder) / INDEX_FILE
+    """Index records by trial id, and a note for each line that could not be parsed.
+
+    BagBoundaryError when the index file resolves outside the folder (a symlink)."""
+    path = inside(folder, INDEX_FILE, "index")
     records: dict[int, TrialIndexRecord] = {}
     problems: list[str] = []
     if not path.exists():
@@ -96,7 +89,7 @@ class CampaignRecorder:
 
     def __init__(self, root: Path | str, campaign: str) -> None:
         self.campaign = validate_campaign_name(campaign)
-        self.folder = Path(root) / campaign
+        self.folder = campaign_folder(root, campaign)
         self.folder.mkdir(parents=True, exist_ok=True)
         self._index, self.notes = read_index(self.folder)
         self._open: dict[int, tuple[BagWriter, int, int]] = {}
@@ -122,6 +115,11 @@ class CampaignRecorder:
             trial_id = int(match.group(1))
             if trial_id in self._index:
                 continue
+            try:
+                inside(self.folder, bag.name, "trial folder")
+            except BagBoundaryError as error:
+                self.notes.append(f"{bag.name}: left alone: {error}")
+                continue
             custom = _finished_metadata(bag)
             if custom is not None:
                 record = TrialIndexRecord(
@@ -140,7 +138,7 @@ class CampaignRecorder:
                 self.notes.append(f"{bag.name}: unfinished; moved to {moved}")
 
     def _move_aside(self, bag: Path) -> Path:
-        target_dir = self.folder / INCOMPLETE_DIR
+        target_dir = inside(self.folder, INCOMPLETE_DIR, "folder")
         target_dir.mkdir(exist_ok=True)
         serial = 0
         while (target_dir / f"{bag.name}.{serial}").exists():

@@ -11,3 +11,7 @@ class BagWriteError(BagError):
 
 class BagReadError(BagError):
     """A bag could not be read (missing, corrupt or truncated)."""
+
+
+class BagBoundaryError(BagError, ValueError):
+    """A campaign, trial or index path leads outside the bag root or its campaign folder."""

@@ -14,8 +14,9 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from regrasp_cell.bagio.campaign import read_index
-from regrasp_cell.bagio.errors import BagReadError
+from regrasp_cell.bagio.boundary import inside
+from regrasp_cell.bagio.campaign import INDEX_FILE, read_index
+from regrasp_cell.bagio.errors import BagBoundaryError, BagReadError
 from regrasp_cell.bagio.typestore import cell_typestore
 
 _YamlLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -133,6 +134,9 @@ def read_campaign(
     """Read every indexed trial of a campaign folder; corrupt or missing bags are skipped.
 
     Each skipped bag gets a note in `skipped` (and is passed to `on_skip`, e.g. a logger).
+    So is an index entry whose bag leads outside the folder (an absolute or `..` path, a
+    symlinked trial folder, see `bagio.boundary`): it is not read. The folder itself is taken
+    as given; callers holding a bag root get it from `campaign_folder`.
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -142,10 +146,10 @@ def read_campaign(
     topic_list = list(topics) if topics is not None else None
     for trial_id in sorted(index):
         entry = index[trial_id]
-        bag = folder / entry.bag
         try:
+            bag = inside(folder, entry.bag, f"trial {trial_id}: bag")
             messages = read_bag(bag, topic_list)
-        except BagReadError as error:
+        except (BagReadError, BagBoundaryError) as error:
             result.skipped.append(str(error))
             continue
         grouped: dict[str, list[BagMessage]] = {}
@@ -159,9 +163,11 @@ def read_campaign(
 
 
 def iter_campaigns(root: Path | str) -> Iterator[Path]:
-    """Campaign folders (those holding an index) directly under a bag root."""
-    for child in sorted(Path(root).iterdir()):
-        if (child / "index.jsonl").exists():
+    """Campaign folders (those holding an index) directly under a bag root; a child that
+    resolves outside the root (a symlink) is left out."""
+    base = Path(root).resolve()
+    for child in sorted(base.iterdir()):
+        if child.resolve().parent == base and (child / INDEX_FILE).exists():
             yield child
 
 
@@ -201,11 +207,13 @@ def read_raw(path: Path | str, topics: Iterable[str] | None = None) -> list[RawM
 
 
 def bag_folders(path: Path | str) -> list[Path]:
-    """The bags at `path`: the bag itself, or a campaign's indexed bags in trial order."""
+    """The bags at `path`: the bag itself, or a campaign's indexed bags in trial order.
+
+    An index entry leading outside the campaign folder is refused (BagBoundaryError)."""
     path = Path(path)
     if (path / "metadata.yaml").exists():
         return [path]
     index, _ = read_index(path)
     if not index:
         raise BagReadError(f"{path}: neither a bag (metadata.yaml) nor a campaign (index.jsonl)")
-    return [path / index[trial_id].bag for trial_id in sorted(index)]
+    return [inside(path, index[t].bag, f"trial {t}: bag") for t in sorted(index)]

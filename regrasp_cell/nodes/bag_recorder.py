@@ -25,7 +25,8 @@ from regrasp_cell_interfaces.msg import TrialEvent, TrialIndexEntry
 from regrasp_cell_interfaces.srv import GetCampaignIndex
 
 from regrasp_cell.bagio import QosSpec, TopicSpec
-from regrasp_cell.bagio.campaign import CampaignRecorder, validate_campaign_name
+from regrasp_cell.bagio.boundary import campaign_folder
+from regrasp_cell.bagio.campaign import CampaignRecorder
 from regrasp_cell.bagio.errors import BagError
 from regrasp_cell.bagio.trial_router import TrialRouter
 from regrasp_cell.bagio.typestore import leading_stamp_ns
@@ -196,8 +197,8 @@ class BagRecorder(Node):
     def _on_get_index(
         self, request: GetCampaignIndex.Request, response: GetCampaignIndex.Response
     ) -> GetCampaignIndex.Response:
-        name = validate_campaign_name(request.campaign)
-        if name in self.router.campaigns or (self.router.root / name).is_dir():
+        name = request.campaign
+        if name in self.router.campaigns or campaign_folder(self.router.root, name).is_dir():
             # opened (so recovered) first: a bag finished but not indexed when the last recorder
             # was killed is in the answer, or a restarted runner would re-run its trial id and
             # miscount its phase

@@ -54,7 +54,7 @@ from grasp_density.grasp_drop_report import successful_grasps
 from grasp_density.importance import effective_sample_size, empirical_density, resolve_constant
 from grasp_density.se3_density import DEFAULT_SIGMA_R_RAD, DEFAULT_SIGMA_T_MM, SE3Density
 from grasp_density.visual_cues import initial_density
-from regrasp_cell.bagio.campaign import validate_campaign_name
+from regrasp_cell.bagio.boundary import campaign_folder
 from regrasp_cell.ros.conversions import points_from_cloud
 from regrasp_cell.ros.futures import wait_for, wait_until
 from regrasp_cell.ros.main import run_node
@@ -498,14 +498,12 @@ class GraspDensityServer(CellNode):
         if request.grasps.poses or request.object_poses.poses:
             raise ValueError("grasps: give either grasps or a campaign, not both")
         try:
-            validate_campaign_name(request.campaign)
+            folder = campaign_folder(self.config.bag_root, request.campaign)
         except ValueError as error:
             raise ValueError(f"campaign: {error}") from None
-        root = Path(self.config.bag_root).resolve()
-        folder = (root / request.campaign).resolve()
-        if folder.parent != root or not (folder / "index.jsonl").is_file():
+        if not (folder / "index.jsonl").is_file():
             raise ValueError(
-                f"campaign: {request.campaign!r} is not a campaign folder under {root}")
+                f"campaign: {request.campaign!r} is not a campaign folder under {folder.parent}")
         mode = request.campaign_mode or "initial"
         if mode not in MODES:
             raise ValueError(f"campaign_mode: expected one of {MODES}, got {mode!r}")

@@ -26,7 +26,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from regrasp_cell_interfaces.srv import FitRegrasp, PredictRegrasp
 from std_srvs.srv import Trigger
 
-from regrasp_cell.bagio.campaign import validate_campaign_name
+from regrasp_cell.bagio.boundary import campaign_folder
 from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, read_campaigns
 from regrasp_cell.regrasp.errors import FitError, NotFittedError, RegraspModelError
 from regrasp_cell.regrasp.evaluation import holdout_split
@@ -176,13 +176,15 @@ class RegraspModelServer(CellNode):
     ) -> FitRegrasp.Response:
         if not request.campaigns:
             raise ValueError("campaigns: name at least one campaign under the bag root")
-        root = Path(self.config.bag_root).resolve()
         folders = []
         for name in request.campaigns:
-            validate_campaign_name(name)
-            folder = (root / name).resolve()
-            if folder.parent != root or not folder.is_dir():
-                raise ValueError(f"campaigns: {name!r} is not a campaign folder under {root}")
+            try:
+                folder = campaign_folder(self.config.bag_root, name)
+            except ValueError as error:
+                raise ValueError(f"campaigns: {error}") from None
+            if not folder.is_dir():
+                raise ValueError(f"campaigns: {name!r} is not a campaign folder under "
+                                 f"{folder.parent}")
             folders.append(folder)
         if not 0.0 <= request.holdout_fraction < 1.0:
             raise ValueError("holdout_fraction: expected a value in [0, 1)")
