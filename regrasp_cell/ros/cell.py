@@ -14,6 +14,11 @@ A cell file (`config/<cell>.cell.yaml`) names the nodes and the parameter files:
 Simulated drivers share their simulator's process, the way simulator plugins do: give them the
 group of their `sim_world` node.
 
+Before any node starts, every node's parameters (its sections of the parameter files and its
+`--set` overrides) are checked against the parameters its node declares (`ros.params`): an
+unknown parameter, a section or `--set` naming no node of the cell, a value of the wrong type
+or a malformed YAML file stops the command with a one-line error naming node and parameter.
+
 The launch files in launch/ start the same executables with the same files on a full ROS 2
 install.
 """
@@ -21,6 +26,7 @@ install.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shutil
 import signal
@@ -29,11 +35,23 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import yaml
 
+from regrasp_cell.ros.params import (
+    DeclaredParameter,
+    ParameterCheckError,
+    check_names,
+    check_value,
+    config_type_of,
+    declared_parameters,
+)
+
 SOURCE_CONFIG = Path(__file__).resolve().parents[2] / "config"
 SHUTDOWN_GRACE_S = 10.0
+ROS_PARAMETERS = "ros__parameters"
+WILDCARD_SECTIONS = frozenset({"/**", "**"})
 
 
 @dataclass(frozen=True)
@@ -68,9 +86,24 @@ def find_cell_file(name_or_path: str) -> Path:
     raise ValueError(f"no cell file {name_or_path!r} (looked for <name>.cell.yaml in config/)")
 
 
+def read_yaml(path: Path) -> Any:
+    """A YAML file's content; ValueError with the file, line and problem when it is malformed."""
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f":{mark.line + 1}" if mark is not None else ""
+        problem = getattr(error, "problem", None) or type(error).__name__
+        raise ValueError(f"{path}{where}: malformed YAML: {problem}") from None
+    except OSError as error:
+        raise ValueError(f"{path}: {error.strerror}") from None
+
+
 def load_cell(path: Path) -> CellSpec:
     """Parse and check a cell file; ValueError names what is wrong."""
-    data = yaml.safe_load(path.read_text()) or {}
+    data = read_yaml(path) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a mapping with 'nodes' and 'parameters'")
     if not isinstance(data.get("nodes"), list) or not data["nodes"]:
         raise ValueError(f"{path}: 'nodes' must be a non-empty list")
     nodes = []
@@ -96,6 +129,108 @@ def load_cell(path: Path) -> CellSpec:
     return CellSpec(data.get("cell", path.stem), tuple(nodes), tuple(files), path.resolve())
 
 
+def _flatten(section: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested parameter names joined with dots, as ROS 2 reads them from a file."""
+    flat: dict[str, Any] = {}
+    for key, value in section.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(_flatten(value, f"{name}."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def _declared(executable: str) -> dict[str, DeclaredParameter]:
+    from regrasp_cell.ros.registry import node_class
+
+    config = config_type_of(node_class(executable))
+    return {} if config is None else declared_parameters(config)
+
+
+def _check(where: str, node: str, declared: dict[str, DeclaredParameter],
+           values: dict[str, Any]) -> dict[str, Any]:
+    try:
+        check_names(node, values, declared)
+        return {k: check_value(node, declared[k], v) if k in declared else v
+                for k, v in values.items()}
+    except ParameterCheckError as error:
+        raise ValueError(f"{where}: {error}") from None
+
+
+def _set_value(declared: DeclaredParameter | None, text: str) -> Any:
+    """A `--set` value: the text itself for a string parameter, else read as YAML (as ROS 2
+    reads `-p name:=value`)."""
+    if declared is not None and declared.item_type is None and isinstance(declared.default, str):
+        return text
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def _ros_literal(value: Any) -> str:
+    """A checked value as ROS 2 reads it back from `-p name:=value` (YAML, strings quoted)."""
+    if isinstance(value, list):
+        return "[" + ", ".join(map(_ros_literal, value)) + "]"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return "'" + value.replace("'", "''") + "'"
+    if isinstance(value, float) and not math.isfinite(value):
+        return ".nan" if math.isnan(value) else ("-.inf" if value < 0 else ".inf")
+    return repr(value)
+
+
+def check_parameters(spec: CellSpec, overrides: list[str]) -> list[str]:
+    """Check every node's parameters before any node starts; the overrides with values written
+    as the declared type (an integer given for a float parameter as a float).
+
+    A parameter file section names a node of the cell, a node executable of another cell (the
+    files are shared) or every node (`/**`); its parameters and each `--set NODE.PARAM=VALUE`
+    must be declared by that node with the value's type. ValueError names file or `--set`,
+    node and parameter."""
+    from regrasp_cell.ros.registry import NODE_CLASSES
+
+    executables = {n.name: n.executable for n in spec.nodes}
+    declared = {name: _declared(executable) for name, executable in executables.items()}
+    for file in spec.parameter_files:
+        data = read_yaml(file) or {}
+        if not isinstance(data, dict):
+            raise ValueError(f"{file}: expected a mapping of node names to sections")
+        for section, body in data.items():
+            node = str(section).lstrip("/") if section not in WILDCARD_SECTIONS else section
+            if not isinstance(body, dict) or not isinstance(body.get(ROS_PARAMETERS), dict):
+                raise ValueError(f"{file}: section {section!r} needs a '{ROS_PARAMETERS}' mapping")
+            values = _flatten(body[ROS_PARAMETERS])
+            for name, value in values.items():
+                if isinstance(value, list) and len({type(v) for v in value}) > 1:
+                    raise ValueError(f"{file}: {node}: parameter {name!r} mixes types in "
+                                     f"{value!r} (ROS 2 wants one type: write 1.0, not 1)")
+            if node in WILDCARD_SECTIONS:
+                for name in declared:
+                    _check(str(file), name, declared[name], values)
+            elif node in declared:
+                _check(str(file), node, declared[node], values)
+            elif node in NODE_CLASSES:
+                _check(str(file), node, _declared(node), values)
+            else:
+                raise ValueError(
+                    f"{file}: section {section!r} names no node of cell {spec.cell} "
+                    f"({', '.join(declared)}) nor a node executable")
+    checked = []
+    for item in overrides:
+        target, assignment = item.split(".", 1)
+        name, text = assignment.split("=", 1)
+        if target not in declared:
+            raise ValueError(f"--set {item}: cell {spec.cell} has no node {target!r} "
+                             f"(nodes: {', '.join(declared)})")
+        typed = _check(f"--set {item}", target, declared[target],
+                       {name: _set_value(declared[target].get(name), text)})[name]
+        checked.append(f"{target}.{name}={_ros_literal(typed)}")
+    return checked
+
+
 def ros_args(spec: CellSpec, node: NodeSpec, overrides: list[str]) -> list[str]:
     """The --ros-args of one node: its name, the cell's parameter files, its overrides."""
     args = ["--ros-args", "-r", f"__node:={node.name}"]
@@ -113,8 +248,9 @@ def run_embedded(spec: CellSpec, overrides: list[str]) -> int:
     """All nodes of the cell in this process on one executor (the embedded default)."""
     import rclpy
 
-    from regrasp_cell.ros.main import init, spin_nodes
+    from regrasp_cell.ros.main import RCLError, init, spin_nodes
     from regrasp_cell.ros.registry import node_class
+    from regrasp_cell.ros.services import error_text
 
     stop = init()
     nodes = []
@@ -122,8 +258,8 @@ def run_embedded(spec: CellSpec, overrides: list[str]) -> int:
         for node in spec.nodes:
             cls = node_class(node.executable)
             nodes.append(cls(cli_args=ros_args(spec, node, overrides)))
-    except ValueError as error:
-        print(f"error: {error}", file=sys.stderr)
+    except (ValueError, RCLError) as error:
+        print(f"error: {error_text(error)}", file=sys.stderr)
         for created in reversed(nodes):
             created.destroy_node()
         rclpy.shutdown()
@@ -223,12 +359,13 @@ def main(argv: list[str] | None = None) -> int:
         for item in args.set:
             if "." not in item.split("=", 1)[0] or "=" not in item:
                 raise ValueError(f"--set wants NODE.PARAM=VALUE, got {item!r}")
+        overrides = args.set if args.group is not None else check_parameters(spec, args.set)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     run = run_processes if args.processes and args.group is None else run_embedded
-    return run(spec, args.set)
+    return run(spec, overrides)
 
 
 if __name__ == "__main__":

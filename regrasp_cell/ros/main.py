@@ -15,10 +15,12 @@ from collections.abc import Callable, Sequence
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from regrasp_cell.ros.executor import CellExecutor
+from regrasp_cell.ros.services import error_text
 
 POLL_S = 0.1
 """Longest time the executor waits before looking at the stop flag again (wall s)."""
@@ -95,13 +97,17 @@ def spin_nodes(nodes: Sequence[Node], stop: threading.Event) -> None:
             rclpy.shutdown()
 
 
+RCLError = rclpy_implementation.RCLError
+"""What rclpy raises when rcl refuses a node's arguments (a malformed parameter file)."""
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Entry point body of a node executable; returns the process exit code."""
     stop = init(args)
     try:
         node = factory()
-    except ValueError as error:  # a bad parameter: say which and stop
-        print(f"error: {error}")
+    except (ValueError, RCLError) as error:  # a bad parameter or parameter file: say which
+        print(f"error: {error_text(error)}")
         if rclpy.ok():
             rclpy.shutdown()
         return 2

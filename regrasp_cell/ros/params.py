@@ -1,9 +1,24 @@
-"""Declared ROS parameters from a frozen dataclass: one description and default per field."""
+"""Declared ROS parameters from a frozen dataclass: one description and default per field.
+
+The dataclass is the node's whole parameter surface: a parameter given to a node (a parameter
+file section or a `-p` override) that no field declares is refused, and so is a value whose
+type does not match the field's default, each with a one-line error naming node and
+parameter. `check_value` is the rule; `declare_config` applies it when a node starts (also
+under `ros2 run ... --params-file`), and the `cell` command applies it to every node's
+parameters before any node starts (`config_type_of` finds a node class's config).
+"""
 
 from __future__ import annotations
 
+import array
+import ast
 import dataclasses
+import difflib
+import inspect
+import sys
+import textwrap
 import typing
+from collections.abc import Iterable
 from typing import Any, TypeVar
 
 from rcl_interfaces.msg import ParameterDescriptor
@@ -19,6 +34,14 @@ _EMPTY_LIST_TYPES = {
     int: Parameter.Type.INTEGER_ARRAY,
     bool: Parameter.Type.BOOL_ARRAY,
 }
+_TYPE_NAMES = {bool: "a bool", int: "an integer", float: "a number", str: "a string"}
+ROS_OWN_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
+"""Parameters rclpy itself declares on every node: never unknown."""
+ROS_OWN_PREFIXES = ("qos_overrides.",)
+
+
+class ParameterCheckError(ValueError):
+    """A parameter given to a node is unknown to it or has the wrong type."""
 
 
 def param(default: Any, description: str, *, read_only: bool = True) -> Any:
@@ -42,34 +65,130 @@ def _default(field: dataclasses.Field) -> Any:
     raise TypeError(f"config field {field.name} needs a default")
 
 
+@dataclasses.dataclass(frozen=True)
+class DeclaredParameter:
+    """One declared parameter: its default and, for lists, the item type."""
+
+    name: str
+    default: Any
+    item_type: type | None
+
+
+def declared_parameters(config_type: type) -> dict[str, DeclaredParameter]:
+    """The parameters a config dataclass declares, by name."""
+    hints = typing.get_type_hints(config_type)
+    declared = {}
+    for field in dataclasses.fields(config_type):
+        default = _default(field)
+        item_type = typing.get_args(hints[field.name])[0] if isinstance(default, list) else None
+        declared[field.name] = DeclaredParameter(field.name, default, item_type)
+    return declared
+
+
+def _scalar(value: Any, expected: type) -> Any:
+    """`value` as `expected` (an int is taken as a float), or None when it is not one."""
+    if expected is bool:
+        return value if isinstance(value, bool) else None
+    if isinstance(value, bool):
+        return None
+    if expected is float and isinstance(value, int | float):
+        return float(value)
+    return value if isinstance(value, expected) else None
+
+
+def check_value(node: str, declared: DeclaredParameter, value: Any) -> Any:
+    """`value` converted to the declared type; ParameterCheckError naming node and parameter
+    when it is not of that type (a list of the item type for a list parameter)."""
+    if declared.item_type is not None:
+        if value is None:  # rclpy reads an empty list (`objects: []`) as not set
+            return []
+        items = list(value) if isinstance(value, list | tuple | array.array) else None
+        checked = None if items is None else [_scalar(v, declared.item_type) for v in items]
+        if checked is not None and None not in checked:
+            return checked
+        wanted = f"a list of {_TYPE_NAMES[declared.item_type].split(' ', 1)[1]}s"
+    else:
+        expected = type(declared.default)
+        checked = _scalar(value, expected)
+        if checked is not None:
+            return checked
+        wanted = _TYPE_NAMES[expected]
+    raise ParameterCheckError(
+        f"{node}: parameter {declared.name!r} expects {wanted} (default "
+        f"{declared.default!r}), got {value!r}")
+
+
+def check_names(node: str, given: Iterable[str], declared: dict[str, DeclaredParameter]) -> None:
+    """ParameterCheckError for the first given name that `declared` does not hold (rclpy's own
+    parameters aside), with the closest declared names as a hint."""
+    for name in given:
+        if name in declared or name in ROS_OWN_PARAMETERS or name.startswith(ROS_OWN_PREFIXES):
+            continue
+        close = difflib.get_close_matches(name, list(declared), n=3)
+        hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
+        raise ParameterCheckError(f"{node}: unknown parameter {name!r}{hint}")
+
+
+def parameter_overrides(node: Node) -> dict[str, Parameter]:
+    """The parameters given to `node` (its parameter file sections and `-p` overrides).
+
+    rclpy keeps them in `Node._parameter_overrides` and has no public getter; its public way to
+    see them, `automatically_declare_parameters_from_overrides`, raises on an empty list
+    (`objects: []`, which our files hold), so the attribute is read here, in one place."""
+    return dict(getattr(node, "_parameter_overrides", {}))
+
+
 def declare_config(node: Node, config_type: type[ConfigT]) -> ConfigT:
     """Declare every field of `config_type` on `node` and build the config from their values.
 
     Values come from the defaults, overridden by parameter files or overrides given to the node.
-    The dataclass's own validation (`__post_init__`) then checks them; a ValueError there stops
-    the node at start with a message naming the parameter.
+    A given parameter that no field declares, or one of the wrong type, stops the node at start
+    (ParameterCheckError, a ValueError naming node and parameter); so does the dataclass's own
+    validation (`__post_init__`).
     """
-    hints = typing.get_type_hints(config_type)
+    declared = declared_parameters(config_type)
+    overrides = parameter_overrides(node)
+    check_names(node.get_name(), overrides, declared)
     values: dict[str, Any] = {}
     for field in dataclasses.fields(config_type):
-        default = _default(field)
+        spec = declared[field.name]
         descriptor = ParameterDescriptor(
             description=field.metadata.get("description", ""),
             read_only=field.metadata.get("read_only", True),
         )
-        if isinstance(default, list) and not default:
-            item_type = typing.get_args(hints[field.name])[0]
-            node.declare_parameter(field.name, _EMPTY_LIST_TYPES[item_type], descriptor)
+        given = overrides.get(field.name)
+        value = spec.default if given is None else check_value(
+            node.get_name(), spec, given.value)
+        if isinstance(value, list) and not value:
+            node.declare_parameter(
+                field.name, _EMPTY_LIST_TYPES[spec.item_type], descriptor, ignore_override=True)
             try:
                 value = node.get_parameter(field.name).value
             except ParameterUninitializedException:
                 value = []
         else:
-            node.declare_parameter(field.name, default, descriptor)
+            node.declare_parameter(field.name, value, descriptor, ignore_override=True)
             value = node.get_parameter(field.name).value
-        if isinstance(default, list):
-            value = list(value or [])
-        elif isinstance(default, float) and isinstance(value, int):
-            value = float(value)
-        values[field.name] = value
+        values[field.name] = list(value) if isinstance(spec.default, list) else value
     return config_type(**values)
+
+
+def config_type_of(node_class: type) -> type | None:
+    """The config dataclass a node class passes to `declare_config(self, Config)`, found in its
+    source (or a base class's), so that the `cell` command can check parameters before it
+    constructs any node; None when the class declares none."""
+    for cls in node_class.__mro__:
+        if cls.__module__.startswith("rclpy"):
+            break
+        try:
+            tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+        except (OSError, TypeError):
+            continue
+        for call in ast.walk(tree):
+            if (isinstance(call, ast.Call) and isinstance(call.func, ast.Name)
+                    and call.func.id == declare_config.__name__ and len(call.args) == 2
+                    and isinstance(call.args[1], ast.Name)):
+                found = getattr(sys.modules[cls.__module__], call.args[1].id, None)
+                if dataclasses.is_dataclass(found):
+                    return found
+    return None

@@ -3,11 +3,28 @@
 from __future__ import annotations
 
 import functools
+import re
 import traceback
 from collections.abc import Awaitable, Callable
 from typing import Any
 
 from rclpy.node import Node
+
+_TERMINAL_CODES = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+_OPEN3D_ERROR = re.compile(r"^\[Open3D (?:Error|ERROR)\] \(.*?\) \S+:\d+: ")
+_C_SOURCE_SUFFIX = re.compile(r"(?:, at \S+\.c(?:pp)?:\d+)+$")
+
+
+def error_text(error: BaseException) -> str:
+    """A library error as one readable line: terminal colour codes removed, Open3D's C++
+    signature and source location and rcl's `at file.c:line` trail dropped, and only the first
+    line of a multi-line message (qhull's) kept."""
+    text = _TERMINAL_CODES.sub("", str(error)).strip()
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    first = lines[0] if lines else type(error).__name__
+    if _OPEN3D_ERROR.match(first):
+        first = "Open3D: " + _OPEN3D_ERROR.sub("", first)
+    return _C_SOURCE_SUFFIX.sub("", first)
 
 
 def _failed(node: Node, name: str, response: Any, error: Exception) -> Any:
@@ -15,10 +32,10 @@ def _failed(node: Node, name: str, response: Any, error: Exception) -> Any:
     (logged with its traceback). The response type must have `success` and `message`."""
     response.success = False
     if isinstance(error, ValueError):
-        response.message = str(error)
-        node.get_logger().warning(f"{name}: rejected request: {error}")
+        response.message = error_text(error)
+        node.get_logger().warning(f"{name}: rejected request: {response.message}")
     else:
-        response.message = f"internal error: {type(error).__name__}: {error}"
+        response.message = f"internal error: {type(error).__name__}: {error_text(error)}"
         node.get_logger().error(f"{name}: internal error\n{traceback.format_exc()}")
     return response
 
