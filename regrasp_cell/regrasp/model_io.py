@@ -1,8 +1,18 @@
-"""Save and load the regrasp models as <path>.npz (arrays) + <path>.json (metadata), no pickle."""
+"""Save and load the regrasp models as <path>.npz (arrays) + <path>.json (metadata), no pickle.
+
+A model folder (the bundle of `RegraspModels.save`) is replaced whole by `replace_folder`: the
+new model is written into a temporary sibling folder and renamed into place, so a reader finds
+the earlier model or the new one, never a mix, and no file of the earlier model is left.
+"""
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import tempfile
+import uuid
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +29,43 @@ def _paths(path: str | Path) -> tuple[Path, Path]:
     p = Path(path)
     base = p.with_suffix("") if p.suffix in (".npz", ".json") else p
     return base.with_suffix(".npz"), base.with_suffix(".json")
+
+
+def _fsync_folder(folder: Path) -> None:
+    for file in folder.iterdir():
+        with file.open("rb") as handle:
+            os.fsync(handle.fileno())
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def replace_folder(folder: str | Path, write: Callable[[Path], None]) -> Path:
+    """Replace `folder` by what `write(staging)` puts into a fresh temporary sibling folder.
+
+    The staging folder is synced, the old folder renamed aside, the new one renamed into place
+    and the old one removed. When `write` raises, the old folder stays as it was. Between the
+    two renames the folder is briefly absent: a reader then finds no model, never half of one.
+    """
+    folder = Path(folder)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.new-"))
+    try:
+        write(staging)
+        _fsync_folder(staging)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    old = folder.parent / f".{folder.name}.old-{uuid.uuid4().hex}"
+    had_old = folder.exists()
+    if had_old:
+        os.rename(folder, old)
+    os.rename(staging, folder)
+    if had_old:
+        shutil.rmtree(old, ignore_errors=True)
+    return folder
 
 
 def save_model(model: KDEBayesClassifier | ConditionalKDE, path: str | Path) -> tuple[Path, Path]:

@@ -15,7 +15,7 @@ from .conditional import ConditionalKDE
 from .dataset import IN_HAND, PLATFORM, RegraspDataset
 from .errors import FitError, NotFittedError
 from .kernels import RHO_MM, platform_pose_group
-from .model_io import load_model, save_model
+from .model_io import load_model, replace_folder, save_model
 from .sufficiency import (
     CLASSIFIER,
     CONDITION_LABELS,
@@ -265,21 +265,14 @@ class RegraspModels:
     def save(self, folder: Path | str) -> Path:
         """Write the bundle to a folder (npz + json per fitted model, bundle.json), no pickle.
 
-        bundle.json records which models are in it and why the others are not; files of a
-        model not fitted that an earlier save left in the folder are removed.  NotFittedError
-        when the bundle has no classifier."""
+        bundle.json records which models are in it and why the others are not.  The folder is
+        replaced whole (`model_io.replace_folder`): nothing of an earlier model is left in it,
+        and a save that fails leaves the earlier model as it was.  NotFittedError when the
+        bundle has no classifier."""
         folder = Path(folder)
         if self.summary is None or (self.in_hand is None and self.platform is None):
             raise NotFittedError("nothing fitted to save" + "".join(
                 f"; {m}" for m in self.not_fitted.values()))
-        folder.mkdir(parents=True, exist_ok=True)
-        for key in MODELS:
-            model = getattr(self, key)
-            if model is not None:
-                save_model(model, folder / key)
-            else:
-                for stale in (folder / f"{key}.npz", folder / f"{key}.json"):
-                    stale.unlink(missing_ok=True)
         meta = {"rho_mm": self.rho_mm, "seed": self.seed, "hand_criterion": self.hand_criterion,
                 "platform_criterion": self.platform_criterion,
                 "hand_per_coordinate": self.hand_per_coordinate,
@@ -288,8 +281,15 @@ class RegraspModels:
                 "fitted": {key: getattr(self, key) is not None for key in MODELS},
                 "not_fitted": dict(self.not_fitted),
                 "summary": self.summary.__dict__}
-        (folder / BUNDLE_FILE).write_text(json.dumps(meta, indent=2))
-        return folder
+
+        def write(staging: Path) -> None:
+            for key in MODELS:
+                model = getattr(self, key)
+                if model is not None:
+                    save_model(model, staging / key)
+            (staging / BUNDLE_FILE).write_text(json.dumps(meta, indent=2))
+
+        return replace_folder(folder, write)
 
     @classmethod
     def load(cls, folder: Path | str) -> RegraspModels:

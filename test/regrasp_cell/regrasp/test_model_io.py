@@ -14,6 +14,8 @@ from regrasp_cell.regrasp import (
 )
 from regrasp_cell.regrasp.synthetic import make_regrasp_data
 
+from .regrasp_bags import small_campaign
+
 
 def test_round_trip_both_models(tmp_path):
     d = make_regrasp_data(300, seed=2)
@@ -46,3 +48,70 @@ def test_load_errors(tmp_path):
     js.write_text(json.dumps(meta))
     with pytest.raises(RegraspModelError, match="unknown model format"):
         load_model(tmp_path / "m")
+
+
+def test_replace_folder_leaves_nothing_of_the_earlier_folder(tmp_path):
+    from regrasp_cell.regrasp.model_io import replace_folder
+
+    folder = tmp_path / "model"
+    folder.mkdir()
+    (folder / "platform.npz").write_bytes(b"stale")
+    (folder / "platform.json").write_text("{}")
+    replace_folder(folder, lambda staging: (staging / "bundle.json").write_text("{}"))
+    assert sorted(p.name for p in folder.iterdir()) == ["bundle.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model"]
+
+
+def test_a_failed_replace_keeps_the_earlier_folder(tmp_path):
+    from regrasp_cell.regrasp.model_io import replace_folder
+
+    folder = tmp_path / "model"
+    folder.mkdir()
+    (folder / "bundle.json").write_text('{"old": true}')
+
+    def half_written(staging):
+        (staging / "bundle.json").write_text('{"new": true}')
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        replace_folder(folder, half_written)
+    assert json.loads((folder / "bundle.json").read_text()) == {"old": True}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model"]
+
+
+def test_a_bundle_refit_without_platform_trials_loads_no_platform_model(tmp_path, monkeypatch):
+    """The issue's case: platform files of an earlier model must not come back after a refit
+    without platform trials, also when the refit's save stops halfway."""
+    from regrasp_cell.regrasp import models as bundle
+    from regrasp_cell.regrasp.dataset import PLATFORM
+    from regrasp_cell.regrasp.errors import NotFittedError
+
+    fast = {"hand_per_coordinate": False, "platform_per_coordinate": False}
+    full = bundle.RegraspModels(**fast).fit(small_campaign(30, [False, False] + [True] * 6, seed=3))
+    folder = full.save(tmp_path / "model")
+    probe = make_regrasp_data(5, seed=9)
+    p_full = full.p_grasped(PLATFORM, probe.s, probe.a)
+    partial = bundle.RegraspModels(**fast).fit(small_campaign(30, [False] + [True] * 12, seed=3))
+    assert partial.platform is None
+
+    calls = []
+
+    def fails_on_the_second(model, path):
+        calls.append(path)
+        if len(calls) == 3:  # after the earlier platform files would be gone
+            raise OSError("disk full")
+        return save_model(model, path)
+
+    monkeypatch.setattr(bundle, "save_model", fails_on_the_second)
+    with pytest.raises(OSError, match="disk full"):
+        partial.save(folder)
+    kept = bundle.RegraspModels.load(folder)
+    np.testing.assert_allclose(kept.p_grasped(PLATFORM, probe.s, probe.a), p_full)
+
+    monkeypatch.undo()
+    partial.save(folder)
+    names = sorted(p.name for p in folder.iterdir())
+    assert not [n for n in names if n.startswith("platform.")], names
+    with pytest.raises(NotFittedError):
+        bundle.RegraspModels.load(folder).p_grasped(PLATFORM, probe.s, probe.a)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model"]
