@@ -250,9 +250,13 @@ class Explorer:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            json.dump(self.to_dict(), f)
-        os.replace(tmp, path)
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump(self.to_dict(), f)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
 
     @staticmethod
     def load(path: str | os.PathLike[str]) -> Explorer:
@@ -507,6 +511,10 @@ def make_explorer(method: str, **params: Any) -> Explorer:
     return explorer_class(method)(**params)
 
 
+MAX_RUN_ID_LENGTH = 64
+"""Longest run id: its file name `<run_id>.json` stays far below file systems' 255 bytes."""
+
+
 class RunStore:
     """Exploration runs by id, each persisted to ``<directory>/<run_id>.json`` after every
     change, reloaded on construction (a restarted server continues its runs; unreadable files
@@ -538,12 +546,17 @@ class RunStore:
         rid = uuid.uuid4().hex[:12] if run_id is None else str(run_id)
         if not rid or not all(c.isalnum() or c in "-_" for c in rid):
             raise ValueError(f"run_id must be letters, digits, '-' or '_', got {run_id!r}")
+        if len(rid) > MAX_RUN_ID_LENGTH:
+            raise ValueError(f"run_id must be at most {MAX_RUN_ID_LENGTH} characters, got "
+                             f"{len(rid)}")
         if rid in self._runs:
             raise ValueError(f"run_id {rid!r} already exists")
         ex = make_explorer(method, **params)
         ex._ensure_setup()
+        path = self._path(rid)
+        if path is not None:
+            ex.save(path)  # before the run is held: a run whose file cannot be written is no run
         self._runs[rid] = ex
-        self._persist(rid)
         return rid
 
     def get(self, run_id: str) -> Explorer:

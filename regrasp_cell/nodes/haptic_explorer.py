@@ -16,8 +16,9 @@ Serves:
 - `~/metric` (regrasp_cell_interfaces/srv/HapticMetric): a TactileState -> Q_v (eq. 2) and the
   6-D grasp wrench space (epsilon, volume, force closure); 0 and a reason below 3 contacts.
 Publishes and subscribes: nothing. Calls: nothing.
-Bad requests (unknown method or run id, probes outside the bounds, NaN or negative metrics,
-malformed tactile states) are answered with success=false and a message naming the field.
+Bad requests (unknown method or run id, a run id longer than 64 characters, probes outside the
+bounds, NaN or negative metrics, malformed tactile states, forces too large for a finite Q_v)
+are answered with success=false and a message naming the field.
 The algorithms are in `haptic_explore` (explorer.py, wrench_space.py); the core pins BLAS pools
 to one thread in ask() and best_point().
 """
@@ -52,6 +53,11 @@ from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.services import guarded
 
 MIN_CONTACTS = 3
+HULL_VOLUME_BOUND = 8.0
+"""Bound on the volume of a hull of vectors of length <= F over F^3 (the sphere's 4/3 pi)."""
+MAX_FORCE_N = float(np.cbrt(np.finfo(float).max / HULL_VOLUME_BOUND / 3.0 ** 1.5))
+"""Largest force component for which Q_v (N^3) stays a finite float64: the vectors' lengths
+are at most sqrt(3) times it."""
 
 
 @dataclass(frozen=True)
@@ -270,6 +276,9 @@ class HapticExplorer(CellNode):
             raise ValueError(f"state.forces: {forces.shape[0]} forces for {n_fingers} fingers")
         if not np.all(np.isfinite(forces)):
             raise ValueError("state.forces: must be finite")
+        if len(forces) and np.abs(forces).max() > MAX_FORCE_N:
+            raise ValueError(f"state.forces: at most {MAX_FORCE_N:.3g} N per component, got "
+                             f"{float(np.abs(forces).max()):.3g} N")
         points = _vectors(state.contact_points)
         normals = _vectors(state.contact_normals)
         finger = np.asarray(state.contact_finger, dtype=int)
@@ -305,6 +314,9 @@ class HapticExplorer(CellNode):
         else:
             gws = grasp_wrench_space(points[used], normals[used], mu=mu,
                                      n_edges=self.config.friction_cone_edges)
+            if not all(map(math.isfinite, (gws.epsilon, gws.volume, gws.torque_scale))):
+                raise ValueError("state.contact_points: too far from the object frame's origin "
+                                 "for a finite grasp wrench space")
             response.gws_epsilon = gws.epsilon
             response.gws_volume = gws.volume
             response.force_closure = gws.force_closure

@@ -44,11 +44,18 @@ def cloud_from_points(points: np.ndarray, frame_id: str, stamp: Time) -> PointCl
     )
 
 
+FLOAT32_BYTES = 4
+
+
 def points_from_cloud(cloud: PointCloud2) -> np.ndarray:
     """(H*W, 3) float32 x, y, z of a PointCloud2 whose fields include float32 x, y, z."""
     offsets = {f.name: f.offset for f in cloud.fields if f.datatype == PointField.FLOAT32}
     if not {"x", "y", "z"} <= offsets.keys():
         raise ValueError("cloud must have float32 fields x, y, z")
+    needed = max(offsets[a] for a in "xyz") + FLOAT32_BYTES
+    if cloud.point_step < needed:
+        raise ValueError(f"cloud.point_step must be >= {needed} (the bytes up to the end of its "
+                         f"x, y, z fields), got {cloud.point_step}")
     count = cloud.height * cloud.width
     raw = np.frombuffer(bytes(cloud.data), dtype=np.uint8)
     if raw.size < count * cloud.point_step:
@@ -56,7 +63,8 @@ def points_from_cloud(cloud: PointCloud2) -> np.ndarray:
     rows = raw[: count * cloud.point_step].reshape(count, cloud.point_step)
     dtype = np.dtype(">f4" if cloud.is_bigendian else "<f4")
     return np.stack(
-        [rows[:, offsets[a] : offsets[a] + 4].copy().view(dtype)[:, 0] for a in "xyz"], axis=1
+        [rows[:, offsets[a] : offsets[a] + FLOAT32_BYTES].copy().view(dtype)[:, 0]
+         for a in "xyz"], axis=1,
     ).astype(np.float32)
 
 
@@ -91,7 +99,10 @@ def pose_from_matrix(T: np.ndarray) -> Pose:
 
 
 def matrix_from_pose(pose: Pose) -> np.ndarray:
-    """4x4 homogeneous transform of a geometry_msgs/Pose; ValueError on a non-finite or zero one."""
+    """4x4 homogeneous transform of a geometry_msgs/Pose; ValueError on a non-finite or zero one.
+
+    A non-unit orientation quaternion is normalised (q / |q|), not refused: messages carry
+    float64 quaternions that round trips leave a little off unit length."""
     from scipy.spatial.transform import Rotation
 
     q = np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w])

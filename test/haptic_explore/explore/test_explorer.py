@@ -223,3 +223,19 @@ def test_best_point_does_not_change_later_suggestions(method):
     np.testing.assert_array_equal(final.x, bests[-1].x)
     assert final.score == pytest.approx(bests[-1].score, rel=1e-12)
     assert quiet.to_dict() == asked.to_dict()
+
+
+def test_run_ids_are_length_limited_and_a_failed_create_leaves_no_run(tmp_path) -> None:
+    from haptic_explore.explorer import MAX_RUN_ID_LENGTH, RunStore
+
+    store = RunStore(tmp_path)
+    bounds = [[0.0, 1.0], [0.0, 1.0]]
+    with pytest.raises(ValueError, match=f"run_id must be at most {MAX_RUN_ID_LENGTH}"):
+        store.create("grid", run_id="r" * 300, bounds=bounds, n_probes=4)
+    assert store.create("grid", run_id="r" * MAX_RUN_ID_LENGTH, bounds=bounds, n_probes=4)
+    (tmp_path / "taken.json").mkdir()  # the run's file cannot be written
+    with pytest.raises(OSError):
+        store.create("grid", run_id="taken", bounds=bounds, n_probes=4)
+    assert store.run_ids() == ["r" * MAX_RUN_ID_LENGTH]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r" * MAX_RUN_ID_LENGTH + ".json",
+                                                          "taken.json"]

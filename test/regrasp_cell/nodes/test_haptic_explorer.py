@@ -187,6 +187,8 @@ def test_bad_requests_name_the_field_and_the_node_keeps_serving(ros, tmp_path: P
     refused(c.new_run(method="ubo", input_noise_cov=[1e-4, 0.0]), "input_noise_cov")
     refused(c.new_run(method="grid", n_probes=5000), "n_probes")
     refused(c.new_run(method="grid", run_id="../escape"), "run_id")
+    refused(c.new_run(method="grid", run_id="r" * 300), "run_id")  # was "File name too long"
+    assert not c.runs().runs  # and no run that fails on every ask
 
     run = c.new_run(method="grid", run_id="r1", n_probes=4)
     assert run.success, run.message
@@ -275,6 +277,10 @@ def test_metric_matches_the_wrench_space_core(ros) -> None:
     assert metric(bad).message.startswith("state.contact_finger")
     bad = tactile(forces, points, normals[:3], range(4))
     assert metric(bad).message.startswith("state.contact_points")
+    huge = metric(tactile(1e300 * forces, points, normals, range(4)))  # Q_v was nan, success
+    assert not huge.success and huge.message.startswith("state.forces"), huge.message
+    far = metric(tactile(forces, 1e300 * points, normals, range(4)))  # torque scale was inf
+    assert not far.success and far.message.startswith("state.contact_points"), far.message
     assert metric(tactile(forces, points, normals, range(4))).success  # still serving
 
 
