@@ -38,6 +38,9 @@ from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.services import guarded, guarded_async
 
+MAX_SKIPPED_IN_ANSWER = 5
+"""Skipped bags named in a fit answer; the log names every one."""
+
 
 @dataclass(frozen=True)
 class ModelServerConfig:
@@ -234,7 +237,9 @@ class RegraspModelServer(CellNode):
             "platform classifier: "
             f"{kinds[None if models.platform is None else models.platform.per_coordinate]}"
         ) + "".join(f"; {reason}" for reason in models.not_fitted.values()) + (
-            f"; skipped {len(outcome['skipped'])} unreadable bags" if outcome["skipped"] else "")
+            skipped_note(outcome["skipped"]))
+        for note in outcome["skipped"]:
+            self.get_logger().warning(f"fit skipped {note}")
         response.trials_used = summary.trials_used
         response.n_grasped = summary.n_grasped
         response.n_dropped = summary.n_dropped
@@ -254,6 +259,15 @@ class RegraspModelServer(CellNode):
                   "not_fitted": list(models.not_fitted.values()), **models.summary.__dict__}
         )
         return response
+
+
+def skipped_note(skipped: list[str]) -> str:
+    """The fit answer's account of the bags it skipped: which and why, the first few of them."""
+    if not skipped:
+        return ""
+    more = len(skipped) - MAX_SKIPPED_IN_ANSWER
+    return (f"; skipped {len(skipped)} bags: " + "; ".join(skipped[:MAX_SKIPPED_IN_ANSWER])
+            + (f"; and {more} more (in the log)" if more > 0 else ""))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -245,3 +245,30 @@ def test_config_refuses_bad_classifier_options_naming_them() -> None:
     with pytest.raises(ValueError, match="per_coordinate_min_class_trials"):
         ModelServerConfig(per_coordinate_min_class_trials=-1)
     assert ModelServerConfig().per_coordinate_min_class_trials == 100
+
+
+@pytest.mark.timeout(120)
+def test_fit_reads_nothing_outside_the_bag_root_and_names_what_it_skipped(
+        ros, tmp_path: Path) -> None:
+    """The issue's case: trials read from outside bag_root through a symlinked campaign folder,
+    symlinked trial folders and absolute `bag` paths in index.jsonl."""
+    root, outside = tmp_path / "root", tmp_path / "outside"
+    write_regrasp_campaign(outside, "foreign", 12, seed=2)
+    root.mkdir()
+    (root / "linked").symlink_to(outside / "foreign")
+    write_regrasp_campaign(root, "camp", 40, seed=5)
+    folder = root / "camp"
+    index = [json.loads(line) for line in (folder / "index.jsonl").read_text().splitlines()]
+    foreign = outside / "foreign" / index[1]["bag"]
+    index[0]["bag"] = str(foreign)
+    index[1]["bag"] = "../" + index[1]["bag"]
+    (folder / "index.jsonl").write_text("".join(json.dumps(e) + "\n" for e in index))
+    server(ros, root)
+    fit, _, _ = clients(ros)
+    refused = ros.call(fit, FitRegrasp.Request(campaigns=["linked"]))
+    assert not refused.success and "outside" in refused.message, refused.message
+    answer = ros.call(fit, FitRegrasp.Request(campaigns=["camp"]), timeout_s=90)
+    assert answer.success, answer.message
+    assert answer.trials_used == 38
+    assert "skipped 2 bags: trial 0: bag " + repr(str(foreign)) in answer.message
+    assert "trial 1: bag '../" in answer.message and "outside" in answer.message
