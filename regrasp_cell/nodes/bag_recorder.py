@@ -7,6 +7,8 @@ TRIAL_STARTED opens a trial's bag and TRIAL_ENDED closes it (after late messages
 Serves `~/get_index` (regrasp_cell_interfaces/srv/GetCampaignIndex): the recorded trials of a
 campaign and the next trial id, so that a restarted trial runner resumes without losing or
 duplicating trials. Publishes nothing.
+Writes nothing outside `bag_root`: a campaign folder resolving outside it (a symlink) is refused
+and logged, trial folders symlinked out of a campaign are left alone (`bagio.boundary`).
 """
 
 from __future__ import annotations
