@@ -103,8 +103,8 @@ RCLError = rclpy_implementation.RCLError
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Entry point body of a node executable; returns the process exit code."""
-    stop = init(args)
     try:
+        stop = init(args)
         node = factory()
     except (ValueError, RCLError) as error:  # a bad parameter or parameter file: say which
         print(f"error: {error_text(error)}")

@@ -76,3 +76,24 @@ def test_every_node_executable_names_its_config() -> None:
     assert config_type_of(Node) is None
     missing = [e for e in NODE_CLASSES if config_type_of(node_class(e)) is None]
     assert missing == ["regrasp_fake_cell"]  # declares no parameters
+
+
+@pytest.mark.parametrize("content, expected", [
+    ("bag_recorder:\n  ros__parameters:\n    trails: 2\n",
+     "error: bag_recorder: unknown parameter 'trails'\n"),
+    ('bag_recorder:\n  ros__parameters:\n    topics: [1, "x"\n',
+     "error: failed to initialize rcl: Couldn't parse params file"),
+])
+def test_ros2_run_with_a_bad_parameter_file_is_one_line(
+        tmp_path: Path, venv_bin: Path, content: str, expected: str) -> None:
+    import os
+    import subprocess
+
+    file = tmp_path / "p.yaml"
+    file.write_text(content)
+    done = subprocess.run([str(venv_bin / "bag_recorder"), "--ros-args", "--params-file",
+                           str(file)], capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[3])})
+    assert done.returncode == 2, done.stderr
+    assert done.stdout.startswith(expected) and done.stdout.count("\n") == 1, done.stdout
+    assert "Traceback" not in done.stderr and ".c:" not in done.stdout
