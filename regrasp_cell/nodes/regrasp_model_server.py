@@ -26,7 +26,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from regrasp_cell_interfaces.srv import FitRegrasp, PredictRegrasp
 from std_srvs.srv import Trigger
 
-from regrasp_cell.bagio.campaign import validate_campaign_name
+from regrasp_cell.bagio.boundary import campaign_folder
 from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, read_campaigns
 from regrasp_cell.regrasp.errors import FitError, NotFittedError, RegraspModelError
 from regrasp_cell.regrasp.evaluation import holdout_split
@@ -37,6 +37,9 @@ from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.services import guarded, guarded_async
+
+MAX_SKIPPED_IN_ANSWER = 5
+"""Skipped bags named in a fit answer; the log names every one."""
 
 
 @dataclass(frozen=True)
@@ -176,13 +179,15 @@ class RegraspModelServer(CellNode):
     ) -> FitRegrasp.Response:
         if not request.campaigns:
             raise ValueError("campaigns: name at least one campaign under the bag root")
-        root = Path(self.config.bag_root).resolve()
         folders = []
         for name in request.campaigns:
-            validate_campaign_name(name)
-            folder = (root / name).resolve()
-            if folder.parent != root or not folder.is_dir():
-                raise ValueError(f"campaigns: {name!r} is not a campaign folder under {root}")
+            try:
+                folder = campaign_folder(self.config.bag_root, name)
+            except ValueError as error:
+                raise ValueError(f"campaigns: {error}") from None
+            if not folder.is_dir():
+                raise ValueError(f"campaigns: {name!r} is not a campaign folder under "
+                                 f"{folder.parent}")
             folders.append(folder)
         if not 0.0 <= request.holdout_fraction < 1.0:
             raise ValueError("holdout_fraction: expected a value in [0, 1)")
@@ -232,7 +237,9 @@ class RegraspModelServer(CellNode):
             "platform classifier: "
             f"{kinds[None if models.platform is None else models.platform.per_coordinate]}"
         ) + "".join(f"; {reason}" for reason in models.not_fitted.values()) + (
-            f"; skipped {len(outcome['skipped'])} unreadable bags" if outcome["skipped"] else "")
+            skipped_note(outcome["skipped"]))
+        for note in outcome["skipped"]:
+            self.get_logger().warning(f"fit skipped {note}")
         response.trials_used = summary.trials_used
         response.n_grasped = summary.n_grasped
         response.n_dropped = summary.n_dropped
@@ -252,6 +259,15 @@ class RegraspModelServer(CellNode):
                   "not_fitted": list(models.not_fitted.values()), **models.summary.__dict__}
         )
         return response
+
+
+def skipped_note(skipped: list[str]) -> str:
+    """The fit answer's account of the bags it skipped: which and why, the first few of them."""
+    if not skipped:
+        return ""
+    more = len(skipped) - MAX_SKIPPED_IN_ANSWER
+    return (f"; skipped {len(skipped)} bags: " + "; ".join(skipped[:MAX_SKIPPED_IN_ANSWER])
+            + (f"; and {more} more (in the log)" if more > 0 else ""))
 
 
 def main(args: list[str] | None = None) -> int:

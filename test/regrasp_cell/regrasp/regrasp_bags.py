@@ -44,7 +44,7 @@ def write_regrasp_campaign(
             campaign=campaign, trial_id=k, seed=k, condition=int(platform),
             s=np.asarray(s, float), a=np.asarray(a, float), grasped=grasped,
             s_next_valid=valid, s_next=np.asarray(s_next, float),
-            outcome="grasped" if grasped else "dropped", reason="",
+            outcome="grasped" if grasped else "on_platform", reason="",
             fitness_before=0.9, fitness_after=0.9, s_true=np.asarray(s, float),
             s_next_true=np.asarray(s_next, float), s_next_true_valid=valid,
             hidden_params_json="{}", duration_s=1.0, wall_duration_s=0.1,
@@ -82,7 +82,7 @@ def small_campaign(n_hand: int, platform: list[bool] | tuple[bool, ...] = (), *,
         a=np.vstack([syn.a, a_p]), grasped=grasped, s_next=s_next, s_next_valid=valid,
         s_true=s.copy(), s_next_true=s_next.copy(), s_next_true_valid=valid.copy(),
         trial_id=np.arange(n), campaign=["small"] * n,
-        outcome=["grasped" if g else "dropped" for g in grasped])
+        outcome=["grasped" if g else "on_platform" for g in grasped])
 
 
 def write_dataset_campaign(root: Path, campaign: str, data: RegraspDataset) -> None:
