@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from regrasp_cell.bagio import read_campaign
+from regrasp_cell.bagio import campaign_folder, read_campaign
 
 __all__ = ["TrialRow", "main", "rows_from_campaign", "summarize", "wilson_interval"]
 
@@ -173,7 +173,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     folder = Path(args.campaign)
     if not folder.is_dir():
-        folder = args.bag_root / args.campaign
+        try:
+            folder = campaign_folder(args.bag_root, args.campaign)
+        except ValueError as error:
+            print(f"error: {error}")
+            return 2
     rows, skipped = rows_from_campaign(folder)
     if not rows:
         print(f"error: no trials in {folder}")

@@ -25,6 +25,7 @@ from grasp_density import grasp_drop as gd
 from grasp_density.data import TrialRow, read_trials
 from grasp_density.projection import integrated_along_axis
 from grasp_density.se3_density import SE3Density
+from regrasp_cell.bagio import campaign_folder
 from regrasp_cell.perception.symmetry import SymmetryGroup, rotation_angle_rad
 
 MODE_LABELS = {"initial": "initial densities", "demo": "demonstration-based initial",
@@ -221,7 +222,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model-folder", type=Path, default=Path("bags/models/grasp_density"))
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
-    folder = args.bag_root / args.campaign
+    try:
+        folder = campaign_folder(args.bag_root, args.campaign)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     if not folder.is_dir():
         print(f"error: no campaign folder {folder}", file=sys.stderr)
         return 2

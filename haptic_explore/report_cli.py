@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from regrasp_cell.bagio import read_campaign
+from regrasp_cell.bagio import campaign_folder, read_campaign
 
 from .report import ProbeRecord, RunRecord, write_report
 
@@ -81,7 +81,10 @@ def pooled_runs(folders: list[Path]) -> tuple[list[RunRecord], list[str]]:
 def _campaign_folder(name: str, bag_root: str) -> Path | None:
     folder = Path(name)
     if not folder.is_dir():
-        folder = Path(bag_root) / name
+        try:
+            folder = campaign_folder(bag_root, name)
+        except ValueError:
+            return None
     return folder if folder.is_dir() else None
 
 

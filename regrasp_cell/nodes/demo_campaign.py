@@ -27,6 +27,7 @@ from regrasp_cell_interfaces.srv import GetCampaignIndex
 from sensor_msgs.msg import PointCloud2
 from tqdm import tqdm
 
+from regrasp_cell.bagio import campaign_folder
 from regrasp_cell.bagio.reader import read_campaign
 from regrasp_cell.ros.conversions import cloud_from_points, pose_stamped
 from regrasp_cell.ros.main import request_shutdown, run_node
@@ -175,7 +176,7 @@ class DemoCampaign(CellNode):
         self._publish_event(trial, TrialEvent.TRIAL_ENDED, "done", outcome, seed)
 
     def _write_report(self) -> None:
-        folder = Path(self.config.bag_root) / self.config.campaign
+        folder = campaign_folder(self.config.bag_root, self.config.campaign)
         read = read_campaign(folder)
         counts: dict[str, int] = {}
         messages = 0

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import yaml
 
-from regrasp_cell.bagio.campaign import validate_campaign_name
+from regrasp_cell.bagio import campaign_folder
 from regrasp_cell.bagio.errors import BagReadError
 from regrasp_cell.regrasp.dataset import IN_HAND, read_campaigns
 from regrasp_cell.regrasp.errors import FitError
@@ -59,13 +59,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     try:
-        names = [validate_campaign_name(c) for c in args.campaigns]
+        folders = [campaign_folder(args.bag_root, c) for c in args.campaigns]
+        names = [folder.name for folder in folders]
         config = load_config(args.config)
     except (ValueError, TypeError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     try:
-        data, skipped = read_campaigns([args.bag_root / n for n in names])
+        data, skipped = read_campaigns(folders)
     except BagReadError as error:
         print(f"error: {error}", file=sys.stderr)
         return 1
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     except (FitError, ValueError) as error:
         print(f"error: cannot validate {', '.join(names)}: {error}", file=sys.stderr)
         return 1
-    out = args.out or args.bag_root / names[0] / "report"
+    out = args.out or folders[0] / "report"
     report = write_report(
         result.conditions, out, density=result.density,
         title=f"Regrasp validation: {', '.join(names)}", not_fitted=result.not_fitted,

@@ -139,3 +139,16 @@ def test_iter_campaigns_leaves_out_symlinks_out_of_the_root(
     foreign = record(outside, "foreign", range(1))
     (root / "linked").symlink_to(foreign)
     assert [p.name for p in iter_campaigns(root)] == ["inside"]
+
+
+def test_the_reports_refuse_a_campaign_symlinked_out_of_the_bag_root(
+        root_and_outside: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    from grasp_density import grasp_drop_report
+    from regrasp_cell.regrasp import report_cli
+
+    root, outside = root_and_outside
+    record(outside, "away", range(2))
+    (root / "away").symlink_to(outside / "away", target_is_directory=True)
+    for main in (report_cli.main, grasp_drop_report.main):
+        assert main(["away", "--bag-root", str(root)]) == 2
+        assert "outside" in capsys.readouterr().err
