@@ -248,7 +248,7 @@ def run_embedded(spec: CellSpec, overrides: list[str]) -> int:
     """All nodes of the cell in this process on one executor (the embedded default)."""
     import rclpy
 
-    from regrasp_cell.ros.main import RCLError, init, spin_nodes
+    from regrasp_cell.ros.main import RCLError, exit_code, init, spin_nodes
     from regrasp_cell.ros.registry import node_class
     from regrasp_cell.ros.services import error_text
 
@@ -265,7 +265,7 @@ def run_embedded(spec: CellSpec, overrides: list[str]) -> int:
         rclpy.shutdown()
         return 2
     spin_nodes(nodes, stop)
-    return 0
+    return exit_code(nodes)
 
 
 def group_command(spec: CellSpec, group: list[NodeSpec], overrides: list[str]) -> list[str]:
@@ -285,6 +285,13 @@ def _executable(name: str) -> str:
     if found is None:
         raise ValueError(f"executable {name!r} not found next to {sys.executable} or on PATH")
     return found
+
+
+def _ended(code: int) -> str:
+    """How a child process ended, for a user: its exit code, or the signal that killed it."""
+    if code < 0:
+        return f"was killed by {signal.Signals(-code).name}"
+    return f"exited with code {code}"
 
 
 def run_processes(spec: CellSpec, overrides: list[str]) -> int:
@@ -314,6 +321,9 @@ def run_processes(spec: CellSpec, overrides: list[str]) -> int:
         for node, child in children.items():
             code = child.poll()
             if code is not None and (node.required or code != 0):
+                if code != 0 and not exit_code:
+                    print(f"error: {node.name} {_ended(code)}; stopping the cell",
+                          file=sys.stderr)
                 exit_code = exit_code or code
                 stopping = True
         if all(child.poll() is not None for child in children.values()):

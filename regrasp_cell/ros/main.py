@@ -112,7 +112,13 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
             rclpy.shutdown()
         return 2
     spin_nodes([node], stop)
-    return 0
+    return exit_code([node])
+
+
+def exit_code(nodes: Sequence[Node]) -> int:
+    """The process's exit code after its nodes ended: the largest `exit_code` a node set (a
+    runner whose campaign could not start or was aborted sets 1), else 0."""
+    return max((int(getattr(node, "exit_code", 0)) for node in nodes), default=0)
 
 
 def request_shutdown(node: Node) -> None:

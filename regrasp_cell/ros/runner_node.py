@@ -14,6 +14,7 @@ logic, and calls `start_campaign`.
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -96,6 +97,9 @@ class RunnerNode(steps.RunnerSteps, CellNode):
         result: CampaignResult = await self.campaign.run()
         self.finished = True
         self.exit_code = 0 if result.complete else 1
+        if not result.complete:  # the one line a user of the command sees
+            print(f"error: campaign {self.campaign.settings.campaign}: {result.reason}",
+                  file=sys.stderr, flush=True)
         if self._exit_when_done:
             await self._sleep(SHUTDOWN_DELAY_S, steady=True)
             request_shutdown(self)

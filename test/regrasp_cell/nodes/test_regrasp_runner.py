@@ -462,3 +462,28 @@ def test_docs_show_the_current_machine_and_every_parameter() -> None:
     assert set(values) == {f.name for f in dataclasses.fields(RunnerConfig)} | {"use_sim_time"}
     values.pop("use_sim_time")
     RunnerConfig(**values)
+
+
+@pytest.mark.parametrize("campaign", ["c", "../outside"])
+def test_a_campaign_that_cannot_start_ends_the_runner_with_exit_code_1(
+        ros, tmp_path: Path, campaign: str) -> None:
+    world = FakeWorld(seed=1)
+    if campaign == "c":  # no recorder at all
+        ros.add(FakeCell(world, context=ros.context))
+    else:  # a recorder that refuses the campaign's name
+        start_cell(ros, tmp_path, world)
+    runner = start_runner(ros, 2, campaign=campaign, recorder_timeout_s=0.5)
+    assert ros.spin_until(lambda: runner.finished, 20.0)
+    assert runner.exit_code == 1
+    assert not runner.campaign.result.complete
+    assert "cannot start the campaign" in runner.campaign.result.reason
+
+
+def test_an_aborted_campaign_ends_the_runner_with_exit_code_1(ros, tmp_path: Path) -> None:
+    world = FakeWorld(seed=2)
+    cell = start_cell(ros, tmp_path, world)
+    cell.move_failures.extend([0] * 50)  # every move unreachable
+    runner = start_runner(ros, 10, max_consecutive_failures=2)
+    finish(ros, runner)
+    assert runner.exit_code == 1
+    assert runner.campaign.result.reason == "2 failed trials in a row"

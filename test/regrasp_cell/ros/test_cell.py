@@ -153,3 +153,17 @@ def test_processes_mode_runs_a_group_of_nodes_in_one_process(tmp_path: Path) -> 
         capture_output=True, text=True, timeout=30,
     )
     assert bad.returncode == 2 and "nope" in bad.stderr
+
+
+@pytest.mark.timeout(90)
+def test_processes_name_the_child_that_died_and_exit_with_its_code(tmp_path: Path) -> None:
+    cell_file = tmp_path / "broken.cell.yaml"
+    cell_file.write_text("cell: broken\nnodes:\n  - executable: bag_recorder\n"
+                         "  - executable: regrasp_runner\n    required: true\n")
+    # the runner's own check refuses trials < 0 when it starts: its process exits with 2
+    done = subprocess.run(
+        [str(BIN / "cell"), str(cell_file), "--processes",
+         "--set", f"bag_recorder.bag_root={tmp_path}", "--set", "regrasp_runner.trials=-1"],
+        env=env(), capture_output=True, text=True, timeout=80)
+    assert done.returncode == 2
+    assert "error: regrasp_runner exited with code 2; stopping the cell" in done.stderr
