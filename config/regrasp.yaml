@@ -59,6 +59,8 @@ regrasp_runner:
     recorder_timeout_s: 30.0      # wall s (the simulated clock may not run yet at start)
     leftover_timeout_s: 5.0       # sim s: at start, for the drivers to end a killed runner's commands
     max_consecutive_failures: 20
+    max_consecutive_faults: 2     # trials ended by a fault of the cell (clock stopped, driver gone)
+    clock_stall_s: 3.0            # wall s a wait may see the clock stand still or its server gone
     status_period_s: 1.0
     show_progress: true
     exit_when_done: true

@@ -5,7 +5,7 @@
 """
 
 from .config import param
-from .errors import StepFailed
+from .errors import FAULT_OUTCOME, Fault, StepFailed
 from .ports import (
     Arm,
     Cameras,
@@ -41,6 +41,7 @@ from .runner import (
 )
 
 __all__ = [
+    "FAULT_OUTCOME",
     "Arm",
     "Cameras",
     "CampaignLog",
@@ -53,6 +54,7 @@ __all__ = [
     "EstimateFailure",
     "EstimateQuery",
     "EventKind",
+    "Fault",
     "Gripper",
     "GripperAction",
     "GripperCode",

@@ -39,18 +39,25 @@ class CampaignConfig:
         5.0, "at start and resume: longest wait for a driver to end the commands a killed runner "
         "left running, after canceling them (node clock s)")
     max_consecutive_failures: int = param(20, "failed trials in a row that end the campaign")
+    max_consecutive_faults: int = param(
+        2, "trials in a row ended by a fault of the cell (its clock stopped, a driver or server "
+        "gone) that end the campaign")
+    clock_stall_s: float = param(
+        3.0, "a wait on the cell clock (simulated under use_sim_time) that sees the clock stand "
+        "still, or the server it waits for gone, this many wall seconds is a fault")
     status_period_s: float = param(1.0, "CellStatus period (wall s)")
     show_progress: bool = param(True, "progress bar on stderr")
     exit_when_done: bool = param(True, "end the process when the campaign has ended")
 
     def __post_init__(self) -> None:
         for name in ("service_timeout_s", "recorder_timeout_s", "leftover_timeout_s",
-                     "status_period_s"):
+                     "status_period_s", "clock_stall_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
-        if self.max_consecutive_failures < 1:
-            raise ValueError("parameter 'max_consecutive_failures' must be >= 1")
+        for name in ("max_consecutive_failures", "max_consecutive_faults"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"parameter '{name}' must be >= 1, got {getattr(self, name)}")
 
     def campaign_settings(self) -> CampaignSettings:
         return CampaignSettings(self.cell, self.campaign, self.max_consecutive_failures,
-                                self.show_progress)
+                                self.show_progress, self.max_consecutive_faults)

@@ -21,7 +21,7 @@ from typing import Generic, Protocol, TypeVar
 
 from tqdm import tqdm
 
-from regrasp_cell.campaign.errors import StepFailed
+from regrasp_cell.campaign.errors import FAULT_OUTCOME, StepFailed
 from regrasp_cell.campaign.ports import CampaignLog, CampaignStatus, Clock, EventKind, TrialEvent
 from regrasp_cell.fsm.machine import Machine, Snapshot
 
@@ -100,6 +100,7 @@ class CampaignSettings:
     campaign: str
     max_consecutive_failures: int
     show_progress: bool = True
+    max_consecutive_faults: int = 2
 
 
 @dataclass(frozen=True)
@@ -134,6 +135,7 @@ class CampaignRunner(Generic[S, T]):
         self.outcomes: dict[str, int] = {}
         self.last_outcome = ""
         self.failures_in_row = 0
+        self.faults_in_row = 0
         self.finish_reason = ""
         self.result: CampaignResult | None = None
         self._started_wall: float | None = None
@@ -206,6 +208,10 @@ class CampaignRunner(Generic[S, T]):
             self._progress.update(1)
             if note := self.logic.progress_note():
                 self._progress.set_postfix_str(note, refresh=False)
+        self.faults_in_row = self.faults_in_row + 1 if outcome == FAULT_OUTCOME else 0
+        if self.faults_in_row >= self.settings.max_consecutive_faults:
+            self.finish_reason = f"{self.faults_in_row} faults in a row: {trial.reason}"
+            return roles.abort, self.finish_reason
         if self.logic.counts_as_failure(trial):
             self.failures_in_row += 1
             if self.failures_in_row >= self.settings.max_consecutive_failures:

@@ -84,6 +84,7 @@ class RunnerNode(steps.RunnerSteps, CellNode):
                              leftover_clients=leftover_clients)
         self.campaign = CampaignRunner(logic, log, self.clock_port, config.campaign_settings())
         self._exit_when_done = config.exit_when_done
+        self.clock_stall_s = config.clock_stall_s
         # the campaign coroutine holds its callback group while it runs: give it its own, so
         # the default group (responses, subscriptions, timers it waits on) keeps running
         self._start_timer = self.create_timer(

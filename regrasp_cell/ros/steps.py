@@ -4,8 +4,13 @@ future and for a service or action server, each failure a `StepFailed` naming th
 The runners' state handlers are `async def` callbacks of one executor; these helpers yield to it
 while they wait, so the drivers' answers and the simulated clock keep arriving. Deadlines are in
 the node's clock (simulated seconds under use_sim_time: a physical motion takes the same budget
-however fast the simulator runs) or, with `steady`, in wall seconds; a node-clock deadline also
-has a wall backstop of `WALL_BACKSTOP` times its length, for a simulated clock that has stopped.
+however fast the simulator runs) or, with `steady`, in wall seconds.
+
+Faults are detected while waiting, not after a deadline: a wait on the node clock that sees it
+stand still for `clock_stall_s` wall seconds (a simulator that died: no /clock), and a wait for
+an answer whose server is gone for as long (the server's process died), each raise
+`campaign.Fault` naming what is gone. Only checks that ran close together count, so an executor
+held by a long callback of another node in the process is not taken for a stopped clock.
 
 At start or resume a runner first settles its drivers (`_settle_leftover_goals`): a runner that
 was killed in the middle of a command leaves that goal running on the driver, which then answers
@@ -28,8 +33,43 @@ from unique_identifier_msgs.msg import UUID
 from regrasp_cell import campaign
 from regrasp_cell.ros.conversions import ns_from_stamp
 
-WALL_BACKSTOP = 10.0
 POLL_S = 0.02  # wall period of the server-ready check
+FAULT_CHECK_S = 0.25  # wall period of the stopped-clock and vanished-server checks
+CLOCK_STALL_S = 3.0  # the default of `clock_stall_s` (runner nodes set theirs from the config)
+
+
+class _FaultWatch:
+    """Counts how long (wall s) the node clock has stood still and the server been gone, over
+    checks that ran within two periods of each other (an executor held elsewhere resets it)."""
+
+    def __init__(self, node: Node, stall_s: float, watch_clock: bool,
+                 alive: Callable[[], bool] | None, what: str) -> None:
+        self._node, self._stall_s, self._watch_clock = node, stall_s, watch_clock
+        self._alive, self._what = alive, what
+        self._last_ns = node.get_clock().now().nanoseconds
+        self._last_wall = time.monotonic()
+        self._still_s = self._gone_s = 0.0
+
+    def check(self) -> str | None:
+        """What is wrong once it has lasted `stall_s`, else None."""
+        now_wall = time.monotonic()
+        step_s, self._last_wall = now_wall - self._last_wall, now_wall
+        if step_s > 2 * FAULT_CHECK_S:
+            self._still_s = self._gone_s = 0.0
+            step_s = 0.0
+        now_ns = self._node.get_clock().now().nanoseconds
+        if self._watch_clock and now_ns == self._last_ns and now_ns > 0:
+            self._still_s += step_s
+        else:
+            self._still_s = 0.0
+        self._last_ns = now_ns
+        self._gone_s = self._gone_s + step_s if self._alive and not self._alive() else 0.0
+        if self._still_s >= self._stall_s:
+            return (f"{self._what}: the clock stopped (no /clock for {self._still_s:.1f} wall s: "
+                    "the simulator is gone)")
+        if self._gone_s >= self._stall_s:
+            return f"{self._what}: its server is gone (for {self._gone_s:.1f} wall s)"
+        return None
 
 
 class StepFailed(campaign.StepFailed):
@@ -52,48 +92,69 @@ class RunnerSteps:
 
     step_failed: type[campaign.StepFailed] = StepFailed
     timeout_outcome = "timeout"
+    clock_stall_s = CLOCK_STALL_S
     _steady: Clock
 
     async def _sleep(self: Any, seconds: float, *, steady: bool = False) -> None:
-        """Yield to the executor for `seconds` (node clock, or wall when `steady`)."""
+        """Yield to the executor for `seconds` (node clock, or wall when `steady`); a Fault
+        when the node clock stops meanwhile."""
         node: Node = self
+        if not steady:
+            await self._settled(Future(), seconds, what="a wait on the cell clock")
+            return
         done = Future()
         timer = node.create_timer(seconds, lambda: done.done() or done.set_result(True),
-                                  clock=self._steady if steady else node.get_clock())
+                                  clock=self._steady)
         try:
             await done
         finally:
             node.destroy_timer(timer)
 
     async def _settled(self: Any, future: Future, timeout_s: float, *,
-                       steady: bool = False) -> bool:
-        """Wait until `future` is done (True) or `timeout_s` passes (False; node clock with a
-        wall backstop, or wall seconds when `steady`)."""
+                       steady: bool = False, alive: Callable[[], bool] | None = None,
+                       what: str = "a wait on the cell clock",
+                       wall_limit_s: float | None = None) -> bool:
+        """Wait until `future` is done (True) or `timeout_s` passes (False; node clock, or
+        wall seconds when `steady`), or `wall_limit_s` wall seconds (False). `campaign.Fault`
+        naming `what` when the node clock stands still (not with `steady`; a clock that has not
+        started is not standing still) or `alive()` is false for `clock_stall_s` wall s."""
         node: Node = self
         if future.done():
             return True
         finished = Future()
         future.add_done_callback(lambda _: finished.done() or finished.set_result(True))
-        timers = [node.create_timer(
-            timeout_s, lambda: finished.done() or finished.set_result(False),
-            clock=self._steady if steady else node.get_clock())]
-        if not steady:
+        watch = _FaultWatch(node, self.clock_stall_s, not steady, alive, what)
+
+        def check() -> None:
+            problem = watch.check()
+            if problem is not None and not finished.done():
+                finished.set_result(problem)
+
+        timers = [
+            node.create_timer(timeout_s, lambda: finished.done() or finished.set_result(False),
+                              clock=self._steady if steady else node.get_clock()),
+            node.create_timer(FAULT_CHECK_S, check, clock=self._steady),
+        ]
+        if wall_limit_s is not None:
             timers.append(node.create_timer(
-                WALL_BACKSTOP * timeout_s,
-                lambda: finished.done() or finished.set_result(False),
+                wall_limit_s, lambda: finished.done() or finished.set_result(False),
                 clock=self._steady))
         try:
-            return await finished
+            result = await finished
         finally:
             for timer in timers:
                 node.destroy_timer(timer)
+        if isinstance(result, str):
+            node.get_logger().error(result)
+            raise campaign.Fault(result)
+        return result
 
     async def _wait(self: Any, future: Future, timeout_s: float, what: str, *,
-                    steady: bool = False) -> Any:
+                    steady: bool = False, alive: Callable[[], bool] | None = None) -> Any:
         """The future's result; step_failed naming `what` when `timeout_s` passes first, or
-        when the call ended without a result."""
+        when the call ended without a result; a Fault as `_settled` says."""
         node: Node = self
-        if not await self._settled(future, timeout_s, steady=steady):
+        if not await self._settled(future, timeout_s, steady=steady, alive=alive, what=what):
             node.get_logger().warning(f"{what}: no answer within {timeout_s:g} s")
             raise self.step_failed(f"{what}: no answer within {timeout_s:g} s",
                                    self.timeout_outcome)
@@ -105,27 +166,34 @@ class RunnerSteps:
     async def _ready(self: Any, client: Any, what: str, timeout_s: float) -> None:
         """Wait until a service client's or action client's server is available, at most
         `timeout_s` wall seconds: discovery runs on the wall clock, and a simulator that ticks
-        only while simulated time is awaited (sim_world's tick_on_demand) holds still meanwhile."""
+        only while simulated time is awaited (sim_world's tick_on_demand) holds still meanwhile.
+        A server this node has seen before and that is gone now is a Fault after
+        `clock_stall_s` (its process died), one never seen after `timeout_s`."""
         is_ready = (client.server_is_ready if isinstance(client, ActionClient)
                     else client.service_is_ready)
+        seen = getattr(self, "_servers_seen", set())
+        self._servers_seen = seen
         start_wall = time.monotonic()
         while not is_ready():
-            if time.monotonic() - start_wall > timeout_s:
-                raise self.step_failed(f"{what}: not available within {timeout_s:g} s",
-                                       self.timeout_outcome)
+            waited_s = time.monotonic() - start_wall
+            if id(client) in seen and waited_s > self.clock_stall_s:
+                raise campaign.Fault(f"{what}: its server is gone (for {waited_s:.1f} wall s)")
+            if waited_s > timeout_s:
+                raise campaign.Fault(f"{what}: not available within {timeout_s:g} s")
             await self._sleep(POLL_S, steady=True)
+        seen.add(id(client))
 
     async def _clock_started(self: Any, timeout_s: float) -> None:
         """Wait (at most `timeout_s` wall seconds) until the node clock runs: under use_sim_time
         it reads 0 until the first /clock, and a deadline taken then expires at once when that
-        message comes. Each poll waits on the node clock (with its wall backstop), which also
+        message comes. Each poll waits on the node clock (at most POLL_S wall s), which also
         asks a simulator that ticks only while simulated time is awaited for time."""
         node: Node = self
         start_wall = time.monotonic()
         while node.get_clock().now().nanoseconds == 0:
             if time.monotonic() - start_wall > timeout_s:
                 raise self.step_failed(f"no /clock within {timeout_s:g} s", self.timeout_outcome)
-            await self._settled(Future(), POLL_S)
+            await self._settled(Future(), POLL_S, wall_limit_s=POLL_S)
 
     def _message_arrived(self: Any) -> None:
         """Wake the `_fresh` waits: a subscription callback stored a new message."""
@@ -143,18 +211,17 @@ class RunnerSteps:
         the command only a whole tick (0.4 sim s in the regrasp cell) later."""
         node: Node = self
         since_ns = node.get_clock().now().nanoseconds
-        start_wall = time.monotonic()
         while True:
             msg = latest()
             if msg is not None and ns_from_stamp(msg.header.stamp) >= since_ns:
                 return msg
             left_s = timeout_s - (node.get_clock().now().nanoseconds - since_ns) * 1e-9
-            if left_s <= 0.0 or time.monotonic() - start_wall > WALL_BACKSTOP * timeout_s:
+            if left_s <= 0.0:
                 raise self.step_failed(f"no fresh {what} within {timeout_s:g} s",
                                        self.timeout_outcome)
             arrival = Future()
             self._arrival_waiters = [*getattr(self, "_arrival_waiters", []), arrival]
-            await self._settled(arrival, left_s)
+            await self._settled(arrival, left_s, what=f"fresh {what}")
 
     async def _service_answer(self: Any, client: Any, request: Any, what: str,
                               timeout_s: float, *, steady: bool = False) -> Any:
@@ -162,7 +229,8 @@ class RunnerSteps:
         `timeout_s`; the answer in wall seconds with `steady`, for a service that computes while
         the simulator runs on)."""
         await self._ready(client, what, timeout_s)
-        return await self._wait(client.call_async(request), timeout_s, what, steady=steady)
+        return await self._wait(client.call_async(request), timeout_s, what, steady=steady,
+                                alive=client.service_is_ready)
 
     async def _action_result(self: Any, client: ActionClient, goal: Any, what: str,
                              timeout_s: float, *, goal_timeout_s: float,
@@ -177,7 +245,8 @@ class RunnerSteps:
         if not handle.accepted:
             raise self.step_failed(f"{what}: goal rejected", rejected_outcome)
         try:
-            wrapped = await self._wait(handle.get_result_async(), timeout_s, what)
+            wrapped = await self._wait(handle.get_result_async(), timeout_s, what,
+                                       alive=client.server_is_ready)
         except campaign.StepFailed:
             handle.cancel_goal_async()
             raise

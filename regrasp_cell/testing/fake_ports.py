@@ -6,7 +6,8 @@ or a command takes time (`FakeClock`), so a campaign is a plain `asyncio.run` of
 of the regrasp cell act on `regrasp_cell.testing.fake_world.FakeWorld` (kinematic cubes and a
 hand with scripted outcomes); what the trial logic asked for is kept for the tests
 (`FakeArm.requests`, `FakeGripper.requests`, `FakeCampaignLog.events`, ...). Faults are
-scripted per port: `FakeArm.failures` (codes the next moves end with), `FakeGripper.ignored`
+scripted per port: `FakeArm.failures` (codes the next moves end with), `FakeArm.gone`
+(moves that find the driver gone: a Fault), `FakeGripper.ignored`
 (commands answered SUCCEEDED that do nothing), `FakeEstimator` via the world's
 `estimate_failures`, `FakeWorld.refuse` (services answering success=false).
 """
@@ -26,6 +27,7 @@ from regrasp_cell.campaign import (
     Capture,
     EstimateFailure,
     EstimateQuery,
+    Fault,
     GripperAction,
     GripperCode,
     GripperReading,
@@ -111,6 +113,7 @@ class FakeArm:
         self.world = world
         self.clock = clock
         self.failures: deque[MoveCode] = deque()  # the next moves end with these codes
+        self.gone = 0  # the next this many moves raise a Fault: the driver is gone
         self.fail_when: Callable[[FakeWorld, np.ndarray], bool] = lambda world, target: True
         self.requests: list[tuple[MoveRequest, bool]] = []  # (request, cube held)
 
@@ -121,6 +124,9 @@ class FakeArm:
         self.requests.append((request, self.world.held is not None))
         self.clock.advance(MOVE_S)
         await asyncio.sleep(0)
+        if self.gone > 0:
+            self.gone -= 1
+            raise Fault(f"{what}: its server is gone (scripted)")
         if self.failures and self.fail_when(self.world, request.T_world_hand):
             return MoveResult(self.failures.popleft(), "scripted", None)
         self.world.move(request.T_world_hand)

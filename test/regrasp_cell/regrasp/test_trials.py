@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from regrasp_cell.campaign import CampaignResult, CampaignRunner, EventKind, MoveCode
-from regrasp_cell.regrasp.records import Condition, Outcome
+from regrasp_cell.campaign import FAULT_OUTCOME, CampaignResult, CampaignRunner, EventKind, MoveCode
+from regrasp_cell.regrasp.records import USABLE_OUTCOMES, Condition, Outcome
 from regrasp_cell.regrasp.trials import RegraspConfig, RegraspPorts, RegraspTrials
 from regrasp_cell.sim.scene import SceneConfig
 from regrasp_cell.testing.fake_ports import (
@@ -148,3 +148,22 @@ def test_a_close_that_times_out_lets_the_held_test_decide() -> None:
     result = cell.run(2)
     assert result.outcomes.get("gripper_failed", 0) == 0
     assert result.outcomes.get("grasped", 0) >= 1
+
+
+def test_a_fault_ends_its_trial_as_a_fault_and_the_campaign_goes_on() -> None:
+    cell = fake_cell(seed=7)
+    cell.world.regrasp_script.extend(["grasp"] * 3)
+    cell.arm.gone = 1
+    result = cell.run(3)
+    first = cell.records.records[0]
+    assert first.outcome == FAULT_OUTCOME and "its server is gone" in first.reason
+    assert result.complete and result.trials_done == 3
+    assert FAULT_OUTCOME not in USABLE_OUTCOMES
+
+
+def test_faults_in_a_row_end_the_campaign_naming_the_fault() -> None:
+    cell = fake_cell(seed=7)
+    cell.arm.gone = 1000
+    result = cell.run(10, max_consecutive_faults=2)
+    assert not result.complete and result.trials_done == 2
+    assert result.reason.startswith("2 faults in a row: ") and "gone" in result.reason

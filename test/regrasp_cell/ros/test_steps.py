@@ -1,4 +1,5 @@
-"""The runners' shared step helpers: deadlines, the wall backstop, failures with outcomes."""
+"""The runners' shared step helpers: deadlines, faults (a stopped clock, a vanished server),
+failures with outcomes."""
 
 from __future__ import annotations
 
@@ -13,8 +14,10 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 from regrasp_cell_interfaces.action import GripperCommand
+from rosgraph_msgs.msg import Clock as RosClock
 from std_srvs.srv import Trigger
 
+from regrasp_cell import campaign
 from regrasp_cell.ros import steps
 
 pytestmark = pytest.mark.ros
@@ -46,15 +49,37 @@ def test_wait_gives_the_result_or_a_timeout_naming_the_step(ros) -> None:
     assert isinstance(error, Failed) and error.outcome == "not_counted"
 
 
-def test_a_stopped_simulated_clock_ends_the_wait_at_the_wall_backstop(ros) -> None:
+def test_a_stopped_simulated_clock_is_a_fault_within_clock_stall_s(ros) -> None:
     runner = ros.add(Runner(context=ros.context,
                             parameter_overrides=[Parameter("use_sim_time", value=True)]))
+    runner.clock_stall_s = 0.5
+    clock = ros.node("sim_clock").create_publisher(RosClock, "/clock", 10)
+    clock.publish(RosClock(clock=Time(sec=5)))  # the simulator ran, then died
+    assert ros.spin_until(lambda: runner.get_clock().now().nanoseconds > 0, 5.0)
     t0 = time.monotonic()
-    error = ros.run(runner._wait(Future(), 0.05, "lift"), timeout_s=5.0)
+    error = ros.run(runner._wait(Future(), 30.0, "lift"), timeout_s=10.0)
     waited = time.monotonic() - t0
-    assert isinstance(error, Failed) and error.outcome == "timeout"
-    # no /clock: only the wall backstop (10 x 0.05 s) can end it
-    assert steps.WALL_BACKSTOP * 0.05 <= waited < 5.0
+    assert isinstance(error, campaign.Fault) and error.outcome == campaign.FAULT_OUTCOME
+    assert "lift: the clock stopped" in str(error)
+    assert 0.5 <= waited < 3.0  # detected in wall seconds, long before the 30 s deadline
+    # a sleep on the stopped clock ends the same way
+    error = ros.run(runner._sleep(10.0), timeout_s=10.0)
+    assert isinstance(error, campaign.Fault) and "the clock stopped" in str(error)
+
+
+def test_a_server_that_goes_away_during_a_call_is_a_fault(ros) -> None:
+    runner = ros.add(Runner(context=ros.context))
+    runner.clock_stall_s = 0.5
+    # a server node that is never spun (it never answers), destroyed during the call
+    silent = Node("silent_server", context=ros.context)
+    silent.create_service(Trigger, "/steps_test/silent", lambda _req, res: res)
+    client = runner.create_client(Trigger, "/steps_test/silent")
+    assert ros.spin_until(client.service_is_ready, 5.0)
+    steady = Clock(clock_type=ClockType.STEADY_TIME)
+    gone = runner.create_timer(0.3, lambda: (gone.cancel(), silent.destroy_node()), clock=steady)
+    error = ros.run(runner._service_answer(client, Trigger.Request(), "estimate pose", 30.0),
+                    timeout_s=10.0)
+    assert isinstance(error, campaign.Fault) and "estimate pose: its server is gone" in str(error)
 
 
 def test_service_answer_and_a_missing_server(ros) -> None:
@@ -68,7 +93,7 @@ def test_service_answer_and_a_missing_server(ros) -> None:
     assert answer.success
     missing = runner.create_client(Trigger, "/steps_test/missing")
     error = ros.run(runner._service_answer(missing, Trigger.Request(), "platform pose", 0.2))
-    assert isinstance(error, Failed) and error.outcome == "timeout"
+    assert isinstance(error, campaign.Fault) and error.outcome == campaign.FAULT_OUTCOME
     assert "platform pose: not available within 0.2 s" in str(error)
 
 
@@ -230,7 +255,8 @@ def test_a_server_that_does_not_settle_fails_the_start_naming_it(ros) -> None:
                            callback_group=ReentrantCallbackGroup())
     error = ros.run(runner._settle_leftover_goals({"gripper driver": missing}, 0.3,
                                                    ready_timeout_s=0.2))
-    assert isinstance(error, Failed) and "gripper driver: not available within 0.2 s" in str(error)
+    assert isinstance(error, campaign.Fault)
+    assert "gripper driver: not available within 0.2 s" in str(error)
 
 
 def test_settle_waits_for_the_first_clock_before_it_cancels(ros) -> None:
