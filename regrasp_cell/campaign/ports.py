@@ -194,6 +194,17 @@ class World(Protocol):
         """The latest published hidden parameters (JSON), "" before any."""
         ...
 
+    async def spawn_at(self, kind: str, name: str, pose: QuatPose, what: str) -> str:
+        """Spawn an object named `name` at exactly `pose` (no rounding through a matrix: a
+        contact simulation amplifies the last bits of a quaternion); its name. StepFailed
+        when the world refuses."""
+        ...
+
+    async def true_pose(self, name: str) -> QuatPose | None:
+        """Ground truth of one object exactly as the world reports it (records only); None
+        when nobody answers or there is no such object."""
+        ...
+
 
 class EventKind(enum.IntEnum):
     """The kinds of a campaign's trial events (TrialEvent's constants)."""
@@ -245,3 +256,92 @@ class CampaignLog(Protocol):
     def warning(self, message: str) -> None: ...
 
     def error(self, message: str) -> None: ...
+
+
+@dataclass(frozen=True)
+class QuatPose:
+    """A pose as position (m, world) and quaternion (x, y, z, w), kept exactly as commanded or
+    reported: for commands and records that must not round through a 4x4 matrix."""
+
+    position_m: np.ndarray
+    orientation_xyzw: np.ndarray
+
+
+@dataclass(frozen=True)
+class PointCapture:
+    """The cameras' fused cloud as points (N, 3) in the world frame, in the dtype the cameras
+    deliver (float32 over ROS)."""
+
+    success: bool
+    message: str
+    points_m: np.ndarray
+
+
+class PointCameras(Protocol):
+    """Cameras whose fused cloud the trial logic segments itself."""
+
+    async def capture_points(self, what: str) -> PointCapture:
+        """One fused capture of every camera, uncropped."""
+        ...
+
+
+class TactileHandAction(enum.IntEnum):
+    """The TactileHandCommand action's commands."""
+
+    OPEN = 0
+    CLOSE = 1
+    MOVE = 2
+    LIFT = 3
+
+
+class TactileHandCode(enum.IntEnum):
+    """How a tactile hand command ended (the TactileHandCommand action's result codes)."""
+
+    SUCCEEDED = 0
+    INVALID = 1
+    TIMEOUT = 2
+    BUSY = 3
+    CANCELED = 4
+
+
+@dataclass(frozen=True)
+class TactileHandRequest:
+    """One command of a floating multi-finger hand with fingertip sensors."""
+
+    action: TactileHandAction
+    target: QuatPose | None = None  # MOVE: the palm pose
+    contact_threshold_n: float = 0.0  # CLOSE: a fingertip stops at this force
+    grasp_force_n: float = 0.0  # CLOSE: then squeezes with this force
+    lift_height_m: float = 0.0  # LIFT (negative: down)
+    speed_m_s: float = 0.0  # 0: the driver's default
+    timeout_s: float = 0.0  # the driver's time limit; 0: its default
+
+
+@dataclass(frozen=True)
+class TactileHandResult:
+    code: TactileHandCode
+    message: str
+
+
+@dataclass(frozen=True)
+class TactileReading:
+    """The hand's published fingertip sensing (the TactileState message, field by field)."""
+
+    stamp_ns: int
+    frame_id: str
+    fingers: tuple[str, ...]
+    forces_n: np.ndarray  # (F, 3) net contact force on each fingertip
+    in_contact: np.ndarray  # (F,) bool
+    contact_finger: np.ndarray  # (C,) index into fingers of each contact point
+    contact_points_m: np.ndarray  # (C, 3)
+    contact_normals: np.ndarray  # (C, 3) unit, from fingertip into the object
+    hand_pose: QuatPose
+    state: str  # the driver's: open, opening, closing, grasping, stopped
+
+
+class TactileHand(Protocol):
+    async def command(self, request: TactileHandRequest, what: str) -> TactileHandResult: ...
+
+    async def fresh_state(self) -> TactileReading:
+        """A reading stamped at or after now: the fingertips after the last command."""
+        ...

@@ -14,10 +14,10 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Vector3
 from rclpy.action import ActionClient
-from regrasp_cell_interfaces.action import GripperCommand, MoveArm
-from regrasp_cell_interfaces.msg import GripperState, WorldInfo
+from regrasp_cell_interfaces.action import GripperCommand, MoveArm, TactileHandCommand
+from regrasp_cell_interfaces.msg import GripperState, TactileState, WorldInfo
 from regrasp_cell_interfaces.srv import (
     CaptureClouds,
     EstimatePose,
@@ -26,6 +26,7 @@ from regrasp_cell_interfaces.srv import (
     RemoveObject,
     SpawnObject,
 )
+from std_msgs.msg import Header
 
 from regrasp_cell.campaign import (
     Capture,
@@ -38,15 +39,24 @@ from regrasp_cell.campaign import (
     MoveCode,
     MoveRequest,
     MoveResult,
+    PointCapture,
     PoseEstimate,
+    QuatPose,
     StepFailed,
+    TactileHandAction,
+    TactileHandCode,
+    TactileHandRequest,
+    TactileHandResult,
+    TactileReading,
 )
 from regrasp_cell.ros.conversions import (
     matrix_from_pose,
     ns_from_stamp,
     point_from_vector,
+    points_from_cloud,
     pose_from_matrix,
     pose_stamped,
+    stamp_from_ns,
 )
 from regrasp_cell.ros.qos import LATCHED_QOS, SENSOR_QOS
 
@@ -55,6 +65,7 @@ if TYPE_CHECKING:
 
 MOVE_TOPIC = "/robot_driver/move"
 GRIPPER_TOPIC = "/gripper_driver/command"
+TACTILE_HAND_TOPIC = "/tactile_hand_driver/command"
 
 
 def _code(enum_type: Any, value: int, what: str) -> Any:
@@ -172,6 +183,12 @@ class RosCameras:
             what, self._timeout_s)
         return Capture(bool(answer.success), answer.message, answer.fused)
 
+    async def capture_points(self, what: str) -> PointCapture:
+        answer = await self._node._service_answer(
+            self.client, CaptureClouds.Request(fused_only=True), what, self._timeout_s)
+        points = points_from_cloud(answer.fused) if answer.success else np.zeros((0, 3))
+        return PointCapture(bool(answer.success), answer.message, points)
+
 
 class RosPoseEstimator:
     """/pose_estimator/estimate."""
@@ -250,3 +267,101 @@ class RosWorld:
         if not answer.success:
             return None
         return {n: matrix_from_pose(p) for n, p in zip(answer.names, answer.poses, strict=False)}
+
+    async def spawn_at(self, kind: str, name: str, pose: QuatPose, what: str) -> str:
+        answer = await self._call(self._spawn, SpawnObject.Request(
+            kind=kind, name=name, pose=pose_from_quat_pose(pose)), what)
+        return answer.name
+
+    async def true_pose(self, name: str) -> QuatPose | None:
+        if not self._truth.service_is_ready():
+            return None
+        try:
+            answer = await self._node._wait(self._truth.call_async(
+                GetObjectPoses.Request(names=[name])), self._timeout_s, "ground truth")
+        except StepFailed:
+            return None
+        return quat_pose(answer.poses[0]) if answer.success and answer.poses else None
+
+
+def _xyz(vectors: Any) -> np.ndarray:
+    return np.array([[v.x, v.y, v.z] for v in vectors], dtype=float).reshape(-1, 3)
+
+
+def quat_pose(pose: Pose) -> QuatPose:
+    """The exact position and quaternion of a geometry_msgs/Pose."""
+    q = pose.orientation
+    return QuatPose(_xyz([pose.position])[0], np.array([q.x, q.y, q.z, q.w], dtype=float))
+
+
+def pose_from_quat_pose(pose: QuatPose) -> Pose:
+    x, y, z = (float(v) for v in pose.position_m)
+    qx, qy, qz, qw = (float(v) for v in pose.orientation_xyzw)
+    return Pose(position=Point(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))
+
+
+def tactile_reading(msg: TactileState) -> TactileReading:
+    """A TactileState as a plain reading (`tactile_state` is its exact inverse)."""
+    return TactileReading(
+        stamp_ns=ns_from_stamp(msg.header.stamp), frame_id=msg.header.frame_id,
+        fingers=tuple(msg.fingers), forces_n=_xyz(msg.forces),
+        in_contact=np.array(msg.in_contact, dtype=bool),
+        contact_finger=np.array(msg.contact_finger, dtype=int),
+        contact_points_m=_xyz(msg.contact_points), contact_normals=_xyz(msg.contact_normals),
+        hand_pose=quat_pose(msg.hand_pose), state=msg.state)
+
+
+def tactile_state(reading: TactileReading) -> TactileState:
+    """The TactileState message of a reading."""
+    return TactileState(
+        header=Header(stamp=stamp_from_ns(reading.stamp_ns), frame_id=reading.frame_id),
+        fingers=list(reading.fingers),
+        forces=[Vector3(x=float(x), y=float(y), z=float(z)) for x, y, z in reading.forces_n],
+        in_contact=[bool(v) for v in reading.in_contact],
+        contact_finger=[int(v) for v in reading.contact_finger],
+        contact_points=[point_from_vector(p) for p in reading.contact_points_m],
+        contact_normals=[Vector3(x=float(x), y=float(y), z=float(z))
+                         for x, y, z in reading.contact_normals],
+        hand_pose=pose_from_quat_pose(reading.hand_pose), state=reading.state)
+
+
+class RosTactileHand:
+    """TactileHandCommand goals on /tactile_hand_driver/command; /tactile/state as readings.
+
+    A command's result is awaited for the goal's own time limit plus `answer_grace_s`; a goal
+    the driver rejects is a StepFailed with `rejected_outcome`."""
+
+    def __init__(self, node: RunnerNode, *, goal_timeout_s: float, answer_grace_s: float,
+                 state_timeout_s: float, rejected_outcome: str | None = None) -> None:
+        self._node = node
+        self.client = ActionClient(node, TactileHandCommand, TACTILE_HAND_TOPIC)
+        self._goal_timeout_s = goal_timeout_s
+        self._answer_grace_s = answer_grace_s
+        self._state_timeout_s = state_timeout_s
+        self._rejected_outcome = rejected_outcome
+        self._state: TactileState | None = None
+        node.create_subscription(TactileState, "/tactile/state", self._on_state, SENSOR_QOS)
+
+    def _on_state(self, msg: TactileState) -> None:
+        self._state = msg
+        self._node._message_arrived()
+
+    async def fresh_state(self) -> TactileReading:
+        msg = await self._node._fresh(lambda: self._state, "/tactile/state",
+                                      self._state_timeout_s)
+        return tactile_reading(msg)
+
+    async def command(self, request: TactileHandRequest, what: str) -> TactileHandResult:
+        node = self._node
+        goal = TactileHandCommand.Goal(
+            command=int(request.action), contact_threshold=float(request.contact_threshold_n),
+            grasp_force=float(request.grasp_force_n), lift_height_m=float(request.lift_height_m),
+            speed_m_s=float(request.speed_m_s), timeout_s=float(request.timeout_s))
+        if request.action is TactileHandAction.MOVE and request.target is not None:
+            goal.target_pose = PoseStamped(
+                header=Header(stamp=node.get_clock().now().to_msg(), frame_id="world"),
+                pose=pose_from_quat_pose(request.target))
+        result = await node._action_result(
+            self.client, goal, what, request.timeout_s + self._answer_grace_s,
+            goal_timeout_s=self._goal_timeout_s, rejected_outcome=self._rejected_outcome)
+        return TactileHandResult(_code(TactileHandCode, result.code, what), result.message)
