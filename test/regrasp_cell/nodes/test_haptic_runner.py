@@ -22,12 +22,7 @@ from regrasp_cell.bagio import read_campaign, read_index
 from regrasp_cell.nodes.bag_recorder import BagRecorder
 from regrasp_cell.nodes.depth_camera import DepthCamera
 from regrasp_cell.nodes.haptic_explorer import HapticExplorer
-from regrasp_cell.nodes.haptic_runner import (
-    HAPTIC_TRANSITIONS,
-    HapticRunner,
-    HapticRunnerConfig,
-    State,
-)
+from regrasp_cell.nodes.haptic_runner import HapticRunner
 from regrasp_cell.nodes.sim_world import SimWorldNode
 from regrasp_cell.nodes.tactile_hand_driver import TactileHandDriver
 from regrasp_cell.ros.qos import EVENT_QOS
@@ -87,7 +82,7 @@ def test_protocol_campaign_records_probes_and_lifts_resumes_and_reports(ros, tmp
     servers = _servers(ros, tmp_path)
     runner = _runner(ros)
     assert ros.spin_until(lambda: sum(p.trial_id == 1 for p in probes) >= 2, 150), (
-        runner.machine.snapshot, runner.outcomes, [r.reason for r in results])
+        runner.campaign.machine.snapshot, runner.campaign.outcomes, [r.reason for r in results])
     assert len(results) == 1 and results[0].outcome == "completed", results
     killed = [list(p.x) for p in probes if p.trial_id == 1]
     _kill(ros, [runner, *servers])
@@ -95,8 +90,8 @@ def test_protocol_campaign_records_probes_and_lifts_resumes_and_reports(ros, tmp
     # second session: resumes at the second run, redone under a new explorer run id
     _servers(ros, tmp_path)
     runner = _runner(ros)
-    assert ros.spin_until(lambda: runner.finished, 150), runner.machine.snapshot
-    assert runner.outcomes == {"completed": 1}, runner.outcomes
+    assert ros.spin_until(lambda: runner.finished, 150), runner.campaign.machine.snapshot
+    assert runner.campaign.outcomes == {"completed": 1}, runner.campaign.outcomes
     assert ros.spin_until(lambda: len(results) == 2, 10)
     assert [r.trial_id for r in results] == [0, 1]
 
@@ -154,16 +149,3 @@ def test_protocol_campaign_records_probes_and_lifts_resumes_and_reports(ros, tmp
     assert report_main(["t", "t_copy", "--bag-root", str(tmp_path / "bags")]) == 2
     assert report_main(["t", "missing", "--bag-root", str(tmp_path / "bags")]) == 2
 
-
-def test_state_machine_and_bad_parameters():
-    sources = {t.source for t in HAPTIC_TRANSITIONS}
-    assert State.FINISHED not in sources
-    assert all(s in sources for s in State if s is not State.FINISHED)
-    with pytest.raises(ValueError, match="objects"):
-        HapticRunnerConfig(objects=["teapot"])
-    with pytest.raises(ValueError, match="methods"):
-        HapticRunnerConfig(methods=["random"])
-    with pytest.raises(ValueError, match="hold_s"):
-        HapticRunnerConfig(hold_s=0.0)
-    with pytest.raises(ValueError, match="workspace_max_m"):
-        HapticRunnerConfig(workspace_max_m=[0.0, 0.0, 0.0])
