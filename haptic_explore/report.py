@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .records import REPORTED_OUTCOMES, Outcome
 from .stability import StabilitySummary, summarize
 
 METHOD_LABELS = {"grid": "UNI", "bo": "BO", "ubo": "UBO"}
@@ -47,7 +48,7 @@ class RunRecord:
     best_observed: float
     lift_outcomes: list[int]
     probes: list[ProbeRecord] = field(default_factory=list)
-    outcome: str = "completed"
+    outcome: str = Outcome.COMPLETED
 
 
 def _ordered(values: Sequence[str], preferred: Sequence[str]) -> list[str]:
@@ -64,7 +65,7 @@ def _groups(runs: Sequence[RunRecord]) -> tuple[list[str], list[str]]:
 
 def completed(runs: Sequence[RunRecord]) -> list[RunRecord]:
     """The runs that finished their stability test (failed runs are listed separately)."""
-    return [r for r in runs if r.outcome == "completed" and r.lift_outcomes]
+    return [r for r in runs if r.outcome in REPORTED_OUTCOMES and r.lift_outcomes]
 
 
 def _fmt(v: float, digits: int = 2) -> str:

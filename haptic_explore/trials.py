@@ -106,6 +106,8 @@ class Trigger(enum.Enum):
 
 
 _S, _T = State, Trigger
+ROLES = Roles(idle=_S.IDLE, begin=_S.BEGIN_RUN, record=_S.RECORD, finished=_S.FINISHED,
+              start=_T.START, failed=_T.FAILED, next=_T.NEXT, abort=_T.ABORT)
 _FAILING = (_S.BEGIN_RUN, _S.PLACE_OBJECT, _S.DETECT, _S.APPROACH, _S.START_EXPLORATION,
             _S.PROBE, _S.BEST, _S.LIFT)
 HAPTIC_TRANSITIONS: tuple[Transition[State, Trigger], ...] = (
@@ -121,16 +123,9 @@ HAPTIC_TRANSITIONS: tuple[Transition[State, Trigger], ...] = (
     Transition(_S.BEST, _T.CHOSEN, _S.LIFT),
     Transition(_S.LIFT, _T.LIFTED, _S.LIFT),
     Transition(_S.LIFT, _T.TESTED, _S.RECORD),
-    *(Transition(s, _T.FAILED, _S.RECOVER) for s in _FAILING),
-    Transition(_S.RECOVER, _T.RECOVERED, _S.RECORD),
-    Transition(_S.RECOVER, _T.FAILED, _S.RECORD),
-    Transition(_S.RECORD, _T.NEXT, _S.BEGIN_RUN),
-    Transition(_S.RECORD, _T.ABORT, _S.FINISHED),
+    *ROLES.recovery_transitions(_FAILING, _S.RECOVER, _T.RECOVERED),
 )
 """The cell's state machine as data (rendered in docs/haptic_protocol.md)."""
-
-ROLES = Roles(idle=_S.IDLE, begin=_S.BEGIN_RUN, record=_S.RECORD, finished=_S.FINISHED,
-              start=_T.START, failed=_T.FAILED, next=_T.NEXT, abort=_T.ABORT)
 
 
 def haptic_machine() -> Machine[State, Trigger]:

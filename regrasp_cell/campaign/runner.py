@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Awaitable, Callable, Mapping
+from collections.abc import Awaitable, Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Generic, Protocol, TypeVar
@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from regrasp_cell.campaign.errors import StepFailed
 from regrasp_cell.campaign.ports import CampaignLog, CampaignStatus, Clock, EventKind, TrialEvent
-from regrasp_cell.fsm.machine import Machine, Snapshot
+from regrasp_cell.fsm.machine import Machine, Snapshot, Transition
 
 S = TypeVar("S", bound=Enum)
 T = TypeVar("T", bound=Enum)
@@ -56,6 +56,17 @@ class Roles(Generic[S, T]):
     failed: T  # fired when a handler raises StepFailed
     next: T  # record -> begin
     abort: T  # record -> finished: too many failures in a row
+
+    def recovery_transitions(self, failing: Iterable[S], recover: S, recovered: T
+                             ) -> tuple[Transition[S, T], ...]:
+        """The transitions around the engine's states that a cell with a recovery state has:
+        `failed` from each failing state to `recover`, `recover` to `record` (recovered or
+        failed again), `record` to `begin` (`next`) or `finished` (`abort`)."""
+        return (*(Transition(s, self.failed, recover) for s in failing),
+                Transition(recover, recovered, self.record),
+                Transition(recover, self.failed, self.record),
+                Transition(self.record, self.next, self.begin),
+                Transition(self.record, self.abort, self.finished))
 
 
 class TrialLogic(Protocol[S, T]):
