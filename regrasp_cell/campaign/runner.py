@@ -178,6 +178,7 @@ class CampaignRunner(Generic[S, T]):
             try:
                 trigger, reason = await handler()
             except StepFailed as error:
+                self.log.warning(f"{self.machine.state.name} failed: {error}")
                 trial = self.logic.trial
                 if trial is not None and not trial.failed:
                     trial.failed = True
