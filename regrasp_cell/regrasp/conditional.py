@@ -300,7 +300,10 @@ class ConditionalKDE:
         Per condition only the top_k heaviest mixture components are kept (the rest carry
         negligible weight for the mode; `modes` is the exact single-condition version) and
         mean-shift starts from the n_starts heaviest; the start reaching the highest density
-        wins. Written by hand: vectorized over conditions, ~100x faster than per-query modes.
+        wins. A condition stops iterating once its own step is below tol, so each row's mode
+        does not depend on the other rows of the batch. Written by hand: vectorized over
+        conditions, ~100x faster than per-query modes; the sines and cosines of the
+        components are computed once (cos(p - y) = cos p cos y + sin p sin y).
         """
         W = self.weights(s, a)
         Q, N = W.shape
@@ -314,32 +317,40 @@ class ConditionalKDE:
         coords = [(c, h, j) for (g, sl, h) in zip(self.y_groups_, column_slices(self.y_groups_),
                                                   self._hy, strict=True)
                   for j, c in zip(range(sl.start, sl.stop), g.coords, strict=True)]
+        angular = [j for c, _, j in coords if c.kind == "angular"]
+        sin_y = {j: np.sin(Yk[:, :, j]) for j in angular}
+        cos_y = {j: np.cos(Yk[:, :, j]) for j in angular}
         log_wk = np.log(np.maximum(wk, 1e-300))[:, None, :]
 
-        def log_resp(points: np.ndarray) -> np.ndarray:
-            E = np.zeros((Q, points.shape[1], k))
+        def log_resp(points: np.ndarray, rows: np.ndarray) -> np.ndarray:
+            E = np.repeat(log_wk[rows], points.shape[1], axis=1)
+            Yr = Yk[rows]
             for c, h, j in coords:
-                diff = points[:, :, j, None] - Yk[:, None, :, j]
                 if c.kind == "angular":
-                    E -= 2.0 * c.scale**2 * (1.0 - np.cos(diff)) / (2.0 * h * h)
+                    p = points[:, :, j, None]
+                    cos_diff = (np.cos(p) * cos_y[j][rows][:, None, :]
+                                + np.sin(p) * sin_y[j][rows][:, None, :])
+                    E -= c.scale**2 * (1.0 - cos_diff) / (h * h)
                 else:
-                    E -= (c.scale * diff) ** 2 / (2.0 * h * h)
-            return log_wk + E
+                    E -= (c.scale * (points[:, :, j, None] - Yr[:, None, :, j])) ** 2 / (
+                        2.0 * h * h)
+            return E
 
+        active = np.arange(Q)
         for _ in range(max_iter):
-            logr = log_resp(pts)
+            if not active.size:
+                break
+            logr = log_resp(pts[active], active)
             r = np.exp(logr - logr.max(axis=2, keepdims=True))
             r /= r.sum(axis=2, keepdims=True)
-            new = np.einsum("qsk,qkd->qsd", r, Yk)
-            for c, _, j in coords:
-                if c.kind == "angular":
-                    new[:, :, j] = np.arctan2(np.einsum("qsk,qk->qs", r, np.sin(Yk[:, :, j])),
-                                              np.einsum("qsk,qk->qs", r, np.cos(Yk[:, :, j])))
-            step = float(np.max(np.abs(new - pts)))
-            pts = new
-            if step < tol:
-                break
-        density = logsumexp(log_resp(pts), axis=2)  # (Q, S), up to a shared constant
+            new = np.einsum("qsk,qkd->qsd", r, Yk[active])
+            for j in angular:
+                new[:, :, j] = np.arctan2(np.einsum("qsk,qk->qs", r, sin_y[j][active]),
+                                          np.einsum("qsk,qk->qs", r, cos_y[j][active]))
+            step = np.max(np.abs(new - pts[active]), axis=(1, 2))
+            pts[active] = new
+            active = active[step >= tol]
+        density = logsumexp(log_resp(pts, np.arange(Q)), axis=2)  # (Q, S), up to a constant
         best = np.argmax(density, axis=1)
         return pts[np.arange(Q), best]
 

@@ -175,3 +175,54 @@ def test_batched_modes_reach_the_density_of_the_exact_modes() -> None:
         exact = model.mode(probe.s[i : i + 1], probe.a[i : i + 1]).reshape(1, 3)
         row = (probe.s[i : i + 1], probe.a[i : i + 1])
         assert model.pdf(batch[i : i + 1], *row)[0] >= 0.99 * model.pdf(exact, *row)[0]
+
+
+def _converged_mode(model, s, a, top_k: int = 128, n_starts: int = 3) -> np.ndarray:
+    """mode_batch's fixed point for one condition, iterated far past its tolerance: mean-shift
+    on the top_k heaviest components from the n_starts heaviest, the densest end point."""
+    w = model.weights(s, a)[0]
+    keep = np.argsort(-w)[:top_k]
+    wk, Yk = w[keep] / w[keep].sum(), model.Y_[keep]
+    coords = [(c, h) for g, h in zip(model.y_groups_, model._hy, strict=True) for c in g.coords]
+
+    def log_resp(p: np.ndarray) -> np.ndarray:
+        e = np.log(wk).copy()
+        for j, (c, h) in enumerate(coords):
+            d = p[j] - Yk[:, j]
+            e -= (2.0 * c.scale**2 * (1.0 - np.cos(d)) if c.kind == "angular"
+                  else (c.scale * d) ** 2) / (2.0 * h * h)
+        return e
+
+    ends = []
+    for start in Yk[:n_starts]:
+        p = start.copy()
+        for _ in range(20_000):
+            r = np.exp(log_resp(p) - log_resp(p).max())
+            r /= r.sum()
+            new = r @ Yk
+            for j, (c, _) in enumerate(coords):
+                if c.kind == "angular":
+                    new[j] = math.atan2(r @ np.sin(Yk[:, j]), r @ np.cos(Yk[:, j]))
+            step = np.max(np.abs(new - p))
+            p = new
+            if step < 1e-12:
+                break
+        ends.append(p)
+    return max(ends, key=lambda p: float(np.logaddexp.reduce(log_resp(p))))
+
+
+MODE_TOLERANCE = 1e-3
+"""mode_batch against its fully converged fixed point (mm for x, y; rad for theta): it stops
+at a step of 1e-4, and 1000 modes of the bench model moved by at most 3.2e-4 mm when the
+conditions stopped one by one instead of all together."""
+
+
+def test_batched_modes_equal_the_converged_fixed_point_row_by_row(fitted) -> None:
+    probe = make_regrasp_data(40, seed=8)
+    batch = fitted.mode_batch(probe.s, probe.a)
+    for i in range(len(batch)):
+        row = (probe.s[i : i + 1], probe.a[i : i + 1])
+        np.testing.assert_allclose(batch[i], _converged_mode(fitted, *row), rtol=0,
+                                   atol=MODE_TOLERANCE)
+        # each row stops on its own step: its mode is the same in any batch (chunked queries)
+        np.testing.assert_array_equal(fitted.mode_batch(*row)[0], batch[i])
