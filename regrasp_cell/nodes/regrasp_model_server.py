@@ -17,12 +17,14 @@ from __future__ import annotations
 import json
 import math
 import threading
+import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from regrasp_cell_interfaces.srv import FitRegrasp, PredictRegrasp
 from std_srvs.srv import Trigger
 
@@ -32,11 +34,13 @@ from regrasp_cell.regrasp.errors import FitError, NotFittedError, RegraspModelEr
 from regrasp_cell.regrasp.evaluation import holdout_split
 from regrasp_cell.regrasp.kernels import RHO_MM
 from regrasp_cell.regrasp.models import RegraspModels, classifier_options
-from regrasp_cell.ros.futures import wait_until
+from regrasp_cell.ros.futures import next_pass, wait_until
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
-from regrasp_cell.ros.services import guarded, guarded_async
+from regrasp_cell.ros.services import guarded_async
+
+NO_S_NEXT = "in-hand s' model not fitted"
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,18 @@ class ModelServerConfig:
     max_batch: int = param(100_000, "largest query batch")
     max_grid_size: int = param(64, "largest density grid per axis")
     max_samples: int = param(10_000, "largest number of s' samples per query")
+    max_grid_cells: int = param(
+        2_097_152, "most density-grid cells one predict answers: rows x grid_size^3 (8 bytes "
+        "each in the answer; 0.1 s per 64^3 grid on the bench model)")
+    max_sample_draws: int = param(
+        1_000_000, "most samples of s' one predict answers: rows x n_samples")
+    rows_per_step: int = param(
+        8, "rows of P(grasped), mean and mode of s' computed between two checks of the slice")
+    grid_cells_per_step: int = param(
+        16_384, "density-grid cells computed between two checks of the slice")
+    work_slice_s: float = param(
+        0.01, "wall seconds a predict computes before it lets the executor answer other "
+        "requests (bounds the wait of a small predict behind a large one)")
     grid_half_width_mm: float = param(30.0, "density grid: x and y span +- this around 0 (mm)")
     seed: int = param(0, "seed of fitting and sampling")
     hand_criterion: str = param(
@@ -64,8 +80,10 @@ class ModelServerConfig:
         "coordinate only where 5-fold cross-validation prefers it to h1, h2")
 
     def __post_init__(self) -> None:
-        if self.rho_mm <= 0 or self.max_batch < 1 or self.grid_half_width_mm <= 0:
-            raise ValueError("rho_mm, max_batch and grid_half_width_mm must be > 0")
+        for name in ("rho_mm", "max_batch", "grid_half_width_mm", "max_grid_cells",
+                     "max_sample_draws", "rows_per_step", "grid_cells_per_step", "work_slice_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         RegraspModels(**classifier_options(self))  # its own checks, naming the bad option
 
 
@@ -100,7 +118,14 @@ class RegraspModelServer(CellNode):
                 self.get_logger().info(f"loaded the regrasp model from {path}")
             except (RegraspModelError, OSError, KeyError, ValueError) as error:
                 self.get_logger().error(f"cannot load {path}: {error}")
-        self.create_service(PredictRegrasp, "~/predict", guarded(self, self._on_predict))
+        # reentrant: a large predict works in slices (`work_slice_s`) and between them yields
+        # to the executor, which meanwhile takes and answers further predicts
+        predict_group = ReentrantCallbackGroup()
+        self._wake = self.create_guard_condition(lambda: None, callback_group=predict_group)
+        self.create_service(
+            PredictRegrasp, "~/predict", guarded_async(self, self._on_predict),
+            callback_group=predict_group,
+        )
         # its own callback group, so that queries are served while a fit runs
         self.create_service(
             FitRegrasp, "~/fit", guarded_async(self, self._on_fit),
@@ -108,10 +133,10 @@ class RegraspModelServer(CellNode):
         )
         self.create_service(Trigger, "~/status", self._on_status)
 
-    def _on_predict(
-        self, request: PredictRegrasp.Request, response: PredictRegrasp.Response
-    ) -> PredictRegrasp.Response:
-        models = self.models  # one reference for the whole query, even if a fit swaps it
+    def _check_predict(self, models: RegraspModels | None,
+                       request: PredictRegrasp.Request) -> tuple[np.ndarray, np.ndarray]:
+        """The request's states and actions; ValueError naming the field or the limit (the
+        cost of a query is bounded before any of it is computed)."""
         if models is None:
             raise ValueError("no model is loaded: call ~/fit first")
         if request.condition not in (IN_HAND, PLATFORM):
@@ -128,48 +153,96 @@ class RegraspModelServer(CellNode):
             raise ValueError(f"grid_size: at most {self.config.max_grid_size}")
         if request.n_samples > self.config.max_samples:
             raise ValueError(f"n_samples: at most {self.config.max_samples}")
-        try:
-            response.p_grasped = models.p_grasped(request.condition, s, a).tolist()
-        except NotFittedError as error:
-            raise ValueError(str(error)) from error
-        note = ""
-        if request.condition == IN_HAND and models.conditional is None:
+        cells = len(s) * int(request.grid_size) ** 3
+        if cells > self.config.max_grid_cells:
+            raise ValueError(
+                f"grid_size: {len(s)} rows x {request.grid_size}^3 = {cells} grid cells exceed "
+                f"max_grid_cells {self.config.max_grid_cells}")
+        draws = len(s) * int(request.n_samples)
+        if draws > self.config.max_sample_draws:
+            raise ValueError(
+                f"n_samples: {len(s)} rows x {request.n_samples} = {draws} samples exceed "
+                f"max_sample_draws {self.config.max_sample_draws}")
+        if request.condition == IN_HAND and models.conditional is None and (
+                request.grid_size or request.n_samples):
             # P(grasped) without s', as a platform query is answered; a density grid or samples
             # of s' cannot be
-            why = models.not_fitted.get("conditional", "in-hand s' model not fitted")
-            if request.grid_size or request.n_samples:
-                raise ValueError(f"grid_size, n_samples: {why}")
-            note = f"; no s': {why}"
+            why = models.not_fitted.get("conditional", NO_S_NEXT)
+            raise ValueError(f"grid_size, n_samples: {why}")
+        return s, a
+
+    async def _on_predict(
+        self, request: PredictRegrasp.Request, response: PredictRegrasp.Response
+    ) -> PredictRegrasp.Response:
+        models = self.models  # one reference for the whole query, even if a fit swaps it
+        s, a = self._check_predict(models, request)
+        answer: dict[str, np.ndarray] = {}
+        slice_end = time.monotonic() + self.config.work_slice_s
+        for _ in self._predict_steps(models, request, s, a, answer):
+            if time.monotonic() >= slice_end:
+                await next_pass(self._wake)
+                slice_end = time.monotonic() + self.config.work_slice_s
+        response.p_grasped = answer["p_grasped"].tolist()
+        note = ""
+        if request.condition == IN_HAND and models.conditional is None:
+            note = f"; no s': {models.not_fitted.get('conditional', NO_S_NEXT)}"
         elif request.condition == IN_HAND:
-            mean, mode = models.s_next(s, a)
-            response.s_next_mean = mean.ravel().tolist()
-            response.s_next_mode = mode.ravel().tolist()
+            response.s_next_mean = answer["mean"].ravel().tolist()
+            response.s_next_mode = answer["mode"].ravel().tolist()
             if request.grid_size:
-                n = int(request.grid_size)
-                half = self.config.grid_half_width_mm
-                axes = (
-                    np.linspace(-half, half, n),
-                    np.linspace(-half, half, n),
-                    np.linspace(-math.pi / 4, math.pi / 4, n),
-                )
                 response.grid_x_mm, response.grid_y_mm, response.grid_theta_rad = (
-                    ax.tolist() for ax in axes
+                    ax.tolist() for ax in self._grid_axes(int(request.grid_size))
                 )
-                grids = [
-                    models.conditional.pdf_grid(s[i : i + 1], a[i : i + 1], axes).ravel()
-                    for i in range(len(s))
-                ]
-                response.grid_density = np.concatenate(grids).tolist()
+                response.grid_density = answer["grid"].ravel().tolist()
             if request.n_samples:
-                samples = [
-                    models.conditional.sample(s[i : i + 1], a[i : i + 1], int(request.n_samples),
-                                              self._rng)
-                    for i in range(len(s))
-                ]
-                response.samples = np.concatenate(samples).ravel().tolist()
+                response.samples = answer["samples"].ravel().tolist()
         response.success = True
         response.message = f"{len(s)} queries{note}"
         return response
+
+    def _grid_axes(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        half = self.config.grid_half_width_mm
+        return (np.linspace(-half, half, n), np.linspace(-half, half, n),
+                np.linspace(-math.pi / 4, math.pi / 4, n))
+
+    def _predict_steps(self, models: RegraspModels, request: PredictRegrasp.Request,
+                       s: np.ndarray, a: np.ndarray, answer: dict[str, np.ndarray]
+                       ) -> Iterator[None]:
+        """A predict's work in steps of at most `rows_per_step` rows (P(grasped), mean and
+        mode of s') or `grid_cells_per_step` grid cells or one row's samples, yielding after
+        each; fills `answer`. Each row's numbers do not depend on the steps it is cut into."""
+        conditional = models.conditional if request.condition == IN_HAND else None
+        n_rows, step = len(s), self.config.rows_per_step
+        answer["p_grasped"] = np.empty(n_rows)
+        if conditional is not None:
+            answer["mean"], answer["mode"] = np.empty((n_rows, 3)), np.empty((n_rows, 3))
+        for start in range(0, n_rows, step):
+            rows = slice(start, start + step)
+            try:
+                answer["p_grasped"][rows] = models.p_grasped(request.condition, s[rows], a[rows])
+            except NotFittedError as error:
+                raise ValueError(str(error)) from error
+            if conditional is not None:
+                answer["mean"][rows], answer["mode"][rows] = models.s_next(s[rows], a[rows])
+            yield
+        if conditional is None:
+            return
+        if request.grid_size:
+            n = int(request.grid_size)
+            x_mm, y_mm, theta_rad = self._grid_axes(n)
+            grid = answer["grid"] = np.empty((n_rows, n, n, n))
+            x_step = max(1, self.config.grid_cells_per_step // (n * n))
+            for i in range(n_rows):
+                for x0 in range(0, n, x_step):
+                    grid[i, x0 : x0 + x_step] = conditional.pdf_grid(
+                        s[i : i + 1], a[i : i + 1], (x_mm[x0 : x0 + x_step], y_mm, theta_rad))
+                    yield
+        if request.n_samples:
+            samples = answer["samples"] = np.empty((n_rows, int(request.n_samples), 3))
+            for i in range(n_rows):
+                samples[i] = conditional.sample(s[i : i + 1], a[i : i + 1],
+                                                int(request.n_samples), self._rng)
+                yield
 
     async def _on_fit(
         self, request: FitRegrasp.Request, response: FitRegrasp.Response

@@ -6,6 +6,7 @@ import json
 import math
 import re
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "regrasp"))
 from regrasp_bags import small_campaign, write_dataset_campaign, write_regrasp_campaign
 
 
-def server(ros, root: Path, model_path: Path | None = None) -> RegraspModelServer:
+def server(ros, root: Path, model_path: Path | None = None, **overrides) -> RegraspModelServer:
     model = model_path if model_path is not None else root / "models" / "regrasp"
     return ros.add(
         RegraspModelServer(
@@ -31,6 +32,7 @@ def server(ros, root: Path, model_path: Path | None = None) -> RegraspModelServe
             parameter_overrides=[
                 Parameter("bag_root", value=str(root)),
                 Parameter("model_path", value=str(model)),
+                *(Parameter(name, value=value) for name, value in overrides.items()),
             ],
         )
     )
@@ -245,3 +247,84 @@ def test_config_refuses_bad_classifier_options_naming_them() -> None:
     with pytest.raises(ValueError, match="per_coordinate_min_class_trials"):
         ModelServerConfig(per_coordinate_min_class_trials=-1)
     assert ModelServerConfig().per_coordinate_min_class_trials == 100
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(
+    ("rows", "fields", "limit"),
+    [
+        (5, {"grid_size": 8}, "max_grid_cells"),  # 5 x 512 cells
+        (5, {"n_samples": 100}, "max_sample_draws"),  # 500 samples
+    ],
+)
+def test_rows_times_grid_cells_or_samples_over_their_limit_are_refused_naming_it(
+    ros, tmp_path: Path, fitted_model: Path, rows: int, fields: dict, limit: str
+) -> None:
+    server(ros, tmp_path, fitted_model, max_grid_cells=2000, max_sample_draws=400)
+    _, predict, _ = clients(ros)
+    answer = ros.call(predict, predict_request(rows, **fields))
+    assert not answer.success and limit in answer.message, answer.message
+    fewer = ros.call(predict, predict_request(3, **fields))  # 1536 cells, 300 samples
+    assert fewer.success, fewer.message
+
+
+@pytest.mark.timeout(120)
+def test_a_small_predict_is_answered_while_a_large_one_runs(
+    ros, tmp_path: Path, fitted_model: Path
+) -> None:
+    """The large predict yields to the executor after every row (slices of ~0 s): the small
+    one, sent once the large one has started, is answered while the large one still runs, and
+    the large one's numbers are those of the whole batch at once."""
+    node = server(ros, tmp_path, fitted_model, rows_per_step=1, work_slice_s=1e-9)
+    models = node.models
+    started = threading.Event()
+    p_grasped = models.p_grasped
+
+    def observed(condition, s, a):
+        started.set()
+        return p_grasped(condition, s, a)
+
+    models.p_grasped = observed
+    user = ros.node("user")
+    large_client = user.create_client(PredictRegrasp, "/regrasp_model_server/predict")
+    small_client = user.create_client(PredictRegrasp, "/regrasp_model_server/predict")
+    assert ros.spin_until(lambda: large_client.service_is_ready()
+                          and small_client.service_is_ready())
+    large_request = predict_request(300, seed=3)
+    large = large_client.call_async(large_request)
+    assert ros.spin_until(started.is_set)
+    small = small_client.call_async(predict_request(1))
+    assert ros.spin_until(small.done)
+    assert small.result().success and not large.done()
+    assert ros.spin_until(large.done, timeout_s=90)
+    answer = large.result()
+    assert answer.success, answer.message
+    s = np.reshape(large_request.states, (-1, 3))
+    a = np.reshape(large_request.actions, (-1, 3))
+    mean, mode = models.s_next(s, a)
+    np.testing.assert_allclose(answer.p_grasped, p_grasped(0, s, a), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(answer.s_next_mean, mean.ravel(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(answer.s_next_mode, mode.ravel())
+
+
+@pytest.mark.timeout(120)
+def test_a_grid_computed_in_slabs_and_samples_equal_the_model_s(
+    ros, tmp_path: Path, fitted_model: Path
+) -> None:
+    """The server computes a density grid in slabs of x (here one x value a slab); the numbers
+    are those of one pdf_grid call per row, the samples those of the server's seed."""
+    node = server(ros, tmp_path, fitted_model, grid_cells_per_step=81, work_slice_s=1e-9)
+    _, predict, _ = clients(ros)
+    request = predict_request(2, grid_size=9, n_samples=5)
+    answer = ros.call(predict, request)
+    assert answer.success, answer.message
+    s = np.reshape(request.states, (-1, 3))
+    a = np.reshape(request.actions, (-1, 3))
+    axes = (answer.grid_x_mm, answer.grid_y_mm, answer.grid_theta_rad)
+    model = node.models.conditional
+    whole = np.concatenate([model.pdf_grid(s[i : i + 1], a[i : i + 1], axes).ravel()
+                            for i in range(2)])
+    np.testing.assert_allclose(answer.grid_density, whole, rtol=1e-12, atol=0)
+    rng = np.random.default_rng(node.config.seed)
+    drawn = np.concatenate([model.sample(s[i : i + 1], a[i : i + 1], 5, rng) for i in range(2)])
+    np.testing.assert_array_equal(answer.samples, drawn.ravel())
