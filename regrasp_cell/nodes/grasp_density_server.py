@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped
-from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from regrasp_cell_interfaces.srv import (
     CheckReachability,
     GraspDensityBestAchievable,
@@ -190,9 +190,12 @@ class GraspDensityServer(CellNode):
         )
         self.create_service(GraspDensityEvaluate, "~/evaluate", guarded(self, self._on_evaluate))
         self.create_service(GraspDensitySample, "~/sample", guarded(self, self._on_sample))
+        # its own group: while it awaits the reachability service, the node's other services
+        # (in the default, mutually exclusive group) go on being answered
         self.create_service(
             GraspDensityBestAchievable, "~/best_achievable",
             guarded_async(self, self._on_best_achievable),
+            callback_group=MutuallyExclusiveCallbackGroup(),
         )
         self.create_service(GraspDensitySet, "~/set_density", guarded(self, self._on_set))
         self.create_service(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -240,6 +241,45 @@ def test_best_achievable_reports_no_reachable_grasp_and_a_missing_service(ros, t
         object="pan", object_pose=object_pose(), n=120))
     assert not answer.success and answer.rejected == 120 and answer.checked == 120
     assert "none of the 120" in answer.message
+
+
+def test_other_services_are_answered_while_best_achievable_waits_for_reachability(
+    ros, tmp_path
+) -> None:
+    """best_achievable, waiting for a reachability service that is not there yet, holds none
+    of the node's other services; it goes on once the service appears."""
+    two_cluster_density().save(tmp_path / "pan.npz")
+    node = server(ros, tmp_path, reachability_service="/fake_arm/check_reachability",
+                  reachability_timeout_s=60.0)
+    waiting = threading.Event()
+    is_ready = node._reach.service_is_ready
+
+    def observed() -> bool:
+        waiting.set()
+        return is_ready()
+
+    node._reach.service_is_ready = observed
+    best_client = client(ros, GraspDensityBestAchievable, "best_achievable")
+    assert ros.spin_until(best_client.service_is_ready)
+    best = best_client.call_async(GraspDensityBestAchievable.Request(
+        object="pan", object_pose=object_pose(), n=20))
+    assert ros.spin_until(waiting.is_set)
+    status = ros.call(client(ros, Trigger, "status"), Trigger.Request())
+    assert status.success and "pan" in json.loads(status.message)["objects"]
+    sample = ros.call(client(ros, GraspDensitySample, "sample"), GraspDensitySample.Request(
+        object="pan", object_pose=object_pose(), n=5))
+    assert sample.success and len(sample.grasps.poses) == 5
+    assert not best.done()
+
+    def all_reachable(request, response):
+        response.reachable = [True] * len(request.poses.poses)
+        response.success = True
+        return response
+
+    ros.node("fake_arm").create_service(
+        CheckReachability, "/fake_arm/check_reachability", all_reachable)
+    assert ros.spin_until(best.done, timeout_s=30.0)
+    assert best.result().success and best.result().rejected == 0, best.result().message
 
 
 def _box_cloud_m(rng) -> tuple[np.ndarray, np.ndarray]:
