@@ -35,6 +35,7 @@ outward normals (mm):
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -127,24 +128,54 @@ def estimate_outward_normals(points: ArrayLike, radius_mm: float = 6.0) -> NDArr
     return n
 
 
+NEIGHBOUR_PAIRS_PER_BLOCK = 1 << 20
+"""Neighbour pairs `_ball_sums` holds at a time: its memory is this plus O(n)."""
+
+_UPPER = [(a, b) for a in range(3) for b in range(a, 3)]
+"""The six (row, column) terms of a symmetric 3 x 3 matrix."""
+
+
+def _ball_sums(p: NDArray, values: NDArray, radius: float) -> tuple[NDArray, NDArray]:
+    """Per point: how many points lie within radius (itself included) and the sums of their
+    rows of `values` (n, m).
+
+    The neighbour lists are taken in blocks of about NEIGHBOUR_PAIRS_PER_BLOCK pairs (sizes
+    from the neighbour counts), so memory stays linear in the cloud size however dense the
+    cloud is (all pairs at once, cKDTree.query_pairs, grew with n^2: 4.9 GB at 100 k points).
+    """
+    tree = cKDTree(p)
+    size = p.shape[0]
+    count = tree.query_ball_point(p, radius, return_length=True).astype(np.intp)
+    sums = np.zeros((size, values.shape[1]))
+    cumulative = np.cumsum(count)
+    start = 0
+    while start < size:
+        before = cumulative[start - 1] if start else 0
+        stop = max(start + 1, int(np.searchsorted(
+            cumulative, before + NEIGHBOUR_PAIRS_PER_BLOCK, side="right")))
+        lists = tree.query_ball_point(p[start:stop], radius)
+        i = np.repeat(np.arange(stop - start), count[start:stop])
+        j = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.intp, count=i.size)
+        for column in range(values.shape[1]):
+            sums[start:stop, column] = np.bincount(i, weights=values[j, column],
+                                                   minlength=stop - start)
+        start = stop
+    return count.astype(np.float64), sums
+
+
+def _symmetric(terms: NDArray) -> NDArray:
+    """(n, 3, 3) matrices from their six _UPPER terms (n, 6)."""
+    out = np.empty((terms.shape[0], 3, 3))
+    for column, (a, b) in enumerate(_UPPER):
+        out[:, a, b] = out[:, b, a] = terms[:, column]
+    return out
+
+
 def _neighbour_sums(p: NDArray, n: NDArray, radius: float) -> tuple[NDArray, ...]:
     """Per point (self included): count, sum n n^T (6 terms), sum n, sum p within radius."""
-    pairs = cKDTree(p).query_pairs(radius, output_type="ndarray")
-    i = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(p.shape[0])])
-    j = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(p.shape[0])])
-    size = p.shape[0]
-
-    def acc(values: NDArray) -> NDArray:
-        return np.bincount(i, weights=values[j], minlength=size)
-
-    count = np.bincount(i, minlength=size).astype(np.float64)
-    nn = np.empty((size, 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            nn[:, a, b] = nn[:, b, a] = acc(n[:, a] * n[:, b])
-    n_sum = np.stack([acc(n[:, a]) for a in range(3)], axis=1)
-    p_sum = np.stack([acc(p[:, a]) for a in range(3)], axis=1)
-    return count, nn, n_sum, p_sum
+    outer = np.stack([n[:, a] * n[:, b] for a, b in _UPPER], axis=1)
+    count, sums = _ball_sums(p, np.hstack([outer, n, p]), radius)
+    return count, _symmetric(sums[:, :6]), sums[:, 6:9], sums[:, 9:12]
 
 
 def detect_edge_points(
@@ -226,16 +257,9 @@ def _tangent_coherence(pos: NDArray, t: NDArray, radius: float) -> NDArray[np.fl
     """
     if pos.shape[0] == 0:
         return np.zeros(0)
-    pairs = cKDTree(pos).query_pairs(radius, output_type="ndarray")
-    i = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(pos.shape[0])])
-    j = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(pos.shape[0])])
-    count = np.bincount(i, minlength=pos.shape[0]).astype(np.float64)
-    tt = np.empty((pos.shape[0], 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            v = np.bincount(i, weights=t[j, a] * t[j, b], minlength=pos.shape[0]) / count
-            tt[:, a, b] = tt[:, b, a] = v
-    return np.linalg.eigvalsh(tt)[:, 2]
+    outer = np.stack([t[:, a] * t[:, b] for a, b in _UPPER], axis=1)
+    count, sums = _ball_sums(pos, outer, radius)
+    return np.linalg.eigvalsh(_symmetric(sums / count[:, None]))[:, 2]
 
 
 def _tangent_features(t: NDArray) -> NDArray:

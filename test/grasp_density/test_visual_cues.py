@@ -201,3 +201,52 @@ def test_thin_rod_is_one_edge_along_its_axis() -> None:
     assert abs(segs.edge_tangents[0, 2]) > math.cos(math.radians(2.0))
     assert segs.edge_lengths[0] > 90.0
     np.testing.assert_allclose(segs.centres[:, :2], 0.0, atol=1.0)
+
+
+def _all_pairs_sums(p: np.ndarray, n: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:
+    """The neighbour sums from every pair at once (cKDTree.query_pairs), as they were
+    computed before the blocks: count, sum n n^T, sum n, sum p."""
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(p).query_pairs(radius, output_type="ndarray")
+    i = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(len(p))])
+    j = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(len(p))])
+    count = np.bincount(i, minlength=len(p)).astype(float)
+    nn = np.stack([[np.bincount(i, weights=n[j, a] * n[j, b], minlength=len(p))
+                    for b in range(3)] for a in range(3)]).transpose(2, 0, 1)
+    n_sum = np.stack([np.bincount(i, weights=n[j, a], minlength=len(p)) for a in range(3)], 1)
+    p_sum = np.stack([np.bincount(i, weights=p[j, a], minlength=len(p)) for a in range(3)], 1)
+    return count, nn, n_sum, p_sum
+
+
+@pytest.mark.parametrize("pairs_per_block", [vc.NEIGHBOUR_PAIRS_PER_BLOCK, 500])
+def test_neighbour_sums_in_blocks_equal_the_all_pairs_sums(monkeypatch, pairs_per_block) -> None:
+    monkeypatch.setattr(vc, "NEIGHBOUR_PAIRS_PER_BLOCK", pairs_per_block)
+    rng = np.random.default_rng(12)
+    p = rng.uniform(-20.0, 20.0, (1500, 3))
+    n = rng.normal(size=(1500, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    got = vc._neighbour_sums(p, n, 6.0)
+    want = _all_pairs_sums(p, n, 6.0)
+    np.testing.assert_array_equal(got[0], want[0])
+    for g, w in zip(got[1:], want[1:], strict=True):
+        np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-9)
+
+
+def test_neighbour_sums_of_a_dense_cloud_take_memory_linear_in_its_size(monkeypatch) -> None:
+    """3000 points within one radius: 9 M neighbour pairs, 216 MB as index arrays alone; in
+    blocks of 2^16 pairs the peak is a few MB."""
+    import tracemalloc
+
+    monkeypatch.setattr(vc, "NEIGHBOUR_PAIRS_PER_BLOCK", 1 << 16)
+    rng = np.random.default_rng(2)
+    p = rng.uniform(-1.0, 1.0, (3000, 3))
+    n = np.tile([0.0, 0.0, 1.0], (3000, 1))
+    tracemalloc.start()
+    try:
+        count, *_ = vc._neighbour_sums(p, n, 8.0)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert np.all(count == 3000)
+    assert peak < 16e6, peak
