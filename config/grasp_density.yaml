@@ -16,6 +16,7 @@ grasp_density_server:
     sigma_t_mm: 10.0              # position bandwidth of initial densities (section 3.1)
     sigma_r_rad: 0.08726646259971647  # rotation bandwidth, 5 deg
     edge_radius_mm: 8.0
+    cloud_voxel_mm: 2.0           # set_density clouds: one point per voxel first (<= edge_radius_mm / 3)
     segment_length_mm: 20.0
     reachability_service: /robot_driver/check_reachability
     reachability_batch: 50        # grasps per reachability call, in decreasing density

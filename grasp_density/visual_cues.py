@@ -128,6 +128,15 @@ def estimate_outward_normals(points: ArrayLike, radius_mm: float = 6.0) -> NDArr
     return n
 
 
+def voxel_centroids(points: ArrayLike, voxel_mm: float) -> NDArray[np.float64]:
+    """Centroids of the occupied voxels of a cloud (Open3D voxel_down_sample), mm."""
+    import open3d as o3d
+
+    p = quat.as_positions(points, "points")
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+    return np.asarray(cloud.voxel_down_sample(float(voxel_mm)).points)
+
+
 NEIGHBOUR_PAIRS_PER_BLOCK = 1 << 20
 """Neighbour pairs `_ball_sums` holds at a time: its memory is this plus O(n)."""
 
@@ -446,8 +455,21 @@ def initial_density(
     phi_range: tuple[float, float] = (-math.pi, math.pi),
     sigma_t_mm: float | None = None,
     sigma_r_rad: float | None = None,
+    voxel_mm: float | None = None,
 ) -> SE3Density:
-    """Initial density h (section 4.3) of an object's accumulated cloud, in the cloud's frame."""
+    """Initial density h (section 4.3) of an object's accumulated cloud, in the cloud's frame.
+
+    voxel_mm: first reduce the cloud to the centroids of its occupied voxels of this size
+    (normals estimated then), which caps the neighbours of a point within radius_mm and so
+    the cost per point (the edge detector needs a spacing of at most radius_mm / 3).
+    """
+    if voxel_mm is not None:
+        if not (isinstance(voxel_mm, int | float) and math.isfinite(voxel_mm) and voxel_mm > 0):
+            raise bad_field("voxel_mm", "must be a positive finite number", voxel_mm)
+        if normals is not None:
+            raise bad_field("normals", "are estimated after voxel_mm's reduction: give none",
+                            normals)
+        points = voxel_centroids(points, voxel_mm)
     edges = detect_edge_points(points, normals, radius_mm=radius_mm)
     segments = segment_edges(
         edges, cluster_eps_mm=0.75 * radius_mm, segment_length_mm=segment_length_mm

@@ -86,6 +86,9 @@ class GraspDensityServerConfig:
     sigma_t_mm: float = param(DEFAULT_SIGMA_T_MM, "position bandwidth of initial densities (mm)")
     sigma_r_rad: float = param(DEFAULT_SIGMA_R_RAD, "rotation bandwidth of initial densities")
     edge_radius_mm: float = param(8.0, "neighbourhood radius of the edge detector (mm)")
+    cloud_voxel_mm: float = param(
+        2.0, "a set_density cloud is first reduced to one point per voxel of this size (mm): "
+        "caps the neighbours of a point and so the cost per point; at most edge_radius_mm / 3")
     segment_length_mm: float = param(20.0, "longest edge segment of an initial density (mm)")
     reachability_service: str = param(
         "/robot_driver/check_reachability", "CheckReachability service of the arm"
@@ -101,8 +104,11 @@ class GraspDensityServerConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.n_particles > self.max_particles:
             raise ValueError("n_particles must be <= max_particles")
+        if self.cloud_voxel_mm > self.edge_radius_mm / 3:
+            raise ValueError("cloud_voxel_mm must be <= edge_radius_mm / 3 (the edge detector's "
+                             f"spacing), got {self.cloud_voxel_mm}")
         for name in ("sigma_t_mm", "sigma_r_rad", "edge_radius_mm", "segment_length_mm",
-                     "reachability_timeout_s"):
+                     "reachability_timeout_s", "cloud_voxel_mm"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value}")
@@ -424,6 +430,7 @@ class GraspDensityServer(CellNode):
                 radius_mm=self.config.edge_radius_mm,
                 segment_length_mm=self.config.segment_length_mm,
                 sigma_t_mm=self.config.sigma_t_mm, sigma_r_rad=self.config.sigma_r_rad,
+                voxel_mm=self.config.cloud_voxel_mm,
             )
         except GraspDensityError as error:
             raise ValueError(f"cloud: no initial density: {error}") from error

@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 from std_srvs.srv import Trigger
 
 from grasp_density import quaternion as quat
+from grasp_density import visual_cues as vc
 from grasp_density.importance import importance_weights, paper_constant
 from grasp_density.se3_density import SE3Density
 from regrasp_cell.nodes.grasp_density_server import GraspDensityServer, arrays_to_poses
@@ -455,6 +456,34 @@ def test_fit_reads_a_campaigns_successes_from_its_bags(ros, tmp_path) -> None:
     assert "k" not in node.densities
 
 
+@pytest.mark.timeout(120)
+def test_a_dense_cloud_is_reduced_to_voxels_before_its_edges_are_found(ros, tmp_path) -> None:
+    """200 k points on a 120 x 80 x 50 mm box (about 1000 neighbours a point within the edge
+    radius; all pairs at once failed with bad_alloc): the density is that of the cloud's
+    cloud_voxel_mm centroids, found in seconds."""
+    node = server(ros, tmp_path, n_particles=200)
+    rng = np.random.default_rng(6)
+    size = np.array([120.0, 80.0, 50.0])
+    faces = []
+    for ax in range(3):
+        for sign in (-1.0, 1.0):
+            face = (rng.random((33_334, 3)) - 0.5) * size
+            face[:, ax] = sign * size[ax] / 2
+            faces.append(face)
+    p_obj = np.vstack(faces)
+    T = object_matrix_mm()
+    world_m = ((p_obj @ T[:3, :3].T + T[:3, 3]) / 1000.0).astype(np.float32)
+    answer = ros.call(client(ros, GraspDensitySet, "set_density"), GraspDensitySet.Request(
+        object="box", cloud=cloud_from_points(world_m, "world", stamp_from_ns(1)),
+        object_pose=object_pose()), timeout_s=60.0)
+    assert answer.success, answer.message
+    # the same centroids and draws outside ROS: the node's float32 cloud, back in the object frame
+    points = (world_m.astype(float) * 1000.0 - T[:3, 3]) @ T[:3, :3]
+    want = vc.initial_density(points, n_particles=200, rng=np.random.default_rng(0),
+                              voxel_mm=node.config.cloud_voxel_mm)
+    np.testing.assert_allclose(node.densities["box"].positions_, want.positions_, atol=1e-9)
+
+
 def test_parameter_file_and_bad_parameters(ros, tmp_path) -> None:
     values = yaml.safe_load((REPO / "config" / "grasp_density.yaml").read_text())
     params = dict(values["grasp_density_server"]["ros__parameters"])
@@ -468,3 +497,6 @@ def test_parameter_file_and_bad_parameters(ros, tmp_path) -> None:
     with pytest.raises(ValueError, match="sigma_t_mm"):
         GraspDensityServer(context=ros.context, parameter_overrides=[
             Parameter("sigma_t_mm", value=-1.0)])
+    with pytest.raises(ValueError, match="cloud_voxel_mm"):
+        GraspDensityServer(context=ros.context, parameter_overrides=[
+            Parameter("cloud_voxel_mm", value=4.0)])
