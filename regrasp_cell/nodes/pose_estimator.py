@@ -61,6 +61,9 @@ class PoseEstimatorNodeConfig:
     )
     capture_service: str = param("/depth_camera/capture", "CaptureClouds service of the cameras")
     capture_timeout_s: float = param(10.0, "longest wait for the cameras (wall s)")
+    max_cloud_points: int = param(
+        400_000, "most points of a cloud, given or captured, an estimate takes (bounds its cost; "
+        "four 320 x 240 views fuse to at most 307 200)")
     camera_positions_m: list[float] = param(
         [], "camera centres x, y, z, ... in frame_id: enables visibility-aware in-hand refinement"
     )
@@ -92,6 +95,8 @@ class PoseEstimatorNodeConfig:
             raise ValueError("camera_positions_m must hold x, y, z triples")
         if self.capture_timeout_s <= 0:
             raise ValueError("capture_timeout_s must be > 0")
+        if self.max_cloud_points < 1:
+            raise ValueError(f"max_cloud_points must be >= 1, got {self.max_cloud_points}")
         if not self.objects:
             raise ValueError("objects must name at least one object")
         if len(self.finger_extent_m) != 3 or len(self.palm_extent_m) != 3:
@@ -150,7 +155,14 @@ class PoseEstimatorNode(CellNode):
             raise RuntimeError(f"camera service {self.config.capture_service} did not answer")
         if not answer.success:
             raise RuntimeError(f"capture failed: {answer.message}")
+        self._check_size(answer.fused.width * answer.fused.height, "captured cloud")
         return points_from_cloud(answer.fused)
+
+    def _check_size(self, count: int, what: str) -> None:
+        """ValueError (BAD_INPUT) naming the limit when a cloud has more points than it."""
+        if count > self.config.max_cloud_points:
+            raise ValueError(
+                f"{what}: {count} points exceed max_cloud_points {self.config.max_cloud_points}")
 
     async def _on_estimate(
         self, request: EstimatePose.Request, response: EstimatePose.Response
@@ -179,6 +191,7 @@ class PoseEstimatorNode(CellNode):
             reference = T_world_hand
             viewpoints = self._viewpoints
         if request.cloud.width * request.cloud.height > 0:
+            self._check_size(request.cloud.width * request.cloud.height, "cloud")
             cloud = points_from_cloud(request.cloud)
         else:
             try:

@@ -153,6 +153,30 @@ def test_bad_requests_are_answered_with_the_field_or_reason(ros, case: str) -> N
     assert ros.call(client, good).success
 
 
+@pytest.mark.parametrize("captured", [False, True])
+def test_a_cloud_over_max_cloud_points_is_refused_naming_the_limit(ros, captured: bool) -> None:
+    scan = cube_on_table_scan(np.random.default_rng(3))
+    limit = len(scan.points) - 1
+    estimator(ros, max_cloud_points=limit)
+    cloud = cloud_from_points(scan.points, "world", stamp_from_ns(1))
+
+    def capture(request: CaptureClouds.Request, response: CaptureClouds.Response):
+        response.success = True
+        response.fused = cloud
+        return response
+
+    ros.node("fake_camera").create_service(CaptureClouds, "/fake_camera/capture", capture)
+    assert ros.spin_until(lambda: ros.nodes[0]._capture.service_is_ready())
+    client = ros.node("asker").create_client(EstimatePose, "/pose_estimator/estimate")
+    request = EstimatePose.Request(object="cube", cloud=EstimatePose.Request().cloud if captured
+                                   else cloud)
+    answer = ros.call(client, request)
+    assert not answer.success and answer.failure == EstimatePose.Response.BAD_INPUT
+    assert "max_cloud_points" in answer.message and str(limit) in answer.message
+    fewer = cloud_from_points(scan.points[:limit], "world", stamp_from_ns(1))
+    assert ros.call(client, EstimatePose.Request(object="cube", cloud=fewer)).success
+
+
 def test_bad_parameters_stop_the_node(ros) -> None:
     with pytest.raises(ValueError, match="camera_positions_m"):
         PoseEstimatorNode(
