@@ -2,8 +2,11 @@
 
 Figures: predict_latency_p50_ms and predict_latency_p99_ms (one query: p_grasped, mean and mode
 of s'), predict_batch1000_ms (median of a batch of 1000 queries); no library answers these
-queries, so they have no anchor. p_grasped_batch1000_ms compares like with like: P(grasped) of
-1000 queries from our classifier (no ROS) vs statsmodels' KDEMultivariate.pdf of both class
+queries, so they have no anchor. predict_p99_during_large_ms: the p99 of one-query predicts
+sent one after another while a large predict (LARGE_ROWS rows) runs on the same server; its
+anchor is the 50 ms target of issue 18 (the p99 with no large request running is
+predict_latency_p99_ms). p_grasped_batch1000_ms compares like with like: P(grasped) of 1000
+queries from our classifier (no ROS) vs statsmodels' KDEMultivariate.pdf of both class
 densities at fixed bandwidths. --quick uses fewer repetitions and a smaller model.
 """
 
@@ -45,6 +48,12 @@ def fitted_model(folder: Path, n: int) -> Path:
     return RegraspModels().fit(dataset).save(folder / "model")
 
 
+P99_TARGET_MS = 50.0
+"""Issue 18: while one large request runs, small predicts keep p99 under this."""
+LARGE_ROWS = {True: 3000, False: 20_000}
+"""Rows of the large predict, with --quick and without."""
+
+
 def call(executor, client, request) -> tuple[float, object]:
     started = time.perf_counter()
     future = client.call_async(request)
@@ -62,6 +71,24 @@ def statsmodels_anchor(n_train: int, queries: np.ndarray, bandwidths: np.ndarray
         kde = KDEMultivariate(X[data.grasped == grasped], var_type="c" * 6, bw=bandwidths)
         kde.pdf(queries)
     return (time.perf_counter() - started) * 1000.0
+
+
+def latencies_during_large(executor, client, request, rows: int) -> np.ndarray:
+    """ms of one-query predicts sent one after another while a `rows`-row predict runs."""
+    large_request = request(slice(0, 1000))
+    large_request.states = list(large_request.states) * (rows // 1000)
+    large_request.actions = list(large_request.actions) * (rows // 1000)
+    large = client.call_async(large_request)
+    latencies = []
+    k = 0
+    while not large.done():
+        latencies.append(call(executor, client, request(slice(k % 1000, k % 1000 + 1)))[0])
+        k += 1
+    if not large.result().success:
+        raise RuntimeError(f"the large predict failed: {large.result().message}")
+    print(f"predicts during the large one: {len(latencies)}, p50 {np.median(latencies):.1f} ms, "
+          f"max {max(latencies):.1f} ms", file=sys.stderr)
+    return np.array(latencies)
 
 
 def main() -> None:
@@ -97,6 +124,7 @@ def main() -> None:
                            for k in range(repeats)])
         batch = np.array([call(executor, client, request(slice(0, 1000)))[0]
                           for _ in range(batches)])
+        during = latencies_during_large(executor, client, request, LARGE_ROWS[args.quick])
         classifier = server.models.in_hand
         core = []
         for _ in range(batches):
@@ -116,6 +144,12 @@ def main() -> None:
     ):
         print(json.dumps({"figure": name, "ours": round(ours, 3), "anchor": None,
                           "unit": "ms", "ratio": None}))
+    ours = float(np.percentile(during, 99))
+    print(json.dumps({"figure": "predict_p99_during_large_ms", "ours": round(ours, 3),
+                      "anchor": P99_TARGET_MS, "unit": "ms",
+                      "ratio": round(P99_TARGET_MS / ours, 3),
+                      "anchor_name": f"issue 18 target; {len(during)} predicts during a "
+                                     f"{LARGE_ROWS[args.quick]}-row one"}))
     ours = float(np.median(core))
     print(json.dumps({"figure": "p_grasped_batch1000_ms", "ours": round(ours, 3),
                       "anchor": round(anchor, 3), "unit": "ms", "ratio": round(anchor / ours, 3),

@@ -17,8 +17,7 @@ from __future__ import annotations
 import json
 import math
 import threading
-import time
-from collections.abc import Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,7 +33,7 @@ from regrasp_cell.regrasp.errors import FitError, NotFittedError, RegraspModelEr
 from regrasp_cell.regrasp.evaluation import holdout_split
 from regrasp_cell.regrasp.kernels import RHO_MM
 from regrasp_cell.regrasp.models import RegraspModels, classifier_options
-from regrasp_cell.ros.futures import next_pass, wait_until
+from regrasp_cell.ros.futures import wait_until
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
@@ -57,13 +56,11 @@ class ModelServerConfig:
         "each in the answer; 0.1 s per 64^3 grid on the bench model)")
     max_sample_draws: int = param(
         1_000_000, "most samples of s' one predict answers: rows x n_samples")
+    inline_rows: int = param(
+        8, "a predict of at most this many rows, without grid or samples, is answered in its "
+        "callback; any other is computed in a worker thread while the executor answers others")
     rows_per_step: int = param(
-        8, "rows of P(grasped), mean and mode of s' computed between two checks of the slice")
-    grid_cells_per_step: int = param(
-        16_384, "density-grid cells computed between two checks of the slice")
-    work_slice_s: float = param(
-        0.01, "wall seconds a predict computes before it lets the executor answer other "
-        "requests (bounds the wait of a small predict behind a large one)")
+        256, "rows of a predict computed at once (bounds its memory: rows x trials x 8 bytes)")
     grid_half_width_mm: float = param(30.0, "density grid: x and y span +- this around 0 (mm)")
     seed: int = param(0, "seed of fitting and sampling")
     hand_criterion: str = param(
@@ -81,7 +78,7 @@ class ModelServerConfig:
 
     def __post_init__(self) -> None:
         for name in ("rho_mm", "max_batch", "grid_half_width_mm", "max_grid_cells",
-                     "max_sample_draws", "rows_per_step", "grid_cells_per_step", "work_slice_s"):
+                     "max_sample_draws", "inline_rows", "rows_per_step"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         RegraspModels(**classifier_options(self))  # its own checks, naming the bad option
@@ -118,8 +115,8 @@ class RegraspModelServer(CellNode):
                 self.get_logger().info(f"loaded the regrasp model from {path}")
             except (RegraspModelError, OSError, KeyError, ValueError) as error:
                 self.get_logger().error(f"cannot load {path}: {error}")
-        # reentrant: a large predict works in slices (`work_slice_s`) and between them yields
-        # to the executor, which meanwhile takes and answers further predicts
+        # reentrant: while a large predict is computed in a worker thread, the executor takes
+        # and answers further predicts
         predict_group = ReentrantCallbackGroup()
         self._wake = self.create_guard_condition(lambda: None, callback_group=predict_group)
         self.create_service(
@@ -177,11 +174,10 @@ class RegraspModelServer(CellNode):
         models = self.models  # one reference for the whole query, even if a fit swaps it
         s, a = self._check_predict(models, request)
         answer: dict[str, np.ndarray] = {}
-        slice_end = time.monotonic() + self.config.work_slice_s
-        for _ in self._predict_steps(models, request, s, a, answer):
-            if time.monotonic() >= slice_end:
-                await next_pass(self._wake)
-                slice_end = time.monotonic() + self.config.work_slice_s
+        if len(s) <= self.config.inline_rows and not (request.grid_size or request.n_samples):
+            self._compute(models, request, s, a, answer)
+        else:
+            await self._in_worker(lambda: self._compute(models, request, s, a, answer))
         response.p_grasped = answer["p_grasped"].tolist()
         note = ""
         if request.condition == IN_HAND and models.conditional is None:
@@ -200,17 +196,35 @@ class RegraspModelServer(CellNode):
         response.message = f"{len(s)} queries{note}"
         return response
 
+    async def _in_worker(self, work: Callable[[], None]) -> None:
+        """Run `work` in a worker thread while this callback yields to the executor, which
+        goes on answering other requests; re-raise what it raised."""
+        done = threading.Event()
+        failure: list[Exception] = []
+
+        def run() -> None:
+            try:
+                work()
+            except Exception as error:  # handed to the callback, which answers it
+                failure.append(error)
+            finally:
+                done.set()
+                self._wake.trigger()  # the executor's wait returns and resumes the callback
+
+        threading.Thread(target=run, daemon=True).start()
+        await wait_until(done.is_set)
+        if failure:
+            raise failure[0]
+
     def _grid_axes(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         half = self.config.grid_half_width_mm
         return (np.linspace(-half, half, n), np.linspace(-half, half, n),
                 np.linspace(-math.pi / 4, math.pi / 4, n))
 
-    def _predict_steps(self, models: RegraspModels, request: PredictRegrasp.Request,
-                       s: np.ndarray, a: np.ndarray, answer: dict[str, np.ndarray]
-                       ) -> Iterator[None]:
-        """A predict's work in steps of at most `rows_per_step` rows (P(grasped), mean and
-        mode of s') or `grid_cells_per_step` grid cells or one row's samples, yielding after
-        each; fills `answer`. Each row's numbers do not depend on the steps it is cut into."""
+    def _compute(self, models: RegraspModels, request: PredictRegrasp.Request,
+                 s: np.ndarray, a: np.ndarray, answer: dict[str, np.ndarray]) -> None:
+        """Fill `answer` with a checked predict's numbers, rows in blocks of `rows_per_step`
+        (the mixture weights of a block take rows x trials x 8 bytes)."""
         conditional = models.conditional if request.condition == IN_HAND else None
         n_rows, step = len(s), self.config.rows_per_step
         answer["p_grasped"] = np.empty(n_rows)
@@ -224,25 +238,16 @@ class RegraspModelServer(CellNode):
                 raise ValueError(str(error)) from error
             if conditional is not None:
                 answer["mean"][rows], answer["mode"][rows] = models.s_next(s[rows], a[rows])
-            yield
         if conditional is None:
             return
         if request.grid_size:
-            n = int(request.grid_size)
-            x_mm, y_mm, theta_rad = self._grid_axes(n)
-            grid = answer["grid"] = np.empty((n_rows, n, n, n))
-            x_step = max(1, self.config.grid_cells_per_step // (n * n))
-            for i in range(n_rows):
-                for x0 in range(0, n, x_step):
-                    grid[i, x0 : x0 + x_step] = conditional.pdf_grid(
-                        s[i : i + 1], a[i : i + 1], (x_mm[x0 : x0 + x_step], y_mm, theta_rad))
-                    yield
+            axes = self._grid_axes(int(request.grid_size))
+            answer["grid"] = np.stack([conditional.pdf_grid(s[i : i + 1], a[i : i + 1], axes)
+                                       for i in range(n_rows)])
         if request.n_samples:
-            samples = answer["samples"] = np.empty((n_rows, int(request.n_samples), 3))
-            for i in range(n_rows):
-                samples[i] = conditional.sample(s[i : i + 1], a[i : i + 1],
-                                                int(request.n_samples), self._rng)
-                yield
+            answer["samples"] = np.stack([
+                conditional.sample(s[i : i + 1], a[i : i + 1], int(request.n_samples), self._rng)
+                for i in range(n_rows)])
 
     async def _on_fit(
         self, request: FitRegrasp.Request, response: FitRegrasp.Response

@@ -12,7 +12,6 @@ import time
 from collections.abc import Callable, Generator
 from typing import Any
 
-from rclpy.guard_condition import GuardCondition
 from rclpy.node import Node
 from rclpy.task import Future
 
@@ -53,11 +52,3 @@ async def wait_until(condition: Callable[[], bool]) -> None:
     """Yield to the executor until `condition()` holds (e.g. a worker thread finished)."""
     while not condition():
         await _NextSpin()
-
-
-async def next_pass(wake: GuardCondition) -> None:
-    """Yield to the executor for one pass, in which it answers whatever else is ready; `wake`
-    (a guard condition of the node) is triggered first so that the pass's wait returns at once
-    instead of after its timeout (a long computation done in slices between such yields)."""
-    wake.trigger()
-    await _NextSpin()

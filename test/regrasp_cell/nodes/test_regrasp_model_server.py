@@ -272,31 +272,34 @@ def test_rows_times_grid_cells_or_samples_over_their_limit_are_refused_naming_it
 def test_a_small_predict_is_answered_while_a_large_one_runs(
     ros, tmp_path: Path, fitted_model: Path
 ) -> None:
-    """The large predict yields to the executor after every row (slices of ~0 s): the small
-    one, sent once the large one has started, is answered while the large one still runs, and
-    the large one's numbers are those of the whole batch at once."""
-    node = server(ros, tmp_path, fitted_model, rows_per_step=1, work_slice_s=1e-9)
+    """The large predict is held inside its computation (an event) until the small one, sent
+    once the large one has started, has been answered; its numbers are then those of the whole
+    batch at once, computed in blocks of rows_per_step rows."""
+    node = server(ros, tmp_path, fitted_model, rows_per_step=7)
     models = node.models
-    started = threading.Event()
+    started, release = threading.Event(), threading.Event()
     p_grasped = models.p_grasped
 
-    def observed(condition, s, a):
-        started.set()
+    def held(condition, s, a):
+        if len(s) > 1:
+            started.set()
+            release.wait(timeout=30.0)  # a backstop only: the test sets it
         return p_grasped(condition, s, a)
 
-    models.p_grasped = observed
+    models.p_grasped = held
     user = ros.node("user")
     large_client = user.create_client(PredictRegrasp, "/regrasp_model_server/predict")
     small_client = user.create_client(PredictRegrasp, "/regrasp_model_server/predict")
     assert ros.spin_until(lambda: large_client.service_is_ready()
                           and small_client.service_is_ready())
-    large_request = predict_request(300, seed=3)
+    large_request = predict_request(100, seed=3)
     large = large_client.call_async(large_request)
     assert ros.spin_until(started.is_set)
     small = small_client.call_async(predict_request(1))
     assert ros.spin_until(small.done)
     assert small.result().success and not large.done()
-    assert ros.spin_until(large.done, timeout_s=90)
+    release.set()
+    assert ros.spin_until(large.done, timeout_s=60)
     answer = large.result()
     assert answer.success, answer.message
     s = np.reshape(large_request.states, (-1, 3))
@@ -308,12 +311,10 @@ def test_a_small_predict_is_answered_while_a_large_one_runs(
 
 
 @pytest.mark.timeout(120)
-def test_a_grid_computed_in_slabs_and_samples_equal_the_model_s(
+def test_a_grid_and_samples_from_the_worker_equal_the_model_s(
     ros, tmp_path: Path, fitted_model: Path
 ) -> None:
-    """The server computes a density grid in slabs of x (here one x value a slab); the numbers
-    are those of one pdf_grid call per row, the samples those of the server's seed."""
-    node = server(ros, tmp_path, fitted_model, grid_cells_per_step=81, work_slice_s=1e-9)
+    node = server(ros, tmp_path, fitted_model)
     _, predict, _ = clients(ros)
     request = predict_request(2, grid_size=9, n_samples=5)
     answer = ros.call(predict, request)
