@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from rclpy.parameter import Parameter
 from regrasp_cell_interfaces.srv import FitRegrasp, PredictRegrasp
 from std_srvs.srv import Trigger
@@ -22,6 +23,8 @@ from regrasp_cell.regrasp.synthetic import make_regrasp_data
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "regrasp"))
 from regrasp_bags import small_campaign, write_dataset_campaign, write_regrasp_campaign
+
+REPO = Path(__file__).resolve().parents[3]
 
 
 def server(ros, root: Path, model_path: Path | None = None, **overrides) -> RegraspModelServer:
@@ -329,3 +332,14 @@ def test_a_grid_and_samples_from_the_worker_equal_the_model_s(
     rng = np.random.default_rng(node.config.seed)
     drawn = np.concatenate([model.sample(s[i : i + 1], a[i : i + 1], 5, rng) for i in range(2)])
     np.testing.assert_array_equal(answer.samples, drawn.ravel())
+
+
+def test_the_parameter_file_sets_the_limits_and_bad_limits_stop_the_node(ros) -> None:
+    values = yaml.safe_load((REPO / "config" / "regrasp_model_server.yaml").read_text())
+    params = values["regrasp_model_server"]["ros__parameters"]
+    node = ros.add(RegraspModelServer(context=ros.context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in params.items()]))
+    assert {k: getattr(node.config, k) for k in params} == params
+    for name in ("max_grid_cells", "max_sample_draws", "inline_rows", "rows_per_step"):
+        with pytest.raises(ValueError, match=name):
+            ModelServerConfig(**{name: 0})
