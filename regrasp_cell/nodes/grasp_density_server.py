@@ -56,7 +56,7 @@ from grasp_density.se3_density import DEFAULT_SIGMA_R_RAD, DEFAULT_SIGMA_T_MM, S
 from grasp_density.visual_cues import initial_density
 from regrasp_cell.bagio.campaign import validate_campaign_name
 from regrasp_cell.ros.conversions import points_from_cloud
-from regrasp_cell.ros.futures import wait_for, wait_until
+from regrasp_cell.ros.futures import in_worker, wait_for, wait_until
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
@@ -203,7 +203,12 @@ class GraspDensityServer(CellNode):
             guarded_async(self, self._on_best_achievable),
             callback_group=MutuallyExclusiveCallbackGroup(),
         )
-        self.create_service(GraspDensitySet, "~/set_density", guarded(self, self._on_set))
+        # its own group: an initial density is computed in a worker thread meanwhile the node's
+        # other services are answered (`_wake` resumes the callback when it is done)
+        set_group = MutuallyExclusiveCallbackGroup()
+        self._wake = self.create_guard_condition(lambda: None, callback_group=set_group)
+        self.create_service(GraspDensitySet, "~/set_density", guarded_async(self, self._on_set),
+                            callback_group=set_group)
         self.create_service(
             GraspDensitySetParticles, "~/set_particles", guarded(self, self._on_set_particles)
         )
@@ -350,7 +355,7 @@ class GraspDensityServer(CellNode):
         response.message = f"none of the {n} grasps drawn from {request.object!r} is reachable"
         return response
 
-    def _on_set(
+    async def _on_set(
         self, request: GraspDensitySet.Request, response: GraspDensitySet.Response
     ) -> GraspDensitySet.Response:
         _check_object_name(request.object)
@@ -370,7 +375,7 @@ class GraspDensityServer(CellNode):
                 raise ValueError(f"path: cannot read {request.path!r}: {error}") from error
             source = f"loaded {path.name}"
         else:
-            density = self._initial_density(request)
+            density = await in_worker(lambda: self._initial_density(request), self._wake)
             count = request.cloud.width * request.cloud.height
             source = f"initial density of a {count}-point cloud"
         return self._stored(request, response, density, f"{source}, "

@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import math
 import threading
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,7 +32,7 @@ from regrasp_cell.regrasp.errors import FitError, NotFittedError, RegraspModelEr
 from regrasp_cell.regrasp.evaluation import holdout_split
 from regrasp_cell.regrasp.kernels import RHO_MM
 from regrasp_cell.regrasp.models import RegraspModels, classifier_options
-from regrasp_cell.ros.futures import wait_until
+from regrasp_cell.ros.futures import in_worker, wait_until
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
@@ -177,7 +176,7 @@ class RegraspModelServer(CellNode):
         if len(s) <= self.config.inline_rows and not (request.grid_size or request.n_samples):
             self._compute(models, request, s, a, answer)
         else:
-            await self._in_worker(lambda: self._compute(models, request, s, a, answer))
+            await in_worker(lambda: self._compute(models, request, s, a, answer), self._wake)
         response.p_grasped = answer["p_grasped"].tolist()
         note = ""
         if request.condition == IN_HAND and models.conditional is None:
@@ -195,26 +194,6 @@ class RegraspModelServer(CellNode):
         response.success = True
         response.message = f"{len(s)} queries{note}"
         return response
-
-    async def _in_worker(self, work: Callable[[], None]) -> None:
-        """Run `work` in a worker thread while this callback yields to the executor, which
-        goes on answering other requests; re-raise what it raised."""
-        done = threading.Event()
-        failure: list[Exception] = []
-
-        def run() -> None:
-            try:
-                work()
-            except Exception as error:  # handed to the callback, which answers it
-                failure.append(error)
-            finally:
-                done.set()
-                self._wake.trigger()  # the executor's wait returns and resumes the callback
-
-        threading.Thread(target=run, daemon=True).start()
-        await wait_until(done.is_set)
-        if failure:
-            raise failure[0]
 
     def _grid_axes(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         half = self.config.grid_half_width_mm

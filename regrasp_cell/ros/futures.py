@@ -8,12 +8,16 @@ handled while the callback waits (a deadlock). Create such clients with
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable, Generator
-from typing import Any
+from typing import Any, TypeVar
 
+from rclpy.guard_condition import GuardCondition
 from rclpy.node import Node
 from rclpy.task import Future
+
+ResultT = TypeVar("ResultT")
 
 
 class _NextSpin:
@@ -52,3 +56,27 @@ async def wait_until(condition: Callable[[], bool]) -> None:
     """Yield to the executor until `condition()` holds (e.g. a worker thread finished)."""
     while not condition():
         await _NextSpin()
+
+
+async def in_worker(work: Callable[[], ResultT], wake: GuardCondition) -> ResultT:
+    """work()'s result, or what it raised, computed in a worker thread while the awaiting
+    callback yields to the executor, which goes on answering other requests. `wake`, a guard
+    condition of the node, is triggered when the work ends, so that the executor's wait returns
+    at once and resumes the callback."""
+    done = threading.Event()
+    outcome: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            outcome["result"] = work()
+        except Exception as error:  # handed to the awaiting callback
+            outcome["error"] = error
+        finally:
+            done.set()
+            wake.trigger()
+
+    threading.Thread(target=run, daemon=True).start()
+    await wait_until(done.is_set)
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["result"]

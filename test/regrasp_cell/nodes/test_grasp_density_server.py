@@ -484,6 +484,40 @@ def test_a_dense_cloud_is_reduced_to_voxels_before_its_edges_are_found(ros, tmp_
     np.testing.assert_allclose(node.densities["box"].positions_, want.positions_, atol=1e-9)
 
 
+@pytest.mark.timeout(120)
+def test_other_services_are_answered_while_an_initial_density_is_computed(
+    ros, tmp_path, monkeypatch
+) -> None:
+    """The initial density is held inside its computation (an event) until status has been
+    answered; then it ends as usual."""
+    import regrasp_cell.nodes.grasp_density_server as module
+
+    two_cluster_density().save(tmp_path / "pan.npz")
+    node = server(ros, tmp_path, n_particles=100)
+    started, release = threading.Event(), threading.Event()
+
+    def held(*args, **kwargs):
+        started.set()
+        release.wait(timeout=30.0)  # a backstop only: the test sets it
+        return vc.initial_density(*args, **kwargs)
+
+    monkeypatch.setattr(module, "initial_density", held)
+    set_client = client(ros, GraspDensitySet, "set_density")
+    assert ros.spin_until(set_client.service_is_ready)
+    _, world = _box_cloud_m(np.random.default_rng(4))
+    future = set_client.call_async(GraspDensitySet.Request(
+        object="box", cloud=cloud_from_points(world, "world", stamp_from_ns(1)),
+        object_pose=object_pose()))
+    assert ros.spin_until(started.is_set)
+    status = ros.call(client(ros, Trigger, "status"), Trigger.Request())
+    assert status.success and "pan" in json.loads(status.message)["objects"]
+    assert not future.done()
+    release.set()
+    assert ros.spin_until(future.done, timeout_s=60.0)
+    assert future.result().success and future.result().n_particles == 100
+    assert "box" in node.densities
+
+
 def test_parameter_file_and_bad_parameters(ros, tmp_path) -> None:
     values = yaml.safe_load((REPO / "config" / "grasp_density.yaml").read_text())
     params = dict(values["grasp_density_server"]["ros__parameters"])
