@@ -4,7 +4,8 @@ Serves `~/estimate` (regrasp_cell_interfaces/srv/EstimatePose): with an empty `c
 the camera driver's capture service for the fused cloud first; `in_hand` removes the gripper's
 finger and palm points (from `hand_pose` and `finger_gap_m`) and reports the symmetric
 equivalent closest to the hand's orientation. Failures answer success=false with a `failure`
-code (NO_POINTS, NO_CLUSTER, TOO_FEW_POINTS, POOR_FITNESS, BAD_INPUT) and a message.
+code (NO_POINTS, NO_CLUSTER, TOO_FEW_POINTS, POOR_FITNESS, BAD_INPUT) and a message; a cloud,
+given or captured, of more than `max_cloud_points` points is BAD_INPUT (its cost is bounded).
 Publishes every answer on `~/estimates` (regrasp_cell_interfaces/msg/PoseEstimate, frame
 `frame_id`). Calls `capture_service` (regrasp_cell_interfaces/srv/CaptureClouds).
 The algorithms are in `regrasp_cell.perception`.

@@ -5,7 +5,9 @@ p_grasped, mean and mode of s', optionally a density grid and samples), `~/fit`
 (regrasp_cell_interfaces/srv/FitRegrasp: campaigns under `bag_root` -> bandwidths, CV scores,
 counts) and `~/status` (std_srvs/srv/Trigger: the serving model's summary as JSON). A fit runs
 in a worker thread: queries keep being answered by the previous model, and a failed fit keeps
-it. The fit service reads only campaign folders directly under `bag_root`.
+it. The fit service reads only campaign folders directly under `bag_root`. A predict's cost is
+bounded before it is computed (rows, and rows jointly with grid cells and samples); any but a
+small one is computed in a worker thread too, while further predicts are answered.
 
 A model whose condition had too few trials (regrasp.sufficiency) is not fitted: the fit still
 succeeds when a classifier could be fitted, and its message, `~/status` ("not_fitted") and
