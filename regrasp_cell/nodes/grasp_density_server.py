@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped
-from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from regrasp_cell_interfaces.srv import (
     CheckReachability,
     GraspDensityBestAchievable,
@@ -56,7 +56,7 @@ from grasp_density.se3_density import DEFAULT_SIGMA_R_RAD, DEFAULT_SIGMA_T_MM, S
 from grasp_density.visual_cues import initial_density
 from regrasp_cell.bagio.boundary import campaign_folder
 from regrasp_cell.ros.conversions import points_from_cloud
-from regrasp_cell.ros.futures import wait_for, wait_until
+from regrasp_cell.ros.futures import in_worker, wait_for, wait_until
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
@@ -86,6 +86,9 @@ class GraspDensityServerConfig:
     sigma_t_mm: float = param(DEFAULT_SIGMA_T_MM, "position bandwidth of initial densities (mm)")
     sigma_r_rad: float = param(DEFAULT_SIGMA_R_RAD, "rotation bandwidth of initial densities")
     edge_radius_mm: float = param(8.0, "neighbourhood radius of the edge detector (mm)")
+    cloud_voxel_mm: float = param(
+        2.0, "a set_density cloud is first reduced to one point per voxel of this size (mm): "
+        "caps the neighbours of a point and so the cost per point; at most edge_radius_mm / 3")
     segment_length_mm: float = param(20.0, "longest edge segment of an initial density (mm)")
     reachability_service: str = param(
         "/robot_driver/check_reachability", "CheckReachability service of the arm"
@@ -101,8 +104,11 @@ class GraspDensityServerConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.n_particles > self.max_particles:
             raise ValueError("n_particles must be <= max_particles")
+        if self.cloud_voxel_mm > self.edge_radius_mm / 3:
+            raise ValueError("cloud_voxel_mm must be <= edge_radius_mm / 3 (the edge detector's "
+                             f"spacing), got {self.cloud_voxel_mm}")
         for name in ("sigma_t_mm", "sigma_r_rad", "edge_radius_mm", "segment_length_mm",
-                     "reachability_timeout_s"):
+                     "reachability_timeout_s", "cloud_voxel_mm"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value}")
@@ -190,11 +196,19 @@ class GraspDensityServer(CellNode):
         )
         self.create_service(GraspDensityEvaluate, "~/evaluate", guarded(self, self._on_evaluate))
         self.create_service(GraspDensitySample, "~/sample", guarded(self, self._on_sample))
+        # its own group: while it awaits the reachability service, the node's other services
+        # (in the default, mutually exclusive group) go on being answered
         self.create_service(
             GraspDensityBestAchievable, "~/best_achievable",
             guarded_async(self, self._on_best_achievable),
+            callback_group=MutuallyExclusiveCallbackGroup(),
         )
-        self.create_service(GraspDensitySet, "~/set_density", guarded(self, self._on_set))
+        # its own group: an initial density is computed in a worker thread meanwhile the node's
+        # other services are answered (`_wake` resumes the callback when it is done)
+        set_group = MutuallyExclusiveCallbackGroup()
+        self._wake = self.create_guard_condition(lambda: None, callback_group=set_group)
+        self.create_service(GraspDensitySet, "~/set_density", guarded_async(self, self._on_set),
+                            callback_group=set_group)
         self.create_service(
             GraspDensitySetParticles, "~/set_particles", guarded(self, self._on_set_particles)
         )
@@ -341,7 +355,7 @@ class GraspDensityServer(CellNode):
         response.message = f"none of the {n} grasps drawn from {request.object!r} is reachable"
         return response
 
-    def _on_set(
+    async def _on_set(
         self, request: GraspDensitySet.Request, response: GraspDensitySet.Response
     ) -> GraspDensitySet.Response:
         _check_object_name(request.object)
@@ -361,7 +375,7 @@ class GraspDensityServer(CellNode):
                 raise ValueError(f"path: cannot read {request.path!r}: {error}") from error
             source = f"loaded {path.name}"
         else:
-            density = self._initial_density(request)
+            density = await in_worker(lambda: self._initial_density(request), self._wake)
             count = request.cloud.width * request.cloud.height
             source = f"initial density of a {count}-point cloud"
         return self._stored(request, response, density, f"{source}, "
@@ -421,6 +435,7 @@ class GraspDensityServer(CellNode):
                 radius_mm=self.config.edge_radius_mm,
                 segment_length_mm=self.config.segment_length_mm,
                 sigma_t_mm=self.config.sigma_t_mm, sigma_r_rad=self.config.sigma_r_rad,
+                voxel_mm=self.config.cloud_voxel_mm,
             )
         except GraspDensityError as error:
             raise ValueError(f"cloud: no initial density: {error}") from error

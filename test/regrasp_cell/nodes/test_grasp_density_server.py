@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from scipy.spatial.transform import Rotation
 from std_srvs.srv import Trigger
 
 from grasp_density import quaternion as quat
+from grasp_density import visual_cues as vc
 from grasp_density.importance import importance_weights, paper_constant
 from grasp_density.se3_density import SE3Density
 from regrasp_cell.nodes.grasp_density_server import GraspDensityServer, arrays_to_poses
@@ -242,6 +244,45 @@ def test_best_achievable_reports_no_reachable_grasp_and_a_missing_service(ros, t
     assert "none of the 120" in answer.message
 
 
+def test_other_services_are_answered_while_best_achievable_waits_for_reachability(
+    ros, tmp_path
+) -> None:
+    """best_achievable, waiting for a reachability service that is not there yet, holds none
+    of the node's other services; it goes on once the service appears."""
+    two_cluster_density().save(tmp_path / "pan.npz")
+    node = server(ros, tmp_path, reachability_service="/fake_arm/check_reachability",
+                  reachability_timeout_s=60.0)
+    waiting = threading.Event()
+    is_ready = node._reach.service_is_ready
+
+    def observed() -> bool:
+        waiting.set()
+        return is_ready()
+
+    node._reach.service_is_ready = observed
+    best_client = client(ros, GraspDensityBestAchievable, "best_achievable")
+    assert ros.spin_until(best_client.service_is_ready)
+    best = best_client.call_async(GraspDensityBestAchievable.Request(
+        object="pan", object_pose=object_pose(), n=20))
+    assert ros.spin_until(waiting.is_set)
+    status = ros.call(client(ros, Trigger, "status"), Trigger.Request())
+    assert status.success and "pan" in json.loads(status.message)["objects"]
+    sample = ros.call(client(ros, GraspDensitySample, "sample"), GraspDensitySample.Request(
+        object="pan", object_pose=object_pose(), n=5))
+    assert sample.success and len(sample.grasps.poses) == 5
+    assert not best.done()
+
+    def all_reachable(request, response):
+        response.reachable = [True] * len(request.poses.poses)
+        response.success = True
+        return response
+
+    ros.node("fake_arm").create_service(
+        CheckReachability, "/fake_arm/check_reachability", all_reachable)
+    assert ros.spin_until(best.done, timeout_s=30.0)
+    assert best.result().success and best.result().rejected == 0, best.result().message
+
+
 def _box_cloud_m(rng) -> tuple[np.ndarray, np.ndarray]:
     """Points on the faces of a 120 x 80 x 50 mm box in its frame (mm) and in the world (m)."""
     size = np.array([120.0, 80.0, 50.0])
@@ -415,6 +456,68 @@ def test_fit_reads_a_campaigns_successes_from_its_bags(ros, tmp_path) -> None:
     assert "k" not in node.densities
 
 
+@pytest.mark.timeout(120)
+def test_a_dense_cloud_is_reduced_to_voxels_before_its_edges_are_found(ros, tmp_path) -> None:
+    """200 k points on a 120 x 80 x 50 mm box (about 1000 neighbours a point within the edge
+    radius; all pairs at once failed with bad_alloc): the density is that of the cloud's
+    cloud_voxel_mm centroids, found in seconds."""
+    node = server(ros, tmp_path, n_particles=200)
+    rng = np.random.default_rng(6)
+    size = np.array([120.0, 80.0, 50.0])
+    faces = []
+    for ax in range(3):
+        for sign in (-1.0, 1.0):
+            face = (rng.random((33_334, 3)) - 0.5) * size
+            face[:, ax] = sign * size[ax] / 2
+            faces.append(face)
+    p_obj = np.vstack(faces)
+    T = object_matrix_mm()
+    world_m = ((p_obj @ T[:3, :3].T + T[:3, 3]) / 1000.0).astype(np.float32)
+    answer = ros.call(client(ros, GraspDensitySet, "set_density"), GraspDensitySet.Request(
+        object="box", cloud=cloud_from_points(world_m, "world", stamp_from_ns(1)),
+        object_pose=object_pose()), timeout_s=60.0)
+    assert answer.success, answer.message
+    # the same centroids and draws outside ROS: the node's float32 cloud, back in the object frame
+    points = (world_m.astype(float) * 1000.0 - T[:3, 3]) @ T[:3, :3]
+    want = vc.initial_density(points, n_particles=200, rng=np.random.default_rng(0),
+                              voxel_mm=node.config.cloud_voxel_mm)
+    np.testing.assert_allclose(node.densities["box"].positions_, want.positions_, atol=1e-9)
+
+
+@pytest.mark.timeout(120)
+def test_other_services_are_answered_while_an_initial_density_is_computed(
+    ros, tmp_path, monkeypatch
+) -> None:
+    """The initial density is held inside its computation (an event) until status has been
+    answered; then it ends as usual."""
+    import regrasp_cell.nodes.grasp_density_server as module
+
+    two_cluster_density().save(tmp_path / "pan.npz")
+    node = server(ros, tmp_path, n_particles=100)
+    started, release = threading.Event(), threading.Event()
+
+    def held(*args, **kwargs):
+        started.set()
+        release.wait(timeout=30.0)  # a backstop only: the test sets it
+        return vc.initial_density(*args, **kwargs)
+
+    monkeypatch.setattr(module, "initial_density", held)
+    set_client = client(ros, GraspDensitySet, "set_density")
+    assert ros.spin_until(set_client.service_is_ready)
+    _, world = _box_cloud_m(np.random.default_rng(4))
+    future = set_client.call_async(GraspDensitySet.Request(
+        object="box", cloud=cloud_from_points(world, "world", stamp_from_ns(1)),
+        object_pose=object_pose()))
+    assert ros.spin_until(started.is_set)
+    status = ros.call(client(ros, Trigger, "status"), Trigger.Request())
+    assert status.success and "pan" in json.loads(status.message)["objects"]
+    assert not future.done()
+    release.set()
+    assert ros.spin_until(future.done, timeout_s=60.0)
+    assert future.result().success and future.result().n_particles == 100
+    assert "box" in node.densities
+
+
 def test_parameter_file_and_bad_parameters(ros, tmp_path) -> None:
     values = yaml.safe_load((REPO / "config" / "grasp_density.yaml").read_text())
     params = dict(values["grasp_density_server"]["ros__parameters"])
@@ -428,3 +531,6 @@ def test_parameter_file_and_bad_parameters(ros, tmp_path) -> None:
     with pytest.raises(ValueError, match="sigma_t_mm"):
         GraspDensityServer(context=ros.context, parameter_overrides=[
             Parameter("sigma_t_mm", value=-1.0)])
+    with pytest.raises(ValueError, match="cloud_voxel_mm"):
+        GraspDensityServer(context=ros.context, parameter_overrides=[
+            Parameter("cloud_voxel_mm", value=4.0)])

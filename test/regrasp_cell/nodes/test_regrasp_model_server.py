@@ -6,10 +6,12 @@ import json
 import math
 import re
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from rclpy.parameter import Parameter
 from regrasp_cell_interfaces.srv import FitRegrasp, PredictRegrasp
 from std_srvs.srv import Trigger
@@ -22,8 +24,10 @@ from regrasp_cell.regrasp.synthetic import make_regrasp_data
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "regrasp"))
 from regrasp_bags import small_campaign, write_dataset_campaign, write_regrasp_campaign
 
+REPO = Path(__file__).resolve().parents[3]
 
-def server(ros, root: Path, model_path: Path | None = None) -> RegraspModelServer:
+
+def server(ros, root: Path, model_path: Path | None = None, **overrides) -> RegraspModelServer:
     model = model_path if model_path is not None else root / "models" / "regrasp"
     return ros.add(
         RegraspModelServer(
@@ -31,6 +35,7 @@ def server(ros, root: Path, model_path: Path | None = None) -> RegraspModelServe
             parameter_overrides=[
                 Parameter("bag_root", value=str(root)),
                 Parameter("model_path", value=str(model)),
+                *(Parameter(name, value=value) for name, value in overrides.items()),
             ],
         )
     )
@@ -272,3 +277,95 @@ def test_fit_reads_nothing_outside_the_bag_root_and_names_what_it_skipped(
     assert answer.trials_used == 38
     assert "skipped 2 bags: trial 0: bag " + repr(str(foreign)) in answer.message
     assert "trial 1: bag '../" in answer.message and "outside" in answer.message
+
+
+@pytest.mark.parametrize(
+    ("rows", "fields", "limit"),
+    [
+        (5, {"grid_size": 8}, "max_grid_cells"),  # 5 x 512 cells
+        (5, {"n_samples": 100}, "max_sample_draws"),  # 500 samples
+    ],
+)
+def test_rows_times_grid_cells_or_samples_over_their_limit_are_refused_naming_it(
+    ros, tmp_path: Path, fitted_model: Path, rows: int, fields: dict, limit: str
+) -> None:
+    server(ros, tmp_path, fitted_model, max_grid_cells=2000, max_sample_draws=400)
+    _, predict, _ = clients(ros)
+    answer = ros.call(predict, predict_request(rows, **fields))
+    assert not answer.success and limit in answer.message, answer.message
+    fewer = ros.call(predict, predict_request(3, **fields))  # 1536 cells, 300 samples
+    assert fewer.success, fewer.message
+
+
+@pytest.mark.timeout(120)
+def test_a_small_predict_is_answered_while_a_large_one_runs(
+    ros, tmp_path: Path, fitted_model: Path
+) -> None:
+    """The large predict is held inside its computation (an event) until the small one, sent
+    once the large one has started, has been answered; its numbers are then those of the whole
+    batch at once, computed in blocks of rows_per_step rows."""
+    node = server(ros, tmp_path, fitted_model, rows_per_step=7)
+    models = node.models
+    started, release = threading.Event(), threading.Event()
+    p_grasped = models.p_grasped
+
+    def held(condition, s, a):
+        if len(s) > 1:
+            started.set()
+            release.wait(timeout=30.0)  # a backstop only: the test sets it
+        return p_grasped(condition, s, a)
+
+    models.p_grasped = held
+    user = ros.node("user")
+    large_client = user.create_client(PredictRegrasp, "/regrasp_model_server/predict")
+    small_client = user.create_client(PredictRegrasp, "/regrasp_model_server/predict")
+    assert ros.spin_until(lambda: large_client.service_is_ready()
+                          and small_client.service_is_ready())
+    large_request = predict_request(100, seed=3)
+    large = large_client.call_async(large_request)
+    assert ros.spin_until(started.is_set)
+    small = small_client.call_async(predict_request(1))
+    assert ros.spin_until(small.done)
+    assert small.result().success and not large.done()
+    release.set()
+    assert ros.spin_until(large.done, timeout_s=60)
+    answer = large.result()
+    assert answer.success, answer.message
+    s = np.reshape(large_request.states, (-1, 3))
+    a = np.reshape(large_request.actions, (-1, 3))
+    mean, mode = models.s_next(s, a)
+    np.testing.assert_allclose(answer.p_grasped, p_grasped(0, s, a), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(answer.s_next_mean, mean.ravel(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(answer.s_next_mode, mode.ravel())
+
+
+@pytest.mark.timeout(120)
+def test_a_grid_and_samples_from_the_worker_equal_the_model_s(
+    ros, tmp_path: Path, fitted_model: Path
+) -> None:
+    node = server(ros, tmp_path, fitted_model)
+    _, predict, _ = clients(ros)
+    request = predict_request(2, grid_size=9, n_samples=5)
+    answer = ros.call(predict, request)
+    assert answer.success, answer.message
+    s = np.reshape(request.states, (-1, 3))
+    a = np.reshape(request.actions, (-1, 3))
+    axes = (answer.grid_x_mm, answer.grid_y_mm, answer.grid_theta_rad)
+    model = node.models.conditional
+    whole = np.concatenate([model.pdf_grid(s[i : i + 1], a[i : i + 1], axes).ravel()
+                            for i in range(2)])
+    np.testing.assert_allclose(answer.grid_density, whole, rtol=1e-12, atol=0)
+    rng = np.random.default_rng(node.config.seed)
+    drawn = np.concatenate([model.sample(s[i : i + 1], a[i : i + 1], 5, rng) for i in range(2)])
+    np.testing.assert_array_equal(answer.samples, drawn.ravel())
+
+
+def test_the_parameter_file_sets_the_limits_and_bad_limits_stop_the_node(ros) -> None:
+    values = yaml.safe_load((REPO / "config" / "regrasp_model_server.yaml").read_text())
+    params = values["regrasp_model_server"]["ros__parameters"]
+    node = ros.add(RegraspModelServer(context=ros.context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in params.items()]))
+    assert {k: getattr(node.config, k) for k in params} == params
+    for name in ("max_grid_cells", "max_sample_draws", "inline_rows", "rows_per_step"):
+        with pytest.raises(ValueError, match=name):
+            ModelServerConfig(**{name: 0})
