@@ -71,5 +71,7 @@ expert_grasp_runner:
     state_timeout_s: 2.0
     recorder_timeout_s: 30.0
     leftover_timeout_s: 5.0  # sim s: at start, for the drivers to end a killed runner's commands
+    max_consecutive_failures: 20  # cell failures in a row (world, capture, timeouts) that end it
+    status_period_s: 1.0          # /expert/status period (wall s)
     show_progress: true
     exit_when_done: true

@@ -15,6 +15,8 @@ trial logic to judge.
 from __future__ import annotations
 
 import enum
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -74,6 +76,7 @@ class GripperRequest:
     action: GripperAction
     width_m: float = 0.0  # target opening
     speed_m_s: float = 0.0  # 0: the driver's default
+    force_N: float = 0.0  # force limit when closing; 0: the driver's default
 
 
 @dataclass(frozen=True)
@@ -91,6 +94,7 @@ class GripperReading:
     stamp_ns: int
     gap_m: float
     object_held: bool
+    effort_N: float = math.nan  # grip force
 
 
 class EstimateFailure(enum.IntEnum):
@@ -192,6 +196,46 @@ class World(Protocol):
 
     def hidden_params(self) -> str:
         """The latest published hidden parameters (JSON), "" before any."""
+        ...
+
+
+class WorldSetup(Protocol):
+    """Operator services that rebuild the simulated world and set an object down in it (on
+    real hardware: a technician clearing the table and placing the next object)."""
+
+    async def reset(self, seed: int, randomize: bool, what: str) -> str:
+        """Rebuild the world from `seed` (nominal when not `randomize`); its hidden parameters
+        as JSON. StepFailed when the world refuses."""
+        ...
+
+    async def place_upright(self, kind: str, name: str, position_m: np.ndarray,
+                            yaw_rad: float, what: str) -> str:
+        """Spawn `kind` as `name` at `position_m`, upright and turned `yaw_rad` about the
+        vertical (the yaw reaches the world as given, not through a rotation matrix); the
+        spawned name. StepFailed when the world refuses."""
+        ...
+
+
+@dataclass(frozen=True)
+class PointCapture:
+    """The cameras' fused cloud as points: (N, 3) in the world frame (m)."""
+
+    success: bool
+    message: str
+    points: np.ndarray
+
+
+class PointCameras(Protocol):
+    async def capture_points(self, cameras: Sequence[str], what: str) -> PointCapture:
+        """The fused cloud of the whole views of `cameras` (empty: all)."""
+        ...
+
+
+class Reachability(Protocol):
+    """The arm's inverse-kinematics check of tool poses, without moving."""
+
+    async def reachable(self, poses: Sequence[np.ndarray], what: str) -> list[bool]:
+        """One flag per T_world_hand; StepFailed when the check is refused."""
         ...
 
 

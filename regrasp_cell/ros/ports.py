@@ -11,21 +11,26 @@ and estimates return their result, code and message for the trial logic to judge
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import Pose, PoseStamped
 from rclpy.action import ActionClient
 from regrasp_cell_interfaces.action import GripperCommand, MoveArm
 from regrasp_cell_interfaces.msg import GripperState, WorldInfo
 from regrasp_cell_interfaces.srv import (
     CaptureClouds,
+    CheckReachability,
     EstimatePose,
     GetObjectPoses,
     RandomizeWorld,
     RemoveObject,
+    ResetWorld,
     SpawnObject,
 )
+from scipy.spatial.transform import Rotation
+from std_msgs.msg import Header
 
 from regrasp_cell.campaign import (
     Capture,
@@ -38,6 +43,7 @@ from regrasp_cell.campaign import (
     MoveCode,
     MoveRequest,
     MoveResult,
+    PointCapture,
     PoseEstimate,
     StepFailed,
 )
@@ -45,6 +51,7 @@ from regrasp_cell.ros.conversions import (
     matrix_from_pose,
     ns_from_stamp,
     point_from_vector,
+    points_from_cloud,
     pose_from_matrix,
     pose_stamped,
 )
@@ -136,7 +143,7 @@ class RosGripper:
     @staticmethod
     def _reading(msg: GripperState) -> GripperReading:
         return GripperReading(ns_from_stamp(msg.header.stamp), float(msg.gap_m),
-                              bool(msg.object_held))
+                              bool(msg.object_held), float(msg.effort))
 
     def latest_state(self) -> GripperReading | None:
         return None if self._state is None else self._reading(self._state)
@@ -148,6 +155,7 @@ class RosGripper:
 
     async def command(self, request: GripperRequest, what: str) -> GripperResult:
         goal = GripperCommand.Goal(command=int(request.action), width_m=float(request.width_m),
+                                   force=float(request.force_N),
                                    speed_m_s=float(request.speed_m_s))
         result = await self._node._action_result(self.client, goal, what,
                                                  self._result_timeout_s,
@@ -250,3 +258,60 @@ class RosWorld:
         if not answer.success:
             return None
         return {n: matrix_from_pose(p) for n, p in zip(answer.names, answer.poses, strict=False)}
+
+
+class RosWorldSetup(RosWorld):
+    """RosWorld and the world's rebuild (/sim_world/reset) and upright spawn."""
+
+    def __init__(self, node: RunnerNode, *, timeout_s: float) -> None:
+        super().__init__(node, timeout_s=timeout_s)
+        self._reset = node.create_client(ResetWorld, "/sim_world/reset")
+
+    async def reset(self, seed: int, randomize: bool, what: str) -> str:
+        answer = await self._call(self._reset, ResetWorld.Request(seed=seed, randomize=randomize),
+                                  what)
+        return answer.hidden_params_json
+
+    async def place_upright(self, kind: str, name: str, position_m: np.ndarray,
+                            yaw_rad: float, what: str) -> str:
+        request = SpawnObject.Request(kind=kind, name=name, pose=Pose(
+            position=point_from_vector(position_m)))
+        o = request.pose.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in Rotation.from_euler("z", yaw_rad).as_quat())
+        return (await self._call(self._spawn, request, what)).name
+
+
+class RosPointCameras:
+    """The fused cloud of /depth_camera/capture's whole views, as points."""
+
+    def __init__(self, node: RunnerNode, *, timeout_s: float) -> None:
+        self._node = node
+        self.client = node.create_client(CaptureClouds, "/depth_camera/capture")
+        self._timeout_s = timeout_s
+
+    async def capture_points(self, cameras: Sequence[str], what: str) -> PointCapture:
+        answer = await self._node._service_answer(
+            self.client, CaptureClouds.Request(cameras=list(cameras), fused_only=True), what,
+            self._timeout_s)
+        if not answer.success:
+            return PointCapture(False, answer.message, np.zeros((0, 3)))
+        return PointCapture(True, answer.message, points_from_cloud(answer.fused))
+
+
+class RosReachability:
+    """/robot_driver/check_reachability (CheckReachability) of world-frame tool poses."""
+
+    def __init__(self, node: RunnerNode, *, timeout_s: float) -> None:
+        self._node = node
+        self.client = node.create_client(CheckReachability, "/robot_driver/check_reachability")
+        self._timeout_s = timeout_s
+
+    async def reachable(self, poses: Sequence[np.ndarray], what: str) -> list[bool]:
+        request = CheckReachability.Request()
+        request.poses.header = Header(frame_id="world",
+                                      stamp=self._node.get_clock().now().to_msg())
+        request.poses.poses = [pose_from_matrix(T) for T in poses]
+        answer = await self._node._service_answer(self.client, request, what, self._timeout_s)
+        if not answer.success:
+            raise StepFailed(f"{what}: {answer.message}")
+        return [bool(ok) for ok in answer.reachable]
