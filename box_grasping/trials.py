@@ -49,7 +49,6 @@ from regrasp_cell.campaign import (
     Gripper,
     GripperAction,
     GripperCode,
-    GripperReading,
     GripperRequest,
     GripperResult,
     Handler,
@@ -410,9 +409,6 @@ class ExpertTrials:
             raise StepFailed(f"{what}: code {int(result.code)} {result.message}".strip())
         return result
 
-    async def _fresh_gripper_state(self) -> GripperReading:
-        return await self.ports.gripper.fresh_state()
-
     async def _true_pose(self, name: str) -> np.ndarray | None:
         """Ground truth of the object, for the audit fields only."""
         poses = await self.ports.world.true_poses()
@@ -508,7 +504,7 @@ class ExpertTrials:
         T = self._grasp_pose(trial)
         T[2, 3] += cfg.lift_m
         await self._move_to(T, "lift", speed_m_s=QUINTIC_TIME_PER_SPEED * cfg.lift_m / cfg.lift_s)
-        state = await self._fresh_gripper_state()
+        state = await self.ports.gripper.fresh_state()
         trial.gap_m, trial.effort_N = float(state.gap_m), float(state.effort_N)
         trial.success = bool(state.object_held)
         trial.outcome = Outcome.SUCCESS if trial.success else Outcome.DROPPED

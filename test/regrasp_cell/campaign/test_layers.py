@@ -6,7 +6,9 @@ import subprocess
 import sys
 
 PLAIN_MODULES = ("regrasp_cell.campaign", "regrasp_cell.regrasp.trials",
-                 "regrasp_cell.testing.fake_ports", "regrasp_cell.testing.fake_world")
+                 "regrasp_cell.testing.fake_ports", "regrasp_cell.testing.fake_world",
+                 "box_grasping.trials", "box_grasping.records",
+                 "regrasp_cell.testing.fake_expert")
 
 
 def test_engine_trials_and_fakes_import_without_rclpy() -> None:
