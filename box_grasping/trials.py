@@ -230,6 +230,8 @@ class ExpertOutputs(Protocol):
 
 
 class ErrorLog(Protocol):
+    """Where a defect in a step is reported (the node's logger)."""
+
     def error(self, message: str) -> None: ...
 
 
