@@ -30,6 +30,7 @@ from .ports import (
     PoseEstimate,
     PoseEstimator,
     QuatPose,
+    Reachability,
     TactileHand,
     TactileHandAction,
     TactileHandCode,
@@ -38,6 +39,7 @@ from .ports import (
     TactileReading,
     TrialEvent,
     World,
+    WorldSetup,
 )
 from .runner import (
     CampaignResult,
@@ -79,6 +81,7 @@ __all__ = [
     "PoseEstimate",
     "PoseEstimator",
     "QuatPose",
+    "Reachability",
     "Roles",
     "StepFailed",
     "TactileHand",
@@ -91,5 +94,6 @@ __all__ = [
     "TrialEvent",
     "TrialLogic",
     "World",
+    "WorldSetup",
     "param",
 ]

@@ -15,6 +15,8 @@ trial logic to judge.
 from __future__ import annotations
 
 import enum
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -74,6 +76,7 @@ class GripperRequest:
     action: GripperAction
     width_m: float = 0.0  # target opening
     speed_m_s: float = 0.0  # 0: the driver's default
+    force_N: float = 0.0  # force limit when closing; 0: the driver's default
 
 
 @dataclass(frozen=True)
@@ -91,6 +94,7 @@ class GripperReading:
     stamp_ns: int
     gap_m: float
     object_held: bool
+    effort_N: float = math.nan  # grip force
 
 
 class EstimateFailure(enum.IntEnum):
@@ -206,6 +210,25 @@ class World(Protocol):
         ...
 
 
+class WorldSetup(Protocol):
+    """The operator service that rebuilds the simulated world (on real hardware: a technician
+    clearing the table)."""
+
+    async def reset(self, seed: int, randomize: bool, what: str) -> str:
+        """Rebuild the world from `seed` (nominal when not `randomize`); its hidden parameters
+        as JSON. StepFailed when the world refuses."""
+        ...
+
+
+
+class Reachability(Protocol):
+    """The arm's inverse-kinematics check of tool poses, without moving."""
+
+    async def reachable(self, poses: Sequence[np.ndarray], what: str) -> list[bool]:
+        """One flag per T_world_hand; StepFailed when the check is refused."""
+        ...
+
+
 class EventKind(enum.IntEnum):
     """The kinds of a campaign's trial events (TrialEvent's constants)."""
 
@@ -280,8 +303,8 @@ class PointCapture:
 class PointCameras(Protocol):
     """Cameras whose fused cloud the trial logic segments itself."""
 
-    async def capture_points(self, what: str) -> PointCapture:
-        """One fused capture of every camera, uncropped."""
+    async def capture_points(self, what: str, cameras: Sequence[str] = ()) -> PointCapture:
+        """One fused capture of the whole views of `cameras` (empty: every camera)."""
         ...
 
 

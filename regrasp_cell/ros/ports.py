@@ -11,6 +11,7 @@ and estimates return their result, code and message for the trial logic to judge
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -20,10 +21,12 @@ from regrasp_cell_interfaces.action import GripperCommand, MoveArm, TactileHandC
 from regrasp_cell_interfaces.msg import GripperState, TactileState, WorldInfo
 from regrasp_cell_interfaces.srv import (
     CaptureClouds,
+    CheckReachability,
     EstimatePose,
     GetObjectPoses,
     RandomizeWorld,
     RemoveObject,
+    ResetWorld,
     SpawnObject,
 )
 from std_msgs.msg import Header
@@ -147,7 +150,7 @@ class RosGripper:
     @staticmethod
     def _reading(msg: GripperState) -> GripperReading:
         return GripperReading(ns_from_stamp(msg.header.stamp), float(msg.gap_m),
-                              bool(msg.object_held))
+                              bool(msg.object_held), float(msg.effort))
 
     def latest_state(self) -> GripperReading | None:
         return None if self._state is None else self._reading(self._state)
@@ -159,6 +162,7 @@ class RosGripper:
 
     async def command(self, request: GripperRequest, what: str) -> GripperResult:
         goal = GripperCommand.Goal(command=int(request.action), width_m=float(request.width_m),
+                                   force=float(request.force_N),
                                    speed_m_s=float(request.speed_m_s))
         result = await self._node._action_result(self.client, goal, what,
                                                  self._result_timeout_s,
@@ -183,9 +187,10 @@ class RosCameras:
             what, self._timeout_s)
         return Capture(bool(answer.success), answer.message, answer.fused)
 
-    async def capture_points(self, what: str) -> PointCapture:
+    async def capture_points(self, what: str, cameras: Sequence[str] = ()) -> PointCapture:
         answer = await self._node._service_answer(
-            self.client, CaptureClouds.Request(fused_only=True), what, self._timeout_s)
+            self.client, CaptureClouds.Request(cameras=list(cameras), fused_only=True), what,
+            self._timeout_s)
         points = points_from_cloud(answer.fused) if answer.success else np.zeros((0, 3))
         return PointCapture(bool(answer.success), answer.message, points)
 
@@ -365,3 +370,34 @@ class RosTactileHand:
             self.client, goal, what, request.timeout_s + self._answer_grace_s,
             goal_timeout_s=self._goal_timeout_s, rejected_outcome=self._rejected_outcome)
         return TactileHandResult(_code(TactileHandCode, result.code, what), result.message)
+
+class RosWorldSetup(RosWorld):
+    """RosWorld and the world's rebuild (/sim_world/reset)."""
+
+    def __init__(self, node: RunnerNode, *, timeout_s: float) -> None:
+        super().__init__(node, timeout_s=timeout_s)
+        self._reset = node.create_client(ResetWorld, "/sim_world/reset")
+
+    async def reset(self, seed: int, randomize: bool, what: str) -> str:
+        answer = await self._call(self._reset, ResetWorld.Request(seed=seed, randomize=randomize),
+                                  what)
+        return answer.hidden_params_json
+
+
+class RosReachability:
+    """/robot_driver/check_reachability (CheckReachability) of world-frame tool poses."""
+
+    def __init__(self, node: RunnerNode, *, timeout_s: float) -> None:
+        self._node = node
+        self.client = node.create_client(CheckReachability, "/robot_driver/check_reachability")
+        self._timeout_s = timeout_s
+
+    async def reachable(self, poses: Sequence[np.ndarray], what: str) -> list[bool]:
+        request = CheckReachability.Request()
+        request.poses.header = Header(frame_id="world",
+                                      stamp=self._node.get_clock().now().to_msg())
+        request.poses.poses = [pose_from_matrix(T) for T in poses]
+        answer = await self._node._service_answer(self.client, request, what, self._timeout_s)
+        if not answer.success:
+            raise StepFailed(f"{what}: {answer.message}")
+        return [bool(ok) for ok in answer.reachable]

@@ -8,7 +8,9 @@ import sys
 PLAIN_MODULES = ("regrasp_cell.campaign", "regrasp_cell.regrasp.trials",
                  "regrasp_cell.testing.fake_ports", "regrasp_cell.testing.fake_world",
                  "haptic_explore.trials", "haptic_explore.records",
-                 "regrasp_cell.testing.fake_haptic")
+                 "regrasp_cell.testing.fake_haptic",
+                 "box_grasping.trials", "box_grasping.records",
+                 "regrasp_cell.testing.fake_expert")
 
 
 def test_engine_trials_and_fakes_import_without_rclpy() -> None:
