@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from regrasp_cell.bagio import campaign_folder, read_campaign
+from regrasp_cell.campaign import FAULT_OUTCOME
 
 __all__ = ["TrialRow", "main", "rows_from_campaign", "summarize", "wilson_interval"]
 
@@ -67,10 +68,15 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 def summarize(rows: list[TrialRow]) -> dict:
-    """Rates per method and per (method, object), outcomes, failure reasons, audit."""
-    out: dict = {"methods": {}, "objects": sorted({r.object_name for r in rows})}
+    """Rates per method and per (method, object), outcomes, failure reasons, audit. Trials a
+    fault of the cell ended (its clock stopped, a driver gone) are no result of a method: they
+    are counted apart (`faults`), not in any rate."""
+    out: dict = {"methods": {}, "objects": sorted({r.object_name for r in rows}),
+                 "faults": sum(r.outcome == FAULT_OUTCOME for r in rows)}
     by_method: dict[str, list[TrialRow]] = defaultdict(list)
     for r in rows:
+        if r.outcome == FAULT_OUTCOME:
+            continue
         by_method[r.method].append(r)
     for method, rs in sorted(by_method.items()):
         k = sum(r.success for r in rs)
@@ -132,6 +138,9 @@ def _markdown(summary: dict, campaign: str, skipped: list[str]) -> str:
     lines = [f"# Expert grasping report: campaign `{campaign}`", "",
              f"{summary['n_trials']} trials; paper 002 reports 86.7% over 105 grasps "
              "(Pisa/IIT SoftHand, real objects).", "",
+             *([f"{summary['faults']} trials ended by a fault of the cell (its clock stopped, "
+                "a driver gone; docs/nodes.md \"Faults\") are in no rate.", ""]
+               if summary["faults"] else []),
              "| method | trials | successes | rate | Wilson 95% | median plan (ms) | "
              "gripper vs ground truth |", "|---|---|---|---|---|---|---|"]
     for m in methods:

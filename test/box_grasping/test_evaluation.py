@@ -100,3 +100,13 @@ def test_report_rates_intervals_and_audit():
     lo, hi = wilson_interval(91, 105)  # the paper's 86.7%
     assert lo == pytest.approx(0.790, abs=2e-3) and hi == pytest.approx(0.918, abs=2e-3)
     assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_trials_a_fault_ended_are_counted_apart_not_as_failures_of_a_method():
+    rows = [_row(0, "expert", "mug", True, 0.15), _row(1, "expert", "mug", False, 0.0),
+            _row(2, "expert", "mug", False, np.nan, "fault",
+                 "move to the grasp: its server is gone (for 3.0 wall s)")]
+    s = summarize(rows)
+    assert s["faults"] == 1
+    assert (s["methods"]["expert"]["successes"], s["methods"]["expert"]["n"]) == (1, 2)
+    assert "fault" not in s["methods"]["expert"]["outcomes"]
