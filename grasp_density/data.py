@@ -66,4 +66,4 @@ def successful_grasps(folder: Path, object_name: str, mode: str) -> list[np.ndar
     section 4.2 (eq. 10), read back from the campaign's bags."""
     rows, _ = read_trials(Path(folder))
     return [r.T_object_grasp for r in rows if r.object == object_name and r.mode == mode
-            and r.outcome == gd.SUCCESS and r.T_object_grasp is not None]
+            and r.outcome == gd.Outcome.SUCCESS and r.T_object_grasp is not None]

@@ -245,3 +245,34 @@ class CampaignLog(Protocol):
     def warning(self, message: str) -> None: ...
 
     def error(self, message: str) -> None: ...
+
+
+@dataclass(frozen=True)
+class ReachabilityAnswer:
+    """One flag per asked tool pose: the arm has an inverse-kinematics solution for it."""
+
+    success: bool
+    message: str
+    reachable: tuple[bool, ...]
+
+
+class Reachability(Protocol):
+    """The arm's batch reachability check of tool poses (T_world_hand), without moving."""
+
+    async def check(self, poses: list[np.ndarray], what: str) -> ReachabilityAnswer: ...
+
+
+@dataclass(frozen=True)
+class PointCapture:
+    """A fused capture as points (n, 3) in the world frame (m), for trial logic that selects
+    points itself (an object's, its surroundings'); `EstimateQuery.cloud` takes such points."""
+
+    success: bool
+    message: str
+    points_m: np.ndarray
+
+
+class PointCameras(Protocol):
+    async def capture_points(self, what: str) -> PointCapture:
+        """The whole fused cloud of every camera, not cropped."""
+        ...

@@ -59,7 +59,11 @@ class Roles(Generic[S, T]):
 
 
 class TrialLogic(Protocol[S, T]):
-    """A cell's own part of a campaign (see `regrasp_cell.regrasp.trials` for one)."""
+    """A cell's own part of a campaign (see `regrasp_cell.regrasp.trials` for one).
+
+    Optional: `async def resume(self, next_trial_id: int) -> None`, awaited once the recorder
+    has answered and the drivers are settled, before the first trial, for a logic whose next
+    trials depend on the recorded ones (a StepFailed there: the campaign cannot start)."""
 
     roles: Roles[S, T]
     failure_outcome: str  # a StepFailed without an outcome ends its trial with this one
@@ -145,6 +149,9 @@ class CampaignRunner(Generic[S, T]):
         try:
             self.next_trial_id = await self.log.open()
             await self.log.settle()
+            resume = getattr(self.logic, "resume", None)
+            if resume is not None:
+                await resume(self.next_trial_id)
         except StepFailed as error:
             self.log.error(f"cannot start the campaign: {error}")
             return self._finish(False, f"cannot start the campaign: {error}")

@@ -14,12 +14,13 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseArray, PoseStamped
 from rclpy.action import ActionClient
 from regrasp_cell_interfaces.action import GripperCommand, MoveArm
 from regrasp_cell_interfaces.msg import GripperState, WorldInfo
 from regrasp_cell_interfaces.srv import (
     CaptureClouds,
+    CheckReachability,
     EstimatePose,
     GetObjectPoses,
     RandomizeWorld,
@@ -38,13 +39,17 @@ from regrasp_cell.campaign import (
     MoveCode,
     MoveRequest,
     MoveResult,
+    PointCapture,
     PoseEstimate,
+    ReachabilityAnswer,
     StepFailed,
 )
 from regrasp_cell.ros.conversions import (
+    cloud_from_points,
     matrix_from_pose,
     ns_from_stamp,
     point_from_vector,
+    points_from_cloud,
     pose_from_matrix,
     pose_stamped,
 )
@@ -190,7 +195,10 @@ class RosPoseEstimator:
             request.hand_pose = pose_stamped(query.T_world_hand, "world",
                                              self._node.get_clock().now().to_msg())
             request.finger_gap_m = float(query.finger_gap_m)
-        if query.cloud is not None:
+        if isinstance(query.cloud, np.ndarray):
+            request.cloud = cloud_from_points(query.cloud.astype(np.float32), "world",
+                                              self._node.get_clock().now().to_msg())
+        elif query.cloud is not None:
             request.cloud = query.cloud
         answer = await self._node._service_answer(self.client, request, what, self._timeout_s)
         return PoseEstimate(
@@ -250,3 +258,36 @@ class RosWorld:
         if not answer.success:
             return None
         return {n: matrix_from_pose(p) for n, p in zip(answer.names, answer.poses, strict=False)}
+
+
+class RosReachability:
+    """/robot_driver/check_reachability of tool poses in the world frame."""
+
+    def __init__(self, node: RunnerNode, *, timeout_s: float) -> None:
+        self._node = node
+        self.client = node.create_client(CheckReachability, "/robot_driver/check_reachability")
+        self._timeout_s = timeout_s
+
+    async def check(self, poses: list[np.ndarray], what: str) -> ReachabilityAnswer:
+        request = CheckReachability.Request(
+            poses=PoseArray(poses=[pose_from_matrix(T) for T in poses]))
+        request.poses.header.frame_id = "world"
+        answer = await self._node._service_answer(self.client, request, what, self._timeout_s)
+        return ReachabilityAnswer(bool(answer.success), answer.message,
+                                  tuple(bool(r) for r in answer.reachable))
+
+
+class RosPointCameras:
+    """The whole fused cloud of /depth_camera/capture, as points."""
+
+    def __init__(self, node: RunnerNode, *, timeout_s: float) -> None:
+        self._node = node
+        self.client = node.create_client(CaptureClouds, "/depth_camera/capture")
+        self._timeout_s = timeout_s
+
+    async def capture_points(self, what: str) -> PointCapture:
+        answer = await self._node._service_answer(
+            self.client, CaptureClouds.Request(fused_only=True), what, self._timeout_s)
+        points = points_from_cloud(answer.fused).astype(float) if answer.success else (
+            np.empty((0, 3)))
+        return PointCapture(bool(answer.success), answer.message, points)

@@ -1,5 +1,5 @@
 """Grasp-and-drop accounting (paper 001, 5.1-5.2): error classes, eq. 17/18, the protocol's
-resume replay, the planner's collision check and the FSM table."""
+resume replay, the planner's collision check (the FSM table: test_grasp_drop_trials.py)."""
 
 from __future__ import annotations
 
@@ -9,15 +9,16 @@ import numpy as np
 import pytest
 
 from grasp_density import grasp_drop as gd
-from regrasp_cell.fsm.errors import InvalidTransition
+from grasp_density.grasp_drop import Outcome
 
 
 def test_error_classes_follow_section_5_1():
-    assert [gd.error_class(o) for o in (gd.SUCCESS, gd.EMPTY, gd.COLLISION, gd.DROPPED)] == [
-        "s", "e_r", "e_r", "e_r"]
-    assert gd.error_class(gd.PLANNER_COLLISION) == "e_p"
+    assert [gd.error_class(o) for o in (Outcome.SUCCESS, Outcome.EMPTY, Outcome.COLLISION,
+                                        Outcome.DROPPED)] == ["s", "e_r", "e_r", "e_r"]
+    assert gd.error_class(Outcome.PLANNER_COLLISION) == "e_p"
     # pose failures, no IK solution at all, respawns and cell failures are logged, not counted
-    for outcome in (gd.POSE_FAILED, gd.UNREACHABLE, gd.NO_PATH, gd.RESPAWNED, gd.FAILED):
+    for outcome in (Outcome.POSE_FAILED, Outcome.UNREACHABLE, Outcome.NO_PATH,
+                    Outcome.RESPAWNED, Outcome.FAILED):
         assert gd.error_class(outcome) == ""
     with pytest.raises(ValueError, match="outcome"):
         gd.error_class("grasped")
@@ -25,8 +26,9 @@ def test_error_classes_follow_section_5_1():
 
 def test_rates_match_the_papers_pan_row():
     # Fig. 15, pan, initial densities: s 200, e_r 370, e_p 1631 -> r_rp 0.091, r_r 0.351
-    c = gd.count([gd.SUCCESS] * 200 + [gd.EMPTY] * 300 + [gd.DROPPED] * 70
-                 + [gd.PLANNER_COLLISION] * 1631 + [gd.POSE_FAILED] * 9 + [gd.UNREACHABLE] * 4)
+    c = gd.count([Outcome.SUCCESS] * 200 + [Outcome.EMPTY] * 300 + [Outcome.DROPPED] * 70
+                 + [Outcome.PLANNER_COLLISION] * 1631 + [Outcome.POSE_FAILED] * 9
+                 + [Outcome.UNREACHABLE] * 4)
     assert (c.s, c.e_r, c.e_p, c.uncounted) == (200, 370, 1631, 13)
     assert c.r_rp == pytest.approx(200 / 2201) and round(c.r_rp, 3) == 0.091
     assert c.r_r == pytest.approx(200 / 570) and round(c.r_r, 3) == 0.351
@@ -34,7 +36,7 @@ def test_rates_match_the_papers_pan_row():
 
 def test_rates_without_trials_are_nan_not_zero():
     assert math.isnan(gd.Counts().r_rp) and math.isnan(gd.Counts().r_r)
-    only_ep = gd.count([gd.PLANNER_COLLISION] * 3)
+    only_ep = gd.count([Outcome.PLANNER_COLLISION] * 3)
     assert only_ep.r_rp == 0.0 and math.isnan(only_ep.r_r)
 
 
@@ -57,10 +59,11 @@ def test_protocol_orders_phases_per_object_and_bounds_attempts():
 
 def test_locate_counts_only_counted_trials_towards_a_phase():
     phases = _phases()
-    outcomes = [gd.POSE_FAILED, gd.SUCCESS, gd.UNREACHABLE, gd.PLANNER_COLLISION]
+    outcomes = [Outcome.POSE_FAILED, Outcome.SUCCESS, Outcome.UNREACHABLE,
+                Outcome.PLANNER_COLLISION]
     pos = gd.locate(phases, outcomes)
     assert pos.phase == 0 and (pos.counts.s, pos.counts.e_p, pos.counts.uncounted) == (1, 1, 2)
-    pos = gd.locate(phases, [*outcomes, gd.EMPTY])  # third counted trial ends the phase
+    pos = gd.locate(phases, [*outcomes, Outcome.EMPTY])  # third counted trial ends the phase
     assert pos.phase == 1 and pos.counts == gd.Counts() and pos.successes_in_source == 1
 
 
@@ -68,7 +71,7 @@ def test_locate_ends_a_phase_after_max_attempts_and_skips_unfittable_objects():
     phases = _phases()
     # six uncounted trials end the pan's initial phase with no success: no empirical density
     # can be fitted, so its empirical and best phases are skipped
-    pos = gd.locate(phases, [gd.UNREACHABLE] * 6)
+    pos = gd.locate(phases, [Outcome.UNREACHABLE] * 6)
     assert pos.phase == 3 and phases[pos.phase].object == "knife"
 
 
@@ -122,25 +125,6 @@ def test_geometry_helpers():
     assert not gd.in_workspace([0.9, 0.0, 0.0], [0.2, -0.3, -0.1], [0.8, 0.3, 0.3])
 
 
-def test_fsm_table_runs_a_trial_and_rejects_shortcuts():
-    m = gd.grasp_drop_machine()
-    T = gd.Trigger
-    for trigger in (T.START, T.NEED_POSE, T.FOUND, T.GRASP, T.FEASIBLE, T.REACHED, T.HELD,
-                    T.HELD, T.AT_DROP, T.RELEASED, T.NEXT):
-        m.fire(trigger)
-    assert m.state is gd.State.BEGIN_TRIAL
-    m.fire(T.HAVE_POSE)  # after E_p the object did not move: straight to step ii
-    m.fire(T.GRASP)
-    m.fire(T.PLANNER_COLLISION)
-    assert m.state is gd.State.RECORD
-    with pytest.raises(InvalidTransition):
-        m.fire(T.HELD)
-    # every move step can end in each way a move fails (the runner's _move_failure)
-    for state in (gd.State.APPROACH, gd.State.LIFT):
-        assert {T.COLLIDED, T.NO_PATH, T.FAILED} <= set(m.allowed(state))
-    assert "PLAN --> RECORD: PLANNER_COLLISION" in m.to_mermaid()
-
-
 def _fake_planner(colliding: set[int]):
     """A collision check that collides for `colliding` candidates and logs what it was asked."""
     asked: list[int] = []
@@ -176,17 +160,18 @@ def test_best_achievable_is_e_p_when_every_reachable_candidate_collides():
     check, asked = _fake_planner(colliding={0, 1, 2, 3})
     choice = gd.choose_grasp(densities, [True, True, False, True], check)
     assert asked == [1, 0, 3]  # every reachable one, in density order
-    assert choice.outcome == gd.PLANNER_COLLISION and gd.error_class(choice.outcome) == "e_p"
+    assert choice.outcome == Outcome.PLANNER_COLLISION and gd.error_class(choice.outcome) == "e_p"
     assert (choice.index, choice.rejected) == (1, 1)  # the densest reachable; 2 had no IK
     assert choice.check.reason == "candidate 1 collides"
     # nothing reachable: not counted, the planner is never asked
     check, asked = _fake_planner(colliding=set())
     choice = gd.choose_grasp(densities, [False] * 4, check)
-    assert (choice.outcome, choice.index, choice.rejected, asked) == (gd.UNREACHABLE, -1, 4, [])
+    assert (choice.outcome, choice.index, choice.rejected, asked) == (
+        Outcome.UNREACHABLE, -1, 4, [])
     assert gd.error_class(choice.outcome) == ""
     # one random sample (initial, empirical): the same rule with one candidate
     check, _ = _fake_planner(colliding={0})
-    assert gd.choose_grasp([0.4], [True], check).outcome == gd.PLANNER_COLLISION
+    assert gd.choose_grasp([0.4], [True], check).outcome == Outcome.PLANNER_COLLISION
     for field, d, r in (("densities", [], []), ("densities", [math.nan], [True]),
                         ("reachable", [0.1, 0.2], [True])):
         with pytest.raises(ValueError, match=field):
@@ -196,32 +181,18 @@ def test_best_achievable_is_e_p_when_every_reachable_candidate_collides():
 def test_next_start_never_repeats_a_rejected_best_achievable_pose():
     start = gd.next_start
     for mode in ("initial", "demo", "empirical", "best"):
-        for outcome in (gd.SUCCESS, gd.EMPTY, gd.COLLISION, gd.DROPPED, gd.NO_PATH,
-                        gd.POSE_FAILED, gd.RESPAWNED, gd.FAILED):
+        for outcome in (Outcome.SUCCESS, Outcome.EMPTY, Outcome.COLLISION, Outcome.DROPPED,
+                        Outcome.NO_PATH, Outcome.POSE_FAILED, Outcome.RESPAWNED, Outcome.FAILED):
             assert start(mode, outcome, redrop_best_rejections=True) is gd.Start.ESTIMATE
     # 5.1: a planner rejection leaves the object in place: step ii with the same estimate ...
     for mode in ("initial", "demo", "empirical"):
-        for outcome in (gd.PLANNER_COLLISION, gd.UNREACHABLE):
+        for outcome in (Outcome.PLANNER_COLLISION, Outcome.UNREACHABLE):
             assert start(mode, outcome, redrop_best_rejections=True) is gd.Start.SAME_POSE
     # ... except best achievable, whose whole sorted draw was rejected there: re-drop first
-    for outcome in (gd.PLANNER_COLLISION, gd.UNREACHABLE):
+    for outcome in (Outcome.PLANNER_COLLISION, Outcome.UNREACHABLE):
         assert start("best", outcome, redrop_best_rejections=True) is gd.Start.REDROP
         assert start("best", outcome, redrop_best_rejections=False) is gd.Start.SAME_POSE
     with pytest.raises(ValueError, match="mode"):
-        start("random", gd.SUCCESS, redrop_best_rejections=True)
+        start("random", Outcome.SUCCESS, redrop_best_rejections=True)
     with pytest.raises(ValueError, match="outcome"):
         start("best", "grasped", redrop_best_rejections=True)
-
-
-def test_fsm_re_drops_after_a_rejected_best_achievable_trial():
-    m = gd.grasp_drop_machine()
-    T = gd.Trigger
-    for trigger in (T.START, T.NEED_POSE, T.FOUND, T.GRASP, T.PLANNER_COLLISION, T.NEXT,
-                    T.REDROP):
-        m.fire(trigger)
-    assert m.state is gd.State.RESPAWN
-    m.fire(T.RESPAWNED)
-    m.fire(T.NEXT)
-    m.fire(T.NEED_POSE)  # after the re-drop the pose is estimated again (step i)
-    assert m.state is gd.State.ESTIMATE_POSE
-    assert "BEGIN_TRIAL --> RESPAWN: REDROP" in m.to_mermaid()

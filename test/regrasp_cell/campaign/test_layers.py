@@ -6,7 +6,8 @@ import subprocess
 import sys
 
 PLAIN_MODULES = ("regrasp_cell.campaign", "regrasp_cell.regrasp.trials",
-                 "regrasp_cell.testing.fake_ports", "regrasp_cell.testing.fake_world")
+                 "regrasp_cell.testing.fake_ports", "regrasp_cell.testing.fake_world",
+                 "grasp_density.grasp_drop.trials", "regrasp_cell.testing.fake_grasp_drop")
 
 
 def test_engine_trials_and_fakes_import_without_rclpy() -> None:

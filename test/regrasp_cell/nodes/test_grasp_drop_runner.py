@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from grasp_density import grasp_drop as gd
 from grasp_density.data import TRIALS_TOPIC, read_trials
+from grasp_density.grasp_drop import Outcome
 from grasp_density.se3_density import SE3Density
 from regrasp_cell.bagio import read_campaign
 from regrasp_cell.nodes.grasp_density_server import GraspDensityServer
@@ -167,14 +168,15 @@ def test_best_achievable_re_drops_the_object_after_a_rejected_draw(tmp_path: Pat
     read = read_campaign(tmp_path / "bags" / "e2e", topics=[TRIALS_TOPIC])
     records = [t.first(TRIALS_TOPIC) for t in read.trials]
     outcomes = [r.outcome for r in records]
-    assert gd.count(outcomes).counted == 3 and outcomes.count(gd.PLANNER_COLLISION) == 3
+    assert gd.count(outcomes).counted == 3 and outcomes.count(Outcome.PLANNER_COLLISION) == 3
     assert all(r.mode == "best" for r in records)
-    rejected = [k for k, o in enumerate(outcomes) if o in (gd.PLANNER_COLLISION, gd.UNREACHABLE)]
+    rejected = [k for k, o in enumerate(outcomes)
+                if o in (Outcome.PLANNER_COLLISION, Outcome.UNREACHABLE)]
     assert rejected[-1] == len(records) - 1  # the campaign ends with its third E_p
     for k in rejected[:-1]:
-        assert outcomes[k + 1] == gd.RESPAWNED, outcomes
+        assert outcomes[k + 1] == Outcome.RESPAWNED, outcomes
         assert records[k + 1].reason.startswith("re-drop"), records[k + 1].reason
-    e_p = [r for r in records if r.outcome == gd.PLANNER_COLLISION]
+    e_p = [r for r in records if r.outcome == Outcome.PLANNER_COLLISION]
     assert all(0 <= r.rejected < 20 and r.pose_valid and r.density > 0 for r in e_p)
     xy = np.array([[r.object_perceived.position.x, r.object_perceived.position.y] for r in e_p])
     gaps_mm = 1000 * np.linalg.norm(xy[:, None] - xy[None], axis=2)[np.triu_indices(3, 1)]
@@ -184,9 +186,9 @@ def test_best_achievable_re_drops_the_object_after_a_rejected_draw(tmp_path: Pat
 def test_step_failures_are_outcomes_the_accounting_knows() -> None:
     """A timed-out or failed step ends the trial with an outcome eq. 17's accounting knows (a
     timeout once crashed a campaign in next_start)."""
-    from grasp_density import grasp_drop as gd
-    from regrasp_cell.nodes.grasp_drop_runner import GraspDropRunner, StepFailed
+    from grasp_density.grasp_drop.trials import GraspDropTrials
+    from regrasp_cell.nodes.grasp_drop_runner import GraspDropRunner
 
-    for outcome in (GraspDropRunner.timeout_outcome, StepFailed("step").outcome):
+    for outcome in (GraspDropRunner.timeout_outcome, GraspDropTrials.failure_outcome):
         gd.error_class(outcome)
         assert gd.next_start("best", outcome, redrop_best_rejections=True) == gd.Start.ESTIMATE

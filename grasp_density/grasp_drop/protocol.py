@@ -1,8 +1,6 @@
-"""Grasp-and-drop trials of paper 001, section 5.1: FSM table, error accounting, protocol.
+"""Grasp-and-drop accounting and protocol of paper 001, section 5.1: no ROS.
 
-Core, no ROS. The trial runner node (`regrasp_cell.nodes.grasp_drop_runner`) executes the
-transition table `GRASP_DROP_TRANSITIONS` with `regrasp_cell.fsm.Machine` and decides with the
-functions here:
+The cell's trial logic (`grasp_density.grasp_drop.trials`) decides with the functions here:
 
 - error accounting (5.1-5.2): every trial ends with an outcome; `error_class` maps it to
   s (success), e_r (E_r: collision on approach or close, empty gripper, drop during the lift),
@@ -31,42 +29,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from regrasp_cell.fsm.machine import Machine, Transition
+from grasp_density.grasp_drop.records import (
+    ERROR_CLASS,
+    MODES,
+    OUTCOMES,
+    ErrorClass,
+    Mode,
+    Outcome,
+)
 from regrasp_cell.geometry import HandCollisionChecker, HandModel, top_down_hand
 
-# ----------------------------------------------------------------------------- outcomes
-SUCCESS = "success"
-EMPTY = "empty"
-COLLISION = "collision"
-DROPPED = "dropped"
-PLANNER_COLLISION = "planner_collision"
-UNREACHABLE = "unreachable"
-NO_PATH = "no_path"
-POSE_FAILED = "pose_failed"
-RESPAWNED = "respawned"
-FAILED = "failed"
 
-ERROR_CLASS = {
-    SUCCESS: "s",
-    EMPTY: "e_r",
-    COLLISION: "e_r",
-    DROPPED: "e_r",
-    PLANNER_COLLISION: "e_p",
-}
-"""Outcome -> counted class; outcomes not listed are logged but not counted (section 5.1)."""
-
-OUTCOMES = (SUCCESS, EMPTY, COLLISION, DROPPED, PLANNER_COLLISION, UNREACHABLE, NO_PATH,
-            POSE_FAILED, RESPAWNED, FAILED)
-MODES = ("initial", "demo", "empirical", "best")
-"""Density a trial's grasp comes from: edge-based initial h, demonstration-based initial,
-empirical (random samples), best achievable (5.2)."""
-
-
-def error_class(outcome: str) -> str:
+def error_class(outcome: str) -> ErrorClass:
     """s, e_r, e_p or "" (not counted) of a trial outcome; ValueError for an unknown one."""
     if outcome not in OUTCOMES:
         raise ValueError(f"outcome: expected one of {', '.join(OUTCOMES)}, got {outcome!r}")
-    return ERROR_CLASS.get(outcome, "")
+    return ERROR_CLASS.get(Outcome(outcome), ErrorClass.NONE)
 
 
 @dataclass(frozen=True)
@@ -95,8 +73,8 @@ class Counts:
     def add(self, outcome: str) -> Counts:
         cls = error_class(outcome)
         return Counts(
-            self.s + (cls == "s"), self.e_r + (cls == "e_r"), self.e_p + (cls == "e_p"),
-            self.uncounted + (cls == ""),
+            self.s + (cls is ErrorClass.S), self.e_r + (cls is ErrorClass.E_R),
+            self.e_p + (cls is ErrorClass.E_P), self.uncounted + (cls is ErrorClass.NONE),
         )
 
 
@@ -115,7 +93,7 @@ class Phase:
     trials (s + e_r + e_p), or `max_attempts` trials of any outcome, are recorded."""
 
     object: str
-    mode: str
+    mode: Mode
     target: int
     max_attempts: int
 
@@ -142,13 +120,13 @@ def protocol(
         raise ValueError("objects: expected at least one object")
     if attempts_factor < 1:
         raise ValueError(f"attempts_factor: expected >= 1, got {attempts_factor}")
-    modes = [m for m in MODES if with_demo or m != "demo"]
+    modes = [m for m in Mode if with_demo or m is not Mode.DEMO]
     phases = []
     for name in objects:
         for mode in modes:
             target = int(trials.get(mode, 0))
             if target < 0:
-                raise ValueError(f"trials[{mode!r}]: expected >= 0, got {target}")
+                raise ValueError(f"trials['{mode}']: expected >= 0, got {target}")
             if target:
                 phases.append(Phase(name, mode, target, max(target, math.ceil(
                     attempts_factor * target))))
@@ -178,7 +156,7 @@ def locate(phases: Sequence[Phase], outcomes: Sequence[str]) -> Position:
     def settle() -> None:
         nonlocal k, counts
         while k < len(phases) and (phases[k].done(counts) or _unfittable(phases[k], initial_s)):
-            if phases[k].mode == "initial":
+            if phases[k].mode is Mode.INITIAL:
                 initial_s[phases[k].object] = counts.s
             k, counts = k + 1, Counts()
 
@@ -193,7 +171,7 @@ def locate(phases: Sequence[Phase], outcomes: Sequence[str]) -> Position:
 
 
 def _unfittable(phase: Phase, initial_s: dict[str, int]) -> bool:
-    return phase.mode in ("empirical", "best") and initial_s.get(phase.object, 1) == 0
+    return phase.mode in (Mode.EMPIRICAL, Mode.BEST) and initial_s.get(phase.object, 1) == 0
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -274,7 +252,7 @@ class Choice:
     one recorded with the trial's outcome (E_p, or unreachable with `index` -1)."""
 
     index: int
-    outcome: str
+    outcome: str  # "" for the grasp to execute, else the trial's Outcome
     rejected: int  # candidates of higher density, rejected (no IK solution, or E_p) before it
     submitted: tuple[int, ...]  # candidates given to the planner's collision check, in order
     check: PlanCheck | None
@@ -307,8 +285,8 @@ def choose_grasp(densities: Sequence[float], reachable: Sequence[bool],
             return Choice(k, "", rank[k], tuple(submitted), verdict)
         first = first or (k, verdict)
     if first is None:
-        return Choice(-1, UNREACHABLE, len(d), (), None)
-    return Choice(first[0], PLANNER_COLLISION, rank[first[0]], tuple(submitted), first[1])
+        return Choice(-1, Outcome.UNREACHABLE, len(d), (), None)
+    return Choice(first[0], Outcome.PLANNER_COLLISION, rank[first[0]], tuple(submitted), first[1])
 
 
 class Start(enum.Enum):
@@ -332,103 +310,8 @@ def next_start(mode: str, outcome: str, *, redrop_best_rejections: bool) -> Star
     error_class(outcome)
     if mode not in MODES:
         raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
-    if outcome not in (PLANNER_COLLISION, UNREACHABLE):
+    if outcome not in (Outcome.PLANNER_COLLISION, Outcome.UNREACHABLE):
         return Start.ESTIMATE
-    if mode == "best" and redrop_best_rejections:
+    if mode == Mode.BEST and redrop_best_rejections:
         return Start.REDROP
     return Start.SAME_POSE
-
-
-# ----------------------------------------------------------------------------- the FSM
-class State(enum.Enum):
-    IDLE = enum.auto()
-    BEGIN_TRIAL = enum.auto()
-    PREPARE_PHASE = enum.auto()
-    ESTIMATE_POSE = enum.auto()
-    RESPAWN = enum.auto()
-    PRODUCE_GRASP = enum.auto()
-    PLAN = enum.auto()
-    APPROACH = enum.auto()
-    CLOSE = enum.auto()
-    LIFT = enum.auto()
-    DROP = enum.auto()
-    RELEASE = enum.auto()
-    RECORD = enum.auto()
-    RECOVER = enum.auto()
-    FINISHED = enum.auto()
-
-
-class Trigger(enum.Enum):
-    START = enum.auto()
-    DONE = enum.auto()
-    NEW_PHASE = enum.auto()
-    READY = enum.auto()
-    NEED_POSE = enum.auto()
-    HAVE_POSE = enum.auto()
-    REDROP = enum.auto()
-    FOUND = enum.auto()
-    NOT_FOUND = enum.auto()
-    LEFT_WORKSPACE = enum.auto()
-    RESPAWNED = enum.auto()
-    GRASP = enum.auto()
-    FEASIBLE = enum.auto()
-    PLANNER_COLLISION = enum.auto()
-    UNREACHABLE = enum.auto()
-    REACHED = enum.auto()
-    COLLIDED = enum.auto()
-    NO_PATH = enum.auto()
-    HELD = enum.auto()
-    EMPTY = enum.auto()
-    DROPPED = enum.auto()
-    AT_DROP = enum.auto()
-    RELEASED = enum.auto()
-    NEXT = enum.auto()
-    FAILED = enum.auto()
-    RECOVERED = enum.auto()
-    ABORT = enum.auto()
-
-
-_S, _T = State, Trigger
-_FAILING = (_S.BEGIN_TRIAL, _S.PREPARE_PHASE, _S.ESTIMATE_POSE, _S.RESPAWN, _S.PRODUCE_GRASP,
-            _S.PLAN, _S.APPROACH, _S.CLOSE, _S.LIFT, _S.DROP, _S.RELEASE)
-_ROWS = (
-    (_S.IDLE, _T.START, _S.BEGIN_TRIAL),
-    (_S.BEGIN_TRIAL, _T.DONE, _S.FINISHED),
-    (_S.BEGIN_TRIAL, _T.NEW_PHASE, _S.PREPARE_PHASE),
-    (_S.BEGIN_TRIAL, _T.NEED_POSE, _S.ESTIMATE_POSE),          # i: after a physical attempt
-    (_S.BEGIN_TRIAL, _T.HAVE_POSE, _S.PRODUCE_GRASP),          # ii: the object did not move
-    (_S.BEGIN_TRIAL, _T.REDROP, _S.RESPAWN),                   # best achievable rejected: new pose
-    (_S.PREPARE_PHASE, _T.READY, _S.ESTIMATE_POSE),
-    (_S.ESTIMATE_POSE, _T.FOUND, _S.PRODUCE_GRASP),
-    (_S.ESTIMATE_POSE, _T.NOT_FOUND, _S.RECORD),               # pose failure: not counted
-    (_S.ESTIMATE_POSE, _T.LEFT_WORKSPACE, _S.RESPAWN),
-    (_S.RESPAWN, _T.RESPAWNED, _S.RECORD),                     # logged, not counted
-    (_S.PRODUCE_GRASP, _T.GRASP, _S.PLAN),                     # ii
-    (_S.PLAN, _T.FEASIBLE, _S.APPROACH),                       # iii
-    (_S.PLAN, _T.PLANNER_COLLISION, _S.RECORD),                # E_p
-    (_S.PLAN, _T.UNREACHABLE, _S.RECORD),                      # no IK: not counted
-    (_S.APPROACH, _T.REACHED, _S.CLOSE),                       # iv
-    (_S.APPROACH, _T.COLLIDED, _S.RECOVER),                    # E_r
-    (_S.APPROACH, _T.NO_PATH, _S.RECOVER),                     # not counted
-    (_S.CLOSE, _T.HELD, _S.LIFT),                              # v
-    (_S.CLOSE, _T.EMPTY, _S.RECOVER),                          # E_r
-    (_S.LIFT, _T.HELD, _S.DROP),                               # vi
-    (_S.LIFT, _T.DROPPED, _S.RECOVER),                         # E_r
-    (_S.LIFT, _T.COLLIDED, _S.RECOVER),                        # E_r
-    (_S.LIFT, _T.NO_PATH, _S.RECOVER),                         # no IK for the lift: not counted
-    (_S.DROP, _T.AT_DROP, _S.RELEASE),                         # vii
-    (_S.RELEASE, _T.RELEASED, _S.RECORD),
-    *((s, _T.FAILED, _S.RECOVER) for s in _FAILING),
-    (_S.RECOVER, _T.RECOVERED, _S.RECORD),
-    (_S.RECOVER, _T.FAILED, _S.RECORD),
-    (_S.RECORD, _T.NEXT, _S.BEGIN_TRIAL),
-    (_S.RECORD, _T.ABORT, _S.FINISHED),
-)
-GRASP_DROP_TRANSITIONS: tuple[Transition[State, Trigger], ...] = tuple(
-    Transition(*row) for row in _ROWS
-)
-"""The runner's state machine as data (docs/grasp_drop.md renders it)."""
-
-
-def grasp_drop_machine() -> Machine[State, Trigger]:
-    return Machine(GRASP_DROP_TRANSITIONS, State.IDLE)
