@@ -50,11 +50,8 @@ from grasp_density.grasp_drop.protocol import (
 )
 from grasp_density.grasp_drop.records import GraspDropTrialRecord, Mode, Outcome
 from regrasp_cell.campaign import (
-    Arm,
-    Clock,
     EstimateFailure,
     EstimateQuery,
-    Gripper,
     GripperAction,
     GripperCode,
     GripperRequest,
@@ -63,16 +60,21 @@ from regrasp_cell.campaign import (
     MoveCode,
     MoveRequest,
     MoveResult,
-    PointCameras,
-    PoseEstimator,
-    Reachability,
     Roles,
     StepFailed,
     Trial,
-    World,
     param,
 )
 from regrasp_cell.campaign.config import CampaignConfig
+from regrasp_cell.campaign.ports import (
+    Arm,
+    Clock,
+    Gripper,
+    PointCameras,
+    PoseEstimator,
+    Reachability,
+    World,
+)
 from regrasp_cell.fsm.machine import Machine, Transition
 from regrasp_cell.geometry import lifted, retreat, top_down_hand
 from regrasp_cell.sim.objects import model_points
@@ -82,52 +84,17 @@ SPAWN_HEIGHT_FRACTION = 0.5  # a respawned object falls from this fraction of dr
 SEED_RANGE = 2**31  # the respawn orientation's seed is drawn below this
 
 
-class State(enum.Enum):
-    IDLE = enum.auto()
-    BEGIN_TRIAL = enum.auto()
-    PREPARE_PHASE = enum.auto()
-    ESTIMATE_POSE = enum.auto()
-    RESPAWN = enum.auto()
-    PRODUCE_GRASP = enum.auto()
-    PLAN = enum.auto()
-    APPROACH = enum.auto()
-    CLOSE = enum.auto()
-    LIFT = enum.auto()
-    DROP = enum.auto()
-    RELEASE = enum.auto()
-    RECORD = enum.auto()
-    RECOVER = enum.auto()
-    FINISHED = enum.auto()
+State = enum.Enum("State", [
+    "IDLE", "BEGIN_TRIAL", "PREPARE_PHASE", "ESTIMATE_POSE", "RESPAWN", "PRODUCE_GRASP", "PLAN",
+    "APPROACH", "CLOSE", "LIFT", "DROP", "RELEASE", "RECORD", "RECOVER", "FINISHED"])
+"""The states of a trial (steps i-vii of 5.1 and the campaign's own)."""
 
-
-class Trigger(enum.Enum):
-    START = enum.auto()
-    DONE = enum.auto()
-    NEW_PHASE = enum.auto()
-    READY = enum.auto()
-    NEED_POSE = enum.auto()
-    HAVE_POSE = enum.auto()
-    REDROP = enum.auto()
-    FOUND = enum.auto()
-    NOT_FOUND = enum.auto()
-    LEFT_WORKSPACE = enum.auto()
-    RESPAWNED = enum.auto()
-    GRASP = enum.auto()
-    FEASIBLE = enum.auto()
-    PLANNER_COLLISION = enum.auto()
-    UNREACHABLE = enum.auto()
-    REACHED = enum.auto()
-    COLLIDED = enum.auto()
-    NO_PATH = enum.auto()
-    HELD = enum.auto()
-    EMPTY = enum.auto()
-    DROPPED = enum.auto()
-    AT_DROP = enum.auto()
-    RELEASED = enum.auto()
-    NEXT = enum.auto()
-    FAILED = enum.auto()
-    RECOVERED = enum.auto()
-    ABORT = enum.auto()
+Trigger = enum.Enum("Trigger", [
+    "START", "DONE", "NEW_PHASE", "READY", "NEED_POSE", "HAVE_POSE", "REDROP", "FOUND",
+    "NOT_FOUND", "LEFT_WORKSPACE", "RESPAWNED", "GRASP", "FEASIBLE", "PLANNER_COLLISION",
+    "UNREACHABLE", "REACHED", "COLLIDED", "NO_PATH", "HELD", "EMPTY", "DROPPED", "AT_DROP",
+    "RELEASED", "NEXT", "FAILED", "RECOVERED", "ABORT"])
+"""What a state handler ends with: the transition to take."""
 
 
 _S, _T = State, Trigger
@@ -308,6 +275,12 @@ class DemoGrasps:
     grasps: Any = None
 
 
+class RecordSink(Protocol):
+    """The recorder's /grasp_drop/trials."""
+
+    def publish(self, record: GraspDropTrialRecord) -> None: ...
+
+
 class DensityServer(Protocol):
     """The grasp density server: this campaign's densities by name (saved in its folder)."""
 
@@ -350,14 +323,11 @@ class RecorderIndex(Protocol):
         ...
 
 
-class TrialRecords(Protocol):
-    """Where the cell's trial records go (the recorder's /grasp_drop/trials)."""
-
-    def publish(self, record: GraspDropTrialRecord) -> None: ...
-
-
 @dataclass(frozen=True)
 class GraspDropPorts:
+    """What the cell's trials await; `records.publish` takes each trial's record."""
+
+    records: RecordSink
     clock: Clock
     arm: Arm
     gripper: Gripper
@@ -368,7 +338,6 @@ class GraspDropPorts:
     density: DensityServer
     demo_planner: DemoPlanner
     recorder: RecorderIndex
-    records: TrialRecords
 
 
 @dataclass
@@ -590,11 +559,12 @@ class GraspDropTrials:
 
     # ------------------------------------------------------------------ state handlers
     async def _begin_trial(self) -> tuple[Trigger, str]:
-        if self.trial is None:
+        trial = self.trial
+        if trial is None:
             return Trigger.DONE, f"all {len(self.phases)} phases done"
         if self.config.randomize_world:
-            self.trial.hidden_params = await self.ports.world.randomize(
-                self.trial.seed, "randomize the world")
+            world = self.ports.world
+            trial.hidden_params = await world.randomize(trial.seed, "randomize the world")
         if self.prepared_phase != self.position.phase:
             return Trigger.NEW_PHASE, f"phase {self.position.phase}: {self.phase}"
         if self.redrop_pending:
@@ -801,12 +771,8 @@ class GraspDropTrials:
     async def _close(self) -> tuple[Trigger, str]:
         trial = self._need_trial()
         result = await self._gripper(GripperAction.CLOSE, "close")
-        trial.finger_gap_m = float(result.gap_m)
-        if not result.object_held:
-            trial.outcome = Outcome.EMPTY
-            trial.reason = f"gap {result.gap_m * 1000:.1f} mm after close"
-            return Trigger.EMPTY, f"E_r: {trial.reason}"
-        return Trigger.HELD, f"closed on the object, gap {result.gap_m * 1000:.1f} mm (v)"
+        return self._held_test(trial, result.gap_m, result.object_held, "close", (
+            Outcome.EMPTY, Trigger.EMPTY), "closed on the object, gap {gap} mm (v)")
 
     async def _lift(self) -> tuple[Trigger, str]:
         trial = self._need_trial()
@@ -816,12 +782,20 @@ class GraspDropTrials:
         if failure is not None:
             return failure
         state = await self.ports.gripper.fresh_state()
-        trial.finger_gap_m = float(state.gap_m)
-        if not state.object_held:
-            trial.outcome = Outcome.DROPPED
-            trial.reason = f"gap {state.gap_m * 1000:.1f} mm after the lift"
-            return Trigger.DROPPED, f"E_r: {trial.reason}"
-        return Trigger.HELD, f"object lifted, gap {state.gap_m * 1000:.1f} mm (vi)"
+        return self._held_test(trial, state.gap_m, state.object_held, "the lift", (
+            Outcome.DROPPED, Trigger.DROPPED), "object lifted, gap {gap} mm (vi)")
+
+    @staticmethod
+    def _held_test(trial: GraspDropTrial, gap_m: float, held: bool, after: str,
+                   lost: tuple[Outcome, Trigger], held_reason: str) -> tuple[Trigger, str]:
+        """The finger gap after a close or a lift: HELD, or the E_r `lost` (outcome, trigger)."""
+        trial.finger_gap_m = float(gap_m)
+        gap = f"{gap_m * 1000:.1f}"
+        if not held:
+            trial.outcome, trigger = lost
+            trial.reason = f"gap {gap} mm after {after}"
+            return trigger, f"E_r: {trial.reason}"
+        return Trigger.HELD, held_reason.format(gap=gap)
 
     async def _drop(self) -> tuple[Trigger, str]:
         trial, cfg = self._need_trial(), self.config
