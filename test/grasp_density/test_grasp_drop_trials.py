@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -317,3 +318,9 @@ def test_fsm_re_drops_after_a_rejected_best_achievable_trial():
     m.fire(T.NEED_POSE)  # after the re-drop the pose is estimated again (step i)
     assert m.state is gd.trials.State.ESTIMATE_POSE
     assert "BEGIN_TRIAL --> RESPAWN: REDROP" in m.to_mermaid()
+
+
+def test_the_docs_show_the_machine() -> None:
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "grasp_drop.md").read_text()
+    block = doc.split("```mermaid\n", 1)[1].split("```", 1)[0]
+    assert block == grasp_drop_machine().to_mermaid()
