@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from regrasp_cell.campaign.errors import FAULT_OUTCOME
+
 
 class Method(enum.StrEnum):
     """The grasp planners compared on the same placements."""
@@ -26,6 +28,7 @@ class Outcome(enum.StrEnum):
     PERCEPTION_FAILED = "perception_failed"
     EXECUTION_FAILED = "execution_failed"
     TIMEOUT = "timeout"
+    FAULT = FAULT_OUTCOME  # a fault of the cell ended the trial (never counted or fitted)
 
 
 @dataclass(frozen=True)

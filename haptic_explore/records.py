@@ -12,6 +12,7 @@ import numpy as np
 
 from haptic_explore.protocol import Placement
 from haptic_explore.stability import LiftOutcome, StabilitySummary
+from regrasp_cell.campaign.errors import FAULT_OUTCOME
 from regrasp_cell.campaign.ports import QuatPose, TactileReading
 
 
@@ -24,6 +25,7 @@ class Outcome(enum.StrEnum):
     HAND_FAILED = "hand_failed"
     DETECTION_FAILED = "detection_failed"
     APPROACH_FAILED = "approach_failed"
+    FAULT = FAULT_OUTCOME  # a fault of the cell ended the trial (never counted or fitted)
 
 
 REPORTED_OUTCOMES = frozenset({Outcome.COMPLETED})

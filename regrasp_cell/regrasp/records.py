@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from regrasp_cell.campaign.errors import FAULT_OUTCOME
+
 
 class Condition(enum.IntEnum):
     """The two rows of Table I (RegraspTrial's condition constants)."""
@@ -30,6 +32,7 @@ class Outcome(enum.StrEnum):
     GRIPPER_FAILED = "gripper_failed"
     PICK_FAILED = "pick_failed"
     REFILL_FAILED = "refill_failed"
+    FAULT = FAULT_OUTCOME  # a fault of the cell ended the trial (never counted or fitted)
 
 
 USABLE_OUTCOMES = frozenset({Outcome.GRASPED, Outcome.ON_PLATFORM, Outcome.LOST,

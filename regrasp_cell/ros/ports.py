@@ -53,6 +53,7 @@ from regrasp_cell.campaign import (
     TactileReading,
 )
 from regrasp_cell.ros.conversions import (
+    cloud_from_points,
     matrix_from_pose,
     ns_from_stamp,
     point_from_vector,
@@ -212,7 +213,10 @@ class RosPoseEstimator:
             request.hand_pose = pose_stamped(query.T_world_hand, "world",
                                              self._node.get_clock().now().to_msg())
             request.finger_gap_m = float(query.finger_gap_m)
-        if query.cloud is not None:
+        if isinstance(query.cloud, np.ndarray):
+            request.cloud = cloud_from_points(query.cloud.astype(np.float32), "world",
+                                              self._node.get_clock().now().to_msg())
+        elif query.cloud is not None:
             request.cloud = query.cloud
         answer = await self._node._service_answer(self.client, request, what, self._timeout_s)
         return PoseEstimate(

@@ -10,7 +10,8 @@ PLAIN_MODULES = ("regrasp_cell.campaign", "regrasp_cell.regrasp.trials",
                  "haptic_explore.trials", "haptic_explore.records",
                  "regrasp_cell.testing.fake_haptic",
                  "box_grasping.trials", "box_grasping.records",
-                 "regrasp_cell.testing.fake_expert")
+                 "regrasp_cell.testing.fake_expert",
+                 "grasp_density.grasp_drop.trials", "regrasp_cell.testing.fake_grasp_drop")
 
 
 def test_engine_trials_and_fakes_import_without_rclpy() -> None:
