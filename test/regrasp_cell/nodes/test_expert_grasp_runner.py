@@ -18,6 +18,7 @@ import pytest
 from box_grasping.candidates import face_frame, pose_from_vector, tree_input
 from box_grasping.demonstrations import Demonstration, protocol
 from box_grasping.expert_tree import ExpertTree
+from box_grasping.records import Outcome
 from box_grasping.sim_demonstrator import DemonstratorConfig, aimed_face_pose
 from regrasp_cell.bagio import read_campaign
 from regrasp_cell.ros.conversions import points_from_cloud
@@ -25,8 +26,7 @@ from regrasp_cell.ros.conversions import points_from_cloud
 pytestmark = [pytest.mark.ros, pytest.mark.campaign]
 
 REPO = Path(__file__).resolve().parents[3]
-OUTCOMES = {"success", "dropped", "plan_failed", "perception_failed", "execution_failed",
-            "timeout"}
+OUTCOMES = {str(outcome) for outcome in Outcome}
 
 
 def _policy_tree(path: Path) -> None:
