@@ -45,6 +45,10 @@ class CampaignConfig:
     clock_stall_s: float = param(
         3.0, "a wait on the cell clock (simulated under use_sim_time) that sees the clock stand "
         "still, or the server it waits for gone, this many wall seconds is a fault")
+    command_retries: int = param(
+        1, "a driver command answered as done that did not take effect (the gap did not "
+        "change, the arm did not reach, the capture returned no points) is sent again this "
+        "many times, then the trial ends as a fault")
     status_period_s: float = param(1.0, "CellStatus period (wall s)")
     show_progress: bool = param(True, "progress bar on stderr")
     exit_when_done: bool = param(True, "end the process when the campaign has ended")
@@ -57,6 +61,9 @@ class CampaignConfig:
         for name in ("max_consecutive_failures", "max_consecutive_faults"):
             if getattr(self, name) < 1:
                 raise ValueError(f"parameter '{name}' must be >= 1, got {getattr(self, name)}")
+        if self.command_retries < 0:
+            raise ValueError(f"parameter 'command_retries' must be >= 0, got "
+                             f"{self.command_retries}")
 
     def campaign_settings(self) -> CampaignSettings:
         return CampaignSettings(self.cell, self.campaign, self.max_consecutive_failures,

@@ -344,6 +344,7 @@ class TactileHandRequest:
 class TactileHandResult:
     code: TactileHandCode
     message: str
+    state: TactileReading | None = None  # the hand as the command ended, when the driver says
 
 
 @dataclass(frozen=True)

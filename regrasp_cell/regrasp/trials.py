@@ -41,6 +41,7 @@ from regrasp_cell.campaign import (
     Handler,
     MoveCode,
     MoveRequest,
+    MoveResult,
     PoseEstimator,
     Roles,
     StepFailed,
@@ -49,6 +50,14 @@ from regrasp_cell.campaign import (
     param,
 )
 from regrasp_cell.campaign.config import CampaignConfig
+from regrasp_cell.campaign.effects import (
+    ARM_DRIVER,
+    GRIPPER_DRIVER,
+    Effect,
+    effective,
+    gripper_effect,
+    move_effect,
+)
 from regrasp_cell.fsm.machine import Machine, Transition
 from regrasp_cell.geometry import lifted, retreat, top_down_hand
 from regrasp_cell.perception.state import regrasp_state
@@ -478,28 +487,48 @@ class RegraspTrials:
         if transit:
             speed = cfg.transit_speed_m_s or speed
             angular_speed = cfg.transit_angular_speed_rad_s
-        result = await self.ports.arm.move(MoveRequest(
+        request = MoveRequest(
             T_world_hand=T_world_hand, linear=True, speed_m_s=float(speed),
-            angular_speed_rad_s=float(angular_speed), timeout_s=float(cfg.move_timeout_s)),
-            f"move to {what}")
-        if result.code is not MoveCode.SUCCEEDED:
-            raise StepFailed(f"move to {what}: {result.code.name} {result.message}".strip(),
-                             Outcome.MOVE_FAILED)
+            angular_speed_rad_s=float(angular_speed), timeout_s=float(cfg.move_timeout_s))
+
+        async def attempt() -> tuple[MoveResult, Effect]:
+            result = await self.ports.arm.move(request, f"move to {what}")
+            if result.code is not MoveCode.SUCCEEDED:
+                raise StepFailed(f"move to {what}: {result.code.name} {result.message}".strip(),
+                                 Outcome.MOVE_FAILED)
+            reached = result.T_world_hand
+            return result, move_effect(T_world_hand, self.ports.arm.tool_pose()
+                                       if reached is None else reached)
+
+        result = await effective(attempt, retries=cfg.command_retries, driver=ARM_DRIVER,
+                                 command=f"move to {what}")
         # the driver's pose at the end of the move; the published tool pose may lag behind
         self._T_world_hand = result.T_world_hand
 
     async def _gripper(self, action: GripperAction, what: str, *,
                        speed_m_s: float = 0.0) -> GripperResult:
         width_m = 0.0 if action is GripperAction.CLOSE else OPEN_WIDTH_M
-        result = await self.ports.gripper.command(
-            GripperRequest(action, width_m=width_m, speed_m_s=float(speed_m_s)), what)
-        # a close whose fingers were still creeping at the driver's time limit (pushing the cube
-        # along the platform) is not a failure: lifting and the held test decide
-        timed_out_closing = action is GripperAction.CLOSE and result.code is GripperCode.TIMEOUT
-        if result.code is not GripperCode.SUCCEEDED and not timed_out_closing:
-            raise StepFailed(f"{what}: code {int(result.code)} {result.message}".strip(),
-                             Outcome.GRIPPER_FAILED)
-        return result
+        request = GripperRequest(action, width_m=width_m, speed_m_s=float(speed_m_s))
+        latest = self.ports.gripper.latest_state()
+        gap_before_m = None if latest is None else latest.gap_m
+
+        async def attempt() -> tuple[GripperResult, Effect]:
+            nonlocal gap_before_m
+            result = await self.ports.gripper.command(request, what)
+            # a close whose fingers were still creeping at the driver's time limit (pushing the
+            # cube along the platform) is not a failure: lifting and the held test decide
+            timed_out_closing = (action is GripperAction.CLOSE
+                                 and result.code is GripperCode.TIMEOUT)
+            if result.code is not GripperCode.SUCCEEDED and not timed_out_closing:
+                raise StepFailed(f"{what}: code {int(result.code)} {result.message}".strip(),
+                                 Outcome.GRIPPER_FAILED)
+            effect = gripper_effect(action, gap_before_m, result, OPEN_WIDTH_M)
+            gap_before_m = result.gap_m
+            return result, effect
+
+        return await effective(attempt, retries=self.config.command_retries,
+                               driver=GRIPPER_DRIVER,
+                               command=f"{action.name.lower()} ({what})")
 
     async def _fresh_gripper_state(self) -> GripperReading:
         return await self.ports.gripper.fresh_state()

@@ -373,7 +373,8 @@ class RosTactileHand:
         result = await node._action_result(
             self.client, goal, what, request.timeout_s + self._answer_grace_s,
             goal_timeout_s=self._goal_timeout_s, rejected_outcome=self._rejected_outcome)
-        return TactileHandResult(_code(TactileHandCode, result.code, what), result.message)
+        return TactileHandResult(_code(TactileHandCode, result.code, what), result.message,
+                                 tactile_reading(result.tactile))
 
 class RosWorldSetup(RosWorld):
     """RosWorld and the world's rebuild (/sim_world/reset)."""

@@ -8,7 +8,7 @@ hand with scripted outcomes); what the trial logic asked for is kept for the tes
 (`FakeArm.requests`, `FakeGripper.requests`, `FakeCampaignLog.events`, ...). Faults are
 scripted per port: `FakeArm.failures` (codes the next moves end with), `FakeArm.gone`
 (moves that find the driver gone: a Fault), `FakeGripper.ignored`
-(commands answered SUCCEEDED that do nothing), `FakeEstimator` via the world's
+(commands answered SUCCEEDED that do nothing, those `ignore_when` picks), `FakeEstimator` via the world's
 `estimate_failures`, `FakeWorld.refuse` (services answering success=false).
 """
 
@@ -140,6 +140,8 @@ class FakeGripper:
         self.world = world
         self.clock = clock
         self.ignored = 0  # the next this many commands answer SUCCEEDED and do nothing
+        self.ignore_when: Callable[[FakeWorld, GripperRequest], bool] = (
+            lambda world, request: True)  # which commands `ignored` counts
         self.close_timeouts = 0  # the next closes answer TIMEOUT (fingers still creeping)
         self.requests: list[tuple[GripperRequest, bool]] = []  # (request, cube held)
 
@@ -156,7 +158,7 @@ class FakeGripper:
         self.clock.advance(GRIP_S)
         await asyncio.sleep(0)
         code = GripperCode.SUCCEEDED
-        if self.ignored > 0:
+        if self.ignored > 0 and self.ignore_when(self.world, request):
             self.ignored -= 1
         elif request.action is GripperAction.OPEN:
             self.world.open()

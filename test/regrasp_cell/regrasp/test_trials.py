@@ -11,7 +11,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from regrasp_cell.campaign import FAULT_OUTCOME, CampaignResult, CampaignRunner, EventKind, MoveCode
+from regrasp_cell.campaign import (
+    FAULT_OUTCOME,
+    CampaignResult,
+    CampaignRunner,
+    EventKind,
+    GripperAction,
+    GripperRequest,
+    MoveCode,
+)
 from regrasp_cell.regrasp.records import USABLE_OUTCOMES, Condition, Outcome
 from regrasp_cell.regrasp.trials import RegraspConfig, RegraspPorts, RegraspTrials
 from regrasp_cell.sim.scene import SceneConfig
@@ -26,6 +34,12 @@ from regrasp_cell.testing.fake_ports import (
     FakeWorldPorts,
 )
 from regrasp_cell.testing.fake_world import FakeWorld
+
+
+def _regrasp_close(world: FakeWorld, request: GripperRequest) -> bool:
+    """A close at the platform with the hand empty: the regrasp's close."""
+    return (request.action is GripperAction.CLOSE and world.held is None
+            and world._near_platform())
 
 
 @dataclass
@@ -167,3 +181,32 @@ def test_faults_in_a_row_end_the_campaign_naming_the_fault() -> None:
     result = cell.run(10, max_consecutive_faults=2)
     assert not result.complete and result.trials_done == 2
     assert result.reason.startswith("2 faults in a row: ") and "gone" in result.reason
+
+
+def test_an_ignored_close_is_sent_again_and_the_trial_goes_on() -> None:
+    cell = fake_cell(seed=8)
+    cell.world.regrasp_script.extend(["grasp"] * 2)
+    cell.gripper.ignored, cell.gripper.ignore_when = 1, _regrasp_close
+    result = cell.run(2)
+    assert result.complete and result.outcomes == {"grasped": 2}
+    actions = [request.action for request, _ in cell.gripper.requests]
+    # the queue pick's close, trial 0's ignored close and its retry, trial 1's close
+    assert actions.count(GripperAction.CLOSE) == 4
+    first = actions.index(GripperAction.CLOSE, actions.index(GripperAction.CLOSE) + 1)
+    assert actions[first + 1] is GripperAction.CLOSE
+
+
+def test_a_close_that_never_takes_effect_is_a_fault_never_an_outcome() -> None:
+    cell = fake_cell(seed=8)
+    cell.world.regrasp_script.extend(["grasp"] * 3)
+    cell.gripper.ignored, cell.gripper.ignore_when = 1000, _regrasp_close
+    result = cell.run(3, command_retries=2)
+    records = cell.records.records
+    assert [r.outcome for r in records] == [FAULT_OUTCOME, FAULT_OUTCOME]
+    assert not result.complete and result.reason.startswith("2 faults in a row")
+    assert records[0].reason == (
+        "gripper_driver: close (close at regrasp) had no effect (gap 80.0 mm before and after)")
+    assert not any(r.outcome in (Outcome.ON_PLATFORM, Outcome.LOST) for r in records)
+    assert not any(r.grasped for r in records)
+    closes = [r for r, _ in cell.gripper.requests if r.action is GripperAction.CLOSE]
+    assert len(closes) == 1 + 2 * 3  # the queue pick, then 1 + 2 retries in each trial
