@@ -55,7 +55,9 @@ from regrasp_cell.campaign import (
     Handler,
     MoveCode,
     MoveRequest,
+    MoveResult,
     PointCameras,
+    PointCapture,
     QuatPose,
     Reachability,
     Roles,
@@ -66,6 +68,17 @@ from regrasp_cell.campaign import (
     param,
 )
 from regrasp_cell.campaign.config import CampaignConfig
+from regrasp_cell.campaign.effects import (
+    ARM_DRIVER,
+    CAMERAS,
+    GRIPPER_DRIVER,
+    Effect,
+    capture_effect,
+    effective,
+    gripper_command,
+    gripper_effect,
+    move_effect,
+)
 from regrasp_cell.fsm.machine import Machine, Transition
 from regrasp_cell.sim.objects import object_names
 
@@ -396,22 +409,43 @@ class ExpertTrials:
                        linear: bool = True) -> None:
         cfg = self.config
         # the driver ends the move at move_timeout_s; its port waits a little longer
-        result = await self.ports.arm.move(MoveRequest(
-            T_world_hand=T, linear=linear, speed_m_s=float(speed_m_s or cfg.speed_m_s),
-            timeout_s=float(cfg.move_timeout_s)), f"move to {what}")
-        if result.code is not MoveCode.SUCCEEDED:
-            raise StepFailed(f"move to {what}: {result.code.name} {result.message}".strip())
+        request = MoveRequest(T_world_hand=T, linear=linear,
+                              speed_m_s=float(speed_m_s or cfg.speed_m_s),
+                              timeout_s=float(cfg.move_timeout_s))
+
+        async def attempt() -> tuple[MoveResult, Effect]:
+            result = await self.ports.arm.move(request, f"move to {what}")
+            if result.code is not MoveCode.SUCCEEDED:
+                raise StepFailed(f"move to {what}: {result.code.name} {result.message}".strip())
+            reached = result.T_world_hand
+            return result, move_effect(T, self.ports.arm.tool_pose()
+                                       if reached is None else reached)
+
+        await effective(attempt, retries=cfg.command_retries, driver=ARM_DRIVER,
+                        command=f"move to {what}")
 
     async def _gripper(self, action: GripperAction, what: str) -> GripperResult:
         closing = action is GripperAction.CLOSE
-        result = await self.ports.gripper.command(GripperRequest(
-            action, width_m=0.0 if closing else OPEN_WIDTH_M,
-            force_N=self.config.grip_force_N if closing else 0.0), what)
-        # fingers still creeping at the driver's time limit: the lift and the held test decide
-        closing_timed_out = closing and result.code is GripperCode.TIMEOUT
-        if result.code is not GripperCode.SUCCEEDED and not closing_timed_out:
-            raise StepFailed(f"{what}: code {int(result.code)} {result.message}".strip())
-        return result
+        request = GripperRequest(action, width_m=0.0 if closing else OPEN_WIDTH_M,
+                                 force_N=self.config.grip_force_N if closing else 0.0)
+        latest = self.ports.gripper.latest_state()
+        gap_before_m = None if latest is None else latest.gap_m
+
+        async def attempt() -> tuple[GripperResult, Effect]:
+            nonlocal gap_before_m
+            result = await self.ports.gripper.command(request, what)
+            # fingers still creeping at the driver's time limit: the lift and the held test
+            # decide
+            closing_timed_out = closing and result.code is GripperCode.TIMEOUT
+            if result.code is not GripperCode.SUCCEEDED and not closing_timed_out:
+                raise StepFailed(f"{what}: code {int(result.code)} {result.message}".strip())
+            effect = gripper_effect(action, gap_before_m, result, OPEN_WIDTH_M)
+            gap_before_m = result.gap_m
+            return result, effect
+
+        return await effective(attempt, retries=self.config.command_retries,
+                               driver=GRIPPER_DRIVER,
+                               command=gripper_command(action, what))
 
     async def _true_pose(self, name: str) -> np.ndarray | None:
         """Ground truth of the object, for the audit fields only."""
@@ -449,9 +483,15 @@ class ExpertTrials:
     async def _perceive(self) -> tuple[Trigger, str]:
         trial = self._need()
         what = "capture clouds"
-        capture = await self.ports.cameras.capture_points(what, self.config.cameras)
-        if not capture.success:
-            raise StepFailed(f"{what}: {capture.message}")
+
+        async def attempt() -> tuple[PointCapture, Effect]:
+            capture = await self.ports.cameras.capture_points(what, self.config.cameras)
+            if not capture.success:
+                raise StepFailed(f"{what}: {capture.message}")
+            return capture, capture_effect(capture.points_m)
+
+        capture = await effective(attempt, retries=self.config.command_retries,
+                                  driver=CAMERAS, command=what)
         obj, env, note = split_object_environment(capture.points_m, self.config.split())
         trial.object_cloud, trial.env_cloud = obj, env
         self.ports.outputs.clouds(obj, env)

@@ -52,6 +52,7 @@ from regrasp_cell.campaign import (
     Clock,
     Handler,
     PointCameras,
+    PointCapture,
     QuatPose,
     Roles,
     StepFailed,
@@ -59,12 +60,21 @@ from regrasp_cell.campaign import (
     TactileHandAction,
     TactileHandCode,
     TactileHandRequest,
+    TactileHandResult,
     TactileReading,
     Trial,
     World,
     param,
 )
 from regrasp_cell.campaign.config import CampaignConfig
+from regrasp_cell.campaign.effects import (
+    CAMERAS,
+    TACTILE_HAND_DRIVER,
+    Effect,
+    capture_effect,
+    effective,
+    tactile_effect,
+)
 from regrasp_cell.fsm.machine import Machine, Transition
 from regrasp_cell.sim import objects as catalog
 
@@ -330,6 +340,7 @@ class HapticTrials:
         self.plan = protocol_runs(config.objects, config.methods, config.runs, config.seed)
         q = np.asarray(config.hand_orientation_xyzw, dtype=float)
         self._hand_q = q / np.linalg.norm(q)
+        self._palm_goal_m: np.ndarray | None = None  # where the last MOVE or LIFT put the palm
         self.trial: HapticRun | None = None
         self.probes_done = 0
         self.lifts_done = 0
@@ -406,12 +417,29 @@ class HapticTrials:
     # ------------------------------------------------------------------ hand commands
     async def _hand(self, request: TactileHandRequest, what: str, *,
                     tolerate_timeout: bool = False) -> None:
-        result = await self.ports.hand.command(request, what)
-        if tolerate_timeout and result.code is TactileHandCode.TIMEOUT:
-            return
-        if result.code is not TactileHandCode.SUCCEEDED:
-            raise StepFailed(f"{what}: code {int(result.code)} {result.message}".strip(),
-                             Outcome.HAND_FAILED)
+        """Command the hand; one answered SUCCEEDED that did not take effect is sent again,
+        then a Fault."""
+        target = None
+        if request.action is TactileHandAction.MOVE and request.target is not None:
+            target = np.array(request.target.position_m, dtype=float)
+        elif request.action is TactileHandAction.LIFT and self._palm_goal_m is not None:
+            target = self._palm_goal_m + np.array([0.0, 0.0, request.lift_height_m])
+        if request.action in (TactileHandAction.MOVE, TactileHandAction.LIFT):
+            self._palm_goal_m = None
+
+        async def attempt() -> tuple[TactileHandResult, Effect]:
+            result = await self.ports.hand.command(request, what)
+            if tolerate_timeout and result.code is TactileHandCode.TIMEOUT:
+                return result, Effect(True, "timed out (tolerated)")
+            if result.code is not TactileHandCode.SUCCEEDED:
+                raise StepFailed(f"{what}: code {int(result.code)} {result.message}".strip(),
+                                 Outcome.HAND_FAILED)
+            return result, tactile_effect(request, target, result)
+
+        await effective(attempt, retries=self.config.command_retries,
+                        driver=TACTILE_HAND_DRIVER, command=what)
+        if target is not None:
+            self._palm_goal_m = target
 
     def _request(self, action: TactileHandAction, *, timeout_s: float = 0.0,
                  **fields: Any) -> TactileHandRequest:
@@ -522,9 +550,15 @@ class HapticTrials:
     async def _detect(self) -> tuple[Trigger, str]:
         cfg = self.config
         run = self._need_run()
-        capture = await self.ports.cameras.capture_points("capture clouds")
-        if not capture.success:
-            raise StepFailed(f"capture clouds: {capture.message}")
+
+        async def attempt() -> tuple[PointCapture, Effect]:
+            capture = await self.ports.cameras.capture_points("capture clouds")
+            if not capture.success:
+                raise StepFailed(f"capture clouds: {capture.message}")
+            return capture, capture_effect(capture.points_m)
+
+        capture = await effective(attempt, retries=cfg.command_retries, driver=CAMERAS,
+                                  command="capture clouds")
         try:
             det = detect_object(capture.points_m, workspace_min=np.asarray(cfg.workspace_min_m),
                                 workspace_max=np.asarray(cfg.workspace_max_m),

@@ -66,11 +66,23 @@ from regrasp_cell.campaign import (
     param,
 )
 from regrasp_cell.campaign.config import CampaignConfig
+from regrasp_cell.campaign.effects import (
+    ARM_DRIVER,
+    CAMERAS,
+    GRIPPER_DRIVER,
+    Effect,
+    capture_effect,
+    effective,
+    gripper_command,
+    gripper_effect,
+    move_effect,
+)
 from regrasp_cell.campaign.ports import (
     Arm,
     Clock,
     Gripper,
     PointCameras,
+    PointCapture,
     PoseEstimator,
     Reachability,
     World,
@@ -479,17 +491,41 @@ class GraspDropTrials:
         return self.trial
 
     async def _move_to(self, T: np.ndarray, what: str, *, linear: bool) -> MoveResult:
+        """The move's result; one answered SUCCEEDED that did not reach T is sent again, then
+        a Fault (a failure code is the caller's to judge)."""
         cfg = self.config
-        return await self.ports.arm.move(MoveRequest(
-            T_world_hand=T, linear=linear, speed_m_s=float(cfg.speed_m_s),
-            timeout_s=float(cfg.move_timeout_s)), f"move to {what}")
+        request = MoveRequest(T_world_hand=T, linear=linear, speed_m_s=float(cfg.speed_m_s),
+                              timeout_s=float(cfg.move_timeout_s))
+
+        async def attempt() -> tuple[MoveResult, Effect]:
+            result = await self.ports.arm.move(request, f"move to {what}")
+            if result.code is not MoveCode.SUCCEEDED:
+                return result, Effect(True, result.code.name)
+            reached = result.T_world_hand
+            return result, move_effect(T, self.ports.arm.tool_pose()
+                                       if reached is None else reached)
+
+        return await effective(attempt, retries=cfg.command_retries, driver=ARM_DRIVER,
+                               command=f"move to {what}")
 
     async def _gripper(self, action: GripperAction, what: str) -> GripperResult:
         width_m = 0.0 if action is GripperAction.CLOSE else OPEN_WIDTH_M
-        result = await self.ports.gripper.command(GripperRequest(action, width_m=width_m), what)
-        if result.code not in (GripperCode.SUCCEEDED, GripperCode.TIMEOUT):
-            raise StepFailed(f"{what}: code {int(result.code)} {result.message}".strip())
-        return result
+        request = GripperRequest(action, width_m=width_m)
+        latest = self.ports.gripper.latest_state()
+        gap_before_m = None if latest is None else latest.gap_m
+
+        async def attempt() -> tuple[GripperResult, Effect]:
+            nonlocal gap_before_m
+            result = await self.ports.gripper.command(request, what)
+            if result.code not in (GripperCode.SUCCEEDED, GripperCode.TIMEOUT):
+                raise StepFailed(f"{what}: code {int(result.code)} {result.message}".strip())
+            effect = gripper_effect(action, gap_before_m, result, OPEN_WIDTH_M)
+            gap_before_m = result.gap_m
+            return result, effect
+
+        return await effective(attempt, retries=self.config.command_retries,
+                               driver=GRIPPER_DRIVER,
+                               command=gripper_command(action, what))
 
     def _home(self) -> np.ndarray:
         return top_down_hand(self.config.home_xyz_m)
@@ -503,9 +539,14 @@ class GraspDropTrials:
                 raise
 
     async def _capture_workspace(self) -> np.ndarray:
-        capture = await self.ports.cameras.capture_points("capture clouds")
-        if not capture.success:
-            raise StepFailed(f"capture: {capture.message}", Outcome.POSE_FAILED)
+        async def attempt() -> tuple[PointCapture, Effect]:
+            capture = await self.ports.cameras.capture_points("capture clouds")
+            if not capture.success:
+                raise StepFailed(f"capture: {capture.message}", Outcome.POSE_FAILED)
+            return capture, capture_effect(capture.points_m)
+
+        capture = await effective(attempt, retries=self.config.command_retries,
+                                  driver=CAMERAS, command="capture clouds")
         points = np.asarray(capture.points_m, dtype=float)
         lo, hi = np.array(self.config.workspace_min_m), np.array(self.config.workspace_max_m)
         return points[np.all((points >= lo) & (points <= hi), axis=1)]

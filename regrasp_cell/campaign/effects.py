@@ -73,6 +73,12 @@ def _mm(length_m: float) -> str:
     return f"{length_m * 1000:.1f} mm"
 
 
+def gripper_command(action: GripperAction, what: str) -> str:
+    """The command as a fault names it: `what` when it says the action, else both."""
+    verb = action.name.lower()
+    return what if what.startswith(verb) else f"{verb} ({what})"
+
+
 def gripper_effect(action: GripperAction, gap_before_m: float | None, result: GripperResult,
                    open_width_m: float) -> Effect:
     """An OPEN took effect when the gap is at the open width or grew; a CLOSE when an object

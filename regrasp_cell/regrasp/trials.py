@@ -55,6 +55,7 @@ from regrasp_cell.campaign.effects import (
     GRIPPER_DRIVER,
     Effect,
     effective,
+    gripper_command,
     gripper_effect,
     move_effect,
 )
@@ -528,7 +529,7 @@ class RegraspTrials:
 
         return await effective(attempt, retries=self.config.command_retries,
                                driver=GRIPPER_DRIVER,
-                               command=f"{action.name.lower()} ({what})")
+                               command=gripper_command(action, what))
 
     async def _fresh_gripper_state(self) -> GripperReading:
         return await self.ports.gripper.fresh_state()

@@ -90,6 +90,7 @@ class FakePointCameras:
     def __init__(self, world: FakeWorld) -> None:
         self.world = world
         self.failures = 0  # the next this many captures fail
+        self.empty = 0  # the next this many succeed with no points (a capture not taken)
         self.hide_objects = False  # render the table only
         self.requests: list[list[str]] = []
         self._arm = np.random.default_rng(0).uniform(ARM_MIN_M, ARM_MAX_M, (ARM_POINTS, 3))
@@ -100,6 +101,9 @@ class FakePointCameras:
         if self.failures > 0:
             self.failures -= 1
             return PointCapture(False, "scripted: camera frame lost", np.zeros((0, 3)))
+        if self.empty > 0:
+            self.empty -= 1
+            return PointCapture(True, "", np.zeros((0, 3)))
         xs = np.arange(TABLE_MIN_M[0], TABLE_MAX_M[0], TABLE_STEP_M)
         ys = np.arange(TABLE_MIN_M[1], TABLE_MAX_M[1], TABLE_STEP_M)
         gx, gy = (g.ravel() for g in np.meshgrid(xs, ys))

@@ -130,17 +130,22 @@ class FakeDropWorld:
 
 
 class FakePointCameras:
-    """A few points on each object and a floor grid; `failures` next captures fail."""
+    """A few points on each object and a floor grid; `failures` next captures fail, `empty`
+    next ones succeed with no points (a capture that did not happen)."""
 
     def __init__(self, world: FakeDropWorld) -> None:
         self.world = world
         self.failures = 0
+        self.empty = 0
 
     async def capture_points(self, what: str) -> PointCapture:
         await asyncio.sleep(0)
         if self.failures > 0:
             self.failures -= 1
             return PointCapture(False, "scripted: camera frame lost", np.empty((0, 3)))
+        if self.empty > 0:
+            self.empty -= 1
+            return PointCapture(True, "", np.empty((0, 3)))
         xs, ys = np.meshgrid(np.linspace(0.2, 0.8, 7), np.linspace(-0.3, 0.4, 8))
         floor = np.column_stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)])
         objects = [T[:3, 3] + np.array([dx, 0.0, 0.0])

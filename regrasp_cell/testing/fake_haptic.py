@@ -187,6 +187,10 @@ class FakeHapticWorld:
                 self._move_object(self.held, -(self.objects[self.held][1].position_m[2]
                                                - self._rest_z(self.held)))
                 self.held, self.grip = None, (False,) * len(FINGERS)
+        return self.snapshot(stamp_ns)
+
+    def snapshot(self, stamp_ns: int) -> TactileReading:
+        """The fingertips now, without counting as a read (a command's result state)."""
         grip = np.array(self.grip, dtype=bool)
         forces = np.zeros((len(FINGERS), 3))
         squeeze = GRIP_N * max(self.quality, 0.1)
@@ -217,6 +221,9 @@ class FakeTactileHand:
         self.failures: deque[TactileHandCode] = deque()  # the next commands end with these
         self.fail_when: Callable[[TactileHandRequest], bool] = lambda request: True
         self.open_timeouts = 0  # the next opens answer TIMEOUT (a finger wedged)
+        self.ignored = 0  # the next this many commands answer SUCCEEDED and do nothing
+        self.ignore_when: Callable[[TactileHandRequest], bool] = (
+            lambda request: True)  # which commands `ignored` counts
         self.requests: list[TactileHandRequest] = []
 
     async def command(self, request: TactileHandRequest, what: str) -> TactileHandResult:
@@ -226,18 +233,25 @@ class FakeTactileHand:
         if self.failures and self.fail_when(request):
             return TactileHandResult(self.failures.popleft(), "scripted")
         world = self.world
+        if self.ignored > 0 and self.ignore_when(request):
+            self.ignored -= 1
+            return self._done(TactileHandCode.SUCCEEDED, "")
         if request.action is TactileHandAction.MOVE and request.target is not None:
             world.palm = np.array(request.target.position_m, dtype=float)
         elif request.action is TactileHandAction.OPEN:
             world.open()
             if self.open_timeouts > 0:
                 self.open_timeouts -= 1
-                return TactileHandResult(TactileHandCode.TIMEOUT, "a finger did not open")
+                return self._done(TactileHandCode.TIMEOUT, "a finger did not open")
         elif request.action is TactileHandAction.CLOSE:
             world.close()
         elif request.action is TactileHandAction.LIFT:
             world.lift(request.lift_height_m)
-        return TactileHandResult(TactileHandCode.SUCCEEDED, "")
+        return self._done(TactileHandCode.SUCCEEDED, "")
+
+    def _done(self, code: TactileHandCode, message: str) -> TactileHandResult:
+        """The result with the hand's state as the command ended (as the driver sends it)."""
+        return TactileHandResult(code, message, self.world.snapshot(self.clock.now_ns()))
 
     async def fresh_state(self) -> TactileReading:
         await asyncio.sleep(0)

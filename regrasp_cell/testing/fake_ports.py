@@ -7,9 +7,10 @@ of the regrasp cell act on `regrasp_cell.testing.fake_world.FakeWorld` (kinemati
 hand with scripted outcomes); what the trial logic asked for is kept for the tests
 (`FakeArm.requests`, `FakeGripper.requests`, `FakeCampaignLog.events`, ...). Faults are
 scripted per port: `FakeArm.failures` (codes the next moves end with), `FakeArm.gone`
-(moves that find the driver gone: a Fault), `FakeGripper.ignored`
-(commands answered SUCCEEDED that do nothing, those `ignore_when` picks), `FakeEstimator` via the world's
-`estimate_failures`, `FakeWorld.refuse` (services answering success=false).
+(moves that find the driver gone: a Fault), `FakeArm.ignored` and `FakeGripper.ignored`
+(commands answered SUCCEEDED that do nothing; the gripper's among those `ignore_when`
+picks), `FakeEstimator` via the world's `estimate_failures`, `FakeWorld.refuse` (services
+answering success=false).
 """
 
 from __future__ import annotations
@@ -114,6 +115,7 @@ class FakeArm:
         self.clock = clock
         self.failures: deque[MoveCode] = deque()  # the next moves end with these codes
         self.gone = 0  # the next this many moves raise a Fault: the driver is gone
+        self.ignored = 0  # the next this many moves answer SUCCEEDED where the hand already is
         self.fail_when: Callable[[FakeWorld, np.ndarray], bool] = lambda world, target: True
         self.requests: list[tuple[MoveRequest, bool]] = []  # (request, cube held)
 
@@ -129,6 +131,9 @@ class FakeArm:
             raise Fault(f"{what}: its server is gone (scripted)")
         if self.failures and self.fail_when(self.world, request.T_world_hand):
             return MoveResult(self.failures.popleft(), "scripted", None)
+        if self.ignored > 0:
+            self.ignored -= 1
+            return MoveResult(MoveCode.SUCCEEDED, "", np.array(self.world.T_world_hand))
         self.world.move(request.T_world_hand)
         return MoveResult(MoveCode.SUCCEEDED, "", np.array(self.world.T_world_hand))
 

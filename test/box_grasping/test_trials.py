@@ -29,6 +29,7 @@ from regrasp_cell.campaign import (
     CampaignRunner,
     EventKind,
     GripperAction,
+    GripperRequest,
     MoveCode,
 )
 from regrasp_cell.testing.fake_expert import (
@@ -288,3 +289,50 @@ def test_the_docs_show_the_machine_and_the_parameter_file_sets_every_field() -> 
     assert set(values) == {f.name for f in dataclasses.fields(ExpertConfig)} | {"use_sim_time"}
     values.pop("use_sim_time")
     assert ExpertConfig(**values) == ExpertConfig()
+
+
+def _empty_hand_close(world: FakeWorld, request: GripperRequest) -> bool:
+    return request.action is GripperAction.CLOSE and world.held is None
+
+
+def test_an_ignored_close_or_move_is_sent_again_and_the_trial_is_a_success() -> None:
+    cell = fake_cell()
+    cell.gripper.ignored, cell.gripper.ignore_when = 1, _empty_hand_close
+    cell.arm.ignored = 1
+    result = cell.run(max_trials=2)
+    assert result.outcomes == {"success": 2}
+    closes = [r for r, _ in cell.gripper.requests if r.action is GripperAction.CLOSE]
+    assert len(closes) == 3 and len(cell.arm.requests) == 2 * 3 + 1
+    np.testing.assert_array_equal(cell.arm.requests[0][0].T_world_hand,
+                                  cell.arm.requests[1][0].T_world_hand)
+
+
+@pytest.mark.parametrize("port", ["gripper", "arm"])
+def test_a_command_that_never_takes_effect_is_a_fault_never_a_drop(port: str) -> None:
+    cell = fake_cell()
+    if port == "gripper":
+        cell.gripper.ignored, cell.gripper.ignore_when = 1000, _empty_hand_close
+    else:
+        cell.arm.ignored = 1000
+    result = cell.run()
+    assert [r.outcome for r in cell.records()] == [Outcome.FAULT, Outcome.FAULT]
+    assert not any(r.success for r in cell.records())
+    assert not result.complete and result.reason.startswith("2 faults in a row")
+    reason = cell.records()[0].reason
+    if port == "gripper":
+        assert reason == ("gripper_driver: close had no effect "
+                          "(gap 80.0 mm before and after)")
+    else:
+        assert reason.startswith("robot_driver: move to pre-grasp had no effect (ended ")
+
+
+def test_a_capture_without_points_is_sent_again_then_a_fault() -> None:
+    cell = fake_cell()
+    cell.cameras.empty = 1
+    assert cell.run(max_trials=1).outcomes == {"success": 1}
+    cell = fake_cell()
+    cell.cameras.empty = 1000
+    cell.run(max_trials=1)
+    (record,) = cell.records()
+    assert record.outcome == Outcome.FAULT
+    assert record.reason == "depth_camera: capture clouds had no effect (0 points)"

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from grasp_density import grasp_drop as gd
+from grasp_density.grasp_drop.records import ERROR_CLASS
 from grasp_density.grasp_drop.trials import (
     GraspDropConfig,
     GraspDropPorts,
@@ -21,9 +22,12 @@ from grasp_density.grasp_drop.trials import (
     grasp_drop_machine,
 )
 from regrasp_cell.campaign import (
+    FAULT_OUTCOME,
     CampaignResult,
     CampaignRunner,
     EstimateFailure,
+    GripperAction,
+    GripperRequest,
     MoveCode,
     MoveRequest,
     MoveResult,
@@ -324,3 +328,41 @@ def test_the_docs_show_the_machine() -> None:
     doc = (Path(__file__).resolve().parents[2] / "docs" / "grasp_drop.md").read_text()
     block = doc.split("```mermaid\n", 1)[1].split("```", 1)[0]
     assert block == grasp_drop_machine().to_mermaid()
+
+
+def _empty_hand_close(world: FakeDropWorld, request: GripperRequest) -> bool:
+    return request.action is GripperAction.CLOSE and world.held is None
+
+
+def test_an_ignored_close_is_sent_again_and_the_trial_is_a_success() -> None:
+    cell = fake_cell()
+    cell.gripper.ignored, cell.gripper.ignore_when = 1, _empty_hand_close
+    result = cell.run()
+    assert result.complete and result.outcomes == {"success": 3}
+    closes = [r for r, _ in cell.gripper.requests if r.action is GripperAction.CLOSE]
+    assert len(closes) == 3 + 1
+
+
+def test_a_close_that_never_takes_effect_is_a_fault_never_an_empty_grasp() -> None:
+    cell = fake_cell()
+    cell.gripper.ignored, cell.gripper.ignore_when = 1000, _empty_hand_close
+    result = cell.run()
+    assert cell.outcomes() == [FAULT_OUTCOME, FAULT_OUTCOME]
+    assert not result.complete and result.reason.startswith("2 faults in a row")
+    assert cell.records.records[0].reason == (
+        "gripper_driver: close had no effect (gap 80.0 mm before and after)")
+    assert OC.FAULT not in ERROR_CLASS  # logged, never counted
+    closes = [r for r, _ in cell.gripper.requests if r.action is GripperAction.CLOSE]
+    assert len(closes) == 2 * 2
+
+
+def test_a_capture_without_points_is_sent_again_then_a_fault() -> None:
+    cell = fake_cell()
+    cell.cameras.empty = 1
+    assert cell.run().outcomes == {"success": 3}
+    cell = fake_cell()
+    cell.cameras.empty = 1000
+    cell.run()
+    assert cell.outcomes()[:2] == [FAULT_OUTCOME, FAULT_OUTCOME]
+    assert cell.records.records[0].reason == (
+        "depth_camera: capture clouds had no effect (0 points)")

@@ -30,6 +30,7 @@ from regrasp_cell.campaign import (
     EventKind,
     TactileHandAction,
     TactileHandCode,
+    TactileHandRequest,
 )
 from regrasp_cell.testing.fake_haptic import (
     FakeDepthCameras,
@@ -272,3 +273,52 @@ def test_state_machine_and_bad_parameters() -> None:
 def test_the_documented_machine_is_the_machine() -> None:
     block = DOC.read_text().split("```mermaid\n", 1)[1].split("```", 1)[0]
     assert block == haptic_machine().to_mermaid()
+
+
+def _close(request: TactileHandRequest) -> bool:
+    return request.action is TactileHandAction.CLOSE
+
+
+def _move(request: TactileHandRequest) -> bool:
+    return request.action is TactileHandAction.MOVE
+
+
+@pytest.mark.parametrize("action", [TactileHandAction.CLOSE, TactileHandAction.MOVE])
+def test_an_ignored_hand_command_is_sent_again_and_the_run_is_the_same(
+        action: TactileHandAction) -> None:
+    clean = fake_cell()
+    clean.run()
+    cell = fake_cell()
+
+    def elsewhere(request: TactileHandRequest) -> bool:
+        """`action`, and a move only when it goes somewhere (one to here is done already)."""
+        return request.action is action and (request.target is None or not np.allclose(
+            request.target.position_m, cell.world.palm))
+
+    cell.hand.ignored, cell.hand.ignore_when = 1, elsewhere
+    result = cell.run()
+    assert result.outcomes == {"completed": 1}
+    assert [p.metric.q_v for p in cell.records.probes] == [
+        p.metric.q_v for p in clean.records.probes]
+    assert len(cell.hand.requests) == len(clean.hand.requests) + 1
+
+
+def test_a_close_that_never_takes_effect_is_a_fault_never_a_probe() -> None:
+    cell = fake_cell()
+    cell.hand.ignored, cell.hand.ignore_when = 1000, _close
+    result = cell.run(runs=2)
+    assert [r.outcome for r in cell.records.runs] == [Outcome.FAULT, Outcome.FAULT]
+    assert not result.complete and result.reason.startswith("2 faults in a row")
+    assert cell.records.runs[0].reason.startswith(
+        "tactile_hand_driver: close at the probe 0 had no effect (hand open)")
+    assert cell.records.probes == [] and Outcome.FAULT not in REPORTED_OUTCOMES
+
+
+def test_a_move_that_never_reaches_is_a_fault() -> None:
+    cell = fake_cell()
+    cell.hand.ignored, cell.hand.ignore_when = 1000, _move
+    cell.run()
+    (run,) = cell.records.runs
+    assert run.outcome == Outcome.FAULT
+    assert run.reason.startswith("tactile_hand_driver: move to ") and "had no effect (palm " in (
+        run.reason)

@@ -205,7 +205,7 @@ def test_a_close_that_never_takes_effect_is_a_fault_never_an_outcome() -> None:
     assert [r.outcome for r in records] == [FAULT_OUTCOME, FAULT_OUTCOME]
     assert not result.complete and result.reason.startswith("2 faults in a row")
     assert records[0].reason == (
-        "gripper_driver: close (close at regrasp) had no effect (gap 80.0 mm before and after)")
+        "gripper_driver: close at regrasp had no effect (gap 80.0 mm before and after)")
     assert not any(r.outcome in (Outcome.ON_PLATFORM, Outcome.LOST) for r in records)
     assert not any(r.grasped for r in records)
     closes = [r for r, _ in cell.gripper.requests if r.action is GripperAction.CLOSE]
