@@ -6,13 +6,20 @@ Front doors:
   crash loses at most the trial in flight and a restart neither overwrites nor duplicates trials.
 - `read_bag`, `read_campaign`: typed messages and trial records for offline fitting; corrupt or
   truncated bags are reported and skipped.
+- `RunnerGate`: which trial events a recorder accepts (those of the one runner it records).
 - `campaign_folder`: the one way to join a bag root and a campaign name; it refuses names that
   are not plain folder names and folders (symlinks) that resolve outside the root.
 """
 
 from regrasp_cell.bagio.boundary import campaign_folder
 from regrasp_cell.bagio.campaign import CampaignRecorder, TrialIndexRecord, read_index
-from regrasp_cell.bagio.errors import BagBoundaryError, BagError, BagReadError, BagWriteError
+from regrasp_cell.bagio.errors import (
+    BagBoundaryError,
+    BagError,
+    BagReadError,
+    BagStorageError,
+    BagWriteError,
+)
 from regrasp_cell.bagio.reader import (
     BagMessage,
     CampaignRead,
@@ -20,20 +27,24 @@ from regrasp_cell.bagio.reader import (
     read_bag,
     read_campaign,
 )
+from regrasp_cell.bagio.runner_gate import Admission, RunnerGate
 from regrasp_cell.bagio.typestore import cell_typestore, message_definition
 from regrasp_cell.bagio.values import QosSpec, TopicSpec
 from regrasp_cell.bagio.writer import BagWriter
 
 __all__ = [
+    "Admission",
     "BagBoundaryError",
     "BagError",
     "BagMessage",
     "BagReadError",
+    "BagStorageError",
     "BagWriteError",
     "BagWriter",
     "CampaignRead",
     "CampaignRecorder",
     "QosSpec",
+    "RunnerGate",
     "TopicSpec",
     "TrialIndexRecord",
     "TrialRecord",

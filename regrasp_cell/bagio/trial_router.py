@@ -7,15 +7,25 @@ whose [start, end] interval holds its time (the header stamp when the type has o
 receive time). Messages wait in a bounded buffer until the end event of their trial fixes the
 interval; an ended trial's bag then stays open for late messages until the caller flushes it
 (the recorder node does so a fixed wall time after the end event).
+
+A write the storage refuses (an OSError: EPERM, ENOSPC, a read-only folder) stops the
+recording of that campaign: its open and ending trials are dropped unwritten (a restarted
+recorder moves their unfinished bags aside), a `BagStorageError` names the path, and the
+campaign's trials are refused with it until `retry` is called. Finished bags and the index
+are not touched again, so they stay readable and the campaign resumable.
 """
 
 from __future__ import annotations
 
+import os
 from collections import deque
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 from regrasp_cell.bagio.campaign import CampaignRecorder, TrialIndexRecord
+from regrasp_cell.bagio.errors import BagStorageError
 from regrasp_cell.bagio.values import TopicSpec
 
 
@@ -40,19 +50,52 @@ class TrialRouter:
         self._buffer: deque[tuple[TopicSpec, int, bytes]] = deque(maxlen=max_buffered)
         self.finished: list[TrialIndexRecord] = []
         self.dropped = 0
+        self.failed: dict[str, BagStorageError] = {}  # campaigns whose storage refused a write
+
+    @contextmanager
+    def _storage(self, campaign: str) -> Iterator[None]:
+        """Turn an OSError of `campaign`'s storage into its failure (see the module docstring)."""
+        try:
+            yield
+        except OSError as error:
+            path = error.filename or (self.root / campaign)
+            failure = BagStorageError(campaign, os.fspath(path),
+                                      error.strerror or type(error).__name__)
+            self.failed[campaign] = failure
+            self.campaigns.pop(campaign, None)
+            if self._open is not None and self._open.recorder.campaign == campaign:
+                self._open = None
+            self._ending = [t for t in self._ending if t.recorder.campaign != campaign]
+            raise failure from error
 
     def campaign(self, name: str) -> CampaignRecorder:
+        """The campaign's recorder (opening it recovers its folder); BagStorageError when its
+        storage failed."""
+        if name in self.failed:
+            raise self.failed[name]
         if name not in self.campaigns:
-            self.campaigns[name] = CampaignRecorder(self.root, name)
+            with self._storage(name):
+                self.campaigns[name] = CampaignRecorder(self.root, name)
         return self.campaigns[name]
+
+    def retry(self, name: str) -> None:
+        """Forget a campaign's storage failure: its next use opens (and recovers) it again."""
+        self.failed.pop(name, None)
+
+    def pending(self, campaign: str) -> list[int]:
+        """The campaign's trials that are open or ended with their bags not closed yet."""
+        trials = [*self._ending, *([self._open] if self._open is not None else [])]
+        return sorted(t.trial_id for t in trials if t.recorder.campaign == campaign)
 
     def start(self, campaign: str, trial_id: int, start_ns: int, seed: int) -> None:
         """A trial began at `start_ns`; a trial still open without an end event is moved aside."""
         recorder = self.campaign(campaign)
         if self._open is not None:
-            self._open.recorder.abort_trial(self._open.trial_id)
-            self._open = None
-        recorder.begin_trial(trial_id, start_ns, seed)
+            previous, self._open = self._open, None
+            with self._storage(previous.recorder.campaign):
+                previous.recorder.abort_trial(previous.trial_id)
+        with self._storage(campaign):
+            recorder.begin_trial(trial_id, start_ns, seed)
         self._open = _Trial(recorder, trial_id, start_ns)
 
     def end(self, campaign: str, trial_id: int, outcome: str, end_ns: int, now_s: float) -> bool:
@@ -79,7 +122,8 @@ class TrialRouter:
     def _write_to_ended(self, spec: TopicSpec, time_ns: int, cdr: bytes) -> bool:
         for trial in self._ending:
             if trial.start_ns <= time_ns <= trial.end_ns:
-                trial.recorder.write(trial.trial_id, spec, time_ns, cdr)
+                with self._storage(trial.recorder.campaign):
+                    trial.recorder.write(trial.trial_id, spec, time_ns, cdr)
                 return True
         return False
 
@@ -92,15 +136,28 @@ class TrialRouter:
         self._buffer.append((spec, time_ns, bytes(cdr)))
 
     def flush(self, now_s: float | None = None, delay_s: float = 0.0) -> list[TrialIndexRecord]:
-        """Close ended trials (those ended at least `delay_s` before `now_s`; all when None)."""
+        """Close ended trials (those ended at least `delay_s` before `now_s`; all when None).
+
+        A campaign whose storage fails here stops (the others' trials are still closed); the
+        first such failure is raised once all are done."""
         due = [
             t for t in self._ending if now_s is None or now_s - t.ended_at_s >= delay_s
         ]
         records = []
+        failure: BagStorageError | None = None
         for trial in due:
+            if trial not in self._ending:  # dropped by an earlier failure of its campaign
+                continue
             self._ending.remove(trial)
-            records.append(trial.recorder.end_trial(trial.trial_id, trial.outcome, trial.end_ns))
+            try:
+                with self._storage(trial.recorder.campaign):
+                    records.append(
+                        trial.recorder.end_trial(trial.trial_id, trial.outcome, trial.end_ns))
+            except BagStorageError as error:
+                failure = failure or error
         self.finished.extend(records)
+        if failure is not None:
+            raise failure
         return records
 
     @property
@@ -108,8 +165,19 @@ class TrialRouter:
         return None if self._open is None else (self._open.recorder.campaign, self._open.trial_id)
 
     def close(self) -> None:
-        """Finish every ended trial; move an unfinished one aside."""
-        self.flush()
-        for recorder in self.campaigns.values():
-            recorder.close()
+        """Finish every ended trial; move an unfinished one aside. The first storage failure
+        is raised once every campaign is done."""
+        failure: BagStorageError | None = None
+        try:
+            self.flush()
+        except BagStorageError as error:
+            failure = error
         self._open = None
+        for recorder in list(self.campaigns.values()):
+            try:
+                with self._storage(recorder.campaign):
+                    recorder.close()
+            except BagStorageError as error:
+                failure = failure or error
+        if failure is not None:
+            raise failure

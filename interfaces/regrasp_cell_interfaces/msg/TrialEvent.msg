@@ -15,3 +15,7 @@ string state              # FSM state entered (STATE_ENTERED) or the state at th
 string outcome            # set on TRIAL_ENDED, e.g. "grasped", "dropped_on_platform", "lost"
 string reason             # why: a failure reason or the transition's trigger
 uint64 seed               # the trial's random seed
+string runner_id          # the publishing runner process (a random id per process); empty: a
+                          # publisher without one, recorded only while no runner is bound
+uint64 sequence           # 0, 1, 2, ... per runner_id: the recorder ignores an event of its
+                          # runner whose sequence is not above the last one it accepted

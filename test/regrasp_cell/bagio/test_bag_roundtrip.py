@@ -54,7 +54,7 @@ def make_messages(rng: np.random.Generator, n: int) -> list[tuple[TopicSpec, int
         )
         event = TrialEvent(
             stamp=stamp, cell="regrasp", campaign="c", trial_id=k, kind=1, state="PLACE",
-            outcome="", reason="entered", seed=k + 7,
+            outcome="", reason="entered", seed=k + 7, runner_id="r", sequence=k,
         )
         out += [(CLOUD, t, cloud), (POSE, t + 1, pose), (EVENT, t + 2, event)]
     return out
@@ -222,3 +222,54 @@ def test_topic_spec_validates_names() -> None:
         TopicSpec("/a", "geometry_msgs/PoseStamped")
     with pytest.raises(ValueError, match="absolute"):
         TopicSpec("a", "geometry_msgs/msg/PoseStamped")
+
+
+# TrialEvent as bags written before events carried their runner's id and sequence hold it
+TRIAL_EVENT_BEFORE_RUNNER_ID = """
+uint8 TRIAL_STARTED = 0
+uint8 STATE_ENTERED = 1
+uint8 TRIAL_ENDED = 2
+uint8 CAMPAIGN_ENDED = 3
+builtin_interfaces/Time stamp
+string cell
+string campaign
+uint64 trial_id
+uint8 kind
+string state
+string outcome
+string reason
+uint64 seed
+"""
+
+
+def test_a_campaign_recorded_before_events_had_runner_ids_still_reads(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from regrasp_cell.bagio import CampaignRecorder, read_campaign
+    from regrasp_cell.bagio import writer as writer_module
+
+    old = get_typestore(Stores.ROS2_JAZZY)
+    old.register(get_types_from_msg(TRIAL_EVENT_BEFORE_RUNNER_ID, EVENT.msgtype))
+    assert "runner_id" not in old.types[EVENT.msgtype].__dataclass_fields__
+    Time = old.types["builtin_interfaces/msg/Time"]
+    with monkeypatch.context() as patch:
+        patch.setattr(writer_module, "cell_typestore", lambda: old)
+        recorder = CampaignRecorder(tmp_path, "old")
+        for trial in range(2):
+            recorder.begin_trial(trial, 10 * trial, seed=trial)
+            for kind, t in ((0, 10 * trial), (2, 10 * trial + 5)):
+                event = old.types[EVENT.msgtype](
+                    stamp=Time(sec=t, nanosec=0), cell="regrasp", campaign="old",
+                    trial_id=trial, kind=kind, state="BEGIN", outcome="grasped", reason="",
+                    seed=trial)
+                recorder.write(trial, EVENT, t, old.serialize_cdr(event, EVENT.msgtype))
+            recorder.end_trial(trial, "grasped", 10 * trial + 5)
+    assert "runner_id" in cell_typestore().types[EVENT.msgtype].__dataclass_fields__
+    read = read_campaign(tmp_path / "old")
+    assert not read.skipped and [t.trial_id for t in read.trials] == [0, 1]
+    for trial in read.trials:
+        events = [m.msg for m in trial.messages["/trial_events"]]
+        assert [(e.trial_id, e.kind, e.seed) for e in events] == [
+            (trial.trial_id, 0, trial.trial_id), (trial.trial_id, 2, trial.trial_id)]
+        assert not hasattr(events[0], "runner_id")

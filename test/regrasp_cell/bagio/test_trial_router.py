@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import errno
+import os
 from pathlib import Path
 
-from regrasp_cell.bagio import TopicSpec, read_campaign
+import pytest
+
+from regrasp_cell.bagio import BagWriter, CampaignRecorder, TopicSpec, read_campaign
+from regrasp_cell.bagio import campaign as campaign_module
+from regrasp_cell.bagio.errors import BagStorageError
 from regrasp_cell.bagio.trial_router import TrialRouter
 from regrasp_cell.bagio.typestore import cell_typestore
 
@@ -108,3 +114,67 @@ def test_next_trials_message_handled_before_this_trials_end_event(tmp_path: Path
     router.end("c", 1, "lost", 150, now_s=0.0)
     router.close()
     assert notes(tmp_path) == {0: ["trial-0"], 1: ["trial-1, before trial 0's end was handled"]}
+
+
+def _refuse(errno_code: int, path: str):
+    def refused(*_args: object, **_kwargs: object) -> None:
+        raise OSError(errno_code, os.strerror(errno_code), path)
+    return refused
+
+
+@pytest.mark.parametrize("where", ["open", "write", "index"])
+def test_storage_that_refuses_a_write_stops_the_campaign_and_keeps_it_resumable(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, where: str) -> None:
+    """Tests run as root here, which chmod does not stop: the storage's refusal is an OSError
+    raised where the recorder opens a bag, writes a message or appends the index."""
+    router = TrialRouter(tmp_path)
+    router.start("c", 0, 0, seed=0)
+    router.write(NOTE, 10, cdr("t0"))
+    router.end("c", 0, "grasped", 50, now_s=0.0)
+    router.flush()
+    bad = str(tmp_path / "c" / "trial_000001")
+    code = {"open": errno.EROFS, "write": errno.ENOSPC, "index": errno.EPERM}[where]
+    with monkeypatch.context() as patch:
+        if where == "open":
+            patch.setattr(campaign_module, "BagWriter", _refuse(code, bad))
+        elif where == "write":
+            patch.setattr(BagWriter, "write", _refuse(code, bad))
+        else:
+            patch.setattr(CampaignRecorder, "_append_index", _refuse(code, bad))
+        with pytest.raises(BagStorageError) as raised:
+            router.start("c", 1, 100, seed=1)
+            router.write(NOTE, 110, cdr("t1"))
+            router.end("c", 1, "grasped", 150, now_s=0.0)
+            router.flush()
+        assert str(raised.value) == f"cannot write {bad}: {os.strerror(code)}"
+        assert raised.value.campaign == "c" and router.failed["c"] is raised.value
+        assert router.pending("c") == [] and router.open_trial is None
+        with pytest.raises(BagStorageError):  # refused without touching the storage
+            router.start("c", 1, 200, seed=1)
+        router.close()
+    assert notes(tmp_path) == {0: ["t0"]}
+    # writable again: the campaign resumes where it stood; a bag finished but not indexed
+    # is indexed, an unfinished one set aside
+    router.retry("c")
+    resumed = router.campaign("c")
+    if where == "index":
+        assert sorted(resumed.index) == [0, 1]
+        assert notes(tmp_path) == {0: ["t0"], 1: ["t1"]}
+        return
+    assert sorted(resumed.index) == [0]
+    router.start("c", 1, 300, seed=1)
+    router.write(NOTE, 310, cdr("t1 again"))
+    router.end("c", 1, "grasped", 350, now_s=0.0)
+    router.close()
+    assert notes(tmp_path) == {0: ["t0"], 1: ["t1 again"]}
+
+
+def test_pending_lists_the_open_and_the_closing_trials_of_a_campaign(tmp_path: Path) -> None:
+    router = TrialRouter(tmp_path)
+    router.start("c", 0, 0, seed=0)
+    assert router.pending("c") == [0] and router.pending("d") == []
+    router.end("c", 0, "grasped", 50, now_s=1.0)
+    router.start("c", 1, 100, seed=0)
+    assert router.pending("c") == [0, 1]
+    router.flush(now_s=2.0, delay_s=0.5)
+    assert router.pending("c") == [1]
