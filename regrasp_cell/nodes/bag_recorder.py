@@ -3,12 +3,17 @@
 Subscribes: the configured `topics` (raw CDR, any type; each once it has a publisher, with QoS
 matching it) and `trial_event_topic` (regrasp_cell_interfaces/msg/TrialEvent), whose
 TRIAL_STARTED opens a trial's bag and TRIAL_ENDED closes it (after late messages, see
-`regrasp_cell.bagio.trial_router`).
+`regrasp_cell.bagio.trial_router`). Only the events of the runner being recorded count
+(`bagio.runner_gate`); others are logged and ignored.
 Serves `~/get_index` (regrasp_cell_interfaces/srv/GetCampaignIndex): the recorded trials of a
 campaign and the next trial id, so that a restarted trial runner resumes without losing or
-duplicating trials. Publishes nothing.
+duplicating trials (its runner id binds the recorder to it), and a runner's check of each
+trial it ended. Publishes nothing.
 Writes nothing outside `bag_root`: a campaign folder resolving outside it (a symlink) is refused
 and logged, trial folders symlinked out of a campaign are left alone (`bagio.boundary`).
+Storage that refuses a write (EPERM, ENOSPC, read-only) stops the recording of that campaign,
+never the process: it is logged, and `get_index` answers success=false with the path and the
+error until a runner with a new id asks for the campaign again.
 """
 
 from __future__ import annotations
@@ -28,8 +33,9 @@ from regrasp_cell_interfaces.srv import GetCampaignIndex
 
 from regrasp_cell.bagio import QosSpec, TopicSpec
 from regrasp_cell.bagio.boundary import campaign_folder
-from regrasp_cell.bagio.campaign import CampaignRecorder
-from regrasp_cell.bagio.errors import BagError
+from regrasp_cell.bagio.campaign import CampaignRecorder, TrialIndexRecord
+from regrasp_cell.bagio.errors import BagError, BagStorageError
+from regrasp_cell.bagio.runner_gate import Admission, Binding, RunnerGate
 from regrasp_cell.bagio.trial_router import TrialRouter
 from regrasp_cell.bagio.typestore import leading_stamp_ns
 from regrasp_cell.bagio.values import Durability, Reliability
@@ -92,6 +98,7 @@ class BagRecorder(Node):
         super().__init__("bag_recorder", **node_kwargs)
         self.config = declare_config(self, RecorderConfig)
         self.router = TrialRouter(self.config.bag_root, self.config.max_buffered_messages)
+        self.gate = RunnerGate()
         self._topic_subscriptions: dict[str, tuple[TopicSpec, Any]] = {}
         self._wanted: dict[str, str] = {}
         for entry in self.config.topics:
@@ -158,8 +165,13 @@ class BagRecorder(Node):
         time_ns = leading_stamp_ns(spec.msgtype, data) or self.get_clock().now().nanoseconds
         try:
             self.router.write(spec, time_ns, data)
+        except BagStorageError as error:
+            self._stopped(error)
         except BagError as error:
             self.get_logger().error(f"dropped a message on {spec.topic}: {error}")
+
+    def _stopped(self, error: BagStorageError) -> None:
+        self.get_logger().error(f"{error.campaign}: not recorded any more: {error}")
 
     def _campaign(self, name: str) -> CampaignRecorder:
         """The campaign's recorder; the first use opens it, which recovers its folder (what
@@ -172,6 +184,21 @@ class BagRecorder(Node):
         return recorder
 
     def _on_event(self, event: TrialEvent) -> None:
+        gaps = self.gate.gaps
+        admission = self.gate.admit(
+            event.runner_id, event.campaign, event.sequence,
+            starts_trial=event.kind == TrialEvent.TRIAL_STARTED,
+            ends_campaign=event.kind == TrialEvent.CAMPAIGN_ENDED)
+        if admission is not Admission.ACCEPTED:
+            self.get_logger().warning(
+                f"ignored trial event (kind {event.kind}) of {event.campaign}/{event.trial_id} "
+                f"from runner {event.runner_id or '(none)'} #{event.sequence}: "
+                f"{admission.value}")
+            return
+        if self.gate.gaps > gaps:
+            self.get_logger().warning(
+                f"{self.gate.gaps - gaps} trial events of runner {event.runner_id} before "
+                f"#{event.sequence} never arrived")
         stamp = stamp_ns(event.stamp)
         data = serialize_message(event)
         try:
@@ -187,12 +214,16 @@ class BagRecorder(Node):
                 )
             if event.kind == TrialEvent.CAMPAIGN_ENDED:
                 self.router.flush()
+        except BagStorageError as error:
+            self._stopped(error)
         except (BagError, ValueError) as error:
             self.get_logger().error(f"trial event {event.campaign}/{event.trial_id}: {error}")
 
     def _flush_due(self) -> None:
         try:
             self.router.flush(time.monotonic(), self.config.close_delay_s)
+        except BagStorageError as error:
+            self._stopped(error)
         except BagError as error:
             self.get_logger().error(f"closing a trial bag failed: {error}")
 
@@ -200,33 +231,90 @@ class BagRecorder(Node):
         self, request: GetCampaignIndex.Request, response: GetCampaignIndex.Response
     ) -> GetCampaignIndex.Response:
         name = request.campaign
-        if name in self.router.campaigns or campaign_folder(self.router.root, name).is_dir():
-            # opened (so recovered) first: a bag finished but not indexed when the last recorder
-            # was killed is in the answer, or a restarted runner would re-run its trial id and
-            # miscount its phase
-            self.router.flush()
-            records = self._campaign(name).index
-        else:
-            records = {}
+        folder = campaign_folder(self.router.root, name)
+        try:
+            if request.check:
+                return self._check(request, response)
+            if request.runner_id and self.gate.binding != Binding(request.runner_id, name):
+                self.router.retry(name)  # a new runner: try the storage again
+                previous = self.gate.bind(request.runner_id, name)
+                self.get_logger().info(
+                    f"recording the trial events of runner {request.runner_id} ({name})"
+                    + (f", not of {previous.runner_id}" if previous is not None else ""))
+            if name in self.router.campaigns or name in self.router.failed or folder.is_dir():
+                # opened (so recovered) first: a bag finished but not indexed when the last
+                # recorder was killed is in the answer, or a restarted runner would re-run its
+                # trial id and miscount its phase
+                try:
+                    self.router.flush()
+                except BagStorageError as error:  # of this campaign: `_campaign` raises it
+                    self._stopped(error)
+                records = self._campaign(name).index
+            else:
+                records = {}
+        except BagStorageError as error:
+            return self._storage_failed(error, response)
         response.trials = [
-            TrialIndexEntry(
-                trial_id=r.trial_id,
-                bag=r.bag,
-                outcome=r.outcome,
-                message_count=r.message_count,
-                start=ns_stamp(r.start_ns),
-                end=ns_stamp(r.end_ns),
-            )
-            for r in sorted(records.values(), key=lambda r: r.trial_id)
+            self._entry(r) for r in sorted(records.values(), key=lambda r: r.trial_id)
         ]
         response.next_trial_id = max(records, default=-1) + 1
         response.success = True
         response.message = f"{len(records)} trials recorded in {name}"
         return response
 
+    def _check(
+        self, request: GetCampaignIndex.Request, response: GetCampaignIndex.Response
+    ) -> GetCampaignIndex.Response:
+        """A runner's check of a trial it ended, once the event that ended it is handled: indexed,
+        or pending (its bag waits for late messages); no bag is closed early."""
+        name = request.campaign
+        if self.gate.binding is None:  # restarted mid-campaign: the events before are gone
+            self.gate.bind(request.runner_id, name)
+        elif not self.gate.binds(request.runner_id):
+            response.success = False
+            response.message = (f"recording the events of runner {self.gate.binding.runner_id}, "
+                                f"not of {request.runner_id or '(none)'}")
+            return response
+        elif not self.gate.handled(request.sequence):
+            response.success = True
+            response.behind = True
+            response.message = f"event #{request.sequence} not handled yet"
+            return response
+        recorder = self._campaign(name)
+        entry = recorder.index.get(request.trial_id)
+        response.trials = [] if entry is None else [self._entry(entry)]
+        response.pending_trial_ids = self.router.pending(name)
+        response.next_trial_id = recorder.next_trial_id
+        response.success = True
+        response.message = (f"trial {request.trial_id} of {name} is "
+                            + ("indexed" if entry is not None else "not indexed"))
+        return response
+
+    def _storage_failed(
+        self, error: BagStorageError, response: GetCampaignIndex.Response
+    ) -> GetCampaignIndex.Response:
+        self.get_logger().error(f"{error.campaign}: {error}")
+        response.success = False
+        response.message = str(error)
+        return response
+
+    @staticmethod
+    def _entry(record: TrialIndexRecord) -> TrialIndexEntry:
+        return TrialIndexEntry(
+            trial_id=record.trial_id,
+            bag=record.bag,
+            outcome=record.outcome,
+            message_count=record.message_count,
+            start=ns_stamp(record.start_ns),
+            end=ns_stamp(record.end_ns),
+        )
+
     def destroy_node(self) -> None:
         """Finish the ending trial; an unfinished one is moved to `_incomplete/`."""
-        self.router.close()
+        try:
+            self.router.close()
+        except BagStorageError as error:
+            self.get_logger().error(f"{error.campaign}: closing its bags failed: {error}")
         super().destroy_node()
 
 

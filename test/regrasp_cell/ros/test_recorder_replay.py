@@ -212,3 +212,85 @@ def test_the_index_answer_includes_a_trial_the_last_recorder_did_not_index(ros, 
     missing = ros.call(client, GetCampaignIndex.Request(campaign="never_recorded"))
     assert missing.success and missing.next_trial_id == 0 and not missing.trials
     assert not (tmp_path / "never_recorded").exists()  # asking creates no folder
+
+
+def test_the_recorder_records_the_runner_that_asked_and_checks_its_trials(
+        ros, tmp_path: Path) -> None:
+    recorder = recorder_node(ros, tmp_path)
+    node = ros.node("runners")
+    events = node.create_publisher(TrialEvent, "/trial_events", EVENT_QOS)
+    client = node.create_client(GetCampaignIndex, "/bag_recorder/get_index")
+    assert ros.spin_until(lambda: events.get_subscription_count() > 0)
+    assert ros.call(client, GetCampaignIndex.Request(campaign="g", runner_id="mine")).success
+    sequence = iter(range(100))
+
+    def publish(runner_id: str, trial_id: int, kind: int, t_ns: int, number: int | None = None
+                ) -> None:
+        events.publish(TrialEvent(
+            stamp=stamp_from_ns(t_ns), campaign="g", trial_id=trial_id, kind=kind,
+            outcome="grasped", cell="test", runner_id=runner_id,
+            sequence=next(sequence) if number is None else number))
+
+    def check(trial_id: int, number: int, runner_id: str = "mine") -> GetCampaignIndex.Response:
+        return ros.call(client, GetCampaignIndex.Request(
+            campaign="g", runner_id=runner_id, check=True, trial_id=trial_id, sequence=number))
+
+    assert check(0, 0).behind  # no event of "mine" handled yet
+    publish("mine", 0, TrialEvent.TRIAL_STARTED, 1_000)
+    publish("intruder", 7, TrialEvent.TRIAL_STARTED, 1_500, number=5)
+    publish("", 8, TrialEvent.TRIAL_STARTED, 1_600, number=6)
+    publish("mine", 0, TrialEvent.TRIAL_STARTED, 1_700, number=0)  # a replay of #0
+    publish("mine", 0, TrialEvent.TRIAL_ENDED, 2_000)
+    assert ros.spin_until(lambda: recorder.gate.handled(1))
+    answer = check(0, 1)  # ended: its bag closing, or already indexed
+    assert answer.success and not answer.behind
+    assert [e.trial_id for e in answer.trials] + list(answer.pending_trial_ids) == [0]
+    assert ros.spin_until(lambda: 0 in recorder.router.campaign("g").index)
+    answer = check(0, 1)
+    assert [e.trial_id for e in answer.trials] == [0] and not answer.pending_trial_ids
+    lost = check(1, 1)
+    assert lost.success and not lost.trials and not lost.pending_trial_ids
+    foreign = check(0, 1, runner_id="intruder")
+    assert not foreign.success and "runner mine" in foreign.message
+    read = read_campaign(tmp_path / "g")
+    assert [t.trial_id for t in read.trials] == [0]
+    assert [(m.msg.kind, m.msg.runner_id, m.msg.sequence)
+            for m in read.trials[0].messages["/trial_events"]] == [
+        (TrialEvent.TRIAL_STARTED, "mine", 0), (TrialEvent.TRIAL_ENDED, "mine", 1)]
+    # a restarted runner's handshake moves the binding to its new id
+    assert ros.call(client, GetCampaignIndex.Request(campaign="g", runner_id="next")).success
+    assert recorder.gate.binds("next") and not recorder.gate.binds("mine")
+
+
+def test_storage_that_refuses_a_write_is_answered_not_raised(
+        ros, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Root ignores a read-only folder (tests run as root here): the bag writer's open raises
+    the OSError a read-only file system gives."""
+    import errno
+    import os
+
+    from regrasp_cell.bagio import campaign as campaign_module
+
+    recorder = recorder_node(ros, tmp_path)
+    node = ros.node("runner")
+    events = node.create_publisher(TrialEvent, "/trial_events", EVENT_QOS)
+    client = node.create_client(GetCampaignIndex, "/bag_recorder/get_index")
+    assert ros.spin_until(lambda: events.get_subscription_count() > 0)
+    assert ros.call(client, GetCampaignIndex.Request(campaign="ro", runner_id="r")).success
+    bag = str(tmp_path / "ro" / "trial_000000")
+
+    def read_only(path: object) -> None:
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), bag)
+
+    monkeypatch.setattr(campaign_module, "BagWriter", read_only)
+    events.publish(TrialEvent(stamp=stamp_from_ns(1_000), campaign="ro", trial_id=0,
+                              kind=TrialEvent.TRIAL_STARTED, cell="test", runner_id="r"))
+    assert ros.spin_until(lambda: "ro" in recorder.router.failed)
+    expected = f"cannot write {bag}: {os.strerror(errno.EROFS)}"
+    check = ros.call(client, GetCampaignIndex.Request(campaign="ro", runner_id="r", check=True))
+    assert not check.success and check.message == expected
+    again = ros.call(client, GetCampaignIndex.Request(campaign="ro"))  # a query: no retry
+    assert not again.success and again.message == expected
+    monkeypatch.undo()
+    resumed = ros.call(client, GetCampaignIndex.Request(campaign="ro", runner_id="r2"))
+    assert resumed.success and resumed.next_trial_id == 0 and "ro" not in recorder.router.failed
