@@ -6,8 +6,10 @@ where the campaign stands (resume), settles what a killed runner left running, r
 machine (each handler returns the trigger to fire; a `StepFailed` ends the trial with its
 outcome and sends the machine to the failure trigger), opens a trial whenever the machine
 enters the logic's begin state, closes it in the record state (the logic publishes its record,
-the engine its TRIAL_ENDED event, counts and progress), ends the campaign after
-`max_consecutive_failures` failed trials in a row, and publishes status and events.
+the engine its TRIAL_ENDED event, checks the recorder holds the trial, counts and progress),
+runs a trial the recorder lost again under its id, ends the campaign after
+`max_consecutive_failures` failed trials in a row or when the recorder cannot record, and
+publishes status and events.
 """
 
 from __future__ import annotations
@@ -217,12 +219,19 @@ class CampaignRunner(Generic[S, T]):
         await self.logic.close_trial(trial)
         self._event(EventKind.TRIAL_ENDED, roles.record.name, trial.outcome,
                     trial.reason or self.machine.snapshot.reason)
+        self.logic.trial = None
+        try:
+            recorded = await self.log.indexed(trial.trial_id)
+        except StepFailed as error:  # nothing more can be recorded
+            self.finish_reason = str(error)
+            return roles.abort, self.finish_reason
+        if not recorded:
+            return self._not_recorded(trial)
         outcome = str(trial.outcome)
         self.outcomes[outcome] = self.outcomes.get(outcome, 0) + 1
         self.last_outcome = outcome
         self.trials_done += 1
         self.next_trial_id = trial.trial_id + 1
-        self.logic.trial = None
         if self._progress is not None:
             self._progress.update(1)
             if note := self.logic.progress_note():
@@ -240,6 +249,20 @@ class CampaignRunner(Generic[S, T]):
         else:
             self.failures_in_row = 0
         return roles.next, f"{self.logic.unit} {trial.trial_id} recorded: {trial.outcome}"
+
+    def _not_recorded(self, trial: Trial) -> tuple[T, str]:
+        """A trial the recorder lost (a stray start event aborted it, the recorder restarted):
+        it runs again under its id, uncounted; it is a fault of the cell in the row of faults
+        (so a recorder that records nothing ends the campaign)."""
+        roles, unit = self.logic.roles, self.logic.unit
+        reason = f"{unit} {trial.trial_id} is not in the recorder's index"
+        self.faults_in_row += 1
+        if self.faults_in_row >= self.settings.max_consecutive_faults:
+            self.finish_reason = f"{self.faults_in_row} faults in a row: {reason}"
+            return roles.abort, self.finish_reason
+        self.log.warning(f"{reason}: running it again")
+        self.next_trial_id = trial.trial_id
+        return roles.next, f"{reason}: again"
 
     # ------------------------------------------------------------------ events and status
     def _on_enter(self, snap: Snapshot) -> None:

@@ -1,12 +1,13 @@
 """The one ROS adapter of the campaign engine: a runner node runs a cell's trial logic.
 
 `RunnerNode` is what every cell's runner node is: the bag recorder's index and the event
-stream (`RosCampaignLog`: /trial_events with strictly increasing stamps, the cell's latched
-status topic), the commands a killed runner left running settled at start, the campaign as one
-coroutine in its own callback group of the node's single executor (waits yield to it, so
-answers, /clock and subscriptions keep arriving), the status timer, and the end: the process
-stops when the campaign has ended (`exit_when_done`), with exit code 1 when it could not start
-or was aborted.
+stream (`RosCampaignLog`: /trial_events with strictly increasing stamps, each event named by
+the runner's id and numbered, the check that the recorder holds each ended trial, the cell's
+latched status topic), the commands a killed runner left running settled at start, the
+campaign as one coroutine in its own callback group of the node's single executor (waits yield
+to it, so answers, /clock and subscriptions keep arriving), the status timer, and the end: the
+process stops when the campaign has ended (`exit_when_done`), with exit code 1 when it could
+not start or was aborted.
 
 A cell's node declares its config, builds its ports (`regrasp_cell.ros.ports`) and its trial
 logic, and calls `start_campaign`.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import sys
 import time
+import uuid
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -32,6 +34,7 @@ from regrasp_cell.campaign import (
     CampaignResult,
     CampaignRunner,
     CampaignStatus,
+    Fault,
     StepFailed,
     TrialEvent,
     TrialLogic,
@@ -45,7 +48,8 @@ from regrasp_cell.ros.ports import RosClock
 from regrasp_cell.ros.qos import EVENT_QOS, LATCHED_QOS
 
 EVENTS_TOPIC = "/trial_events"
-SUBSCRIBER_POLL_S = 0.02  # wall period of the check for the recorder's subscriptions
+RECORDER_POLL_S = 0.02  # wall period of the waits for the recorder's subscriptions and for
+# its handling of a trial's end
 SHUTDOWN_DELAY_S = 0.2  # wall s between the campaign's last event and the process's end
 
 
@@ -107,7 +111,10 @@ class RunnerNode(steps.RunnerSteps, CellNode):
 
 
 class RosCampaignLog:
-    """The campaign's recorder handshake, events, status and log lines over ROS."""
+    """The campaign's recorder handshake, events, status and log lines over ROS.
+
+    `runner_id` (random, one per log, so one per runner process) names every event and the
+    handshake, which binds the recorder to this runner; events are numbered 0, 1, 2, ..."""
 
     def __init__(self, node: RunnerNode, config: CampaignConfig, *, status_topic: str,
                  waited: Sequence[Publisher], leftover_clients: Mapping[str, ActionClient]
@@ -118,12 +125,15 @@ class RosCampaignLog:
         self._leftover_clients = dict(leftover_clients)
         self._status = node.create_publisher(CellStatus, status_topic, LATCHED_QOS)
         self._index = node.create_client(GetCampaignIndex, "/bag_recorder/get_index")
+        self.runner_id = uuid.uuid4().hex
+        self._sequence = 0
 
     async def open(self) -> int:
         node, cfg = self._node, self._config
         await node._ready(self._index, "bag recorder", cfg.recorder_timeout_s)
         answer = await node._wait(
-            self._index.call_async(GetCampaignIndex.Request(campaign=cfg.campaign)),
+            self._index.call_async(GetCampaignIndex.Request(
+                campaign=cfg.campaign, runner_id=self.runner_id)),
             cfg.recorder_timeout_s, "bag recorder index", steady=True)
         if not answer.success:
             raise StepFailed(f"bag recorder: {answer.message}")
@@ -132,7 +142,7 @@ class RosCampaignLog:
             if time.monotonic() > deadline:
                 topics = " and ".join(p.topic_name for p in self._waited)
                 raise StepFailed(f"nobody subscribes to {topics}")
-            await node._sleep(SUBSCRIBER_POLL_S, steady=True)
+            await node._sleep(RECORDER_POLL_S, steady=True)
         return int(answer.next_trial_id)
 
     async def settle(self) -> None:
@@ -145,7 +155,34 @@ class RosCampaignLog:
             stamp=self._node.event_stamp(), cell=self._config.cell,
             campaign=self._config.campaign, trial_id=event.trial_id, kind=int(event.kind),
             state=event.state, outcome=str(event.outcome), reason=event.reason,
-            seed=event.seed))
+            seed=event.seed, runner_id=self.runner_id, sequence=self._sequence))
+        self._sequence += 1
+
+    async def indexed(self, trial_id: int) -> bool:
+        """Ask until the recorder has handled the event that ended the trial (events and
+        requests travel apart), at most `recorder_timeout_s`."""
+        node, cfg = self._node, self._config
+        request = GetCampaignIndex.Request(campaign=cfg.campaign, runner_id=self.runner_id,
+                                           check=True, trial_id=trial_id,
+                                           sequence=self._sequence - 1)  # its TRIAL_ENDED
+        deadline = time.monotonic() + cfg.recorder_timeout_s
+        try:
+            while True:
+                answer = await node._wait(self._index.call_async(request),
+                                          cfg.recorder_timeout_s, "bag recorder check",
+                                          steady=True)
+                if not (answer.success and answer.behind):
+                    break
+                if time.monotonic() > deadline:
+                    raise StepFailed(f"event #{request.sequence} not handled in "
+                                     f"{cfg.recorder_timeout_s} s")
+                await node._sleep(RECORDER_POLL_S, steady=True)
+        except StepFailed as error:
+            raise Fault(f"bag recorder: {error}") from error
+        if not answer.success:
+            raise Fault(f"bag recorder: {answer.message}")
+        return (any(e.trial_id == trial_id for e in answer.trials)
+                or trial_id in answer.pending_trial_ids)
 
     def status(self, status: CampaignStatus) -> None:
         self._status.publish(CellStatus(

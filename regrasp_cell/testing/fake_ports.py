@@ -9,7 +9,9 @@ hand with scripted outcomes); what the trial logic asked for is kept for the tes
 scripted per port: `FakeArm.failures` (codes the next moves end with), `FakeArm.gone`
 (moves that find the driver gone: a Fault), `FakeGripper.ignored`
 (commands answered SUCCEEDED that do nothing), `FakeEstimator` via the world's
-`estimate_failures`, `FakeWorld.refuse` (services answering success=false).
+`estimate_failures`, `FakeWorld.refuse` (services answering success=false),
+`FakeCampaignLog.lose` (ended trials the recorder does not hold) and `.storage_error` (a
+recorder that cannot write).
 """
 
 from __future__ import annotations
@@ -65,19 +67,34 @@ class FakeClock:
 
 @dataclass
 class FakeCampaignLog:
-    """The recorder handshake and event stream: `next_trial_id` is what the index says."""
+    """The recorder handshake, event stream and check of ended trials: `next_trial_id` is what
+    the index says; `lose` and `storage_error` script a recorder that loses trials or cannot
+    write."""
 
     next_trial_id: int = 0
     refuse: str = ""  # non-empty: open() fails with this reason (no recorder)
+    lose: list[int] = field(default_factory=list)  # trial ids lost, once per entry
+    storage_error: str = ""  # non-empty: every check of an ended trial is this Fault
     events: list[TrialEvent] = field(default_factory=list)
     statuses: list[CampaignStatus] = field(default_factory=list)
     lines: list[tuple[str, str]] = field(default_factory=list)
+    checked: list[int] = field(default_factory=list)  # the trial ids indexed() was asked
     settled: int = 0
 
     async def open(self) -> int:
         if self.refuse:
             raise StepFailed(f"bag recorder: {self.refuse}")
         return self.next_trial_id
+
+    async def indexed(self, trial_id: int) -> bool:
+        self.checked.append(trial_id)
+        await asyncio.sleep(0)
+        if self.storage_error:
+            raise Fault(f"bag recorder: {self.storage_error}")
+        if trial_id in self.lose:
+            self.lose.remove(trial_id)
+            return False
+        return True
 
     async def settle(self) -> None:
         self.settled += 1

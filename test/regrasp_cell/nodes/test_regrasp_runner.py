@@ -118,6 +118,8 @@ def test_in_hand_sequence_is_recorded(ros, tmp_path: Path) -> None:
                           **ranges)
     finish(ros, runner)
     assert runner.campaign.outcomes == {"grasped": 4}
+    # the last status is latched, and may still be on its way when the recorder is done
+    assert ros.spin_until(lambda: any(s.state == State.FINISHED.name for s in statuses))
     trials, records = read_trials(ros, tmp_path)
     assert [t.trial_id for t in trials] == [0, 1, 2, 3]
     space = RunnerConfig(action_d_mm=ranges["action_d_mm"],
@@ -511,3 +513,73 @@ def test_a_dead_simulator_ends_the_trial_as_a_fault_and_the_campaign_within_seco
     assert result.reason.startswith("2 faults in a row")
     assert "the clock stopped" in result.reason or "is gone" in result.reason
     assert result.outcomes["fault"] == 2 and reaction_s < 5.0
+
+
+def test_a_foreign_trial_start_mid_campaign_is_ignored_and_no_trial_is_lost(
+        ros, tmp_path: Path) -> None:
+    from regrasp_cell.ros.conversions import stamp_from_ns
+    from regrasp_cell.ros.qos import EVENT_QOS
+
+    world = FakeWorld(seed=6)
+    start_cell(ros, tmp_path, world)
+    stranger = ros.node("stranger").create_publisher(TrialEvent, EVENTS_TOPIC, EVENT_QOS)
+    runner = start_runner(ros, 6)
+    assert ros.spin_until(
+        lambda: runner.trials.trial is not None and runner.trials.trial.trial_id == 3
+        and runner.campaign.machine.state is State.REGRASP
+        and stranger.get_subscription_count() > 0, 20.0)
+    now_ns = runner.get_clock().now().nanoseconds
+    # one without a runner id (as every publisher sent them), one naming another runner
+    for runner_id in ("", "intruder"):
+        stranger.publish(TrialEvent(stamp=stamp_from_ns(now_ns), cell="regrasp", campaign="c",
+                                    trial_id=3, kind=TrialEvent.TRIAL_STARTED,
+                                    runner_id=runner_id, sequence=0))
+    assert ros.spin_until(lambda: runner.finished, 60.0)
+    assert runner.exit_code == 0 and runner.campaign.result.complete
+    assert runner.campaign.trials_done == 6
+    trials, records = read_trials(ros, tmp_path)
+    assert [t.trial_id for t in trials] == list(range(6))
+    assert [r.trial_id for r in records] == list(range(6))
+    assert not (tmp_path / "c" / "_incomplete").exists()  # no trial was aborted
+    assert states_of(trials[3])[-1] == "RECORD"
+
+
+def test_storage_that_cannot_be_written_stops_the_campaign_which_resumes_once_it_can(
+        ros, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The disk fills up during trial 2. (Tests run as root here, which a read-only folder
+    does not stop, so the storage's refusal is an OSError raised by the bag writer.)"""
+    import errno
+    import os
+
+    from regrasp_cell.bagio.writer import BagWriter
+
+    world = FakeWorld(seed=6)
+    start_cell(ros, tmp_path, world)
+    recorder = next(n for n in ros.nodes if isinstance(n, BagRecorder))
+    first = start_runner(ros, 5)
+    # trial 2 runs, trial 1's bag is closed (a bag still closing is lost with the storage)
+    assert ros.spin_until(
+        lambda: first.trials.trial is not None and first.trials.trial.trial_id == 2
+        and 1 in recorder.router.campaign("c").index, 20.0)
+    full = os.strerror(errno.ENOSPC)
+
+    def disk_full(self: BagWriter, topic: str, log_time_ns: int, cdr: bytes) -> None:
+        raise OSError(errno.ENOSPC, full, str(self.path / f"{self.path.name}_0.mcap"))
+
+    with monkeypatch.context() as patch:
+        patch.setattr(BagWriter, "write", disk_full)
+        assert ros.spin_until(lambda: first.finished, 30.0)
+        assert first.exit_code == 1 and not first.campaign.result.complete
+        mcap = tmp_path / "c" / "trial_000002" / "trial_000002_0.mcap"
+        assert first.campaign.result.reason == f"bag recorder: cannot write {mcap}: {full}"
+        assert first.campaign.trials_done == 2
+        # what was recorded before stays readable
+        read = read_campaign(tmp_path / "c")
+        assert not read.skipped and [t.trial_id for t in read.trials] == [0, 1]
+    # writable again: the same command resumes the campaign at the trial that was lost
+    second = start_runner(ros, 5)
+    finish(ros, second)
+    assert second.exit_code == 0 and second.campaign.trials_done == 3
+    trials, records = read_trials(ros, tmp_path)
+    assert [t.trial_id for t in trials] == [r.trial_id for r in records] == list(range(5))
+    assert [r.seed for r in records] == [100 + k for k in range(5)]
