@@ -15,6 +15,7 @@ logic, and calls `start_campaign`.
 
 from __future__ import annotations
 
+import itertools
 import sys
 import time
 import uuid
@@ -160,14 +161,17 @@ class RosCampaignLog:
 
     async def indexed(self, trial_id: int) -> bool:
         """Ask until the recorder has handled the event that ended the trial (events and
-        requests travel apart), at most `recorder_timeout_s`."""
+        requests travel apart: the first answer is mostly `behind`, the second, asked at once,
+        mostly not), at most `recorder_timeout_s`."""
         node, cfg = self._node, self._config
         request = GetCampaignIndex.Request(campaign=cfg.campaign, runner_id=self.runner_id,
                                            check=True, trial_id=trial_id,
                                            sequence=self._sequence - 1)  # its TRIAL_ENDED
         deadline = time.monotonic() + cfg.recorder_timeout_s
         try:
-            while True:
+            for asked in itertools.count():
+                if asked > 1:
+                    await node._sleep(RECORDER_POLL_S, steady=True)
                 answer = await node._wait(self._index.call_async(request),
                                           cfg.recorder_timeout_s, "bag recorder check",
                                           steady=True)
@@ -176,7 +180,6 @@ class RosCampaignLog:
                 if time.monotonic() > deadline:
                     raise StepFailed(f"event #{request.sequence} not handled in "
                                      f"{cfg.recorder_timeout_s} s")
-                await node._sleep(RECORDER_POLL_S, steady=True)
         except StepFailed as error:
             raise Fault(f"bag recorder: {error}") from error
         if not answer.success:
