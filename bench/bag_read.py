@@ -74,7 +74,8 @@ def write_trial_bag(path: Path, rng: np.random.Generator, trial: int) -> None:
         if k % 10 == 0:
             put("event", t + 3, T["regrasp_cell_interfaces/msg/TrialEvent"](
                 stamp=header(t).stamp, cell="regrasp", campaign="bench", trial_id=trial,
-                kind=1, state=f"S{k}", outcome="", reason="entered", seed=trial))
+                kind=1, state=f"S{k}", outcome="", reason="entered", seed=trial,
+                runner_id="bench", sequence=k))
     fields = [T["sensor_msgs/msg/PointField"](name=a, offset=4 * i, datatype=7, count=1)
               for i, a in enumerate("xyz")]
     for k in range(2):

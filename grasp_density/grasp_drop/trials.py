@@ -416,6 +416,9 @@ class GraspDropTrials:
         self.position = locate(self.phases, self.outcomes)
 
     def open_trial(self, trial_id: int) -> GraspDropTrial | None:
+        if trial_id < len(self.outcomes):  # a re-run of a trial the recorder did not hold
+            self.outcomes = self.outcomes[:trial_id]
+            self.position = locate(self.phases, self.outcomes)
         if self.position.phase >= len(self.phases):
             return None
         seed = self.config.seed + trial_id

@@ -366,3 +366,12 @@ def test_a_capture_without_points_is_sent_again_then_a_fault() -> None:
     assert cell.outcomes()[:2] == [FAULT_OUTCOME, FAULT_OUTCOME]
     assert cell.records.records[0].reason == (
         "depth_camera: capture clouds had no effect (0 points)")
+
+
+def test_a_trial_the_recorder_lost_is_run_again_and_counted_once() -> None:
+    cell = fake_cell()
+    cell.log.lose.append(1)
+    result = cell.run()
+    assert [r.trial_id for r in cell.records.records] == [0, 1, 1, 2]
+    # the protocol counted trial 1 once: three counted trials end the phase at trial 2
+    assert result.complete and cell.logic.outcomes == [OC.SUCCESS] * 3
