@@ -61,9 +61,10 @@ def read_trials(folder: Path) -> tuple[list[TrialRow], list[str]]:
     return rows, read.skipped
 
 
-def successful_grasps(folder: Path, object_name: str, mode: str) -> list[np.ndarray]:
+def successful_grasps(folder: Path, object_name: str, mode: str
+                      ) -> tuple[list[np.ndarray], list[str]]:
     """T_object_grasp (m) of the successful trials of one object and mode: the set T' of
-    section 4.2 (eq. 10), read back from the campaign's bags."""
-    rows, _ = read_trials(Path(folder))
+    section 4.2 (eq. 10), read back from the campaign's bags; and a note per bag skipped."""
+    rows, skipped = read_trials(Path(folder))
     return [r.T_object_grasp for r in rows if r.object == object_name and r.mode == mode
-            and r.outcome == gd.Outcome.SUCCESS and r.T_object_grasp is not None]
+            and r.outcome == gd.Outcome.SUCCESS and r.T_object_grasp is not None], skipped

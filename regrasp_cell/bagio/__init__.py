@@ -26,6 +26,7 @@ from regrasp_cell.bagio.reader import (
     TrialRecord,
     read_bag,
     read_campaign,
+    skipped_note,
 )
 from regrasp_cell.bagio.runner_gate import Admission, RunnerGate
 from regrasp_cell.bagio.typestore import cell_typestore, message_definition
@@ -54,4 +55,5 @@ __all__ = [
     "read_bag",
     "read_campaign",
     "read_index",
+    "skipped_note",
 ]

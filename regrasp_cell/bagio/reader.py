@@ -217,3 +217,16 @@ def bag_folders(path: Path | str) -> list[Path]:
     if not index:
         raise BagReadError(f"{path}: neither a bag (metadata.yaml) nor a campaign (index.jsonl)")
     return [inside(path, index[t].bag, f"trial {t}: bag") for t in sorted(index)]
+
+
+MAX_SKIPPED_IN_ANSWER = 5
+"""How many skipped bags a service answer names (the log names every one)."""
+
+
+def skipped_note(skipped: list[str]) -> str:
+    """A fit answer's account of the bags it skipped: which and why, the first few of them."""
+    if not skipped:
+        return ""
+    more = len(skipped) - MAX_SKIPPED_IN_ANSWER
+    return (f"; skipped {len(skipped)} bags: " + "; ".join(skipped[:MAX_SKIPPED_IN_ANSWER])
+            + (f"; and {more} more (in the log)" if more > 0 else ""))

@@ -54,7 +54,7 @@ from grasp_density.grasp_drop import MODES
 from grasp_density.importance import effective_sample_size, empirical_density, resolve_constant
 from grasp_density.se3_density import DEFAULT_SIGMA_R_RAD, DEFAULT_SIGMA_T_MM, SE3Density
 from grasp_density.visual_cues import initial_density
-from regrasp_cell.bagio.boundary import campaign_folder
+from regrasp_cell.bagio import campaign_folder, skipped_note
 from regrasp_cell.ros.conversions import points_from_cloud
 from regrasp_cell.ros.futures import in_worker, wait_for, wait_until
 from regrasp_cell.ros.main import run_node
@@ -448,8 +448,9 @@ class GraspDensityServer(CellNode):
         _check_object_name(request.object)
         source_name = request.source or request.object
         h = self._density(source_name, "source" if request.source else "object")
+        skipped: list[str] = []
         if request.campaign:
-            (p, q), m = self._campaign_grasps(request), 0
+            (p, q), m = self._campaign_grasps(request, skipped), 0
         else:
             p, q, m = self._given_grasps(request)
         k = len(p)
@@ -492,6 +493,9 @@ class GraspDensityServer(CellNode):
             f"{request.object!r}: empirical density of {k} grasps, "
             f"ESS {response.effective_sample_size:.1f}"
         )
+        for note in skipped:
+            self.get_logger().warning(f"fit {request.object}: skipped {note}")
+        response.message += skipped_note(skipped)
         return response
 
     def _given_grasps(
@@ -507,9 +511,11 @@ class GraspDensityServer(CellNode):
             raise ValueError(f"object_poses.poses: expected 0, 1 or {len(p)} poses, got {m}")
         return p, q, m
 
-    def _campaign_grasps(self, request: GraspDensityFit.Request) -> tuple[np.ndarray, np.ndarray]:
+    def _campaign_grasps(self, request: GraspDensityFit.Request, skipped: list[str]
+                         ) -> tuple[np.ndarray, np.ndarray]:
         """The recorded successes of one object and phase of a campaign under `bag_root`, in
-        the perceived object frame (mm, quaternions); only folders directly under it."""
+        the perceived object frame (mm, quaternions); only folders directly under it. A note
+        per bag that could not be read is added to `skipped`."""
         if request.grasps.poses or request.object_poses.poses:
             raise ValueError("grasps: give either grasps or a campaign, not both")
         try:
@@ -523,7 +529,8 @@ class GraspDensityServer(CellNode):
         if mode not in MODES:
             raise ValueError(f"campaign_mode: expected one of {MODES}, got {mode!r}")
         _check_object_name(request.campaign_object)
-        grasps = successful_grasps(folder, request.campaign_object, mode)
+        grasps, notes = successful_grasps(folder, request.campaign_object, mode)
+        skipped.extend(notes)
         if not grasps:
             raise ValueError(f"campaign: no successful {mode} grasps of "
                              f"{request.campaign_object!r} recorded in {request.campaign!r}")

@@ -28,7 +28,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from regrasp_cell_interfaces.srv import FitRegrasp, PredictRegrasp
 from std_srvs.srv import Trigger
 
-from regrasp_cell.bagio.boundary import campaign_folder
+from regrasp_cell.bagio import campaign_folder, skipped_note
 from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, read_campaigns
 from regrasp_cell.regrasp.errors import FitError, NotFittedError, RegraspModelError
 from regrasp_cell.regrasp.evaluation import holdout_split
@@ -42,7 +42,6 @@ from regrasp_cell.ros.services import guarded_async
 
 NO_S_NEXT = "in-hand s' model not fitted"
 
-MAX_SKIPPED_IN_ANSWER = 5
 """Skipped bags named in a fit answer; the log names every one."""
 
 
@@ -318,15 +317,6 @@ class RegraspModelServer(CellNode):
                   "not_fitted": list(models.not_fitted.values()), **models.summary.__dict__}
         )
         return response
-
-
-def skipped_note(skipped: list[str]) -> str:
-    """The fit answer's account of the bags it skipped: which and why, the first few of them."""
-    if not skipped:
-        return ""
-    more = len(skipped) - MAX_SKIPPED_IN_ANSWER
-    return (f"; skipped {len(skipped)} bags: " + "; ".join(skipped[:MAX_SKIPPED_IN_ANSWER])
-            + (f"; and {more} more (in the log)" if more > 0 else ""))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -38,7 +38,8 @@ def test_fig15_counts_and_rates_of_a_hand_made_campaign(tmp_path: Path) -> None:
     assert (knife.s, knife.e_r, knife.e_p, knife.uncounted) == (1, 1, 0, 4)
     assert knife.r_rp == pytest.approx(0.5) and knife.r_r == pytest.approx(0.5)
     # T' of section 4.2: the successful initial pan grasps, in the object frame, as written
-    found = successful_grasps(tmp_path / "hand", "pan", "initial")
+    found, skipped = successful_grasps(tmp_path / "hand", "pan", "initial")
+    assert skipped == []
     assert len(found) == 2
     assert np.allclose(found[0], grasps[0], atol=1e-9) and np.allclose(found[1], grasps[1])
 

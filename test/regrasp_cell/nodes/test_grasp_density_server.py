@@ -436,6 +436,14 @@ def test_fit_reads_a_campaigns_successes_from_its_bags(ros, tmp_path) -> None:
         object="pan_best", source="pan_h", campaign="run", campaign_object="pan",
         campaign_mode="best"))
     assert best.success and best.n_particles == 2, best.message
+    assert "skipped" not in answer.message
+    # a bag that cannot be read is skipped, and the answer says which and why
+    index = (tmp_path / "bags" / "run" / "index.jsonl").read_text().splitlines()
+    first_bag = tmp_path / "bags" / "run" / json.loads(index[0])["bag"]
+    next(first_bag.rglob("*.mcap")).write_bytes(b"not an mcap file")
+    fewer = ros.call(fit, request)
+    assert fewer.success and fewer.n_particles == 2, fewer.message
+    assert "skipped 1 bags: " in fewer.message and "trial_000000" in fewer.message, fewer.message
     (tmp_path / "outside").mkdir()
     (tmp_path / "outside" / "index.jsonl").write_text("")
     for request, field in (
