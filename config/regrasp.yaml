@@ -83,6 +83,7 @@ bag_recorder:
       - /pose_estimator/estimates:regrasp_cell_interfaces/msg/PoseEstimate
       - /gripper/state:regrasp_cell_interfaces/msg/GripperState
       - /robot/tool_pose:geometry_msgs/msg/PoseStamped
+      - /sim/faults:diagnostic_msgs/msg/DiagnosticStatus
     close_delay_s: 0.5
     discovery_period_s: 0.5
     max_buffered_messages: 20000

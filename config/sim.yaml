@@ -19,6 +19,15 @@ sim_world:
     sleep_threshold: 0.0      # > 0: resting free objects sleep (cheaper steps); 0 = never
     # the four-finger tactile hand, parked away from the arm's work area (x y z qx qy qz qw)
     tactile_hand_pose: [0.30, 0.45, 0.35, 1.0, 0.0, 0.0, 0.0]
+    # fault injection, drawn from the world's seed (reseeded each trial); all 0 = no faults
+    fault_camera_drop_per_frame: 0.0
+    fault_gripper_ignore_per_command: 0.0
+    fault_nudge_per_trial: 0.0
+    fault_slow_driver_per_command: 0.0
+    fault_dropped_message_per_message: 0.0   # /clock after a tick, /sim/ground_truth
+    fault_nudge_distance_m: 0.01
+    fault_nudge_window_s: 20.0             # sim s after the trial's randomize
+    fault_slow_driver_delay_s: 1.0         # wall s; over the runners' clock_stall_s: a fault
 
 robot_driver:
   ros__parameters:

@@ -20,6 +20,15 @@ busy-loops, began its first trial at 2.4 and at 0 sim s. So ticks start and end 
 boundaries and requests, and a campaign in one process is a function of its seed and
 configuration (`bench/reproducibility.py`).
 
+Faults drawn at the `fault_*` rates (`regrasp_cell.sim.world.FaultConfig`, all 0 by default:
+nothing is drawn) come from a stream seeded by the world's seed and reseeded by every reset and
+randomize, i.e. by each trial's seed: camera frames dropped, gripper commands ignored, a nudge
+of the cube in play at a drawn sim time of the trial, a driver command whose answer is held
+`fault_slow_driver_delay_s` wall s (no physics step meanwhile: the simulated clock stands
+still, as when a driver's process is slow), and /clock or /sim/ground_truth messages not
+published. Every fault that takes effect, drawn or requested through `~/inject_fault`, is
+logged and published on /sim/faults.
+
 After every tick the world's time is published on /clock, so every node with `use_sim_time`
 runs on simulated time. The cell is registered in-process
 (`regrasp_cell.nodes.sim_hardware`) under `world_name` for the driver nodes, which must run in
@@ -28,7 +37,10 @@ this process.
 Publishes: `/clock` (rosgraph_msgs/msg/Clock, after every tick),
 `/sim/ground_truth` (regrasp_cell_interfaces/msg/ObjectPoses, every `ground_truth_period` of
 sim time; for evaluation and recording only), `/sim/world_info`
-(regrasp_cell_interfaces/msg/WorldInfo, latched, republished after every reset).
+(regrasp_cell_interfaces/msg/WorldInfo, latched, republished after every reset),
+`/sim/faults` (diagnostic_msgs/msg/DiagnosticStatus: one WARN `sim_world/<kind>` per fault
+that took effect; one OK `sim_world/fault_rates` with the rates and seed at start and after
+every reset and randomize).
 Serves: `~/reset` (ResetWorld), `~/randomize` (RandomizeWorld: a trial's hidden parameters, in
 place), `~/spawn` (SpawnObject), `~/remove` (RemoveObject),
 `~/inject_fault` (InjectFault), `~/get_object_poses` (GetObjectPoses).
@@ -45,6 +57,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.clock import Clock as RclpyClock
 from rclpy.clock import ClockType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -81,6 +94,12 @@ from regrasp_cell.ros.services import guarded
 from regrasp_cell.sim.cell import build_cell
 from regrasp_cell.sim.errors import SimError
 from regrasp_cell.sim.scene import load_scene
+from regrasp_cell.sim.world import FaultConfig, FaultEvent
+
+FAULTS_TOPIC = "/sim/faults"
+FAULT_RATES_NAME = "sim_world/fault_rates"
+SLOW_DRIVER_TARGET = "driver"
+"""Target of a slow_driver fault: the arm's and the gripper's commands are not told apart."""
 
 CLOCK_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -137,6 +156,42 @@ class SimWorldConfig:
         True, "add the tactile hand at tactile_hand_pose (false: none, e.g. in a cell without "
         "its driver: the parked hand triples the cost of a physics step)"
     )
+    fault_camera_drop_per_frame: float = param(
+        0.0, "probability that a camera frame of a capture is dropped (fault injection)"
+    )
+    fault_gripper_ignore_per_command: float = param(
+        0.0, "probability that a gripper command is acknowledged but ignored (fault injection)"
+    )
+    fault_nudge_per_trial: float = param(
+        0.0, "probability that a trial (a randomize or reset) has one nudge of the cube in play "
+        "(the free object nearest the platform edge) at a sim time drawn in "
+        "fault_nudge_window_s (fault injection)"
+    )
+    fault_slow_driver_per_command: float = param(
+        0.0, "probability that an arm or gripper command's answer is held "
+        "fault_slow_driver_delay_s wall s, no physics stepping meanwhile (fault injection)"
+    )
+    fault_dropped_message_per_message: float = param(
+        0.0, "probability that a /clock (after a tick) or /sim/ground_truth message is not "
+        "published (fault injection)"
+    )
+    fault_nudge_distance_m: float = param(0.01, "horizontal displacement of a drawn nudge (m)")
+    fault_nudge_window_s: float = param(
+        20.0, "a drawn nudge comes this many sim s after the trial's randomize at most (sim s)"
+    )
+    fault_slow_driver_delay_s: float = param(
+        1.0, "how long a slow driver's answer is held (wall s; over the runners' clock_stall_s "
+        "it is a fault they detect)"
+    )
+
+    def fault_config(self) -> FaultConfig:
+        """The world's fault rates and sizes (ValueError naming the parameter)."""
+        values = {name: getattr(self, f"fault_{name}") for name in (
+            *FaultConfig.RATES, "nudge_distance_m", "nudge_window_s", "slow_driver_delay_s")}
+        try:
+            return FaultConfig(**values)
+        except ValueError as error:
+            raise ValueError(f"parameter fault_{error}") from None
 
     def __post_init__(self) -> None:
         if not self.world_name:
@@ -166,6 +221,7 @@ class SimWorldConfig:
                     "parameter 'tactile_hand_pose' must be 7 finite numbers x y z qx qy qz qw "
                     f"with a non-zero quaternion, got {self.tactile_hand_pose!r}"
                 )
+        self.fault_config()
 
 
 class SimWorldNode(CellNode):
@@ -183,6 +239,10 @@ class SimWorldNode(CellNode):
                                sleep_threshold=cfg.sleep_threshold, hand_pose=hand_pose)
         self.world = self.cell.world
         self.physics = self.cell.physics
+        self.world.configure_faults(cfg.fault_config())
+        self.world.fault_listener = self._on_fault_event
+        self._held_until_s = 0.0
+        self._command_ran = False
         try:
             self.hardware: SimHardware = register_world(cfg.world_name, self.cell)
         except ValueError:
@@ -191,6 +251,7 @@ class SimWorldNode(CellNode):
         self._clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS)
         self._truth_pub = self.create_publisher(ObjectPoses, "/sim/ground_truth", COMMAND_QOS)
         self._info_pub = self.create_publisher(WorldInfo, "/sim/world_info", LATCHED_QOS)
+        self._faults_pub = self.create_publisher(DiagnosticStatus, FAULTS_TOPIC, COMMAND_QOS)
         self._truth_hook = SimRateHook(
             self.physics, rate_period_ns(cfg.ground_truth_rate_hz, "ground_truth_rate_hz"),
             self._publish_ground_truth, "sim_world_ground_truth", self._truth_pub,
@@ -206,6 +267,7 @@ class SimWorldNode(CellNode):
         self._anchor()
         self._publish_clock()
         self._publish_world_info()
+        self._publish_fault_rates()
         self.on_idle: Callable[[bool], float | None] | None = None
         """Called by `CellExecutor` when the process is idle (with `step_when_idle`)."""
         if cfg.step_when_idle:
@@ -231,7 +293,11 @@ class SimWorldNode(CellNode):
         return self._tick()
 
     def _tick(self) -> float:
-        """One tick; returns the wall seconds until the next is due (0 unless throttled)."""
+        """One tick; returns the wall seconds until the next is due (0 unless throttled or a
+        slow driver's answer is held)."""
+        held_s = self._slow_driver_hold_s()
+        if held_s > 0:
+            return held_s
         rtf = self.config.real_time_factor
         if rtf > 0:
             ahead = (self.physics.time_s - self._sim0) - rtf * (time.monotonic() - self._wall0)
@@ -240,7 +306,22 @@ class SimWorldNode(CellNode):
             if ahead < -self.config.steps_per_tick * self.physics.dt:
                 self._anchor()  # fell behind (a long callback): go on at rtf, do not catch up
         self.physics.tick(self.config.steps_per_tick)
-        self._publish_clock()
+        self.world.fire_due_nudge()
+        if not self.world.take_message_drop("/clock"):
+            self._publish_clock()
+        return 0.0
+
+    def _slow_driver_hold_s(self) -> float:
+        """Wall s left of a slow driver's hold; a command that starts now may begin one."""
+        now = time.monotonic()
+        if now < self._held_until_s:
+            return self._held_until_s - now
+        running = commands_running(self.physics)
+        starting, self._command_ran = running and not self._command_ran, running
+        if starting and self.world.take_slow_driver(SLOW_DRIVER_TARGET):
+            delay_s = self.world.fault_config.slow_driver_delay_s
+            self._held_until_s = now + delay_s
+            return delay_s
         return 0.0
 
     def time_ns(self) -> int:
@@ -253,6 +334,8 @@ class SimWorldNode(CellNode):
         self._clock_pub.publish(Clock(clock=self._stamp()))
 
     def _publish_ground_truth(self) -> None:
+        if self.world.take_message_drop("/sim/ground_truth"):
+            return
         names, poses = [], []
         for name, (pos, q) in self.world.ground_truth_poses().items():
             names.append(name)
@@ -261,6 +344,30 @@ class SimWorldNode(CellNode):
             ObjectPoses(header=Header(stamp=self._stamp(), frame_id="world"), names=names,
                         poses=poses)
         )
+
+    def _on_fault_event(self, event: FaultEvent) -> None:
+        """Log and publish a fault that took effect (its sim stamp in the cell clock)."""
+        stamp_ns = self.hardware.time_ns() + event.time_ns - self.physics.time_ns
+        how = "drawn" if event.drawn else "requested"
+        self.get_logger().warning(
+            f"fault {event.kind} #{event.count} ({how}): {event.target}: {event.detail}")
+        self._faults_pub.publish(DiagnosticStatus(
+            level=DiagnosticStatus.WARN, name=f"sim_world/{event.kind}",
+            message=f"{event.target}: {event.detail}", hardware_id=self.config.world_name,
+            values=_key_values({"kind": str(event.kind), "target": event.target,
+                                "sim_stamp_ns": stamp_ns, "count": event.count,
+                                "drawn": event.drawn, "seed": self._seed})))
+
+    def _publish_fault_rates(self) -> None:
+        """The fault configuration and the seed of its stream, recorded with each trial."""
+        fault_config = self.world.fault_config
+        values = {**fault_config.rates(), "nudge_distance_m": fault_config.nudge_distance_m,
+                  "nudge_window_s": fault_config.nudge_window_s,
+                  "slow_driver_delay_s": fault_config.slow_driver_delay_s, "seed": self._seed,
+                  "sim_stamp_ns": self.hardware.time_ns()}
+        self._faults_pub.publish(DiagnosticStatus(
+            level=DiagnosticStatus.OK, name=FAULT_RATES_NAME, message="fault rates",
+            hardware_id=self.config.world_name, values=_key_values(values)))
 
     def hidden_params_json(self) -> str:
         return json.dumps(self.world.hidden.to_dict(), sort_keys=True)
@@ -288,6 +395,7 @@ class SimWorldNode(CellNode):
         self._anchor()
         self._publish_clock()
         self._publish_world_info()
+        self._publish_fault_rates()
         response.success = True
         response.message = f"reset with seed {seed}"
         response.hidden_params_json = self.hidden_params_json()
@@ -302,6 +410,7 @@ class SimWorldNode(CellNode):
         self.cell.rerandomize(seed)
         self._seed = seed
         self._publish_world_info()
+        self._publish_fault_rates()
         response.success = True
         response.message = f"hidden parameters drawn from seed {seed}"
         response.hidden_params_json = self.hidden_params_json()
@@ -382,6 +491,10 @@ class SimWorldNode(CellNode):
         unregister_world(self.config.world_name)
         self.cell.close()
         super().destroy_node()
+
+
+def _key_values(values: dict[str, Any]) -> list[KeyValue]:
+    return [KeyValue(key=key, value=str(value)) for key, value in values.items()]
 
 
 def main(args: list[str] | None = None) -> int:

@@ -5,13 +5,20 @@ The world tracks its objects by name, draws the hidden "real world" parameters o
 lives in a :class:`~regrasp_cell.sim.physics.Physics`, and the arm, gripper, cameras and tactile
 hand beside it are built by :func:`regrasp_cell.sim.cell.build_cell`; none of them is imported
 here.
+
+Faults come two ways: armed one-shot (:meth:`SimWorld.inject_camera_drop` and friends) and drawn
+at the rates of a :class:`FaultConfig` from a stream seeded by the world's seed (reseeded by
+every reset and rerandomize, i.e. by each trial's seed), so a campaign is a function of its
+seed and configuration. Every fault that takes effect is reported to `fault_listener` as a
+:class:`FaultEvent`. Zero rates draw nothing.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,13 +48,76 @@ class ObjectRecord:
     static: bool
 
 
+FAULT_STREAM = 0xFA17
+"""Second word of the fault stream's seed, so it never equals another stream of the same seed."""
+
+
+class FaultKind(enum.StrEnum):
+    """What a fault did (the `kind` of a FaultEvent; `sim_world/<kind>` on /sim/faults)."""
+
+    CAMERA_DROP = "camera_drop"
+    GRIPPER_IGNORE = "gripper_ignore"
+    NUDGE = "nudge"
+    SLOW_DRIVER = "slow_driver"
+    DROPPED_MESSAGE = "dropped_message"
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """Rates of drawn faults (probabilities in [0, 1], each per the event it can spoil) and
+    their sizes. All rates 0 (the default) draws nothing: the world behaves as without faults."""
+
+    camera_drop_per_frame: float = 0.0
+    gripper_ignore_per_command: float = 0.0
+    nudge_per_trial: float = 0.0
+    slow_driver_per_command: float = 0.0
+    dropped_message_per_message: float = 0.0
+    nudge_distance_m: float = 0.01
+    nudge_window_s: float = 20.0
+    slow_driver_delay_s: float = 1.0
+
+    RATES = ("camera_drop_per_frame", "gripper_ignore_per_command", "nudge_per_trial",
+             "slow_driver_per_command", "dropped_message_per_message")
+
+    def __post_init__(self) -> None:
+        for name in self.RATES:
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and 0.0 <= value <= 1.0):
+                raise ValueError(f"{name} must be a probability in [0, 1], got {value!r}")
+        for name in ("nudge_distance_m", "nudge_window_s", "slow_driver_delay_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+
+    def rates(self) -> dict[str, float]:
+        return {name: float(getattr(self, name)) for name in self.RATES}
+
+
+@dataclass(frozen=True)
+class FaultEvent:
+    """One fault that took effect: `count` is the how-manieth of its kind in this world,
+    `time_ns` the physics time, `drawn` False for an armed (requested) one."""
+
+    kind: FaultKind
+    target: str
+    detail: str
+    time_ns: int
+    count: int
+    drawn: bool
+
+
+FaultListener = Callable[[FaultEvent], None]
+
+
 @dataclass
 class FaultState:
-    """One-shot faults armed by :meth:`SimWorld.inject_camera_drop` and friends."""
+    """One-shot faults armed by :meth:`SimWorld.inject_camera_drop` and friends, and the trial's
+    drawn nudge (physics time ns it is due, None: none)."""
 
     camera_drop_all: bool = False
     camera_drop: set[str] = dataclasses.field(default_factory=set)
     gripper_ignore: int = 0
+    nudge_due_ns: int | None = None
 
 
 def _vec(name: str, value: Iterable[float], n: int) -> np.ndarray:
@@ -143,6 +213,9 @@ class SimWorld:
         self._fixed_hidden = hidden
         self.robot_body_id: int | None = None
         self.bodies_version = 0
+        self.fault_config = FaultConfig()
+        self.fault_listener: FaultListener | None = None
+        self.fault_counts: dict[FaultKind, int] = {kind: 0 for kind in FaultKind}
         self._build()
 
     # ----------------------------------------------------------------- lifecycle
@@ -168,6 +241,7 @@ class SimWorld:
         self.bodies_version += 1
         self._objects: dict[str, ObjectRecord] = {}
         self.faults = FaultState()
+        self._reseed_faults(self._seed or 0)
         t = cfg.table
         hx, hy, hz = (0.5 * s for s in t.size)
         body = build_box(
@@ -271,6 +345,7 @@ class SimWorld:
         self._seed = int(seed)
         self.physics.reseed(new.noise_seed)
         self.wake()
+        self._reseed_faults(int(seed))
         return new
 
     @property
@@ -490,8 +565,11 @@ class SimWorld:
         name: str,
         displacement_m: Iterable[float],
         rotation_xyzw: Iterable[float] | None = None,
+        *,
+        report: bool = True,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Displace an object by ``displacement_m`` (world frame) and optionally rotate it."""
+        """Displace an object by ``displacement_m`` (world frame) and optionally rotate it;
+        reported to the fault listener unless ``report`` is False."""
         d = _vec("displacement_m", displacement_m, 3)
         pos, q = self.pose(name)
         if rotation_xyzw is not None:
@@ -501,25 +579,104 @@ class SimWorld:
         lin, ang = p.getBaseVelocity(b, physicsClientId=self.client_id)
         self._reset_frame_pose(b, pos + d, np.asarray(q, float))
         p.resetBaseVelocity(b, lin, ang, physicsClientId=self.client_id)
+        if report:
+            self._report(FaultKind.NUDGE, name, f"nudged by {d.tolist()} m", drawn=False)
         return self.pose(name)
+
+    def configure_faults(self, config: FaultConfig) -> None:
+        """Draw faults at `config`'s rates from now on (the stream restarts from the seed)."""
+        self.fault_config = config
+        self._reseed_faults(self._seed or 0)
 
     def take_camera_drops(self, cameras: list[str]) -> list[bool]:
         """Per camera of a capture, in order, whether its frame is dropped; the faults armed
-        for them (one each) and a drop of every camera are spent."""
+        for them (one each) and a drop of every camera are spent, then each other frame is
+        dropped at `camera_drop_per_frame`."""
         f = self.faults
         dropped = []
         for camera in cameras:
-            if camera in f.camera_drop:
-                f.camera_drop.discard(camera)
-                dropped.append(True)
-            else:
-                dropped.append(f.camera_drop_all)
+            armed = camera in f.camera_drop or f.camera_drop_all
+            f.camera_drop.discard(camera)
+            drop = armed or self._draw(self.fault_config.camera_drop_per_frame)
+            if drop:
+                self._report(FaultKind.CAMERA_DROP, camera, "frame dropped", drawn=not armed)
+            dropped.append(drop)
         f.camera_drop_all = False
         return dropped
 
     def take_gripper_ignore(self) -> bool:
-        """True when the gripper command being given now is to be ignored (spends one)."""
-        if self.faults.gripper_ignore > 0:
+        """True when the gripper command being given now is to be ignored (spends an armed one,
+        else drawn at `gripper_ignore_per_command`)."""
+        armed = self.faults.gripper_ignore > 0
+        if armed:
             self.faults.gripper_ignore -= 1
+        if armed or self._draw(self.fault_config.gripper_ignore_per_command):
+            self._report(FaultKind.GRIPPER_IGNORE, "gripper", "command ignored", drawn=not armed)
             return True
         return False
+
+    def take_slow_driver(self, driver: str) -> bool:
+        """Whether the driver command starting now answers late (drawn at
+        `slow_driver_per_command`; the caller holds the answer `slow_driver_delay_s`)."""
+        if self._draw(self.fault_config.slow_driver_per_command):
+            self._report(FaultKind.SLOW_DRIVER, driver,
+                         f"answer held {self.fault_config.slow_driver_delay_s:g} wall s",
+                         drawn=True)
+            return True
+        return False
+
+    def take_message_drop(self, topic: str) -> bool:
+        """Whether the state message about to be published on `topic` is dropped (drawn at
+        `dropped_message_per_message`)."""
+        if self._draw(self.fault_config.dropped_message_per_message):
+            self._report(FaultKind.DROPPED_MESSAGE, topic, "message not published", drawn=True)
+            return True
+        return False
+
+    def fire_due_nudge(self) -> FaultEvent | None:
+        """Nudge the cube in play (the free object nearest the platform edge, else the first
+        free one) by `nudge_distance_m` horizontally once the trial's drawn nudge is due."""
+        due = self.faults.nudge_due_ns
+        if due is None or self.physics.time_ns < due:
+            return None
+        self.faults.nudge_due_ns = None
+        target = self._nudge_target()
+        if target is None:
+            return None
+        heading = float(self._fault_rng.uniform(0.0, 2.0 * math.pi))
+        d = self.fault_config.nudge_distance_m * np.array([math.cos(heading),
+                                                           math.sin(heading), 0.0])
+        self.nudge(target, d, report=False)
+        return self._report(FaultKind.NUDGE, target,
+                            f"nudged by {np.round(d, 4).tolist()} m", drawn=True)
+
+    def _nudge_target(self) -> str | None:
+        free = [rec.name for rec in self._objects.values() if not rec.static]
+        if not free:
+            return None
+        if self.config.platform is None:
+            return free[0]
+        a, b = self.platform_edge()
+        middle = 0.5 * (a + b)
+        return min(free, key=lambda name: float(np.linalg.norm(self.pose(name)[0] - middle)))
+
+    def _reseed_faults(self, seed: int) -> None:
+        """Restart the fault stream from `seed` and draw this trial's nudge (if any)."""
+        self._fault_rng = np.random.default_rng([int(seed), FAULT_STREAM])
+        cfg = self.fault_config
+        self.faults.nudge_due_ns = None
+        if self._draw(cfg.nudge_per_trial):
+            delay_s = float(self._fault_rng.uniform(0.0, cfg.nudge_window_s))
+            self.faults.nudge_due_ns = self.physics.time_ns + round(delay_s * 1e9)
+
+    def _draw(self, rate: float) -> bool:
+        """One draw of the fault stream at `rate`; none at all at rate 0."""
+        return rate > 0.0 and bool(self._fault_rng.random() < rate)
+
+    def _report(self, kind: FaultKind, target: str, detail: str, *, drawn: bool) -> FaultEvent:
+        self.fault_counts[kind] += 1
+        event = FaultEvent(kind, target, detail, self.physics.time_ns, self.fault_counts[kind],
+                           drawn)
+        if self.fault_listener is not None:
+            self.fault_listener(event)
+        return event
