@@ -26,6 +26,8 @@ Checks, once the campaign is complete (from its index and bags, `regrasp_cell.ba
 - `soak_kills_survived`: kills after which the campaign went on to record a trial.
 - `soak_stall_reaction_s`: the longest wall time from a simulator kill to the runner's next
   TRIAL_ENDED with outcome "fault" (the perception kills' reaction is printed on stderr).
+- `soak_trials_unchecked`: usable trials the checks could not judge: no s_true, no ground truth
+  in the bag, or no fault log (their bag lacks the rates status every randomize publishes).
 Targets: 0 lost, 0 duplicated, 0 mislabeled, reaction under 5 s. --quick: 6 trials and one kill
 of each; the full run 300 trials and three of each.
 """
@@ -61,7 +63,7 @@ from regrasp_cell.bagio import read_campaign  # noqa: E402
 from regrasp_cell.bagio.campaign import INDEX_FILE  # noqa: E402
 from regrasp_cell.campaign.errors import FAULT_OUTCOME  # noqa: E402
 from regrasp_cell.campaign.ports import EventKind  # noqa: E402
-from regrasp_cell.nodes.sim_world import FAULTS_TOPIC  # noqa: E402
+from regrasp_cell.nodes.sim_world import FAULT_RATES_NAME, FAULTS_TOPIC  # noqa: E402
 from regrasp_cell.regrasp.dataset import TRIALS_TOPIC  # noqa: E402
 from regrasp_cell.regrasp.records import USABLE_OUTCOMES, Outcome  # noqa: E402
 from regrasp_cell.ros.cell import (  # noqa: E402
@@ -366,7 +368,9 @@ def cube_on_platform(poses: Any, scene: SceneConfig) -> bool:
 
 def check_trial(record: Any, truth: Any | None, faults: list[Any], tol_mm: float,
                 tol_rad: float, scene: SceneConfig) -> tuple[str | None, bool]:
-    """(why a usable trial is mislabeled or None, whether ground truth could check it)."""
+    """(why a usable trial is mislabeled or None, whether it could be checked: its s_true or
+    its ground truth there, and its fault log, i.e. the rates every trial's randomize
+    publishes)."""
     outcome = Outcome(str(record.outcome))
     faked = sorted({f.name for f in faults if f.name in FAKING_FAULTS})
     if faked:
@@ -382,13 +386,14 @@ def check_trial(record: Any, truth: Any | None, faults: list[Any], tol_mm: float
         if outcome is Outcome.GRASPED and (
                 why := state_mismatch(record.s_next, s_next_true, tol_mm, tol_rad)):
             return f"{outcome}: s' {why}", True
-        return None, checked
+        return None, checked and any(f.name == FAULT_RATES_NAME for f in faults)
+    logged = any(f.name == FAULT_RATES_NAME for f in faults)
     if truth is None:
         return None, False
     on_platform = cube_on_platform(truth, scene)
     if (outcome is Outcome.ON_PLATFORM) != on_platform:
         return f"{outcome}: ground truth has {'a' if on_platform else 'no'} cube there", True
-    return None, checked
+    return None, checked and logged
 
 
 def check_campaign(root: Path, trials: int, tol_mm: float, tol_rad: float) -> Checks:
@@ -509,6 +514,7 @@ def main() -> None:
         ("soak_trials_mislabeled", len(checks.mislabeled), "trials"),
         ("soak_kills_survived", sum(k.survived for k in run.kills), "kills"),
         ("soak_stall_reaction_s", None if reaction is None else round(reaction, 2), "s"),
+        ("soak_trials_unchecked", len(checks.unverified), "trials"),
     ):
         print(json.dumps({"figure": figure, "ours": value, "anchor": None, "unit": unit,
                           "ratio": None, "kills": len(run.kills), "seed": args.seed}))
