@@ -28,7 +28,7 @@ Checks, once the campaign is complete (from its index and bags, `regrasp_cell.ba
   TRIAL_ENDED with outcome "fault" (the perception kills' reaction is printed on stderr).
 - `soak_trials_unchecked`: usable trials the checks could not judge: no s_true, no ground truth
   in the bag, or no fault log (their bag lacks the rates status every randomize publishes).
-Targets: 0 lost, 0 duplicated, 0 mislabeled, reaction under 5 s. --quick: 6 trials and one kill
+Targets: 0 lost, 0 duplicated, 0 mislabeled, reaction under 5 s. --quick: 8 trials and one kill
 of each; the full run 300 trials and three of each.
 """
 
@@ -443,7 +443,7 @@ def _s(value: float | None) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="6 trials, one kill of each group")
+    parser.add_argument("--quick", action="store_true", help="8 trials, one kill of each group")
     parser.add_argument("--trials", type=int, default=None, help="campaign size (default 300)")
     parser.add_argument("--kills", type=int, default=None,
                         help="kills of each of runner, perception, sim (default 3; quick 1)")
@@ -455,7 +455,7 @@ def main() -> None:
     parser.add_argument("--max-kill-delay-s", type=float, default=3.0,
                         help="a kill comes up to this many wall s into its trial")
     parser.add_argument("--service-timeout-s", type=float, default=None,
-                        help="the runner's service_timeout_s (default: the cell's, 20; quick 8): "
+                        help="the runner's service_timeout_s (default: the cell's, 20; quick 6): "
                              "a call to a killed perception is lost and waits it out")
     parser.add_argument("--tol-mm", type=float, default=10.0,
                         help="largest |measured - true| position of s, s' that agrees (mm)")
@@ -466,10 +466,10 @@ def main() -> None:
     parser.add_argument("--keep", type=Path, default=None,
                         help="write bags and logs here instead of a temporary folder")
     args = parser.parse_args()
-    args.trials = args.trials or (6 if args.quick else 300)
+    args.trials = args.trials or (8 if args.quick else 300)
     kills_each = args.kills if args.kills is not None else (1 if args.quick else 3)
     if args.quick and args.service_timeout_s is None:
-        args.service_timeout_s = 8.0
+        args.service_timeout_s = 6.0
     args.timeout_s = args.timeout_s or 40.0 + 4.0 * args.trials
     args.rates = parse_rates(args.rate)
     if args.trials < 2 + kills_each * len(KILLED_GROUPS):
