@@ -40,14 +40,24 @@ CLOCK_STALL_S = 3.0  # the default of `clock_stall_s` (runner nodes set theirs f
 
 class _FaultWatch:
     """Counts how long (wall s) the node clock has stood still and the server been gone, over
-    checks that ran within two periods of each other (an executor held elsewhere resets it)."""
+    checks that ran within two periods of each other (an executor held elsewhere resets it).
+
+    A fault already found is not waited out again: a clock still at the value where it was
+    found stopped, and a server found gone that is still gone, count as standing still and
+    gone for `stall_s` from the start (the recovery after a fault then fails at its first
+    check instead of after another `stall_s` per step)."""
 
     def __init__(self, node: Node, stall_s: float, watch_clock: bool,
-                 alive: Callable[[], bool] | None, what: str) -> None:
+                 alive: Callable[[], bool] | None, what: str, *,
+                 stopped_at_ns: int | None, server_gone: bool) -> None:
         self._node, self._stall_s, self._watch_clock = node, stall_s, watch_clock
         self._alive, self._what = alive, what
         self._last_ns = node.get_clock().now().nanoseconds
         self._last_wall = time.monotonic()
+        self.kind = ""  # "clock" or "server" once check() found a fault
+        known = watch_clock and stopped_at_ns is not None and stopped_at_ns == self._last_ns
+        self._known_stop_ns = stopped_at_ns if known else None
+        self._known_gone = server_gone
         self._still_s = self._gone_s = 0.0
 
     def check(self) -> str | None:
@@ -64,10 +74,19 @@ class _FaultWatch:
             self._still_s = 0.0
         self._last_ns = now_ns
         self._gone_s = self._gone_s + step_s if self._alive and not self._alive() else 0.0
+        if self._known_stop_ns is not None:
+            if now_ns == self._known_stop_ns:  # found stopped before and not moved since
+                self._still_s = max(self._still_s, self._stall_s)
+            else:
+                self._known_stop_ns = None
+        if self._known_gone and self._alive is not None and not self._alive():
+            self._gone_s = max(self._gone_s, self._stall_s)
         if self._still_s >= self._stall_s:
+            self.kind = "clock"
             return (f"{self._what}: the clock stopped (no /clock for {self._still_s:.1f} wall s: "
                     "the simulator is gone)")
         if self._gone_s >= self._stall_s:
+            self.kind = "server"
             return f"{self._what}: its server is gone (for {self._gone_s:.1f} wall s)"
         return None
 
@@ -123,7 +142,11 @@ class RunnerSteps:
             return True
         finished = Future()
         future.add_done_callback(lambda _: finished.done() or finished.set_result(True))
-        watch = _FaultWatch(node, self.clock_stall_s, not steady, alive, what)
+        server = getattr(alive, "__self__", alive)
+        gone = self._servers_gone()
+        watch = _FaultWatch(node, self.clock_stall_s, not steady, alive, what,
+                            stopped_at_ns=getattr(self, "_clock_stopped_at_ns", None),
+                            server_gone=server is not None and id(server) in gone)
 
         def check() -> None:
             problem = watch.check()
@@ -145,9 +168,20 @@ class RunnerSteps:
             for timer in timers:
                 node.destroy_timer(timer)
         if isinstance(result, str):
+            if watch.kind == "clock":
+                self._clock_stopped_at_ns = node.get_clock().now().nanoseconds
+            elif server is not None:
+                gone.add(id(server))
             node.get_logger().error(result)
             raise campaign.Fault(result)
         return result
+
+    def _servers_gone(self: Any) -> set[int]:
+        """The clients whose server a wait found gone (and that have not been seen back)."""
+        gone = getattr(self, "_gone_servers", None)
+        if gone is None:
+            gone = self._gone_servers = set()
+        return gone
 
     async def _wait(self: Any, future: Future, timeout_s: float, what: str, *,
                     steady: bool = False, alive: Callable[[], bool] | None = None) -> Any:
@@ -173,15 +207,19 @@ class RunnerSteps:
                     else client.service_is_ready)
         seen = getattr(self, "_servers_seen", set())
         self._servers_seen = seen
+        gone = self._servers_gone()
         start_wall = time.monotonic()
         while not is_ready():
             waited_s = time.monotonic() - start_wall
-            if id(client) in seen and waited_s > self.clock_stall_s:
+            patience_s = 0.0 if id(client) in gone else self.clock_stall_s
+            if id(client) in seen and waited_s > patience_s:
+                gone.add(id(client))
                 raise campaign.Fault(f"{what}: its server is gone (for {waited_s:.1f} wall s)")
             if waited_s > timeout_s:
                 raise campaign.Fault(f"{what}: not available within {timeout_s:g} s")
             await self._sleep(POLL_S, steady=True)
         seen.add(id(client))
+        gone.discard(id(client))
 
     async def _clock_started(self: Any, timeout_s: float) -> None:
         """Wait (at most `timeout_s` wall seconds) until the node clock runs: under use_sim_time

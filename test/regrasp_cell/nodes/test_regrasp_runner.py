@@ -493,8 +493,6 @@ def test_an_aborted_campaign_ends_the_runner_with_exit_code_1(ros, tmp_path: Pat
 
 def test_a_dead_simulator_ends_the_trial_as_a_fault_and_the_campaign_within_seconds(
         ros, tmp_path: Path) -> None:
-    import time
-
     world = FakeWorld(seed=1)
     world.regrasp_script.extend(["grasp"] * 10)
     cell = start_cell(ros, tmp_path, world, publish_clock=True)
@@ -505,14 +503,12 @@ def test_a_dead_simulator_ends_the_trial_as_a_fault_and_the_campaign_within_seco
     ros.executor.remove_node(cell)
     ros.nodes.remove(cell)
     cell.destroy_node()
-    stopped = time.monotonic()
     assert ros.spin_until(lambda: runner.finished, 30.0)
-    reaction_s = time.monotonic() - stopped
     assert runner.exit_code == 1
     result = runner.campaign.result
     assert result.reason.startswith("2 faults in a row")
     assert "the clock stopped" in result.reason or "is gone" in result.reason
-    assert result.outcomes["fault"] == 2 and reaction_s < 5.0
+    assert result.outcomes["fault"] == 2  # how fast: bench/soak.py, soak_stall_reaction_s
 
 
 def test_a_foreign_trial_start_mid_campaign_is_ignored_and_no_trial_is_lost(

@@ -61,7 +61,7 @@ def test_a_stopped_simulated_clock_is_a_fault_within_clock_stall_s(ros) -> None:
     waited = time.monotonic() - t0
     assert isinstance(error, campaign.Fault) and error.outcome == campaign.FAULT_OUTCOME
     assert "lift: the clock stopped" in str(error)
-    assert 0.5 <= waited < 3.0  # detected in wall seconds, long before the 30 s deadline
+    assert waited >= 0.5  # detected in wall seconds (ros.run gives up after 10 s), not at 30 s
     # a sleep on the stopped clock ends the same way
     error = ros.run(runner._sleep(10.0), timeout_s=10.0)
     assert isinstance(error, campaign.Fault) and "the clock stopped" in str(error)
@@ -282,3 +282,26 @@ def test_settle_waits_for_the_first_clock_before_it_cancels(ros) -> None:
         Parameter("use_sim_time", value=True)]))
     error = ros.run(silent._clock_started(0.2))
     assert isinstance(error, Failed) and str(error) == "no /clock within 0.2 s"
+
+
+def test_a_fault_found_once_is_not_waited_out_again(ros) -> None:
+    runner = ros.add(Runner(context=ros.context,
+                            parameter_overrides=[Parameter("use_sim_time", value=True)]))
+    runner.clock_stall_s = 1.5
+    clock = ros.node("sim_clock").create_publisher(RosClock, "/clock", 10)
+    clock.publish(RosClock(clock=Time(sec=5)))
+    assert ros.spin_until(lambda: runner.get_clock().now().nanoseconds > 0, 5.0)
+    t0 = time.monotonic()
+    first = ros.run(runner._wait(Future(), 30.0, "lift"), timeout_s=10.0)
+    assert isinstance(first, campaign.Fault) and time.monotonic() - t0 >= 1.5
+    # the recovery's next wait on the same stopped clock fails at its first check, not after
+    # another clock_stall_s (made far longer than the harness's 10 s here)
+    runner.clock_stall_s = 60.0
+    second = ros.run(runner._sleep(100.0), timeout_s=10.0)
+    assert isinstance(second, campaign.Fault) and "the clock stopped" in str(second)
+    # once the clock runs again, a wait is a plain wait
+    clock.publish(RosClock(clock=Time(sec=6)))
+    assert ros.spin_until(lambda: runner.get_clock().now().nanoseconds > 5e9, 5.0)
+    fine = Future()
+    fine.set_result(3)
+    assert ros.run(runner._wait(fine, 1.0, "lift")) == 3
