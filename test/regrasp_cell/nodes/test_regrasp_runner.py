@@ -551,31 +551,33 @@ def test_storage_that_cannot_be_written_stops_the_campaign_which_resumes_once_it
 
     world = FakeWorld(seed=6)
     start_cell(ros, tmp_path, world)
-    recorder = next(n for n in ros.nodes if isinstance(n, BagRecorder))
-    first = start_runner(ros, 5)
-    # trial 2 runs, trial 1's bag is closed (a bag still closing is lost with the storage)
-    assert ros.spin_until(
-        lambda: first.trials.trial is not None and first.trials.trial.trial_id == 2
-        and 1 in recorder.router.campaign("c").index, 20.0)
     full = os.strerror(errno.ENOSPC)
+    write = BagWriter.write
 
-    def disk_full(self: BagWriter, topic: str, log_time_ns: int, cdr: bytes) -> None:
+    def disk_full_from_trial_2(self: BagWriter, topic: str, log_time_ns: int,
+                               cdr: bytes) -> None:
+        if self.path.name < "trial_000002":
+            write(self, topic, log_time_ns, cdr)
+            return
         raise OSError(errno.ENOSPC, full, str(self.path / f"{self.path.name}_0.mcap"))
 
     with monkeypatch.context() as patch:
-        patch.setattr(BagWriter, "write", disk_full)
+        patch.setattr(BagWriter, "write", disk_full_from_trial_2)
+        first = start_runner(ros, 5)
         assert ros.spin_until(lambda: first.finished, 30.0)
         assert first.exit_code == 1 and not first.campaign.result.complete
         mcap = tmp_path / "c" / "trial_000002" / "trial_000002_0.mcap"
         assert first.campaign.result.reason == f"bag recorder: cannot write {mcap}: {full}"
         assert first.campaign.trials_done == 2
-        # what was recorded before stays readable
+        # what was indexed before stays readable: trial 0, and trial 1 unless its bag was
+        # still closing when the storage failed (then it is not in the index, and redone)
         read = read_campaign(tmp_path / "c")
-        assert not read.skipped and [t.trial_id for t in read.trials] == [0, 1]
-    # writable again: the same command resumes the campaign at the trial that was lost
+        kept = [t.trial_id for t in read.trials]
+        assert not read.skipped and kept in ([0], [0, 1])
+    # writable again: the same command resumes the campaign at the first trial not indexed
     second = start_runner(ros, 5)
     finish(ros, second)
-    assert second.exit_code == 0 and second.campaign.trials_done == 3
+    assert second.exit_code == 0 and second.campaign.trials_done == 5 - len(kept)
     trials, records = read_trials(ros, tmp_path)
     assert [t.trial_id for t in trials] == [r.trial_id for r in records] == list(range(5))
     assert [r.seed for r in records] == [100 + k for k in range(5)]
