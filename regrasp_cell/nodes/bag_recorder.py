@@ -94,9 +94,11 @@ class RecorderConfig:
 class BagRecorder(Node):
     """Records raw CDR messages of configured topics into per-trial bags of a campaign."""
 
+    config_type = RecorderConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("bag_recorder", **node_kwargs)
-        self.config = declare_config(self, RecorderConfig)
+        self.config = declare_config(self, self.config_type)
         self.router = TrialRouter(self.config.bag_root, self.config.max_buffered_messages)
         self.gate = RunnerGate()
         self._topic_subscriptions: dict[str, tuple[TopicSpec, Any]] = {}

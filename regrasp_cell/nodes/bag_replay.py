@@ -44,9 +44,11 @@ class ReplayConfig:
 class BagReplay(CellNode):
     """Plays recorded messages back onto their topics."""
 
+    config_type = ReplayConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("bag_replay", **node_kwargs)
-        self.config = declare_config(self, ReplayConfig)
+        self.config = declare_config(self, self.config_type)
         topics = self.config.topics or None
         self.messages: list[RawMessage] = []
         try:

@@ -185,9 +185,11 @@ def _box_poses(boxes: list[Box]) -> list[Pose]:
 class BoxGraspPlanner(CellNode):
     """Answers BoxGraspPlan requests with `box_grasping.planner.plan_grasp_steps`."""
 
+    config_type = BoxGraspPlannerConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("box_grasp_planner", **node_kwargs)
-        self.config = declare_config(self, BoxGraspPlannerConfig)
+        self.config = declare_config(self, self.config_type)
         self.planner_config = self.config.planner_config()
         self.predictor: PosePredictor = self._load_predictor()
         # own callback group: the plan callback waits for this client's answers

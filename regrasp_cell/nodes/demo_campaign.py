@@ -76,9 +76,11 @@ class DemoConfig:
 class DemoCampaign(CellNode):
     """Plays synthetic trials and stops its cell when they are all recorded."""
 
+    config_type = DemoConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("demo_campaign", **node_kwargs)
-        self.config = declare_config(self, DemoConfig)
+        self.config = declare_config(self, self.config_type)
         self._events = self.create_publisher(TrialEvent, "/trial_events", EVENT_QOS)
         self._clouds = self.create_publisher(PointCloud2, "/demo/cloud", SNAPSHOT_QOS)
         self._poses = self.create_publisher(PoseStamped, "/demo/cube_pose", EVENT_QOS)

@@ -67,9 +67,11 @@ class DemonstrationRecorderConfig:
 class DemonstrationRecorder(CellNode):
     """Writes one bag per marked demonstration."""
 
+    config_type = DemonstrationRecorderConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("demonstration_recorder", **node_kwargs)
-        self.config = cfg = declare_config(self, DemonstrationRecorderConfig)
+        self.config = cfg = declare_config(self, self.config_type)
         self.recorder = CampaignRecorder(cfg.bag_root, cfg.campaign)
         for note in self.recorder.notes:
             self.get_logger().warning(note)

@@ -54,9 +54,11 @@ class DepthCameraConfig:
 class DepthCamera(CellNode):
     """Renders the world's depth cameras on request and publishes what it rendered."""
 
+    config_type = DepthCameraConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("depth_camera", **node_kwargs)
-        self.config = declare_config(self, DepthCameraConfig)
+        self.config = declare_config(self, self.config_type)
         cfg = self.config
         self.hardware = require_node_world(self, cfg.world_name)
         rig = self.hardware.cell.cameras

@@ -87,9 +87,11 @@ class RosBoxPlanner:
 class ExpertGraspRunner(RunnerNode):
     """Runs the Sec. IV campaign; stops its cell when the campaign has ended."""
 
+    config_type = ExpertConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("expert_grasp_runner", **node_kwargs)
-        cfg = self.config = declare_config(self, ExpertConfig)
+        cfg = self.config = declare_config(self, self.config_type)
         self._records = self.create_publisher(ExpertGraspTrial, TRIALS_TOPIC, EVENT_QOS)
         self._object_pub = self.create_publisher(PointCloud2, "/expert/object_cloud",
                                                  SNAPSHOT_QOS)

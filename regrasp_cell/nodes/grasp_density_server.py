@@ -174,9 +174,11 @@ def to_object_frame(
 class GraspDensityServer(CellNode):
     """Serves per-object SE(3) grasp densities (`grasp_density.SE3Density`)."""
 
+    config_type = GraspDensityServerConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("grasp_density_server", **node_kwargs)
-        self.config = declare_config(self, GraspDensityServerConfig)
+        self.config = declare_config(self, self.config_type)
         self.densities: dict[str, SE3Density] = {}
         self.sources: dict[str, str] = {}
         self._rng = np.random.default_rng(self.config.seed)

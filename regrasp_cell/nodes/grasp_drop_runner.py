@@ -49,11 +49,13 @@ TRIALS_TOPIC = "/grasp_drop/trials"
 class GraspDropRunner(RunnerNode):
     """Runs a grasp-and-drop campaign over objects and densities; stops its cell at the end."""
 
+    config_type = GraspDropConfig
+
     timeout_outcome = Outcome.FAILED  # a step that timed out is a failed trial, not counted
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("grasp_drop_runner", **node_kwargs)
-        cfg = self.config = declare_config(self, GraspDropConfig)
+        cfg = self.config = declare_config(self, self.config_type)
         self._records = self.create_publisher(GraspDropTrial, TRIALS_TOPIC, EVENT_QOS)
         timeout_s = cfg.service_timeout_s
         arm = RosArm(self, goal_timeout_s=timeout_s, answer_grace_s=cfg.move_answer_grace_s)

@@ -76,9 +76,11 @@ class GripperDriverConfig:
 class GripperDriver(CellNode):
     """The gripper action and state stream of the simulated Panda hand."""
 
+    config_type = GripperDriverConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("gripper_driver", **node_kwargs)
-        self.config = declare_config(self, GripperDriverConfig)
+        self.config = declare_config(self, self.config_type)
         self.hardware = require_node_world(self, self.config.world_name)
         self.physics = self.hardware.cell.physics
         if self.hardware.cell.gripper is None:

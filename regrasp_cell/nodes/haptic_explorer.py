@@ -124,9 +124,11 @@ def _vectors(items: Any) -> np.ndarray:
 class HapticExplorer(CellNode):
     """Serves ask/tell exploration runs kept in a RunStore, and the grasp metric helper."""
 
+    config_type = HapticExplorerConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("haptic_explorer", **node_kwargs)
-        self.config = declare_config(self, HapticExplorerConfig)
+        self.config = declare_config(self, self.config_type)
         self.store = RunStore(self.config.run_store_dir or None)
         for run_id, why in self.store.load_errors.items():
             self.get_logger().error(f"run {run_id!r} could not be restored: {why}")

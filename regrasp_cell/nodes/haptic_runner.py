@@ -58,9 +58,11 @@ def _point(p: np.ndarray) -> Point:
 class HapticRunner(RunnerNode):
     """Runs the haptic protocol campaign; stops its cell when the campaign has ended."""
 
+    config_type = HapticConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("haptic_runner", **node_kwargs)
-        cfg = self.config = declare_config(self, HapticConfig)
+        cfg = self.config = declare_config(self, self.config_type)
         self._probes = self.create_publisher(HapticProbe, "/haptic/probes", EVENT_QOS)
         self._lifts = self.create_publisher(HapticLift, "/haptic/lifts", EVENT_QOS)
         self._runs = self.create_publisher(HapticRunResult, "/haptic/runs", EVENT_QOS)

@@ -75,9 +75,11 @@ class PickDemoConfig:
 class PickDemo(CellNode):
     """One scripted pick of the first queue cube, recorded as trial of campaign `campaign`."""
 
+    config_type = PickDemoConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("pick_demo", **node_kwargs)
-        self.config = declare_config(self, PickDemoConfig)
+        self.config = declare_config(self, self.config_type)
         cfg = self.config
         self._events = self.create_publisher(TrialEvent, cfg.trial_event_topic, EVENT_QOS)
         self._move = ActionClient(self, MoveArm, cfg.move_action)

@@ -122,9 +122,11 @@ def object_model(name: str, config: PoseEstimatorNodeConfig) -> ObjectModel:
 class PoseEstimatorNode(CellNode):
     """Answers EstimatePose requests with `regrasp_cell.perception.PoseEstimator`."""
 
+    config_type = PoseEstimatorNodeConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("pose_estimator", **node_kwargs)
-        self.config = declare_config(self, PoseEstimatorNodeConfig)
+        self.config = declare_config(self, self.config_type)
         estimator_config = self.config.estimator_config()
         estimator_config.validate()
         self.estimators = {

@@ -105,9 +105,11 @@ def _rows(values: Any, field: str, n_max: int) -> np.ndarray:
 class RegraspModelServer(CellNode):
     """Serves the regrasp models; fits from recorded campaigns without blocking queries."""
 
+    config_type = ModelServerConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("regrasp_model_server", **node_kwargs)
-        self.config = declare_config(self, ModelServerConfig)
+        self.config = declare_config(self, self.config_type)
         self.models: RegraspModels | None = None
         self._fit_lock = threading.Lock()
         self._rng = np.random.default_rng(self.config.seed)

@@ -51,9 +51,11 @@ def _triple(values: Any | None) -> list[float]:
 class RegraspRunner(RunnerNode):
     """Runs the regrasp campaign; stops its cell when the campaign has ended."""
 
+    config_type = RegraspConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("regrasp_runner", **node_kwargs)
-        cfg = self.config = declare_config(self, RegraspConfig)
+        cfg = self.config = declare_config(self, self.config_type)
         self._records = self.create_publisher(RegraspTrial, TRIALS_TOPIC, EVENT_QOS)
         arm = RosArm(self, goal_timeout_s=cfg.service_timeout_s,
                      answer_grace_s=cfg.state_timeout_s)

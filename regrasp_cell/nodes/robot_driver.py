@@ -79,9 +79,11 @@ class RobotDriverConfig:
 class RobotDriver(CellNode):
     """Joint states, tool pose, the move action and batch reachability of the simulated arm."""
 
+    config_type = RobotDriverConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("robot_driver", **node_kwargs)
-        self.config = declare_config(self, RobotDriverConfig)
+        self.config = declare_config(self, self.config_type)
         cfg = self.config
         self.hardware = require_node_world(self, cfg.world_name)
         self.physics = self.hardware.cell.physics

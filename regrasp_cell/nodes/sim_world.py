@@ -227,9 +227,11 @@ class SimWorldConfig:
 class SimWorldNode(CellNode):
     """The simulator process's world: physics ticks, /clock, ground truth and world services."""
 
+    config_type = SimWorldConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("sim_world", **node_kwargs)
-        self.config = declare_config(self, SimWorldConfig)
+        self.config = declare_config(self, self.config_type)
         cfg = self.config
         scene = load_scene(cfg.scene, config_dirs())
         self._seed = int(cfg.seed)

@@ -78,9 +78,11 @@ class TactileHandDriverConfig:
 class TactileHandDriver(CellNode):
     """Command action and fingertip-force stream of the simulated tactile hand."""
 
+    config_type = TactileHandDriverConfig
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("tactile_hand_driver", **node_kwargs)
-        self.config = declare_config(self, TactileHandDriverConfig)
+        self.config = declare_config(self, self.config_type)
         self.hardware = require_node_world(self, self.config.world_name)
         if self.hardware.cell.hand is None:
             raise ValueError(

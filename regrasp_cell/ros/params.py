@@ -5,18 +5,14 @@ file section or a `-p` override) that no field declares is refused, and so is a 
 type does not match the field's default, each with a one-line error naming node and
 parameter. `check_value` is the rule; `declare_config` applies it when a node starts (also
 under `ros2 run ... --params-file`), and the `cell` command applies it to every node's
-parameters before any node starts (`config_type_of` finds a node class's config).
+parameters before any node starts (a node class names its config as `config_type`).
 """
 
 from __future__ import annotations
 
 import array
-import ast
 import dataclasses
 import difflib
-import inspect
-import sys
-import textwrap
 import typing
 from collections.abc import Iterable
 from typing import Any, TypeVar
@@ -165,21 +161,8 @@ def declare_config(node: Node, config_type: type[ConfigT]) -> ConfigT:
 
 
 def config_type_of(node_class: type) -> type | None:
-    """The config dataclass a node class passes to `declare_config(self, Config)`, found in its
-    source (or a base class's), so that the `cell` command can check parameters before it
-    constructs any node; None when the class declares none."""
-    for cls in node_class.__mro__:
-        if cls.__module__.startswith("rclpy"):
-            break
-        try:
-            tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-        except (OSError, TypeError):
-            continue
-        for call in ast.walk(tree):
-            if (isinstance(call, ast.Call) and isinstance(call.func, ast.Name)
-                    and call.func.id == declare_config.__name__ and len(call.args) == 2
-                    and isinstance(call.args[1], ast.Name)):
-                found = getattr(sys.modules[cls.__module__], call.args[1].id, None)
-                if dataclasses.is_dataclass(found):
-                    return found
-    return None
+    """The config dataclass of a node class (its `config_type`, which it passes to
+    `declare_config`), so that the `cell` command can check parameters before it constructs
+    any node; None when the class declares none."""
+    config = getattr(node_class, "config_type", None)
+    return config if dataclasses.is_dataclass(config) else None
