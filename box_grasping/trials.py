@@ -71,12 +71,10 @@ from regrasp_cell.campaign.config import CampaignConfig
 from regrasp_cell.campaign.effects import (
     ARM_DRIVER,
     CAMERAS,
-    GRIPPER_DRIVER,
     Effect,
     capture_effect,
     effective,
-    gripper_command,
-    gripper_effect,
+    effective_gripper,
     move_effect,
 )
 from regrasp_cell.fsm.machine import Machine, Transition
@@ -428,24 +426,17 @@ class ExpertTrials:
         closing = action is GripperAction.CLOSE
         request = GripperRequest(action, width_m=0.0 if closing else OPEN_WIDTH_M,
                                  force_N=self.config.grip_force_N if closing else 0.0)
-        latest = self.ports.gripper.latest_state()
-        gap_before_m = None if latest is None else latest.gap_m
 
-        async def attempt() -> tuple[GripperResult, Effect]:
-            nonlocal gap_before_m
-            result = await self.ports.gripper.command(request, what)
+        def judge(result: GripperResult) -> None:
             # fingers still creeping at the driver's time limit: the lift and the held test
             # decide
             closing_timed_out = closing and result.code is GripperCode.TIMEOUT
             if result.code is not GripperCode.SUCCEEDED and not closing_timed_out:
                 raise StepFailed(f"{what}: code {int(result.code)} {result.message}".strip())
-            effect = gripper_effect(action, gap_before_m, result, OPEN_WIDTH_M)
-            gap_before_m = result.gap_m
-            return result, effect
 
-        return await effective(attempt, retries=self.config.command_retries,
-                               driver=GRIPPER_DRIVER,
-                               command=gripper_command(action, what))
+        return await effective_gripper(self.ports.gripper, request, what,
+                                       retries=self.config.command_retries,
+                                       open_width_m=OPEN_WIDTH_M, judge=judge)
 
     async def _true_pose(self, name: str) -> np.ndarray | None:
         """Ground truth of the object, for the audit fields only."""

@@ -69,12 +69,10 @@ from regrasp_cell.campaign.config import CampaignConfig
 from regrasp_cell.campaign.effects import (
     ARM_DRIVER,
     CAMERAS,
-    GRIPPER_DRIVER,
     Effect,
     capture_effect,
     effective,
-    gripper_command,
-    gripper_effect,
+    effective_gripper,
     move_effect,
 )
 from regrasp_cell.campaign.ports import (
@@ -514,21 +512,14 @@ class GraspDropTrials:
     async def _gripper(self, action: GripperAction, what: str) -> GripperResult:
         width_m = 0.0 if action is GripperAction.CLOSE else OPEN_WIDTH_M
         request = GripperRequest(action, width_m=width_m)
-        latest = self.ports.gripper.latest_state()
-        gap_before_m = None if latest is None else latest.gap_m
 
-        async def attempt() -> tuple[GripperResult, Effect]:
-            nonlocal gap_before_m
-            result = await self.ports.gripper.command(request, what)
+        def judge(result: GripperResult) -> None:
             if result.code not in (GripperCode.SUCCEEDED, GripperCode.TIMEOUT):
                 raise StepFailed(f"{what}: code {int(result.code)} {result.message}".strip())
-            effect = gripper_effect(action, gap_before_m, result, OPEN_WIDTH_M)
-            gap_before_m = result.gap_m
-            return result, effect
 
-        return await effective(attempt, retries=self.config.command_retries,
-                               driver=GRIPPER_DRIVER,
-                               command=gripper_command(action, what))
+        return await effective_gripper(self.ports.gripper, request, what,
+                                       retries=self.config.command_retries,
+                                       open_width_m=OPEN_WIDTH_M, judge=judge)
 
     def _home(self) -> np.ndarray:
         return top_down_hand(self.config.home_xyz_m)

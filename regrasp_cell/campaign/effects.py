@@ -20,7 +20,9 @@ import numpy as np
 
 from .errors import Fault
 from .ports import (
+    Gripper,
     GripperAction,
+    GripperRequest,
     GripperResult,
     TactileHandAction,
     TactileHandRequest,
@@ -151,3 +153,24 @@ async def effective(attempt: Callable[[], Awaitable[tuple[R, Effect]]], *, retri
         if effect.took_effect:
             return result
     raise Fault(f"{driver}: {command} had no effect ({effect.evidence})")
+
+
+async def effective_gripper(gripper: Gripper, request: GripperRequest, what: str, *,
+                            retries: int, open_width_m: float,
+                            judge: Callable[[GripperResult], None]) -> GripperResult:
+    """Send a gripper command until it takes effect (`effective`, judged by `gripper_effect`
+    against the gap before each attempt); `judge` raises the cell's StepFailed for a result
+    code it does not accept, before the effect is looked at."""
+    latest = gripper.latest_state()
+    gap_before_m = None if latest is None else latest.gap_m
+
+    async def attempt() -> tuple[GripperResult, Effect]:
+        nonlocal gap_before_m
+        result = await gripper.command(request, what)
+        judge(result)
+        effect = gripper_effect(request.action, gap_before_m, result, open_width_m)
+        gap_before_m = result.gap_m
+        return result, effect
+
+    return await effective(attempt, retries=retries, driver=GRIPPER_DRIVER,
+                           command=gripper_command(request.action, what))

@@ -52,11 +52,9 @@ from regrasp_cell.campaign import (
 from regrasp_cell.campaign.config import CampaignConfig
 from regrasp_cell.campaign.effects import (
     ARM_DRIVER,
-    GRIPPER_DRIVER,
     Effect,
     effective,
-    gripper_command,
-    gripper_effect,
+    effective_gripper,
     move_effect,
 )
 from regrasp_cell.fsm.machine import Machine, Transition
@@ -510,12 +508,8 @@ class RegraspTrials:
                        speed_m_s: float = 0.0) -> GripperResult:
         width_m = 0.0 if action is GripperAction.CLOSE else OPEN_WIDTH_M
         request = GripperRequest(action, width_m=width_m, speed_m_s=float(speed_m_s))
-        latest = self.ports.gripper.latest_state()
-        gap_before_m = None if latest is None else latest.gap_m
 
-        async def attempt() -> tuple[GripperResult, Effect]:
-            nonlocal gap_before_m
-            result = await self.ports.gripper.command(request, what)
+        def judge(result: GripperResult) -> None:
             # a close whose fingers were still creeping at the driver's time limit (pushing the
             # cube along the platform) is not a failure: lifting and the held test decide
             timed_out_closing = (action is GripperAction.CLOSE
@@ -523,13 +517,10 @@ class RegraspTrials:
             if result.code is not GripperCode.SUCCEEDED and not timed_out_closing:
                 raise StepFailed(f"{what}: code {int(result.code)} {result.message}".strip(),
                                  Outcome.GRIPPER_FAILED)
-            effect = gripper_effect(action, gap_before_m, result, OPEN_WIDTH_M)
-            gap_before_m = result.gap_m
-            return result, effect
 
-        return await effective(attempt, retries=self.config.command_retries,
-                               driver=GRIPPER_DRIVER,
-                               command=gripper_command(action, what))
+        return await effective_gripper(self.ports.gripper, request, what,
+                                       retries=self.config.command_retries,
+                                       open_width_m=OPEN_WIDTH_M, judge=judge)
 
     async def _fresh_gripper_state(self) -> GripperReading:
         return await self.ports.gripper.fresh_state()
