@@ -48,7 +48,8 @@ def rosbag_qos(spec: QosSpec) -> Qos:
     )
 
 
-def _fsync_tree(path: Path) -> None:
+def fsync_folder(path: Path) -> None:
+    """Sync every file directly in `path` and the folder itself (so a rename of it is durable)."""
     for file in path.iterdir():
         with file.open("rb") as handle:
             os.fsync(handle.fileno())
@@ -116,7 +117,7 @@ class BagWriter:
         for key, value in (custom_data or {}).items():
             self._writer.set_custom_data(key, str(value))
         self._writer.close()
-        _fsync_tree(self.path)
+        fsync_folder(self.path)
 
     def __enter__(self) -> BagWriter:
         return self

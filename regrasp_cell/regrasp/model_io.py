@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from regrasp_cell.bagio.writer import fsync_folder
+
 from .classifier import KDEBayesClassifier
 from .conditional import ConditionalKDE
 from .errors import RegraspModelError
@@ -31,17 +33,6 @@ def _paths(path: str | Path) -> tuple[Path, Path]:
     return base.with_suffix(".npz"), base.with_suffix(".json")
 
 
-def _fsync_folder(folder: Path) -> None:
-    for file in folder.iterdir():
-        with file.open("rb") as handle:
-            os.fsync(handle.fileno())
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def replace_folder(folder: str | Path, write: Callable[[Path], None]) -> Path:
     """Replace `folder` by what `write(staging)` puts into a fresh temporary sibling folder.
 
@@ -54,7 +45,7 @@ def replace_folder(folder: str | Path, write: Callable[[Path], None]) -> Path:
     staging = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.new-"))
     try:
         write(staging)
-        _fsync_folder(staging)
+        fsync_folder(staging)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
