@@ -57,8 +57,6 @@ SHUTDOWN_DELAY_S = 0.2  # wall s between the campaign's last event and the proce
 class RunnerNode(steps.RunnerSteps, CellNode):
     """The base of the cells' runner nodes (see the module docstring)."""
 
-    step_failed = StepFailed
-
     def __init__(self, node_name: str, **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)

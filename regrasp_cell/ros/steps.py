@@ -91,25 +91,16 @@ class _FaultWatch:
         return None
 
 
-class StepFailed(campaign.StepFailed):
-    """A runner's StepFailed whose outcome, when not given, is its `default_outcome`."""
-
-    default_outcome = "failed"
-
-    def __init__(self, reason: str, outcome: str | None = None) -> None:
-        super().__init__(reason, outcome or self.default_outcome)
-
-
 class RunnerSteps:
     """Mixin for a runner `Node`: sleeps, bounded waits, server-ready checks and service and
     action calls, each failure raising `step_failed`.
 
-    A runner sets `step_failed` to its own StepFailed subclass (its default outcome),
-    `timeout_outcome` when its accounting has no "timeout", and `_steady` to a steady Clock in
-    its constructor; its subscription callbacks call `_message_arrived` after storing a message
+    A runner may set `step_failed` to a StepFailed subclass of its own and `timeout_outcome`
+    when its accounting has no "timeout"; it sets `_steady` to a steady Clock in its
+    constructor, and its subscription callbacks call `_message_arrived` after storing a message
     that `_fresh` may wait for."""
 
-    step_failed: type[campaign.StepFailed] = StepFailed
+    step_failed: type[campaign.StepFailed] = campaign.StepFailed
     timeout_outcome = "timeout"
     clock_stall_s = CLOCK_STALL_S
     _steady: Clock
@@ -242,7 +233,8 @@ class RunnerSteps:
 
     async def _fresh(self: Any, latest: Callable[[], Any], what: str, timeout_s: float) -> Any:
         """The message `latest()` returns once it is stamped at or after now (a driver's state
-        after the last command); step_failed after `timeout_s` (node clock, wall backstop).
+        after the last command); step_failed after `timeout_s` (node clock; a Fault when it
+        stops).
 
         Checked again at each `_message_arrived`, not on a wall-clock poll: under idle stepping
         the simulator ticks while a poll timer runs, so a poll saw a state published right after

@@ -23,8 +23,11 @@ from regrasp_cell.ros import steps
 pytestmark = pytest.mark.ros
 
 
-class Failed(steps.StepFailed):
-    default_outcome = "not_counted"
+class Failed(campaign.StepFailed):
+    """A runner's own StepFailed, whose outcome when none is given is "not_counted"."""
+
+    def __init__(self, reason: str, outcome: str | None = None) -> None:
+        super().__init__(reason, outcome or "not_counted")
 
 
 class Runner(steps.RunnerSteps, Node):
