@@ -140,7 +140,8 @@ class ExpertConfig(CampaignConfig):
     cell: str = param("expert", "cell name written into the trial events")
     campaign: str = param("expert_grasping", "campaign name: folder under the recorder's root")
     seed: int = param(0, "seed of the placements and of each placement's world")
-    service_timeout_s: float = param(30.0, "longest service answer (sim s; wall backstop 10x)")
+    service_timeout_s: float = param(
+        30.0, "longest service answer (sim s; a stopped clock is a fault)")
     objects: list[str] = param([], "catalog objects to grasp; empty = the 21 'expert' objects")
     placements_per_object: int = param(5, "random placements per object (paper: 5)")
     methods: list[str] = param([str(m) for m in Method], "methods compared on the same placements")

@@ -2,7 +2,8 @@
 
 Each port takes the runner node (`regrasp_cell.ros.runner_node.RunnerNode`) and does its
 waiting with the node's bounded steps (`regrasp_cell.ros.steps`): deadlines on the node clock
-(simulated seconds) with a wall backstop, a StepFailed naming the call when no answer comes.
+(simulated seconds), a Fault when that clock stops or the server is gone, a StepFailed naming
+the call when no answer comes.
 One call semantics: a missing or late answer is a StepFailed (outcome "timeout" for a late
 one); an operator service (the world's) that answers success=false is a StepFailed without an
 outcome (the trial logic or the cell's default decides); commands (moves, gripper), captures

@@ -290,7 +290,7 @@ class RunnerSteps:
         For each client (keyed by what names it in a failure): its server within
         `ready_timeout_s` wall seconds, then a cancel of all goals (a zero
         goal id and stamp) and the results of the goals it reports canceling, all within
-        `timeout_s` (node clock, wall backstop). A server that does not settle is a
+        `timeout_s` (node clock; a Fault when it stops). A server that does not settle is a
         `step_failed` naming it. First the node clock must run (`_clock_started`, within
         `ready_timeout_s` wall seconds). Goals whose cancel their own client already requested
         are not in the cancel answer, so they are not waited for."""
