@@ -28,6 +28,7 @@ sim_world:
     fault_nudge_distance_m: 0.01
     fault_nudge_window_s: 20.0             # sim s after the trial's randomize
     fault_slow_driver_delay_s: 1.0         # wall s; over the runners' clock_stall_s: a fault
+    fault_gripper_dead_from_command: -1    # scripted: ignore every gripper command from this on
 
 robot_driver:
   ros__parameters:

@@ -183,11 +183,16 @@ class SimWorldConfig:
         1.0, "how long a slow driver's answer is held (wall s; over the runners' clock_stall_s "
         "it is a fault they detect)"
     )
+    fault_gripper_dead_from_command: int = param(
+        -1, "scripted fault: the gripper ignores every command from this one on (0-based count "
+        "of the world's gripper commands), a hand that dies mid-campaign; -1 = never"
+    )
 
     def fault_config(self) -> FaultConfig:
         """The world's fault rates and sizes (ValueError naming the parameter)."""
         values = {name: getattr(self, f"fault_{name}") for name in (
-            *FaultConfig.RATES, "nudge_distance_m", "nudge_window_s", "slow_driver_delay_s")}
+            *FaultConfig.RATES, "nudge_distance_m", "nudge_window_s", "slow_driver_delay_s",
+            "gripper_dead_from_command")}
         try:
             return FaultConfig(**values)
         except ValueError as error:

@@ -75,6 +75,9 @@ class FaultConfig:
     nudge_distance_m: float = 0.01
     nudge_window_s: float = 20.0
     slow_driver_delay_s: float = 1.0
+    gripper_dead_from_command: int = -1
+    """A scripted fault: the gripper ignores its commands from this one on (0-based count of
+    the world's gripper commands), as a hand that dies mid-campaign; -1 = never."""
 
     RATES = ("camera_drop_per_frame", "gripper_ignore_per_command", "nudge_per_trial",
              "slow_driver_per_command", "dropped_message_per_message")
@@ -88,6 +91,9 @@ class FaultConfig:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        dead = self.gripper_dead_from_command
+        if not (isinstance(dead, int) and not isinstance(dead, bool) and dead >= -1):
+            raise ValueError(f"gripper_dead_from_command must be an int >= -1, got {dead!r}")
 
     def rates(self) -> dict[str, float]:
         return {name: float(getattr(self, name)) for name in self.RATES}
@@ -216,6 +222,9 @@ class SimWorld:
         self.fault_config = FaultConfig()
         self.fault_listener: FaultListener | None = None
         self.fault_counts: dict[FaultKind, int] = {kind: 0 for kind in FaultKind}
+        self.gripper_commands = 0
+        """Gripper commands given since the world was made (resets and re-randomizations keep
+        counting: `FaultConfig.gripper_dead_from_command` counts them)."""
         self._build()
 
     # ----------------------------------------------------------------- lifecycle
@@ -605,8 +614,14 @@ class SimWorld:
         return dropped
 
     def take_gripper_ignore(self) -> bool:
-        """True when the gripper command being given now is to be ignored (spends an armed one,
-        else drawn at `gripper_ignore_per_command`)."""
+        """True when the gripper command being given now is to be ignored (the scripted dead
+        gripper, else an armed one is spent, else drawn at `gripper_ignore_per_command`)."""
+        index, self.gripper_commands = self.gripper_commands, self.gripper_commands + 1
+        dead_from = self.fault_config.gripper_dead_from_command
+        if 0 <= dead_from <= index:
+            self._report(FaultKind.GRIPPER_IGNORE, "gripper",
+                         f"command {index} ignored (dead from command {dead_from})", drawn=False)
+            return True
         armed = self.faults.gripper_ignore > 0
         if armed:
             self.faults.gripper_ignore -= 1

@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -50,39 +49,22 @@ def test_small_regrasp_campaign_end_to_end(tmp_path: Path) -> None:
 
 @pytest.mark.campaign
 @pytest.mark.timeout(240)
-def test_an_ignored_close_in_the_simulator_is_a_fault_never_an_outcome(
-        ros, tmp_path: Path) -> None:
-    """From the first regrasp on the simulated gripper ignores every command: the regrasp's
-    close leaves the fingers at 80 mm, which must end the trial as a fault (issue 18), not as
-    "fingers closed on nothing" and a cube on the platform."""
-    from regrasp_cell_interfaces.msg import TrialEvent
-    from regrasp_cell_interfaces.srv import InjectFault
-
-    from regrasp_cell.ros.qos import EVENT_QOS
-
-    helper = ros.node("fault_injector")
-    fault = helper.create_client(InjectFault, "/sim_world/inject_fault")
-    injected: list[object] = []
-
-    def on_event(msg: TrialEvent) -> None:
-        if msg.kind == TrialEvent.STATE_ENTERED and msg.state == "REGRASP" and not injected:
-            injected.append(fault.call_async(InjectFault.Request(
-                kind=InjectFault.Request.GRIPPER_IGNORE, count=1000)))
-
-    helper.create_subscription(TrialEvent, "/trial_events", on_event, EVENT_QOS)
+def test_an_ignored_close_in_the_simulator_is_a_fault_never_an_outcome(tmp_path: Path) -> None:
+    """The simulated gripper dies as the first regrasp begins (its fourth command: open and
+    close at the queue pick, open at the release, then the regrasp's open): the regrasp's close
+    leaves the fingers at 80 mm, which must end the trial as a fault (issue 18), not as "fingers
+    closed on nothing" and a cube on the platform. The scripted fault counts commands in the
+    simulator, so it lands on the same command however loaded the machine is."""
     command = [str(Path(sys.executable).parent / "cell"), "regrasp"]
     for key, value in {
         "regrasp_runner.campaign": "ignored", "regrasp_runner.trials": 3,
         "regrasp_runner.show_progress": "false", "bag_recorder.bag_root": tmp_path,
+        "sim_world.fault_gripper_dead_from_command": 3,
     }.items():
         command += ["--set", f"{key}={value}"]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    with subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                          text=True, cwd=REPO) as cell:
-        deadline = time.monotonic() + 220
-        assert ros.spin_until(lambda: cell.poll() is not None, deadline - time.monotonic())
-        stderr = cell.stderr.read() if cell.stderr else ""
-    assert injected and injected[0].done() and injected[0].result().success
+    done = subprocess.run(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                          text=True, timeout=220, cwd=REPO)
     read = read_campaign(tmp_path / "ignored", topics=[TRIALS_TOPIC])
     records = [t.first(TRIALS_TOPIC) for t in read.trials]
     assert records and all(r is not None for r in records)
@@ -94,4 +76,4 @@ def test_an_ignored_close_in_the_simulator_is_a_fault_never_an_outcome(
                             "(gap 80.0 mm before and after)")
     # every later trial meets the same gripper: two faults in a row end the campaign
     assert [r.outcome for r in records] == ["fault", "fault"]
-    assert cell.returncode == 1 and "2 faults in a row" in stderr, stderr[-3000:]
+    assert done.returncode == 1 and "2 faults in a row" in done.stderr, done.stderr[-3000:]

@@ -122,3 +122,19 @@ def test_bad_fault_config_names_the_field():
         FaultConfig(nudge_per_trial=1.5)
     with pytest.raises(ValueError, match="slow_driver_delay_s"):
         FaultConfig(slow_driver_delay_s=-1.0)
+    with pytest.raises(ValueError, match="gripper_dead_from_command must be an int >= -1"):
+        FaultConfig(gripper_dead_from_command=-2)
+    with pytest.raises(ValueError, match="gripper_dead_from_command"):
+        FaultConfig(gripper_dead_from_command=1.5)
+
+
+def test_a_dead_gripper_ignores_every_command_from_its_index_across_resets(cell):
+    world = cell.world
+    world.configure_faults(FaultConfig(gripper_dead_from_command=2))
+    events = record(world)
+    taken = [world.take_gripper_ignore() for _ in range(2)]
+    world.rerandomize(5)  # a new trial: the count goes on
+    taken += [world.take_gripper_ignore() for _ in range(3)]
+    assert taken == [False, False, True, True, True]
+    assert [(e.kind, e.drawn) for e in events] == [(FaultKind.GRIPPER_IGNORE, False)] * 3
+    assert events[0].detail == "command 2 ignored (dead from command 2)"
