@@ -17,8 +17,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from box_grasping.demonstrations import Demonstration, save_demonstrations
-from regrasp_cell.bagio import read_bag, read_index
-from regrasp_cell.bagio.errors import BagReadError
+from regrasp_cell.bagio import campaign_index, read_bag
+from regrasp_cell.bagio.boundary import inside
+from regrasp_cell.bagio.errors import BagBoundaryError, BagReadError
 
 __all__ = ["demonstrations_from_campaign", "main"]
 
@@ -43,14 +44,15 @@ def _at(messages: list, t_ns: int) -> object | None:
 def demonstrations_from_campaign(folder: Path | str) -> tuple[list[Demonstration], list[str]]:
     """(demonstrations in demo-id order, notes on the skipped ones) of one campaign folder."""
     folder = Path(folder)
-    index, notes = read_index(folder)
+    index, notes = campaign_index(folder)
     demos = []
     for demo_id in sorted(index):
-        bag = folder / index[demo_id].bag
+        shard, entry = index[demo_id]
         try:
+            bag = inside(shard, entry.bag, f"demonstration {demo_id}: bag")
             messages = read_bag(bag)
-        except BagReadError as error:
-            notes.append(f"{bag.name}: unreadable ({error})")
+        except (BagReadError, BagBoundaryError) as error:
+            notes.append(f"demonstration {demo_id}: unreadable ({error})")
             continue
         by_topic: dict[str, list] = {}
         for m in messages:

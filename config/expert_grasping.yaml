@@ -75,6 +75,8 @@ expert_grasp_runner:
     max_consecutive_faults: 2     # trials ended by a fault of the cell (clock stopped, driver gone)
     clock_stall_s: 3.0            # wall s a wait may see the clock stand still or its server gone
     command_retries: 1            # a command answered done without effect is sent again this often, then a fault
+    shards: 1                     # set by `cell --shards N`: this runner runs every N-th trial id
+    shard: 0                      # ... from this one on
     status_period_s: 1.0          # /expert/status period (wall s)
     show_progress: true
     exit_when_done: true

@@ -373,6 +373,7 @@ class GraspDropTrials:
     roles = ROLES
     failure_outcome = Outcome.FAILED  # a failed or timed-out step: a failed trial, not counted
     unit = "trial"
+    shardable = False  # each phase learns from the trials before it: one sequence
 
     def __init__(self, config: GraspDropConfig, ports: GraspDropPorts) -> None:
         self.config = config

@@ -7,12 +7,20 @@ Front doors:
 - `read_bag`, `read_campaign`: typed messages and trial records for offline fitting; corrupt or
   truncated bags are reported and skipped.
 - `RunnerGate`: which trial events a recorder accepts (those of the one runner it records).
+- `campaign_index`: the indexed trials of a campaign, plain or run as shards (`cell --shards`),
+  as one campaign; every reader goes through it.
 - `campaign_folder`: the one way to join a bag root and a campaign name; it refuses names that
   are not plain folder names and folders (symlinks) that resolve outside the root.
 """
 
 from regrasp_cell.bagio.boundary import campaign_folder
-from regrasp_cell.bagio.campaign import CampaignRecorder, TrialIndexRecord, read_index
+from regrasp_cell.bagio.campaign import (
+    CampaignRecorder,
+    TrialIndexRecord,
+    campaign_index,
+    read_index,
+    shard_folders,
+)
 from regrasp_cell.bagio.errors import (
     BagBoundaryError,
     BagError,
@@ -50,10 +58,12 @@ __all__ = [
     "TrialIndexRecord",
     "TrialRecord",
     "campaign_folder",
+    "campaign_index",
     "cell_typestore",
     "message_definition",
     "read_bag",
     "read_campaign",
     "read_index",
+    "shard_folders",
     "skipped_note",
 ]

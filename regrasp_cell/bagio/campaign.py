@@ -5,6 +5,11 @@ Layout of `<root>/<campaign>/`:
 - `index.jsonl`     one JSON line per finished trial, appended and synced after its bag is closed
 - `_incomplete/`    bags a crash or shutdown left unfinished, moved aside on restart
 
+A sharded campaign (`cell --shards`) is a folder of shard campaigns instead: `shards.json` (the
+plan: shard folders, seed, trial ids of each) and one such folder per shard (`shard_00/`, ...).
+`campaign_index` reads both layouts as one campaign, so every reader sees a sharded campaign as
+it would an unsharded one; trial ids are unique across shards.
+
 One bag per trial (rather than one per campaign) bounds what a crash can lose to the trial in
 flight: a finished trial's MCAP summary and metadata.yaml are on disk before its index line is.
 It also lets a reader fetch one trial by name without scanning the campaign.
@@ -12,6 +17,7 @@ It also lets a reader fetch one trial by name without scanning the campaign.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -22,12 +28,14 @@ from pathlib import Path
 import yaml
 
 from regrasp_cell.bagio.boundary import campaign_folder, inside, validate_campaign_name
-from regrasp_cell.bagio.errors import BagBoundaryError, BagWriteError
+from regrasp_cell.bagio.errors import BagBoundaryError, BagReadError, BagWriteError
 from regrasp_cell.bagio.values import TopicSpec
-from regrasp_cell.bagio.writer import BagWriter
+from regrasp_cell.bagio.writer import BagWriter, fsync_folder
 
 INDEX_FILE = "index.jsonl"
 INCOMPLETE_DIR = "_incomplete"
+INCOMING_DIR = "_incoming"
+SHARDS_FILE = "shards.json"
 _TRIAL_DIR = re.compile(r"^trial_(\d{6,})$")
 
 
@@ -69,6 +77,53 @@ def read_index(folder: Path | str) -> tuple[dict[int, TrialIndexRecord], list[st
     return records, problems
 
 
+def _fsync_dir(path: Path) -> None:
+    """Make a rename into `path` durable."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def shard_folders(folder: Path | str) -> list[Path] | None:
+    """The shard folders of a sharded campaign (from its `shards.json`), None for a plain one.
+
+    BagReadError for an unreadable plan; BagBoundaryError for a shard folder outside it."""
+    path = inside(folder, SHARDS_FILE, "shard plan")
+    if not path.exists():
+        return None
+    try:
+        names = [str(shard["folder"]) for shard in json.loads(path.read_text())["shards"]]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as error:
+        raise BagReadError(f"{path}: unreadable shard plan ({error})") from error
+    return [inside(folder, name, "shard folder") for name in names]
+
+
+IndexedTrials = dict[int, tuple[Path, TrialIndexRecord]]
+"""Trial id -> (the folder its bag is in, its index record)."""
+
+
+def campaign_index(folder: Path | str) -> tuple[IndexedTrials, list[str]]:
+    """Every indexed trial of a campaign, plain or sharded, with the folder its bag is in (its
+    `bag` is a name inside that folder), and a note for each line that could not be used."""
+    shards = shard_folders(folder)
+    trials: IndexedTrials = {}
+    problems: list[str] = []
+    for shard in shards if shards is not None else [Path(folder)]:
+        if not shard.is_dir():
+            continue  # a shard that has recorded nothing yet
+        records, notes = read_index(shard)
+        problems += notes
+        for trial_id, record in records.items():
+            if trial_id in trials:
+                problems.append(f"{shard}: trial {trial_id} is also in "
+                                f"{trials[trial_id][0]}; the second copy is skipped")
+                continue
+            trials[trial_id] = (shard, record)
+    return trials, problems
+
+
 def _finished_metadata(bag: Path) -> dict[str, str] | None:
     """custom_data of a bag whose metadata.yaml says the trial ended, else None."""
     try:
@@ -90,6 +145,9 @@ class CampaignRecorder:
     def __init__(self, root: Path | str, campaign: str) -> None:
         self.campaign = validate_campaign_name(campaign)
         self.folder = campaign_folder(root, campaign)
+        if (self.folder / SHARDS_FILE).exists():
+            raise BagWriteError(f"campaign {campaign} was run as shards (see "
+                                f"{self.folder / SHARDS_FILE}): resume it with `cell --shards`")
         self.folder.mkdir(parents=True, exist_ok=True)
         self._index, self.notes = read_index(self.folder)
         self._open: dict[int, tuple[BagWriter, int, int]] = {}
@@ -191,6 +249,30 @@ class CampaignRecorder:
         bag.close(custom_data={**custom, "campaign": self.campaign})
         self._append_index(record)
         return record
+
+    def import_trial(self, record: TrialIndexRecord, files: dict[str, bytes]) -> bool:
+        """Add a trial recorded elsewhere (a shard on another machine): its bag's files are
+        written under `_incoming/`, synced and renamed into place, then indexed; False when the
+        trial is already indexed (a resend), and nothing is written."""
+        if record.trial_id in self._index:
+            return False
+        if record.trial_id in self._open:
+            raise BagWriteError(f"trial {record.trial_id} of {self.campaign} is being recorded")
+        name = trial_bag_name(record.trial_id)
+        staging = inside(self.folder, INCOMING_DIR, "folder") / name
+        if staging.exists():
+            shutil.rmtree(staging)
+        staging.mkdir(parents=True)
+        for file_name, data in files.items():
+            inside(staging, file_name, "bag file").write_bytes(data)
+        fsync_folder(staging)
+        target = inside(self.folder, name, "trial folder")
+        if target.exists():  # an unindexed copy: an earlier import cut short before its index
+            shutil.rmtree(target)
+        staging.rename(target)
+        _fsync_dir(self.folder)
+        self._append_index(dataclasses.replace(record, bag=name))
+        return True
 
     def abort_trial(self, trial_id: int) -> None:
         """Close an open trial's bag unfinished and move it to `_incomplete/`."""

@@ -15,7 +15,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from regrasp_cell.bagio.boundary import inside
-from regrasp_cell.bagio.campaign import INDEX_FILE, read_index
+from regrasp_cell.bagio.campaign import INDEX_FILE, SHARDS_FILE, campaign_index
 from regrasp_cell.bagio.errors import BagBoundaryError, BagReadError
 from regrasp_cell.bagio.typestore import cell_typestore
 
@@ -141,13 +141,13 @@ def read_campaign(
     folder = Path(folder)
     if not folder.is_dir():
         raise BagReadError(f"{folder}: no such campaign folder")
-    index, problems = read_index(folder)
+    index, problems = campaign_index(folder)
     result = CampaignRead(skipped=list(problems))
     topic_list = list(topics) if topics is not None else None
     for trial_id in sorted(index):
-        entry = index[trial_id]
+        shard, entry = index[trial_id]
         try:
-            bag = inside(folder, entry.bag, f"trial {trial_id}: bag")
+            bag = inside(shard, entry.bag, f"trial {trial_id}: bag")
             messages = read_bag(bag, topic_list)
         except (BagReadError, BagBoundaryError) as error:
             result.skipped.append(str(error))
@@ -163,11 +163,12 @@ def read_campaign(
 
 
 def iter_campaigns(root: Path | str) -> Iterator[Path]:
-    """Campaign folders (those holding an index) directly under a bag root; a child that
-    resolves outside the root (a symlink) is left out."""
+    """Campaign folders (those holding an index or a shard plan) directly under a bag root; a
+    child that resolves outside the root (a symlink) is left out."""
     base = Path(root).resolve()
     for child in sorted(base.iterdir()):
-        if child.resolve().parent == base and (child / INDEX_FILE).exists():
+        if child.resolve().parent == base and any(
+                (child / name).exists() for name in (INDEX_FILE, SHARDS_FILE)):
             yield child
 
 
@@ -213,10 +214,10 @@ def bag_folders(path: Path | str) -> list[Path]:
     path = Path(path)
     if (path / "metadata.yaml").exists():
         return [path]
-    index, _ = read_index(path)
+    index, _ = campaign_index(path)
     if not index:
         raise BagReadError(f"{path}: neither a bag (metadata.yaml) nor a campaign (index.jsonl)")
-    return [inside(path, index[t].bag, f"trial {t}: bag") for t in sorted(index)]
+    return [inside(index[t][0], index[t][1].bag, f"trial {t}: bag") for t in sorted(index)]
 
 
 MAX_SKIPPED_IN_ANSWER = 5

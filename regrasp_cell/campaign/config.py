@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from regrasp_cell.campaign.runner import CampaignSettings
+from regrasp_cell.campaign.runner import CampaignSettings, ShardSlice
 
 
 def param(default: Any, description: str, *, read_only: bool = True) -> Any:
@@ -49,6 +49,9 @@ class CampaignConfig:
         1, "a driver command answered as done that did not take effect (the gap did not "
         "change, the arm did not reach, the capture returned no points) is sent again this "
         "many times, then the trial ends as a fault")
+    shards: int = param(1, "shards the campaign runs as (set by `cell --shards`): this runner "
+                        "runs every shards-th trial id from `shard` on")
+    shard: int = param(0, "this runner's shard, 0 <= shard < shards (set by `cell --shards`)")
     status_period_s: float = param(1.0, "CellStatus period (wall s)")
     show_progress: bool = param(True, "progress bar on stderr")
     exit_when_done: bool = param(True, "end the process when the campaign has ended")
@@ -61,10 +64,12 @@ class CampaignConfig:
         for name in ("max_consecutive_failures", "max_consecutive_faults"):
             if getattr(self, name) < 1:
                 raise ValueError(f"parameter '{name}' must be >= 1, got {getattr(self, name)}")
+        ShardSlice(self.shard, self.shards)  # ValueError naming both
         if self.command_retries < 0:
             raise ValueError(f"parameter 'command_retries' must be >= 0, got "
                              f"{self.command_retries}")
 
     def campaign_settings(self) -> CampaignSettings:
         return CampaignSettings(self.cell, self.campaign, self.max_consecutive_failures,
-                                self.show_progress, self.max_consecutive_faults)
+                                self.show_progress, self.max_consecutive_faults,
+                                ShardSlice(self.shard, self.shards))

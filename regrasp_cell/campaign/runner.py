@@ -76,7 +76,9 @@ class TrialLogic(Protocol[S, T]):
 
     Optional: `async def resume(self, next_trial_id: int) -> None`, awaited once the recorder
     has answered and the drivers are settled, before the first trial, for a logic whose next
-    trials depend on the recorded ones (a StepFailed there: the campaign cannot start)."""
+    trials depend on the recorded ones (a StepFailed there: the campaign cannot start); and
+    `shardable = False` for a logic whose trials depend on the ones before them, which then
+    refuses to run as one shard of several."""
 
     roles: Roles[S, T]
     failure_outcome: str  # a StepFailed without an outcome ends its trial with this one
@@ -112,12 +114,35 @@ class TrialLogic(Protocol[S, T]):
 
 
 @dataclass(frozen=True)
+class ShardSlice:
+    """The trials one shard of a campaign runs: the ids `offset`, `offset + count`,
+    `offset + 2 count`, ... (one shard: every id). Trial ids, and the seeds drawn from them,
+    stay those of the unsharded campaign."""
+
+    offset: int = 0
+    count: int = 1
+
+    def __post_init__(self) -> None:
+        if self.count < 1 or not 0 <= self.offset < self.count:
+            raise ValueError(f"parameters 'shard' ({self.offset}) and 'shards' ({self.count}): "
+                             "needs 0 <= shard < shards")
+
+    def first_at_or_after(self, trial_id: int) -> int:
+        """The shard's first trial id not below `trial_id`."""
+        return trial_id + (self.offset - trial_id) % self.count
+
+    def after(self, trial_id: int) -> int:
+        return self.first_at_or_after(trial_id + 1)
+
+
+@dataclass(frozen=True)
 class CampaignSettings:
     cell: str
     campaign: str
     max_consecutive_failures: int
     show_progress: bool = True
     max_consecutive_faults: int = 2
+    shard: ShardSlice = field(default_factory=ShardSlice)
 
 
 @dataclass(frozen=True)
@@ -161,8 +186,14 @@ class CampaignRunner(Generic[S, T]):
     # ------------------------------------------------------------------ the campaign
     async def run(self) -> CampaignResult:
         """Start (or resume) the campaign, run it to its end; how it ended."""
+        shard = self.settings.shard
+        if shard.count > 1 and not getattr(self.logic, "shardable", True):
+            reason = (f"cannot start the campaign: {self.settings.cell}'s trials depend on the "
+                      "ones before them; it cannot run as shards")
+            self.log.error(reason)
+            return self._finish(False, reason)
         try:
-            self.next_trial_id = await self.log.open()
+            self.next_trial_id = shard.first_at_or_after(await self.log.open())
             await self.log.settle()
             resume = getattr(self.logic, "resume", None)
             if resume is not None:
@@ -231,7 +262,7 @@ class CampaignRunner(Generic[S, T]):
         self.outcomes[outcome] = self.outcomes.get(outcome, 0) + 1
         self.last_outcome = outcome
         self.trials_done += 1
-        self.next_trial_id = trial.trial_id + 1
+        self.next_trial_id = self.settings.shard.after(trial.trial_id)
         if self._progress is not None:
             self._progress.update(1)
             if note := self.logic.progress_note():

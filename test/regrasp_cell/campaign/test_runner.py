@@ -1,5 +1,5 @@
 """The campaign engine over fakes: a trial the recorder lost runs again, storage that cannot be
-written ends the campaign."""
+written ends the campaign, a shard runs its own trial ids and resumes at its next one."""
 
 from __future__ import annotations
 
@@ -7,9 +7,11 @@ import asyncio
 import enum
 from collections.abc import Mapping
 
+import pytest
+
 from regrasp_cell.campaign import CampaignRunner, Trial
 from regrasp_cell.campaign.ports import EventKind
-from regrasp_cell.campaign.runner import CampaignSettings, Handler, Roles
+from regrasp_cell.campaign.runner import CampaignSettings, Handler, Roles, ShardSlice
 from regrasp_cell.fsm.machine import Machine, Transition
 from regrasp_cell.testing.fake_ports import FakeCampaignLog, FakeClock
 
@@ -91,11 +93,13 @@ class OneStepLogic:
         return ""
 
 
-def run(log: FakeCampaignLog) -> tuple[OneStepLogic, CampaignRunner]:
-    logic = OneStepLogic()
+def run(log: FakeCampaignLog, shard: ShardSlice | None = None,
+        logic: OneStepLogic | None = None) -> tuple[OneStepLogic, CampaignRunner]:
+    logic = logic or OneStepLogic()
     runner = CampaignRunner(logic, log, FakeClock(),
                             CampaignSettings("test", "c", max_consecutive_failures=3,
-                                             show_progress=False, max_consecutive_faults=2))
+                                             show_progress=False, max_consecutive_faults=2,
+                                             shard=shard or ShardSlice()))
     asyncio.run(runner.run())
     return logic, runner
 
@@ -128,3 +132,32 @@ def test_storage_the_recorder_cannot_write_ends_the_campaign_at_the_first_trial(
     assert runner.result.reason == f"bag recorder: {error}"
     assert log.checked == [0] and runner.result.trials_done == 0 and logic.closed == [(0, SEED)]
     assert log.events[-1].kind is EventKind.CAMPAIGN_ENDED
+
+
+def test_shards_run_every_trial_once_with_the_unsharded_seeds() -> None:
+    closed = [run(FakeCampaignLog(), ShardSlice(k, 2))[0].closed for k in (0, 1)]
+    assert closed == [[(0, SEED), (2, SEED + 2), (4, SEED + 4)], [(1, SEED + 1), (3, SEED + 3)]]
+
+
+def test_a_shard_resumes_at_its_next_trial_after_the_last_indexed_one() -> None:
+    # shard 1 of 2 had recorded trials 1 and 3: the recorder's next id is 4, the shard's is 5
+    logic, runner = run(FakeCampaignLog(next_trial_id=4), ShardSlice(1, 2))
+    assert logic.closed == [] and runner.result.complete
+    logic, _ = run(FakeCampaignLog(next_trial_id=2), ShardSlice(1, 3))
+    assert logic.closed == [(4, SEED + 4)]
+
+
+def test_a_sequential_logic_refuses_to_run_as_a_shard() -> None:
+    logic = OneStepLogic()
+    logic.shardable = False  # type: ignore[attr-defined]
+    _, runner = run(FakeCampaignLog(), ShardSlice(0, 2), logic)
+    assert not runner.result.complete and "cannot run as shards" in runner.result.reason
+    assert logic.closed == []
+    _, alone = run(FakeCampaignLog(), ShardSlice(), logic)
+    assert alone.result.complete and alone.result.trials_done == TRIALS
+
+
+@pytest.mark.parametrize(("offset", "count"), [(2, 2), (-1, 2), (0, 0)])
+def test_a_shard_outside_its_count_is_refused(offset: int, count: int) -> None:
+    with pytest.raises(ValueError, match=r"'shard'.*'shards'"):
+        ShardSlice(offset, count)
