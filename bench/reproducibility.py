@@ -39,7 +39,7 @@ sys.path.insert(0, str(REPO))
 from regrasp_cell.bagio import read_campaign  # noqa: E402
 from regrasp_cell.bagio.campaign import read_index  # noqa: E402
 from regrasp_cell.regrasp.dataset import TRIALS_TOPIC  # noqa: E402
-from regrasp_cell.ros.domains import lease_domain  # noqa: E402
+from regrasp_cell.ros.domains import DomainLease, lease_domain  # noqa: E402
 
 CAMPAIGN = "reproducibility"
 BUSY_LOOP = "import time\nend = time.monotonic() + {bound}\nwhile time.monotonic() < end: pass\n"
@@ -64,9 +64,9 @@ class Trial:
     end_ns: int
 
 
-def run_campaign(root: Path, trials: int, domain: int, overrides: list[str]) -> float:
-    """Run the campaign into `root` on DDS domain `domain`; returns its wall seconds."""
-    env = {**os.environ, "PYTHONPATH": str(REPO), "ROS_DOMAIN_ID": str(domain),
+def run_campaign(root: Path, trials: int, lease: DomainLease, overrides: list[str]) -> float:
+    """Run the campaign into `root` on the leased DDS domain; returns its wall seconds."""
+    env = {**os.environ, "PYTHONPATH": str(REPO), **lease.environment(),
            "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     command = [str(Path(sys.executable).parent / "cell"), "regrasp"]
     for key, value in {
@@ -187,10 +187,10 @@ def main() -> None:
     lease = lease_domain()  # one domain of its own on this host, for both runs in turn
     with tempfile.TemporaryDirectory() as tmp:
         roots = {"idle": Path(tmp) / "idle", "loaded": Path(tmp) / "loaded"}
-        walls = {"idle": run_campaign(roots["idle"], trials, lease.domain_id, args.set)}
+        walls = {"idle": run_campaign(roots["idle"], trials, lease, args.set)}
         loops = start_busy_loops(args.load, args.load_bound_s)
         try:
-            walls["loaded"] = run_campaign(roots["loaded"], trials, lease.domain_id, args.set)
+            walls["loaded"] = run_campaign(roots["loaded"], trials, lease, args.set)
         finally:
             stop(loops)
             lease.release()

@@ -19,7 +19,7 @@ from regrasp_cell.ros.domains import lease_domain  # noqa: E402 (no rclpy import
 # session leases its own domain, one no other process on the host holds (an explicit
 # ROS_DOMAIN_ID is the one tried first).
 _SESSION_LEASE = lease_domain(int(os.environ.get("ROS_DOMAIN_ID", 1 + os.getpid() % 100)))
-os.environ["ROS_DOMAIN_ID"] = str(_SESSION_LEASE.domain_id)
+os.environ.update(_SESSION_LEASE.environment())  # a `cell` a test starts leases nothing
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
 
@@ -48,7 +48,7 @@ class RosHarness:
         _harnesses += 1
         self.lease = lease_domain(_FIRST_DOMAIN + _harnesses)
         self.domain_id = self.lease.domain_id
-        os.environ["ROS_DOMAIN_ID"] = str(self.domain_id)
+        os.environ.update(self.lease.environment())
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=self.domain_id)
         self.executor = CellExecutor(context=self.context)
@@ -101,7 +101,7 @@ class RosHarness:
         self.executor.shutdown()
         self.context.try_shutdown()
         self.lease.release()
-        os.environ["ROS_DOMAIN_ID"] = str(_SESSION_LEASE.domain_id)
+        os.environ.update(_SESSION_LEASE.environment())
 
 
 @pytest.fixture

@@ -6,9 +6,9 @@ Layout of `<root>/<campaign>/`:
 - `_incomplete/`    bags a crash or shutdown left unfinished, moved aside on restart
 
 A sharded campaign (`cell --shards`) is a folder of shard campaigns instead: `shards.json` (the
-plan: shard folders, seed, trial ids of each) and one such folder per shard (`shard_00/`, ...).
-`campaign_index` reads both layouts as one campaign, so every reader sees a sharded campaign as
-it would an unsharded one; trial ids are unique across shards.
+plan: shard folders, seed, trial ids of each) and one such folder per shard
+(`<campaign>.shard_00/`, ...). `campaign_index` reads both layouts as one campaign, so every
+reader sees a sharded campaign as it would an unsharded one; trial ids are unique across shards.
 
 One bag per trial (rather than one per campaign) bounds what a crash can lose to the trial in
 flight: a finished trial's MCAP summary and metadata.yaml are on disk before its index line is.
@@ -17,6 +17,7 @@ It also lets a reader fetch one trial by name without scanning the campaign.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -270,6 +271,8 @@ class CampaignRecorder:
         if target.exists():  # an unindexed copy: an earlier import cut short before its index
             shutil.rmtree(target)
         staging.rename(target)
+        with contextlib.suppress(OSError):  # not empty: a cut-short import's leftover stays
+            staging.parent.rmdir()
         _fsync_dir(self.folder)
         self._append_index(dataclasses.replace(record, bag=name))
         return True

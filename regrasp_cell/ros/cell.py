@@ -19,6 +19,11 @@ Before any node starts, every node's parameters (its sections of the parameter f
 unknown parameter, a section or `--set` naming no node of the cell, a value of the wrong type
 or a malformed YAML file stops the command with a one-line error naming node and parameter.
 
+The cell holds a lease on its DDS domain (`ros.domains`) while it runs, so a second cell
+started on the same domain of this host is refused instead of answering the first one's
+requests; `--domain auto` takes a free domain. `--shards N` runs the campaign as N cells under
+Ray (`regrasp_cell.shards`).
+
 The launch files in launch/ start the same executables with the same files on a full ROS 2
 install.
 """
@@ -39,6 +44,14 @@ from typing import Any
 
 import yaml
 
+from regrasp_cell.ros.domains import (
+    DOMAIN_ENV,
+    DomainLease,
+    NoFreeDomain,
+    held_by_parent,
+    lease_domain,
+    lease_exact,
+)
 from regrasp_cell.ros.params import (
     DeclaredParameter,
     ParameterCheckError,
@@ -231,6 +244,29 @@ def check_parameters(spec: CellSpec, overrides: list[str]) -> list[str]:
     return checked
 
 
+def node_parameters(spec: CellSpec, node_name: str, overrides: list[str]) -> dict[str, Any]:
+    """The parameter values node `node_name` starts with, from its declared defaults, the
+    parameter files (in order: `/**`, then its executable's section, then its own) and the
+    checked `--set` overrides (from `check_parameters`)."""
+    node = next((n for n in spec.nodes if n.name == node_name), None)
+    if node is None:
+        raise ValueError(f"cell {spec.cell} has no node {node_name!r}")
+    values = {name: p.default for name, p in _declared(node.executable).items()}
+    for file in spec.parameter_files:
+        data = read_yaml(file) or {}
+        for section in (*WILDCARD_SECTIONS, node.executable, node.name):
+            for key in (section, f"/{section}"):
+                body = data.get(key)
+                if isinstance(body, dict) and isinstance(body.get(ROS_PARAMETERS), dict):
+                    values.update(_flatten(body[ROS_PARAMETERS]))
+    for item in overrides:
+        target, _, assignment = item.partition(".")
+        if target == node.name:
+            name, text = assignment.split("=", 1)
+            values[name] = yaml.safe_load(text)
+    return values
+
+
 def ros_args(spec: CellSpec, node: NodeSpec, overrides: list[str]) -> list[str]:
     """The --ros-args of one node: its name, the cell's parameter files, its overrides."""
     args = ["--ros-args", "-r", f"__node:={node.name}"]
@@ -342,6 +378,23 @@ def run_processes(spec: CellSpec, overrides: list[str]) -> int:
     return exit_code
 
 
+def lease_for_cell(choice: str | None) -> DomainLease:
+    """The lease of the domain a cell runs on: `choice` ("auto": any free one of the lease
+    range; an id), else $ROS_DOMAIN_ID, else 0. NoFreeDomain when it is held on this host."""
+    if choice == "auto":
+        return lease_domain()
+    text = choice if choice is not None else os.environ.get(DOMAIN_ENV, "0")
+    try:
+        domain_id = int(text)
+    except ValueError:
+        raise ValueError(f"--domain wants a domain id or auto, got {text!r}") from None
+    try:
+        return lease_exact(domain_id)
+    except NoFreeDomain as error:
+        raise NoFreeDomain(f"{error}: set ROS_DOMAIN_ID to another id or use --domain auto"
+                           ) from None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cell", description=__doc__.splitlines()[0])
     parser.add_argument("cell", help="cell name (config/<name>.cell.yaml) or a cell file path")
@@ -358,6 +411,20 @@ def main(argv: list[str] | None = None) -> int:
         metavar="NODE.PARAM=VALUE",
         help="override a parameter of one node (repeatable)",
     )
+    parser.add_argument(
+        "--domain", metavar="ID|auto",
+        help="DDS domain to run on (default: $ROS_DOMAIN_ID, else 0); auto: a free one")
+    parser.add_argument(
+        "--shards", metavar="N|auto",
+        help="run the campaign as N cells under Ray (auto: one per CPU of the Ray cluster)")
+    parser.add_argument(
+        "--ray-address", metavar="ADDRESS", default=os.environ.get("RAY_ADDRESS"),
+        help="with --shards: the Ray cluster to run on (default: $RAY_ADDRESS, else a local "
+             "Ray this command starts)")
+    parser.add_argument(
+        "--shared-bag-root", action="store_true",
+        help="with --shards: every Ray node sees the bag root (a shared filesystem), so shards "
+             "write in place instead of sending each finished bag to the head")
     args = parser.parse_args(argv)
     try:
         spec = load_cell(find_cell_file(args.cell))
@@ -374,8 +441,30 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    if args.shards is not None and args.group is None:
+        from regrasp_cell.shards import ShardedCampaign
+
+        try:
+            sharded = ShardedCampaign.prepare(spec, overrides, args.shards, args.ray_address,
+                                              shared_bag_root=args.shared_bag_root)
+        except ValueError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
+        return sharded.run()
+    lease = None
+    if args.group is None and not held_by_parent():
+        try:
+            lease = lease_for_cell(args.domain)
+        except (ValueError, NoFreeDomain) as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
+        os.environ.update(lease.environment())
     run = run_processes if args.processes and args.group is None else run_embedded
-    return run(spec, overrides)
+    try:
+        return run(spec, overrides)
+    finally:
+        if lease is not None:
+            lease.release()
 
 
 if __name__ == "__main__":

@@ -6,7 +6,8 @@ is an exclusive `flock` on a file per domain id in a folder every process of the
 the kernel gives it back when the holding file is closed or the process ends, however it ends
 (SIGKILL too), so a killed process never leaves a domain taken. Python opens the lock file
 close-on-exec, so child processes do not inherit the lease; the process that started them holds
-it for them.
+it for them, and says so in their environment (`DomainLease.environment`), so that a `cell` started
+by a test or a shard does not try to lease the domain its parent holds.
 """
 
 from __future__ import annotations
@@ -23,6 +24,11 @@ DOMAINS_ENV = "REGRASP_CELL_DOMAINS"
 
 DEFAULT_DOMAINS = range(1, 102)
 """ROS 2's domain ids whose ports stay clear of Linux's ephemeral range (0 is left to hand use)."""
+
+HELD_ENV = "REGRASP_CELL_DOMAIN_HELD"
+"""Environment variable a lease holder sets for its children: the domain id it holds for them."""
+
+DOMAIN_ENV = "ROS_DOMAIN_ID"
 
 LEASE_DIR_ENV = "REGRASP_CELL_DOMAIN_LEASES"
 """Environment variable naming the lease folder (default: regrasp_cell_domains in the temp dir)."""
@@ -48,6 +54,16 @@ class DomainLease:
     def held(self) -> bool:
         return self._file is not None
 
+    def environment(self) -> dict[str, str]:
+        """What a child process started on this domain needs: its id, and that it is held."""
+        return {DOMAIN_ENV: str(self.domain_id), HELD_ENV: str(self.domain_id)}
+
+
+def held_by_parent(env: dict[str, str] | None = None) -> bool:
+    """Whether the process's ROS_DOMAIN_ID is one a parent process leased for it."""
+    env = dict(os.environ) if env is None else env
+    return bool(env.get(HELD_ENV)) and env.get(HELD_ENV) == env.get(DOMAIN_ENV, "0")
+
 
 def domain_range(text: str | None = None) -> range:
     """The ids to lease from: `text` (or $REGRASP_CELL_DOMAINS) as "FIRST-LAST", else 1-101."""
@@ -69,6 +85,29 @@ def lease_dir() -> Path:
     return Path(os.environ.get(LEASE_DIR_ENV) or default)
 
 
+def _try_lease(folder: Path, domain_id: int) -> DomainLease | None:
+    file = open(folder / f"{domain_id}.lock", "a")  # noqa: SIM115 (held while leased)
+    try:
+        fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        file.close()
+        return None
+    return DomainLease(domain_id, file)
+
+
+def lease_exact(domain_id: int) -> DomainLease:
+    """Lease `domain_id` itself; NoFreeDomain when another process on this host holds it."""
+    if not 0 <= domain_id <= 232:
+        raise ValueError(f"{DOMAIN_ENV} must be within 0-232, got {domain_id}")
+    folder = lease_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    lease = _try_lease(folder, domain_id)
+    if lease is None:
+        raise NoFreeDomain(f"DDS domain {domain_id} is in use by another cell, benchmark or test "
+                           f"on this host (lease file {folder / f'{domain_id}.lock'})")
+    return lease
+
+
 def lease_domain(preferred: int | None = None, domains: range | None = None) -> DomainLease:
     """Lease the first free domain id of `domains` (default `domain_range()`), trying
     `preferred` first and the ids after it in turn; NoFreeDomain when all are held."""
@@ -77,13 +116,8 @@ def lease_domain(preferred: int | None = None, domains: range | None = None) -> 
     folder.mkdir(parents=True, exist_ok=True)
     start = 0 if preferred is None else (preferred - ids.start) % len(ids)
     for k in range(len(ids)):
-        domain_id = ids[(start + k) % len(ids)]
-        file = open(folder / f"{domain_id}.lock", "a")  # noqa: SIM115 (held while leased)
-        try:
-            fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            file.close()
-            continue
-        return DomainLease(domain_id, file)
+        lease = _try_lease(folder, ids[(start + k) % len(ids)])
+        if lease is not None:
+            return lease
     raise NoFreeDomain(f"all DDS domains {ids.start}-{ids.stop - 1} are leased by other "
                        f"processes on this host (lease files in {folder})")

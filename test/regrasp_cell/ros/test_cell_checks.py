@@ -88,3 +88,24 @@ def test_set_values_are_passed_as_the_declared_type(tmp_path: Path) -> None:
         "demo_campaign.noise_m=1.0", "demo_campaign.campaign='2024'", "demo_campaign.trials=3",
         "demo_campaign.show_progress=false", "bag_recorder.topics=['/a', '/b']",
     ]
+
+
+def test_node_parameters_are_defaults_then_files_then_overrides(tmp_path: Path) -> None:
+    from regrasp_cell.ros.cell import find_cell_file, node_parameters
+
+    spec = load_cell(find_cell_file("regrasp"))
+    overrides = check_parameters(spec, ["regrasp_runner.trials=12",
+                                        "bag_recorder.bag_root=/data/bags"])
+    runner = node_parameters(spec, "regrasp_runner", overrides)
+    assert runner["trials"] == 12 and runner["shards"] == 1  # --set, then config/regrasp.yaml
+    assert runner["clock_stall_s"] == 3.0 and runner["use_sim_time"] is True
+    assert node_parameters(spec, "bag_recorder", overrides)["bag_root"] == "/data/bags"
+    with pytest.raises(ValueError, match="no node 'nobody'"):
+        node_parameters(spec, "nobody", overrides)
+
+
+def test_a_cell_that_cannot_run_as_shards_is_refused_before_ray_starts(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert "cannot run as shards" in refused(capsys, demo_cell(tmp_path), "--shards", "2")
+    assert "--shards wants a count >= 1 or auto" in refused(
+        capsys, demo_cell(tmp_path), "--shards", "0")
