@@ -24,7 +24,7 @@ import yaml
 from regrasp_cell.bagio.boundary import campaign_folder, inside, validate_campaign_name
 from regrasp_cell.bagio.errors import BagBoundaryError, BagWriteError
 from regrasp_cell.bagio.values import TopicSpec
-from regrasp_cell.bagio.writer import BagWriter
+from regrasp_cell.bagio.writer import BagWriter, TimeBase
 
 INDEX_FILE = "index.jsonl"
 INCOMPLETE_DIR = "_incomplete"
@@ -87,8 +87,9 @@ class CampaignRecorder:
     A trial id already in the index is refused, so nothing is overwritten or duplicated.
     """
 
-    def __init__(self, root: Path | str, campaign: str) -> None:
+    def __init__(self, root: Path | str, campaign: str, time_base: TimeBase | None = None) -> None:
         self.campaign = validate_campaign_name(campaign)
+        self.time_base = time_base
         self.folder = campaign_folder(root, campaign)
         self.folder.mkdir(parents=True, exist_ok=True)
         self._index, self.notes = read_index(self.folder)
@@ -160,7 +161,7 @@ class CampaignRecorder:
             raise ValueError(f"trial_id must be >= 0, got {trial_id}")
         if trial_id in self._index or trial_id in self._open:
             raise BagWriteError(f"trial {trial_id} of {self.campaign} is already recorded")
-        bag = BagWriter(self.folder / trial_bag_name(trial_id))
+        bag = BagWriter(self.folder / trial_bag_name(trial_id), self.time_base)
         self._open[trial_id] = (bag, int(start_ns), int(seed))
 
     def write(

@@ -18,6 +18,7 @@ from regrasp_cell.bagio.boundary import inside
 from regrasp_cell.bagio.campaign import INDEX_FILE, read_index
 from regrasp_cell.bagio.errors import BagBoundaryError, BagReadError
 from regrasp_cell.bagio.typestore import cell_typestore
+from regrasp_cell.bagio.writer import METADATA_FILE, TIME_BASE_KEY, TimeBase
 
 _YamlLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
@@ -206,12 +207,33 @@ def read_raw(path: Path | str, topics: Iterable[str] | None = None) -> list[RawM
         raise BagReadError(f"{path}: {type(error).__name__}: {error}") from error
 
 
+@dataclass(frozen=True)
+class BagInfo:
+    """What metadata.yaml says of a bag's origin: the ROS 2 distribution it was recorded under
+    and the time base of its log times (None for a bag that does not say)."""
+
+    ros_distro: str
+    time_base: TimeBase | None
+
+
+def bag_info(path: Path | str) -> BagInfo:
+    """The origin of one bag, from its metadata.yaml; BagReadError when it is unreadable."""
+    metadata = Path(path) / METADATA_FILE
+    try:
+        with metadata.open("rb") as stream:
+            info = yaml.load(stream, Loader=_YamlLoader)["rosbag2_bagfile_information"]
+        base = (info.get("custom_data") or {}).get(TIME_BASE_KEY)
+        return BagInfo(str(info.get("ros_distro", "")), None if base is None else TimeBase(base))
+    except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError) as error:
+        raise BagReadError(f"{metadata}: {type(error).__name__}: {error}") from error
+
+
 def bag_folders(path: Path | str) -> list[Path]:
     """The bags at `path`: the bag itself, or a campaign's indexed bags in trial order.
 
     An index entry leading outside the campaign folder is refused (BagBoundaryError)."""
     path = Path(path)
-    if (path / "metadata.yaml").exists():
+    if (path / METADATA_FILE).exists():
         return [path]
     index, _ = read_index(path)
     if not index:

@@ -27,6 +27,7 @@ from pathlib import Path
 from regrasp_cell.bagio.campaign import CampaignRecorder, TrialIndexRecord
 from regrasp_cell.bagio.errors import BagStorageError
 from regrasp_cell.bagio.values import TopicSpec
+from regrasp_cell.bagio.writer import TimeBase
 
 
 @dataclass
@@ -42,8 +43,10 @@ class _Trial:
 class TrialRouter:
     """Routes (topic, time, CDR) messages into the per-trial bags of campaign folders."""
 
-    def __init__(self, root: Path | str, max_buffered: int = 10_000) -> None:
+    def __init__(self, root: Path | str, max_buffered: int = 10_000,
+                 time_base: TimeBase | None = None) -> None:
         self.root = Path(root)
+        self.time_base = time_base
         self.campaigns: dict[str, CampaignRecorder] = {}
         self._open: _Trial | None = None
         self._ending: list[_Trial] = []
@@ -75,7 +78,7 @@ class TrialRouter:
             raise self.failed[name]
         if name not in self.campaigns:
             with self._storage(name):
-                self.campaigns[name] = CampaignRecorder(self.root, name)
+                self.campaigns[name] = CampaignRecorder(self.root, name, self.time_base)
         return self.campaigns[name]
 
     def retry(self, name: str) -> None:

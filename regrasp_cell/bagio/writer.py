@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import os
+from enum import StrEnum
 from pathlib import Path
 from types import TracebackType
 
+import yaml
 from rosbags.interfaces import (
     Qos,
     QosDurability,
@@ -29,8 +31,27 @@ _DURABILITY = {
     Durability.VOLATILE: QosDurability.VOLATILE,
     Durability.TRANSIENT_LOCAL: QosDurability.TRANSIENT_LOCAL,
 }
-_ZERO = QosTime(0, 0)
 _INFINITE = QosTime(0x7FFFFFFF, 0xFFFFFFFF)
+
+
+RECORDED_DISTRO = "jazzy"
+"""The ROS 2 distribution a bag says it was recorded under when ROS_DISTRO is not set."""
+METADATA_FILE = "metadata.yaml"
+_BAG_INFO = "rosbag2_bagfile_information"
+TIME_BASE_KEY = "time_base"
+"""custom_data key of the time base a bag's times were taken in."""
+
+
+class TimeBase(StrEnum):
+    """The clock a bag's log times come from: the simulator's /clock or the wall clock."""
+
+    SIM = "sim"
+    WALL = "wall"
+
+
+def recorded_distro() -> str:
+    """The distribution a bag records: ROS_DISTRO as a ROS 2 install sets it, else Jazzy."""
+    return os.environ.get("ROS_DISTRO") or RECORDED_DISTRO
 
 
 def rosbag_qos(spec: QosSpec) -> Qos:
@@ -65,11 +86,14 @@ class BagWriter:
 
     The directory must not exist. Topics are declared once with `add_topic`; `write` takes the
     CDR bytes (as rclpy serializes them) and a log time in int nanoseconds. `close` writes
-    metadata.yaml and syncs the files to disk; `custom_data` goes into metadata.yaml too.
+    metadata.yaml and syncs the files to disk; `custom_data` goes into metadata.yaml too, with
+    the `time_base` the log times were taken in when it is given, and `ros_distro` says the
+    distribution recorded under (`recorded_distro`), not the library that wrote the file.
     """
 
-    def __init__(self, path: Path | str) -> None:
+    def __init__(self, path: Path | str, time_base: TimeBase | None = None) -> None:
         self.path = Path(path)
+        self.time_base = time_base
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         self._connections: dict[str, object] = {}
         self._specs: dict[str, TopicSpec] = {}
@@ -114,9 +138,13 @@ class BagWriter:
 
     def close(self, custom_data: dict[str, str] | None = None) -> None:
         """Finish the MCAP file, write metadata.yaml and sync both to disk."""
-        for key, value in (custom_data or {}).items():
+        custom = dict(custom_data or {})
+        if self.time_base is not None:
+            custom[TIME_BASE_KEY] = self.time_base.value
+        for key, value in custom.items():
             self._writer.set_custom_data(key, str(value))
         self._writer.close()
+        _set_distro(self.path / METADATA_FILE, recorded_distro())
         fsync_folder(self.path)
 
     def __enter__(self) -> BagWriter:
@@ -129,3 +157,13 @@ class BagWriter:
         traceback: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def _set_distro(metadata: Path, distro: str) -> None:
+    """Replace the `ros_distro` rosbags writes (its own name) with the recording distribution;
+    the file is replaced whole, as rosbags writes it."""
+    document = yaml.safe_load(metadata.read_text())
+    document[_BAG_INFO]["ros_distro"] = distro
+    staged = metadata.with_suffix(".yaml.tmp")
+    staged.write_text(yaml.safe_dump(document, default_flow_style=False, sort_keys=False))
+    staged.replace(metadata)

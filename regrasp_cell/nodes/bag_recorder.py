@@ -9,6 +9,8 @@ Serves `~/get_index` (regrasp_cell_interfaces/srv/GetCampaignIndex): the recorde
 campaign and the next trial id, so that a restarted trial runner resumes without losing or
 duplicating trials (its runner id binds the recorder to it), and a runner's check of each
 trial it ended. Publishes nothing.
+Each bag's metadata.yaml says the time base of its times (custom_data `time_base`: `sim` under
+use_sim_time, else `wall`) and the ROS 2 distribution it was recorded under (`ros_distro`).
 Writes nothing outside `bag_root`: a campaign folder resolving outside it (a symlink) is refused
 and logged, trial folders symlinked out of a campaign are left alone (`bagio.boundary`).
 Storage that refuses a write (EPERM, ENOSPC, read-only) stops the recording of that campaign,
@@ -39,6 +41,7 @@ from regrasp_cell.bagio.runner_gate import Admission, Binding, RunnerGate
 from regrasp_cell.bagio.trial_router import TrialRouter
 from regrasp_cell.bagio.typestore import leading_stamp_ns
 from regrasp_cell.bagio.values import Durability, Reliability
+from regrasp_cell.bagio.writer import TimeBase
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import EVENT_QOS
@@ -99,7 +102,10 @@ class BagRecorder(Node):
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("bag_recorder", **node_kwargs)
         self.config = declare_config(self, self.config_type)
-        self.router = TrialRouter(self.config.bag_root, self.config.max_buffered_messages)
+        self.time_base = (TimeBase.SIM if self.get_parameter("use_sim_time").value
+                          else TimeBase.WALL)
+        self.router = TrialRouter(self.config.bag_root, self.config.max_buffered_messages,
+                                  self.time_base)
         self.gate = RunnerGate()
         self._topic_subscriptions: dict[str, tuple[TopicSpec, Any]] = {}
         self._wanted: dict[str, str] = {}

@@ -13,8 +13,10 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from regrasp_cell.bagio import BagReadError, BagWriter, QosSpec, TopicSpec, read_bag
+from regrasp_cell.bagio.reader import BagInfo, bag_info
 from regrasp_cell.bagio.typestore import cell_typestore, leading_stamp_ns, message_definition
 from regrasp_cell.bagio.values import Reliability
+from regrasp_cell.bagio.writer import TimeBase
 
 CLOUD = TopicSpec("/camera/cloud", "sensor_msgs/msg/PointCloud2", QosSpec(Reliability.BEST_EFFORT))
 POSE = TopicSpec("/cube/pose", "geometry_msgs/msg/PoseStamped")
@@ -172,6 +174,32 @@ def test_metadata_is_rosbag2_version_9_with_counts_qos_and_type_hashes(bag: tupl
     expected = json.loads(generated.read_text())["type_hashes"][0]["hash_string"]
     assert topics[EVENT.topic]["topic_metadata"]["type_description_hash"] == expected
     assert message_definition(EVENT.msgtype)[1] == expected
+
+
+@pytest.mark.parametrize(("environment", "time_base", "distro"), [
+    (None, TimeBase.SIM, "jazzy"), ("rolling", TimeBase.WALL, "rolling"), (None, None, "jazzy")])
+def test_metadata_names_the_recording_distro_and_time_base(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, environment: str | None,
+        time_base: TimeBase | None, distro: str) -> None:
+    if environment is None:
+        monkeypatch.delenv("ROS_DISTRO", raising=False)
+    else:
+        monkeypatch.setenv("ROS_DISTRO", environment)
+    messages = make_messages(np.random.default_rng(2), 2)
+    writer = BagWriter(tmp_path / "b", time_base)
+    store = cell_typestore()
+    for spec, t, msg in messages:
+        writer.add_topic(spec)
+        writer.write(spec.topic, t, store.serialize_cdr(msg, spec.msgtype))
+    writer.close(custom_data={"trial_id": "1"})
+
+    info = yaml.safe_load((tmp_path / "b/metadata.yaml").read_text())
+    info = info["rosbag2_bagfile_information"]
+    assert info["ros_distro"] == distro
+    expected = {"trial_id": "1"} | ({} if time_base is None else {"time_base": time_base.value})
+    assert info["custom_data"] == expected
+    assert bag_info(tmp_path / "b") == BagInfo(distro, time_base)
+    assert len(read_bag(tmp_path / "b")) == len(messages)
 
 
 def test_leading_stamp_is_read_from_cdr_without_deserializing() -> None:

@@ -7,13 +7,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
+from rclpy.clock import ClockType
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 from regrasp_cell_interfaces.msg import TrialEvent
 from regrasp_cell_interfaces.srv import GetCampaignIndex
 from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Trigger
 
 from regrasp_cell.bagio import read_campaign
+from regrasp_cell.bagio.reader import BagInfo, bag_info
+from regrasp_cell.bagio.writer import TimeBase
 from regrasp_cell.nodes.bag_recorder import BagRecorder
 from regrasp_cell.nodes.bag_replay import BagReplay
 from regrasp_cell.ros.conversions import (
@@ -28,11 +33,12 @@ N_PER_TRIAL = 4
 TRIALS = 2
 
 
-def recorder_node(ros, bag_root: Path) -> BagRecorder:
+def recorder_node(ros, bag_root: Path, *, use_sim_time: bool = False) -> BagRecorder:
     return ros.add(
         BagRecorder(
             context=ros.context,
             parameter_overrides=[
+                Parameter("use_sim_time", value=use_sim_time),
                 Parameter("bag_root", value=str(bag_root)),
                 Parameter(
                     "topics",
@@ -89,6 +95,7 @@ def test_record_then_read_back_and_replay(ros, tmp_path: Path) -> None:
 
     read = read_campaign(tmp_path / "rt")
     assert [t.trial_id for t in read.trials] == list(range(TRIALS))
+    assert bag_info(read.trials[0].bag) == BagInfo("jazzy", TimeBase.WALL)
     for trial in read.trials:
         assert len(trial.messages["/cam/cloud"]) == N_PER_TRIAL
         assert len(trial.messages["/cube/pose"]) == N_PER_TRIAL
@@ -165,12 +172,54 @@ def test_replay_paces_by_recorded_time(ros, tmp_path: Path) -> None:
     assert 0 < replay.published < len(replay.messages)
 
 
+def test_a_replayed_trial_drives_a_node_on_sim_time(ros, tmp_path: Path, monkeypatch) -> None:
+    """Replay with /clock, started paused: a node on sim time stands at the trial's start until
+    ~/resume, then its sim-time timer runs through the trial's recorded times and its clock
+    ends at the last recorded message."""
+    monkeypatch.delenv("ROS_DISTRO", raising=False)
+    recorder = recorder_node(ros, tmp_path, use_sim_time=True)
+    publish_campaign(ros, recorder)
+    trial = tmp_path / "rt" / "trial_000000"
+    assert bag_info(trial) == BagInfo("jazzy", TimeBase.SIM)
+    entry = read_campaign(tmp_path / "rt").trials[0].messages
+    times = sorted(m.log_time_ns for ms in entry.values() for m in ms)
+
+    sim_node = ros.add(Node("on_sim_time", context=ros.context,
+                            parameter_overrides=[Parameter("use_sim_time", value=True)]))
+    assert sim_node.get_clock().clock_type == ClockType.ROS_TIME
+    ticks: list[int] = []
+    sim_node.create_timer(0.001, lambda: ticks.append(sim_node.get_clock().now().nanoseconds))
+    poses: list[PoseStamped] = []
+    sim_node.create_subscription(PoseStamped, "/cube/pose", poses.append, EVENT_QOS)
+    replay = ros.add(BagReplay(context=ros.context, parameter_overrides=[
+        Parameter("bag", value=str(trial)), Parameter("rate", value=0.1),
+        Parameter("clock", value=True), Parameter("clock_period_s", value=0.005),
+        Parameter("start_paused", value=True), Parameter("wait_for_subscribers", value=1)]))
+
+    def sim_now() -> int:
+        return sim_node.get_clock().now().nanoseconds
+
+    assert ros.spin_until(lambda: sim_now() == times[0])
+    assert replay.published == 0 and not ticks  # paused: the clock stands at the start
+    client = ros.node("operator").create_client(Trigger, "/bag_replay/resume")
+    assert ros.call(client, Trigger.Request()).success
+    assert ros.spin_until(lambda: replay.done)
+    assert ros.spin_until(lambda: sim_now() == times[-1] and len(poses) == N_PER_TRIAL)
+    assert replay.published == len(times)
+    # a 1 ms sim-time timer over the trial's 5 recorded ms: it fired on bag time, not wall time
+    assert len(ticks) >= 3
+    assert all(times[0] <= t <= times[-1] for t in ticks) and ticks == sorted(ticks)
+
+
 @pytest.mark.parametrize(
     ("overrides", "field"),
     [
         ([Parameter("bag", value="")], "bag"),
         ([Parameter("bag", value="/nonexistent"), Parameter("rate", value=-1.0)], "rate"),
         ([Parameter("bag", value="/nonexistent")], "bag"),
+        ([Parameter("bag", value="/x"), Parameter("clock_period_s", value=0.0)], "clock_period_s"),
+        ([Parameter("bag", value="/x"), Parameter("start_offset_s", value=-1.0)],
+         "start_offset_s"),
     ],
 )
 def test_replay_rejects_bad_parameters(ros, overrides, field: str) -> None:
@@ -279,7 +328,7 @@ def test_storage_that_refuses_a_write_is_answered_not_raised(
     assert ros.call(client, GetCampaignIndex.Request(campaign="ro", runner_id="r")).success
     bag = str(tmp_path / "ro" / "trial_000000")
 
-    def read_only(path: object) -> None:
+    def read_only(path: object, *_: object) -> None:
         raise OSError(errno.EROFS, os.strerror(errno.EROFS), bag)
 
     monkeypatch.setattr(campaign_module, "BagWriter", read_only)
