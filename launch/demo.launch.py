@@ -1,4 +1,5 @@
-"""The recording demo cell (config/demo.cell.yaml) on a full ROS 2 install."""
+"""config/demo.cell.yaml on a full ROS 2 install: one process per group, as
+`cell demo --processes` runs it."""
 
 import sys
 from pathlib import Path

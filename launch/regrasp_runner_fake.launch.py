@@ -1,0 +1,13 @@
+"""config/regrasp_runner_fake.cell.yaml on a full ROS 2 install: one process per group, as
+`cell regrasp_runner_fake --processes` runs it."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from cell_launch import cell_launch_description
+
+
+def generate_launch_description():
+    return cell_launch_description("regrasp_runner_fake")
