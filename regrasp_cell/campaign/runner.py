@@ -10,6 +10,10 @@ the engine its TRIAL_ENDED event, checks the recorder holds the trial, counts an
 runs a trial the recorder lost again under its id, ends the campaign after
 `max_consecutive_failures` failed trials in a row or when the recorder cannot record, and
 publishes status and events.
+
+A lab controls a running campaign between trials (`pause`, `resume`, `stop`, see `Control`): a
+pause lets the trial in flight finish and holds before the next one opens; a stop lets it
+finish and ends the campaign there, complete (so its index resumes at the next trial).
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import sys
 import time
 from collections.abc import Awaitable, Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import Enum, StrEnum
 from typing import Generic, Protocol, TypeVar
 
 from tqdm import tqdm
@@ -31,6 +35,30 @@ S = TypeVar("S", bound=Enum)
 T = TypeVar("T", bound=Enum)
 
 Handler = Callable[[], Awaitable[tuple[T, str]]]
+
+PAUSE_POLL_S = 0.1
+"""How often a paused campaign looks for a resume or a stop (the `idle` wait's default)."""
+PAUSED_STATE = "PAUSED"
+"""The status state of a campaign held between trials."""
+
+
+class Control(StrEnum):
+    """What a lab asked of a running campaign; pausing and stopping take effect between
+    trials."""
+
+    RUNNING = "running"
+    PAUSING = "pausing"  # the trial in flight finishes, then the campaign holds
+    PAUSED = "paused"  # held between trials until a resume or a stop
+    STOPPING = "stopping"  # the trial in flight finishes, then the campaign ends
+
+
+@dataclass(frozen=True)
+class ControlAnswer:
+    """A control request's answer: refused (accepted False) once the campaign has ended or
+    when it is stopping, with a message saying why or what happens now."""
+
+    accepted: bool
+    message: str
 
 
 @dataclass
@@ -128,13 +156,19 @@ class CampaignResult:
     reason: str
     trials_done: int
     outcomes: Mapping[str, int]
+    stopped: bool = False  # ended by a stop request, complete up to its last trial
 
 
 class CampaignRunner(Generic[S, T]):
-    """Runs one campaign of `logic` over `log` (recorder and events) and `clock`."""
+    """Runs one campaign of `logic` over `log` (recorder and events) and `clock`.
+
+    `idle` is awaited again and again while the campaign is paused (the ROS node gives a wall
+    clock sleep, so a paused cell does not wait on a clock that may stand still); by default
+    the clock's sleep of PAUSE_POLL_S."""
 
     def __init__(self, logic: TrialLogic[S, T], log: CampaignLog, clock: Clock,
-                 settings: CampaignSettings) -> None:
+                 settings: CampaignSettings,
+                 idle: Callable[[], Awaitable[None]] | None = None) -> None:
         self.logic = logic
         self.log = log
         self.clock = clock
@@ -157,6 +191,73 @@ class CampaignRunner(Generic[S, T]):
         self.result: CampaignResult | None = None
         self._started_wall: float | None = None
         self._progress: tqdm | None = None
+        self.control = Control.RUNNING
+        self._closing: Trial | None = None  # the trial being recorded (no longer `logic.trial`)
+        self._idle = idle or (lambda: self.clock.sleep(PAUSE_POLL_S))
+
+    # ------------------------------------------------------------------ control
+    def pause(self) -> ControlAnswer:
+        """Hold the campaign before its next trial (the one in flight finishes)."""
+        refused = self._refused()
+        if refused is not None:
+            return refused
+        if self.control is Control.RUNNING:
+            self.control = Control.PAUSING
+            self.publish_status()
+        return ControlAnswer(True, self._control_note())
+
+    def resume(self) -> ControlAnswer:
+        """Go on with a paused (or pausing) campaign."""
+        refused = self._refused()
+        if refused is not None:
+            return refused
+        if self.control in (Control.PAUSING, Control.PAUSED):
+            self.control = Control.RUNNING
+            self.log.info(f"campaign {self.settings.campaign} resumed")
+            self.publish_status()
+        return ControlAnswer(True, self._control_note())
+
+    def stop(self) -> ControlAnswer:
+        """End the campaign once the trial in flight is recorded (at once when paused)."""
+        if self.result is not None:
+            return ControlAnswer(False, f"the campaign has ended ({self.result.reason})")
+        if self.control is not Control.STOPPING:
+            self.control = Control.STOPPING
+            self.log.info(f"campaign {self.settings.campaign}: stop requested")
+            self.publish_status()
+        return ControlAnswer(True, self._control_note())
+
+    def _refused(self) -> ControlAnswer | None:
+        if self.result is not None:
+            return ControlAnswer(False, f"the campaign has ended ({self.result.reason})")
+        if self.control is Control.STOPPING:
+            return ControlAnswer(False, self._control_note())
+        return None
+
+    def _control_note(self) -> str:
+        """Where the campaign stands for a lab: the status message's first part."""
+        trial = self.logic.trial or self._closing
+        after = f" after {self.logic.unit} {trial.trial_id}" if trial is not None else ""
+        return {
+            Control.RUNNING: "running",
+            Control.PAUSING: f"pausing{after}",
+            Control.PAUSED: f"paused before {self.logic.unit} {self.next_trial_id or 0}",
+            Control.STOPPING: f"stopping{after}",
+        }[self.control]
+
+    async def _hold(self) -> bool:
+        """Between trials: hold while paused; False when the campaign is to stop here."""
+        self._closing = None
+        if self.control is Control.PAUSING:
+            self.control = Control.PAUSED
+            self.log.info(f"campaign {self.settings.campaign}: {self._control_note()}")
+            self.publish_status()
+            while self.control is Control.PAUSED:
+                await self._idle()
+        return self.control is not Control.STOPPING
+
+    def _stop_reason(self) -> str:
+        return f"stopped on request before {self.logic.unit} {self.next_trial_id or 0}"
 
     # ------------------------------------------------------------------ the campaign
     async def run(self) -> CampaignResult:
@@ -181,7 +282,11 @@ class CampaignRunner(Generic[S, T]):
             disable=not self.settings.show_progress, file=sys.stderr)
         roles = self.logic.roles
         complete = True
+        if not await self._hold():
+            self._progress.close()
+            return self._finish(True, self._stop_reason(), stopped=True)
         self.machine.fire(roles.start, f"campaign {self.settings.campaign}")
+        stopped = False
         while self.machine.state is not roles.finished:
             handler = self._handlers[self.machine.state]
             try:
@@ -194,18 +299,23 @@ class CampaignRunner(Generic[S, T]):
                     trial.outcome = error.outcome or self.logic.failure_outcome
                     trial.reason = str(error)
                 trigger, reason = roles.failed, str(error)
-            if trigger is roles.abort:
+            if trigger is roles.next and not await self._hold():
+                stopped = True
+                self.finish_reason = self._stop_reason()
+                trigger, reason = roles.abort, self.finish_reason
+            elif trigger is roles.abort:
                 complete = False
             self.machine.fire(trigger, reason)
         self._progress.close()
-        return self._finish(complete, self.finish_reason or "done")
+        return self._finish(complete, self.finish_reason or "done", stopped=stopped)
 
-    def _finish(self, complete: bool, reason: str) -> CampaignResult:
+    def _finish(self, complete: bool, reason: str, *, stopped: bool = False) -> CampaignResult:
         self.finish_reason = reason
         self.log.event(TrialEvent(EventKind.CAMPAIGN_ENDED, self.next_trial_id or 0, 0,
                                   self.logic.roles.finished.name, "", reason))
+        self.result = CampaignResult(complete, reason, self.trials_done, dict(self.outcomes),
+                                     stopped)
         self.publish_status()
-        self.result = CampaignResult(complete, reason, self.trials_done, dict(self.outcomes))
         self.log.info(f"campaign {self.settings.campaign} ended ({reason}): {self.outcomes}"
                       + (f"; {note}" if (note := self.logic.status_message()) else ""))
         return self.result
@@ -219,7 +329,7 @@ class CampaignRunner(Generic[S, T]):
         await self.logic.close_trial(trial)
         self._event(EventKind.TRIAL_ENDED, roles.record.name, trial.outcome,
                     trial.reason or self.machine.snapshot.reason)
-        self.logic.trial = None
+        self.logic.trial, self._closing = None, trial
         try:
             recorded = await self.log.indexed(trial.trial_id)
         except StepFailed as error:  # nothing more can be recorded
@@ -285,7 +395,11 @@ class CampaignRunner(Generic[S, T]):
         rate = 0.0
         if self._started_wall is not None and self.trials_done:
             rate = self.trials_done / max(time.monotonic() - self._started_wall, 1e-9)
+        state = PAUSED_STATE if self.control is Control.PAUSED else self.machine.state.name
+        message = self.logic.status_message()
+        if self.control is not Control.RUNNING and self.result is None:
+            message = self._control_note() + (f"; {message}" if message else "")
         self.log.status(CampaignStatus(
-            state=self.machine.state.name, trials_done=self.next_trial_id or 0,
+            state=state, trials_done=self.next_trial_id or 0,
             trials_target=self.logic.planned(), trials_per_s=rate,
-            last_outcome=self.last_outcome, message=self.logic.status_message()))
+            last_outcome=self.last_outcome, message=message))

@@ -5,9 +5,15 @@ stream (`RosCampaignLog`: /trial_events with strictly increasing stamps, each ev
 the runner's id and numbered, the check that the recorder holds each ended trial, the cell's
 latched status topic), the commands a killed runner left running settled at start, the
 campaign as one coroutine in its own callback group of the node's single executor (waits yield
-to it, so answers, /clock and subscriptions keep arriving), the status timer, and the end: the
-process stops when the campaign has ended (`exit_when_done`), with exit code 1 when it could
-not start or was aborted.
+to it, so answers, /clock and subscriptions keep arriving), the status timer, the lab's
+control, and the end: the process stops when the campaign has ended (`exit_when_done`), with
+exit code 1 when it could not start or was aborted (0 when it was stopped on request).
+
+Control (std_srvs/srv/Trigger, answered at once; the engine acts between trials, see
+`regrasp_cell.campaign.runner.Control`): `~/pause` holds the campaign once the trial in flight
+is recorded, `~/resume` goes on, `~/stop` ends it once the trial in flight is recorded (its
+index then resumes at the next trial). The latched status says PAUSED as the state of a held
+campaign, and its message starts with `pausing`/`stopping after trial N` until then.
 
 A cell's node declares its config, builds its ports (`regrasp_cell.ros.ports`) and its trial
 logic, and calls `start_campaign`.
@@ -30,6 +36,7 @@ from rclpy.publisher import Publisher
 from regrasp_cell_interfaces.msg import CellStatus
 from regrasp_cell_interfaces.msg import TrialEvent as TrialEventMsg
 from regrasp_cell_interfaces.srv import GetCampaignIndex
+from std_srvs.srv import Trigger
 
 from regrasp_cell.campaign import (
     CampaignResult,
@@ -41,12 +48,14 @@ from regrasp_cell.campaign import (
     TrialLogic,
 )
 from regrasp_cell.campaign.config import CampaignConfig
+from regrasp_cell.campaign.runner import PAUSE_POLL_S, ControlAnswer
 from regrasp_cell.ros import steps
 from regrasp_cell.ros.conversions import stamp_from_ns
 from regrasp_cell.ros.main import request_shutdown
 from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.ports import RosClock
 from regrasp_cell.ros.qos import EVENT_QOS, LATCHED_QOS
+from regrasp_cell.ros.services import guarded
 
 EVENTS_TOPIC = "/trial_events"
 RECORDER_POLL_S = 0.02  # wall period of the waits for the recorder's subscriptions and for
@@ -85,7 +94,13 @@ class RunnerNode(steps.RunnerSteps, CellNode):
         log = RosCampaignLog(self, config, status_topic=status_topic,
                              waited=[self._events, *record_publishers],
                              leftover_clients=leftover_clients)
-        self.campaign = CampaignRunner(logic, log, self.clock_port, config.campaign_settings())
+        self.campaign = CampaignRunner(
+            logic, log, self.clock_port, config.campaign_settings(),
+            idle=lambda: self._sleep(PAUSE_POLL_S, steady=True))
+        for name, request in (("~/pause", self.campaign.pause), ("~/resume", self.campaign.resume),
+                              ("~/stop", self.campaign.stop)):
+            self.create_service(Trigger, name, guarded(
+                self, lambda _, response, r=request: _answer(r(), response)))
         self._exit_when_done = config.exit_when_done
         self.clock_stall_s = config.clock_stall_s
         # the campaign coroutine holds its callback group while it runs: give it its own, so
@@ -107,6 +122,12 @@ class RunnerNode(steps.RunnerSteps, CellNode):
         if self._exit_when_done:
             await self._sleep(SHUTDOWN_DELAY_S, steady=True)
             request_shutdown(self)
+
+
+def _answer(answer: ControlAnswer, response: Trigger.Response) -> Trigger.Response:
+    response.success = answer.accepted
+    response.message = answer.message
+    return response
 
 
 class RosCampaignLog:

@@ -16,9 +16,11 @@ import yaml
 from rclpy.parameter import Parameter
 from regrasp_cell_interfaces.action import GripperCommand
 from regrasp_cell_interfaces.msg import CellStatus, RegraspTrial, TrialEvent
-from regrasp_cell_interfaces.srv import EstimatePose
+from regrasp_cell_interfaces.srv import EstimatePose, GetCampaignIndex
+from std_srvs.srv import Trigger
 
 from regrasp_cell.bagio import read_campaign
+from regrasp_cell.campaign.runner import PAUSED_STATE
 from regrasp_cell.nodes.bag_recorder import BagRecorder
 from regrasp_cell.nodes.regrasp_runner import RegraspRunner
 from regrasp_cell.regrasp.trials import RegraspConfig as RunnerConfig
@@ -581,3 +583,44 @@ def test_storage_that_cannot_be_written_stops_the_campaign_which_resumes_once_it
     trials, records = read_trials(ros, tmp_path)
     assert [t.trial_id for t in trials] == [r.trial_id for r in records] == list(range(5))
     assert [r.seed for r in records] == [100 + k for k in range(5)]
+
+
+def test_a_lab_pauses_resumes_and_stops_the_campaign_over_ros(ros, tmp_path: Path) -> None:
+    """~/pause holds the campaign between trials (status PAUSED), ~/resume goes on, ~/stop
+    ends it once the trial in flight is recorded: complete, exit code 0, and the recorder's
+    index resumes at the next trial."""
+    world = FakeWorld(seed=4)
+    world.regrasp_script.extend(["grasp"] * 10)
+    start_cell(ros, tmp_path, world)
+    statuses: list[CellStatus] = []
+    operator = ros.node("operator")
+    operator.create_subscription(CellStatus, "/regrasp/status", statuses.append, LATCHED_QOS)
+    runner = start_runner(ros, 10, status_period_s=0.05)
+    control = {name: operator.create_client(Trigger, f"/regrasp_runner/{name}")
+               for name in ("pause", "resume", "stop")}
+
+    assert ros.spin_until(lambda: runner.campaign.trials_done >= 1, timeout_s=30)
+    paused = ros.call(control["pause"], Trigger.Request())
+    assert paused.success and paused.message.startswith("pausing after trial ")
+    assert ros.spin_until(lambda: statuses and statuses[-1].state == PAUSED_STATE, timeout_s=30)
+    held = runner.campaign.trials_done
+    assert statuses[-1].message.startswith(f"paused before trial {held}")
+    seen = len(statuses)
+    assert ros.spin_until(lambda: len(statuses) >= seen + 5)  # held through 5 status periods
+    assert runner.campaign.trials_done == held and statuses[-1].state == PAUSED_STATE
+    assert ros.call(control["resume"], Trigger.Request()).success
+    assert ros.spin_until(lambda: runner.campaign.trials_done > held, timeout_s=30)
+    stopping = ros.call(control["stop"], Trigger.Request())
+    assert stopping.success and stopping.message.startswith("stopping after trial ")
+    in_flight = int(stopping.message.rsplit(" ", 1)[1])
+    finish(ros, runner)
+    result = runner.campaign.result
+    assert result.complete and result.stopped and runner.exit_code == 0
+    assert result.trials_done == in_flight + 1 < 10
+    assert result.reason == f"stopped on request before trial {in_flight + 1}"
+    late = ros.call(control["pause"], Trigger.Request())
+    assert not late.success and "has ended" in late.message
+    index = operator.create_client(GetCampaignIndex, "/bag_recorder/get_index")
+    answer = ros.call(index, GetCampaignIndex.Request(campaign="c"))
+    assert answer.success and answer.next_trial_id == in_flight + 1
+    assert [e.trial_id for e in answer.trials] == list(range(in_flight + 1))
