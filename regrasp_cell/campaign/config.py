@@ -12,17 +12,15 @@ from typing import Any
 from regrasp_cell.campaign.runner import CampaignSettings
 
 
-def param(default: Any, description: str, *, read_only: bool = True) -> Any:
-    """A config field that becomes a declared ROS parameter with this description."""
+def param(default: Any, description: str, *, runtime: bool = False) -> Any:
+    """A config field that becomes a declared ROS parameter with this description; read-only
+    unless `runtime` (then `ros2 param set` changes it while the node runs, see
+    `regrasp_cell.ros.params`)."""
+    metadata = {"description": description, "runtime": runtime}
     if isinstance(default, list):
         value = list(default)
-        return dataclasses.field(
-            default_factory=lambda: list(value),
-            metadata={"description": description, "read_only": read_only},
-        )
-    return dataclasses.field(
-        default=default, metadata={"description": description, "read_only": read_only}
-    )
+        return dataclasses.field(default_factory=lambda: list(value), metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,8 +47,8 @@ class CampaignConfig:
         1, "a driver command answered as done that did not take effect (the gap did not "
         "change, the arm did not reach, the capture returned no points) is sent again this "
         "many times, then the trial ends as a fault")
-    status_period_s: float = param(1.0, "CellStatus period (wall s)")
-    show_progress: bool = param(True, "progress bar on stderr")
+    status_period_s: float = param(1.0, "CellStatus period (wall s)", runtime=True)
+    show_progress: bool = param(True, "progress bar on stderr", runtime=True)
     exit_when_done: bool = param(True, "end the process when the campaign has ended")
 
     def __post_init__(self) -> None:

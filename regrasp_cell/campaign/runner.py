@@ -21,7 +21,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Awaitable, Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum, StrEnum
 from typing import Generic, Protocol, TypeVar
 
@@ -259,6 +259,20 @@ class CampaignRunner(Generic[S, T]):
     def _stop_reason(self) -> str:
         return f"stopped on request before {self.logic.unit} {self.next_trial_id or 0}"
 
+    def show_progress(self, show: bool) -> None:
+        """Turn the progress bar on or off while the campaign runs (a runtime parameter)."""
+        self.settings = replace(self.settings, show_progress=show)
+        if self._progress is not None:
+            self._progress.close()
+            self._progress = self._progress_bar()
+
+    def _progress_bar(self) -> tqdm:
+        planned, done = self.logic.planned(), self.next_trial_id or 0
+        return tqdm(
+            total=planned or None, initial=min(done, planned or done),
+            desc=f"campaign {self.settings.campaign}", unit=self.logic.unit,
+            disable=not self.settings.show_progress, file=sys.stderr)
+
     # ------------------------------------------------------------------ the campaign
     async def run(self) -> CampaignResult:
         """Start (or resume) the campaign, run it to its end; how it ended."""
@@ -275,11 +289,7 @@ class CampaignRunner(Generic[S, T]):
             self.log.info(f"resuming {self.settings.campaign} at {self.logic.unit} "
                           f"{self.next_trial_id}")
         self._started_wall = time.monotonic()
-        planned = self.logic.planned()
-        self._progress = tqdm(
-            total=planned or None, initial=min(self.next_trial_id, planned or self.next_trial_id),
-            desc=f"campaign {self.settings.campaign}", unit=self.logic.unit,
-            disable=not self.settings.show_progress, file=sys.stderr)
+        self._progress = self._progress_bar()
         roles = self.logic.roles
         complete = True
         if not await self._hold():

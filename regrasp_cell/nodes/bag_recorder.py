@@ -11,6 +11,7 @@ duplicating trials (its runner id binds the recorder to it), and a runner's chec
 trial it ended. Publishes nothing.
 Each bag's metadata.yaml says the time base of its times (custom_data `time_base`: `sim` under
 use_sim_time, else `wall`) and the ROS 2 distribution it was recorded under (`ros_distro`).
+`discovery_period_s` and `close_delay_s` can be changed while it runs (`ros2 param set`).
 Writes nothing outside `bag_root`: a campaign folder resolving outside it (a symlink) is refused
 and logged, trial folders symlinked out of a campaign are left alone (`bagio.boundary`).
 Storage that refuses a write (EPERM, ENOSPC, read-only) stops the recording of that campaign,
@@ -77,10 +78,11 @@ class RecorderConfig:
     )
     trial_event_topic: str = param("/trial_events", "TrialEvent topic that delimits trials")
     discovery_period_s: float = param(
-        0.2, "how often publishers of recorded topics are looked up (wall s)"
+        0.2, "how often publishers of recorded topics are looked up (wall s)", runtime=True
     )
     close_delay_s: float = param(
-        0.5, "wall seconds an ended trial's bag stays open for late messages (or to the next start)"
+        0.5, "wall seconds an ended trial's bag stays open for late messages (or to the next "
+        "start)", runtime=True
     )
     max_buffered_messages: int = param(
         10000, "messages held between trials, waiting for the next trial's start"
@@ -119,9 +121,18 @@ class BagRecorder(Node):
             TrialEvent, self.config.trial_event_topic, self._on_event, EVENT_QOS
         )
         self.create_service(GetCampaignIndex, "~/get_index", guarded(self, self._on_get_index))
+        self._timers_of_config = self._start_timers()
+
+    def _start_timers(self) -> tuple[Any, Any]:
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(self.config.discovery_period_s, self._discover, clock=steady)
-        self.create_timer(self.config.close_delay_s / 2, self._flush_due, clock=steady)
+        return (self.create_timer(self.config.discovery_period_s, self._discover, clock=steady),
+                self.create_timer(self.config.close_delay_s / 2, self._flush_due, clock=steady))
+
+    def apply_runtime_config(self, old: RecorderConfig, new: RecorderConfig) -> None:
+        """`ros2 param set` of discovery_period_s or close_delay_s: the timers follow."""
+        for timer in self._timers_of_config:
+            self.destroy_timer(timer)
+        self._timers_of_config = self._start_timers()
 
     def _subscribe(self, topic: str, msgtype: str, publishers: list[QoSProfile]) -> None:
         """Subscribe raw with the QoS that matches every current publisher (as rosbag2 does)."""

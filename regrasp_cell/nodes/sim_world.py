@@ -157,23 +157,28 @@ class SimWorldConfig:
         "its driver: the parked hand triples the cost of a physics step)"
     )
     fault_camera_drop_per_frame: float = param(
-        0.0, "probability that a camera frame of a capture is dropped (fault injection)"
+        0.0, "probability that a camera frame of a capture is dropped (fault injection)",
+        runtime=True
     )
     fault_gripper_ignore_per_command: float = param(
-        0.0, "probability that a gripper command is acknowledged but ignored (fault injection)"
+        0.0, "probability that a gripper command is acknowledged but ignored (fault injection)",
+        runtime=True
     )
     fault_nudge_per_trial: float = param(
         0.0, "probability that a trial (a randomize or reset) has one nudge of the cube in play "
         "(the free object nearest the platform edge) at a sim time drawn in "
-        "fault_nudge_window_s (fault injection)"
+        "fault_nudge_window_s (fault injection)",
+        runtime=True
     )
     fault_slow_driver_per_command: float = param(
         0.0, "probability that an arm or gripper command's answer is held "
-        "fault_slow_driver_delay_s wall s, no physics stepping meanwhile (fault injection)"
+        "fault_slow_driver_delay_s wall s, no physics stepping meanwhile (fault injection)",
+        runtime=True
     )
     fault_dropped_message_per_message: float = param(
         0.0, "probability that a /clock (after a tick) or /sim/ground_truth message is not "
-        "published (fault injection)"
+        "published (fault injection)",
+        runtime=True
     )
     fault_nudge_distance_m: float = param(0.01, "horizontal displacement of a drawn nudge (m)")
     fault_nudge_window_s: float = param(

@@ -6,6 +6,14 @@ type does not match the field's default, each with a one-line error naming node 
 parameter. `check_value` is the rule; `declare_config` applies it when a node starts (also
 under `ros2 run ... --params-file`), and the `cell` command applies it to every node's
 parameters before any node starts (a node class names its config as `config_type`).
+
+Fields marked `param(..., runtime=True)` can be changed while the node runs (`ros2 param set`):
+a new value is checked as at start (its type, then the dataclass's `__post_init__` on the
+whole new config) and refused with the reason when bad; once set, the node's `config` is the
+new config and its `apply_runtime_config(old, new)` is called, which makes the change take
+effect (a node without that method refuses runtime changes: they would not take effect). Every
+other field is read-only: rclpy refuses a set ("Trying to set a read-only parameter"), and its
+description ends with READ_ONLY_NOTE (runtime ones with RUNTIME_NOTE).
 """
 
 from __future__ import annotations
@@ -17,14 +25,19 @@ import typing
 from collections.abc import Iterable
 from typing import Any, TypeVar
 
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from regrasp_cell.campaign.config import param
 
-__all__ = ["declare_config", "param"]
+__all__ = ["declare_config", "param", "runtime_parameters"]
+
+READ_ONLY_NOTE = " (read-only: read when the node starts)"
+RUNTIME_NOTE = " (settable at run time: ros2 param set)"
+APPLY_HOOK = "apply_runtime_config"
+"""The method a node with runtime-settable parameters defines: `(old, new)` config."""
 
 ConfigT = TypeVar("ConfigT")
 
@@ -125,13 +138,61 @@ def parameter_overrides(node: Node) -> dict[str, Parameter]:
     return dict(getattr(node, "_parameter_overrides", {}))
 
 
+def runtime_parameters(config_type: type) -> frozenset[str]:
+    """The fields of a config dataclass that `ros2 param set` may change at run time."""
+    return frozenset(f.name for f in dataclasses.fields(config_type)
+                     if f.metadata.get("runtime", False))
+
+
+def describe(field: dataclasses.Field) -> ParameterDescriptor:
+    """A field's descriptor: its description with a note saying whether it may change."""
+    runtime = field.metadata.get("runtime", False)
+    return ParameterDescriptor(
+        description=field.metadata.get("description", "")
+        + (RUNTIME_NOTE if runtime else READ_ONLY_NOTE),
+        read_only=not runtime)
+
+
+def _follow_runtime_sets(node: Node, config_type: type, config: Any) -> None:
+    """Check sets of the runtime fields, then give the node the new config (module docs)."""
+    settable = runtime_parameters(config_type)
+    declared = declared_parameters(config_type)
+    current = [config]
+
+    def changed(parameters: list[Parameter]) -> dict[str, Any]:
+        return {p.name: check_value(node.get_name(), declared[p.name], p.value)
+                for p in parameters if p.name in settable}
+
+    def check(parameters: list[Parameter]) -> SetParametersResult:
+        try:
+            values = changed(parameters)
+            if values and not callable(getattr(node, APPLY_HOOK, None)):
+                raise ValueError(f"{node.get_name()} does not apply {', '.join(values)} at "
+                                 "run time")
+            dataclasses.replace(current[0], **values)
+        except (ValueError, TypeError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def apply(parameters: list[Parameter]) -> None:
+        values = changed(parameters)
+        if not values:
+            return
+        old, current[0] = current[0], dataclasses.replace(current[0], **values)
+        node.config = current[0]
+        getattr(node, APPLY_HOOK)(old, current[0])
+
+    node.add_on_set_parameters_callback(check)
+    node.add_post_set_parameters_callback(apply)
+
+
 def declare_config(node: Node, config_type: type[ConfigT]) -> ConfigT:
     """Declare every field of `config_type` on `node` and build the config from their values.
 
     Values come from the defaults, overridden by parameter files or overrides given to the node.
     A given parameter that no field declares, or one of the wrong type, stops the node at start
     (ParameterCheckError, a ValueError naming node and parameter); so does the dataclass's own
-    validation (`__post_init__`).
+    validation (`__post_init__`). Runtime fields follow `ros2 param set` (module docstring).
     """
     declared = declared_parameters(config_type)
     overrides = parameter_overrides(node)
@@ -139,10 +200,7 @@ def declare_config(node: Node, config_type: type[ConfigT]) -> ConfigT:
     values: dict[str, Any] = {}
     for field in dataclasses.fields(config_type):
         spec = declared[field.name]
-        descriptor = ParameterDescriptor(
-            description=field.metadata.get("description", ""),
-            read_only=field.metadata.get("read_only", True),
-        )
+        descriptor = describe(field)
         given = overrides.get(field.name)
         value = spec.default if given is None else check_value(
             node.get_name(), spec, given.value)
@@ -157,7 +215,10 @@ def declare_config(node: Node, config_type: type[ConfigT]) -> ConfigT:
             node.declare_parameter(field.name, value, descriptor, ignore_override=True)
             value = node.get_parameter(field.name).value
         values[field.name] = list(value) if isinstance(spec.default, list) else value
-    return config_type(**values)
+    config = config_type(**values)
+    if runtime_parameters(config_type):
+        _follow_runtime_sets(node, config_type, config)
+    return config
 
 
 def config_type_of(node_class: type) -> type | None:

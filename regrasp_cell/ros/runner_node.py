@@ -107,8 +107,19 @@ class RunnerNode(steps.RunnerSteps, CellNode):
         # the default group (responses, subscriptions, timers it waits on) keeps running
         self._start_timer = self.create_timer(
             0.01, self._run, clock=self._steady, callback_group=MutuallyExclusiveCallbackGroup())
-        self.create_timer(config.status_period_s, self.campaign.publish_status,
-                          clock=self._steady)
+        self._status_timer = self.create_timer(
+            config.status_period_s, self.campaign.publish_status, clock=self._steady)
+
+    def apply_runtime_config(self, old: CampaignConfig, new: CampaignConfig) -> None:
+        """`ros2 param set` of the status period or the progress bar (`ros.params`)."""
+        if self.campaign is None:
+            return
+        if new.status_period_s != old.status_period_s:
+            self.destroy_timer(self._status_timer)
+            self._status_timer = self.create_timer(
+                new.status_period_s, self.campaign.publish_status, clock=self._steady)
+        if new.show_progress != old.show_progress:
+            self.campaign.show_progress(new.show_progress)
 
     async def _run(self) -> None:
         self._start_timer.cancel()

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from regrasp_cell_interfaces.action import GripperCommand
 from regrasp_cell_interfaces.msg import CellStatus, RegraspTrial, TrialEvent
@@ -624,3 +626,32 @@ def test_a_lab_pauses_resumes_and_stops_the_campaign_over_ros(ros, tmp_path: Pat
     answer = ros.call(index, GetCampaignIndex.Request(campaign="c"))
     assert answer.success and answer.next_trial_id == in_flight + 1
     assert [e.trial_id for e in answer.trials] == list(range(in_flight + 1))
+
+
+def test_the_status_period_and_progress_bar_change_at_run_time(ros, tmp_path: Path) -> None:
+    """`ros2 param set` on a running runner: the status timer takes the new period, the progress
+    bar follows show_progress; a bad period and a read-only parameter are refused."""
+    world = FakeWorld(seed=5)
+    world.regrasp_script.extend(["grasp"] * 3)
+    start_cell(ros, tmp_path, world)
+    runner = start_runner(ros, 3, status_period_s=0.5)
+    client = ros.node("ros2_param").create_client(SetParameters, "/regrasp_runner/set_parameters")
+
+    def set_one(name: str, value) -> SetParametersResult:
+        request = SetParameters.Request(parameters=[Parameter(name, value=value)
+                                                    .to_parameter_msg()])
+        return ros.call(client, request).results[0]
+
+    assert set_one("status_period_s", 0.05).successful
+    assert runner._status_timer.timer_period_ns == 50_000_000
+    assert runner.config.status_period_s == 0.05
+    assert set_one("show_progress", True).successful
+    assert runner.campaign.settings.show_progress
+    bad = set_one("status_period_s", 0.0)
+    assert not bad.successful and "status_period_s" in bad.reason
+    assert runner._status_timer.timer_period_ns == 50_000_000
+    trials = set_one("trials", 10)
+    assert not trials.successful and "read-only" in trials.reason
+    assert set_one("show_progress", False).successful
+    finish(ros, runner)
+    assert runner.campaign.result.trials_done == 3

@@ -1,5 +1,6 @@
 """Declared parameters: a node refuses parameters it does not declare and values of the wrong
-type, naming itself and the parameter, also from a parameter file as `ros2 run` passes it."""
+type, naming itself and the parameter, also from a parameter file as `ros2 run` passes it;
+runtime parameters change through `ros2 param set` (checked, then applied), the rest refuse."""
 
 from __future__ import annotations
 
@@ -7,11 +8,22 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
+from rclpy.parameter import Parameter as RclParameter
 
 from regrasp_cell.nodes.bag_recorder import BagRecorder, RecorderConfig
 from regrasp_cell.ros.node import CellNode
-from regrasp_cell.ros.params import ParameterCheckError, config_type_of, declare_config, param
+from regrasp_cell.ros.params import (
+    READ_ONLY_NOTE,
+    RUNTIME_NOTE,
+    ParameterCheckError,
+    config_type_of,
+    declare_config,
+    param,
+    runtime_parameters,
+)
 from regrasp_cell.ros.registry import NODE_CLASSES, node_class
 
 
@@ -97,3 +109,88 @@ def test_ros2_run_with_a_bad_parameter_file_is_one_line(
     assert done.returncode == 2, done.stderr
     assert done.stdout.startswith(expected) and done.stdout.count("\n") == 1, done.stdout
     assert "Traceback" not in done.stderr and ".c:" not in done.stdout
+
+
+@dataclass(frozen=True)
+class LiveConfig:
+    period_s: float = param(1.0, "a period", runtime=True)
+    verbose: bool = param(False, "a flag", runtime=True)
+    name: str = param("c", "a name")
+
+    def __post_init__(self) -> None:
+        if not self.period_s > 0:
+            raise ValueError(f"parameter 'period_s' must be > 0, got {self.period_s}")
+
+
+class LiveNode(CellNode):
+    """A node that applies its runtime parameters: `applied` lists (old, new) configs."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("live", **kwargs)
+        self.applied: list[tuple[LiveConfig, LiveConfig]] = []
+        self.config = declare_config(self, LiveConfig)
+
+    def apply_runtime_config(self, old: LiveConfig, new: LiveConfig) -> None:
+        self.applied.append((old, new))
+
+
+def set_remotely(ros, node_name: str, *parameters: RclParameter) -> list[SetParametersResult]:
+    """Set parameters through the node's set_parameters service, as `ros2 param set` does."""
+    client = ros.node("ros2_param").create_client(SetParameters, f"/{node_name}/set_parameters")
+    request = SetParameters.Request(parameters=[p.to_parameter_msg() for p in parameters])
+    return list(ros.call(client, request).results)
+
+
+def test_a_runtime_parameter_is_set_checked_and_applied(ros) -> None:
+    node = ros.add(LiveNode(context=ros.context))
+    [done] = set_remotely(ros, "live", RclParameter("period_s", value=0.25))
+    assert done.successful
+    assert node.config == LiveConfig(period_s=0.25) and node.get_parameter("period_s").value == 0.25
+    assert node.applied == [(LiveConfig(), LiveConfig(period_s=0.25))]
+    [bad] = set_remotely(ros, "live", RclParameter("period_s", value=-1.0))
+    assert not bad.successful and bad.reason == "parameter 'period_s' must be > 0, got -1.0"
+    assert node.config.period_s == 0.25 and node.get_parameter("period_s").value == 0.25
+    assert len(node.applied) == 1
+
+
+def test_a_read_only_parameter_refuses_with_a_message_and_its_description_says_so(ros) -> None:
+    node = ros.add(LiveNode(context=ros.context))
+    [refused] = set_remotely(ros, "live", RclParameter("name", value="other"))
+    assert not refused.successful and "read-only" in refused.reason
+    assert node.config.name == "c" and not node.applied
+    name, period = node.describe_parameters(["name", "period_s"])
+    assert name.read_only and name.description == "a name" + READ_ONLY_NOTE
+    assert not period.read_only and period.description == "a period" + RUNTIME_NOTE
+
+
+def test_a_node_that_does_not_apply_runtime_parameters_refuses_them(ros) -> None:
+    node = ros.add(CellNode("inert", context=ros.context))
+    config = declare_config(node, LiveConfig)
+    [refused] = set_remotely(ros, "inert", RclParameter("verbose", value=True))
+    assert not refused.successful and refused.reason == "inert does not apply verbose at run time"
+    assert node.get_parameter("verbose").value is False and not config.verbose
+
+
+def test_the_runtime_parameters_of_runner_recorder_and_sim_world() -> None:
+    from regrasp_cell.campaign.config import CampaignConfig
+    from regrasp_cell.nodes.sim_world import SimWorldConfig
+
+    assert runtime_parameters(CampaignConfig) == {"status_period_s", "show_progress"}
+    assert runtime_parameters(RecorderConfig) == {"discovery_period_s", "close_delay_s"}
+    assert runtime_parameters(SimWorldConfig) == {
+        "fault_camera_drop_per_frame", "fault_gripper_ignore_per_command",
+        "fault_nudge_per_trial", "fault_slow_driver_per_command",
+        "fault_dropped_message_per_message"}
+
+
+def test_the_recorder_follows_a_new_close_delay(ros, tmp_path: Path) -> None:
+    recorder = ros.add(BagRecorder(context=ros.context, parameter_overrides=[
+        RclParameter("bag_root", value=str(tmp_path))]))
+    [done] = set_remotely(ros, "bag_recorder", RclParameter("close_delay_s", value=0.3))
+    assert done.successful and recorder.config.close_delay_s == 0.3
+    periods = [t.timer_period_ns for t in recorder._timers_of_config]
+    assert periods == [200_000_000, 150_000_000]
+    [bad] = set_remotely(ros, "bag_recorder", RclParameter("close_delay_s", value=0.0))
+    assert not bad.successful and "close_delay_s" in bad.reason
+    [read_only] = set_remotely(ros, "bag_recorder", RclParameter("bag_root", value="/tmp"))
+    assert not read_only.successful and "read-only" in read_only.reason
