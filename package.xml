@@ -35,8 +35,9 @@
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-pybullet-pip</exec_depend>
   <exec_depend>python3-open3d-pip</exec_depend>
-  <!-- rosbags, mcap, mcap-ros2-support, threadpoolctl and ray have no rosdep key: install them
-       with `pip install -r requirements.txt` (the pinned pip path of every dependency) -->
+  <!-- rosbags, mcap, mcap-ros2-support, threadpoolctl, ray and foxglove-sdk have no rosdep
+       key: install them with `pip install -r requirements.txt` (the pinned pip path of every
+       dependency) -->
 
   <test_depend>python3-pytest</test_depend>
 

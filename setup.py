@@ -13,6 +13,7 @@ EXECUTABLES = {
     "regrasp_report": "regrasp_cell.regrasp.report_cli:main",
     "bag_recorder": "regrasp_cell.nodes.bag_recorder:main",
     "bag_replay": "regrasp_cell.nodes.bag_replay:main",
+    "live_view": "regrasp_cell.nodes.live_view:main",
     "demo_campaign": "regrasp_cell.nodes.demo_campaign:main",
     "sim_world": "regrasp_cell.nodes.sim_world:main",
     "robot_driver": "regrasp_cell.nodes.robot_driver:main",

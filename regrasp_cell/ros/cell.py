@@ -70,6 +70,10 @@ class CellSpec:
     path: Path
 
 
+LIVE_VIEW = NodeSpec(executable="live_view", name="live_view", required=False, group="live_view")
+"""The node `--foxglove` adds (regrasp_cell.nodes.live_view)."""
+
+
 def config_dirs() -> list[Path]:
     """Where cell and parameter files are looked up: the source tree, then the install."""
     return [SOURCE_CONFIG, Path(sys.prefix) / "share" / "regrasp_cell" / "config"]
@@ -352,6 +356,9 @@ def main(argv: list[str] | None = None) -> int:
         "--group", help="run only the nodes of this group, in this process (used by --processes)"
     )
     parser.add_argument(
+        "--foxglove", action="store_true",
+        help="also stream the cell live to Foxglove (live_view: ws://127.0.0.1:8765)")
+    parser.add_argument(
         "--set",
         action="append",
         default=[],
@@ -366,6 +373,8 @@ def main(argv: list[str] | None = None) -> int:
             if not members:
                 raise ValueError(f"cell {spec.cell} has no group {args.group!r}")
             spec = CellSpec(spec.cell, members, spec.parameter_files, spec.path)
+        if args.foxglove and args.group is None:
+            spec = CellSpec(spec.cell, (*spec.nodes, LIVE_VIEW), spec.parameter_files, spec.path)
         for item in args.set:
             if "." not in item.split("=", 1)[0] or "=" not in item:
                 raise ValueError(f"--set wants NODE.PARAM=VALUE, got {item!r}")

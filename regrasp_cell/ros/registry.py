@@ -9,6 +9,7 @@ from rclpy.node import Node
 NODE_CLASSES = {
     "bag_recorder": "regrasp_cell.nodes.bag_recorder:BagRecorder",
     "bag_replay": "regrasp_cell.nodes.bag_replay:BagReplay",
+    "live_view": "regrasp_cell.nodes.live_view:LiveView",
     "demo_campaign": "regrasp_cell.nodes.demo_campaign:DemoCampaign",
     "sim_world": "regrasp_cell.nodes.sim_world:SimWorldNode",
     "robot_driver": "regrasp_cell.nodes.robot_driver:RobotDriver",
