@@ -85,8 +85,8 @@ class BagReplay(CellNode):
         try:
             for folder in bag_folders(self.config.bag):
                 try:
-                    self.messages.extend(read_raw(folder, topics))
                     time_bases.add(bag_info(folder).time_base)
+                    self.messages.extend(read_raw(folder, topics))
                 except BagReadError as error:
                     self.get_logger().warning(f"skipped: {error}")
         except BagReadError as error:
