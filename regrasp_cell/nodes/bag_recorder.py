@@ -9,6 +9,9 @@ Serves `~/get_index` (regrasp_cell_interfaces/srv/GetCampaignIndex): the recorde
 campaign and the next trial id, so that a restarted trial runner resumes without losing or
 duplicating trials (its runner id binds the recorder to it), and a runner's check of each
 trial it ended. Publishes nothing.
+Each bag's metadata.yaml says the time base of its times (custom_data `time_base`: `sim` under
+use_sim_time, else `wall`) and the ROS 2 distribution it was recorded under (`ros_distro`).
+`discovery_period_s` and `close_delay_s` can be changed while it runs (`ros2 param set`).
 Writes nothing outside `bag_root`: a campaign folder resolving outside it (a symlink) is refused
 and logged, trial folders symlinked out of a campaign are left alone (`bagio.boundary`).
 Storage that refuses a write (EPERM, ENOSPC, read-only) stops the recording of that campaign,
@@ -39,6 +42,7 @@ from regrasp_cell.bagio.runner_gate import Admission, Binding, RunnerGate
 from regrasp_cell.bagio.trial_router import TrialRouter
 from regrasp_cell.bagio.typestore import leading_stamp_ns
 from regrasp_cell.bagio.values import Durability, Reliability
+from regrasp_cell.bagio.writer import TimeBase
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import EVENT_QOS
@@ -74,10 +78,11 @@ class RecorderConfig:
     )
     trial_event_topic: str = param("/trial_events", "TrialEvent topic that delimits trials")
     discovery_period_s: float = param(
-        0.2, "how often publishers of recorded topics are looked up (wall s)"
+        0.2, "how often publishers of recorded topics are looked up (wall s)", runtime=True
     )
     close_delay_s: float = param(
-        0.5, "wall seconds an ended trial's bag stays open for late messages (or to the next start)"
+        0.5, "wall seconds an ended trial's bag stays open for late messages (or to the next "
+        "start)", runtime=True
     )
     max_buffered_messages: int = param(
         10000, "messages held between trials, waiting for the next trial's start"
@@ -99,7 +104,10 @@ class BagRecorder(Node):
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("bag_recorder", **node_kwargs)
         self.config = declare_config(self, self.config_type)
-        self.router = TrialRouter(self.config.bag_root, self.config.max_buffered_messages)
+        self.time_base = (TimeBase.SIM if self.get_parameter("use_sim_time").value
+                          else TimeBase.WALL)
+        self.router = TrialRouter(self.config.bag_root, self.config.max_buffered_messages,
+                                  self.time_base)
         self.gate = RunnerGate()
         self._topic_subscriptions: dict[str, tuple[TopicSpec, Any]] = {}
         self._wanted: dict[str, str] = {}
@@ -113,9 +121,18 @@ class BagRecorder(Node):
             TrialEvent, self.config.trial_event_topic, self._on_event, EVENT_QOS
         )
         self.create_service(GetCampaignIndex, "~/get_index", guarded(self, self._on_get_index))
+        self._timers_of_config = self._start_timers()
+
+    def _start_timers(self) -> tuple[Any, Any]:
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(self.config.discovery_period_s, self._discover, clock=steady)
-        self.create_timer(self.config.close_delay_s / 2, self._flush_due, clock=steady)
+        return (self.create_timer(self.config.discovery_period_s, self._discover, clock=steady),
+                self.create_timer(self.config.close_delay_s / 2, self._flush_due, clock=steady))
+
+    def apply_runtime_config(self, old: RecorderConfig, new: RecorderConfig) -> None:
+        """`ros2 param set` of discovery_period_s or close_delay_s: the timers follow."""
+        for timer in self._timers_of_config:
+            self.destroy_timer(timer)
+        self._timers_of_config = self._start_timers()
 
     def _subscribe(self, topic: str, msgtype: str, publishers: list[QoSProfile]) -> None:
         """Subscribe raw with the QoS that matches every current publisher (as rosbag2 does)."""
