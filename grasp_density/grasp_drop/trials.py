@@ -211,6 +211,10 @@ class GraspDropConfig(CampaignConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.shards > 1:  # each phase learns from the trials before it: one sequence
+            raise ValueError(f"parameter 'shards' must be 1 (got {self.shards}): the grasp-and-"
+                             "drop protocol's phases learn from the trials before them, so its "
+                             "trials cannot run as shards")
         for name in ("trials_initial", "trials_demo", "trials_empirical", "trials_best",
                      "planner_max_object_points", "max_pose_failures", "max_unreachable"):
             if getattr(self, name) < 0:
@@ -373,7 +377,6 @@ class GraspDropTrials:
     roles = ROLES
     failure_outcome = Outcome.FAILED  # a failed or timed-out step: a failed trial, not counted
     unit = "trial"
-    shardable = False  # each phase learns from the trials before it: one sequence
 
     def __init__(self, config: GraspDropConfig, ports: GraspDropPorts) -> None:
         self.config = config

@@ -104,9 +104,9 @@ class TrialLogic(Protocol[S, T]):
 
     Optional: `async def resume(self, next_trial_id: int) -> None`, awaited once the recorder
     has answered and the drivers are settled, before the first trial, for a logic whose next
-    trials depend on the recorded ones (a StepFailed there: the campaign cannot start); and
-    `shardable = False` for a logic whose trials depend on the ones before them, which then
-    refuses to run as one shard of several."""
+    trials depend on the recorded ones (a StepFailed there: the campaign cannot start). A logic
+    whose trials depend on the ones before them refuses `shards` > 1 in its config (as
+    `GraspDropConfig` does), so `cell --shards` refuses it before anything starts."""
 
     roles: Roles[S, T]
     failure_outcome: str  # a StepFailed without an outcome ends its trial with this one
@@ -302,11 +302,6 @@ class CampaignRunner(Generic[S, T]):
     async def run(self) -> CampaignResult:
         """Start (or resume) the campaign, run it to its end; how it ended."""
         shard = self.settings.shard
-        if shard.count > 1 and not getattr(self.logic, "shardable", True):
-            reason = (f"cannot start the campaign: {self.settings.cell}'s trials depend on the "
-                      "ones before them; it cannot run as shards")
-            self.log.error(reason)
-            return self._finish(False, reason)
         try:
             self.next_trial_id = shard.first_at_or_after(await self.log.open())
             await self.log.settle()

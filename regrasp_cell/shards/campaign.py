@@ -9,7 +9,9 @@ bag root: a local Ray it starts itself, or `--ray-address` / $RAY_ADDRESS for a 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,11 +21,14 @@ from tqdm import tqdm
 from regrasp_cell.bagio.boundary import campaign_folder
 from regrasp_cell.bagio.campaign import SHARDS_FILE, campaign_index
 from regrasp_cell.ros.cell import CellSpec, node_parameters
+from regrasp_cell.ros.params import config_type_of
+from regrasp_cell.ros.registry import node_class
 from regrasp_cell.shards.intake import ShardReport, ShardState, TrialIntake
 from regrasp_cell.shards.plan import ShardPlan, settle_plan
 from regrasp_cell.shards.shard import ShardJob, run_shard
 
 AUTO = "auto"
+MIN_SHARDED = 2  # what `--shards auto` is checked as before the cluster's size is known
 PROGRESS_PERIOD_S = 0.5
 RECORDER_EXECUTABLE = "bag_recorder"
 WATCHED_OUTCOMES = ("lost", "fault")
@@ -85,7 +90,8 @@ class ShardedCampaign:
     @classmethod
     def prepare(cls, spec: CellSpec, overrides: list[str], shards: str,
                 ray_address: str | None, *, shared_bag_root: bool = False) -> ShardedCampaign:
-        """Check what can be checked before Ray starts; ValueError naming the problem."""
+        """Check what can be checked before Ray starts (the runner's config with its shard
+        count too); ValueError naming the problem."""
         if shards != AUTO and not (shards.isdigit() and int(shards) >= 1):
             raise ValueError(f"--shards wants a count >= 1 or auto, got {shards!r}")
         required = [n for n in spec.nodes if n.required]
@@ -95,9 +101,13 @@ class ShardedCampaign:
                              "runner node and one bag_recorder")
         runner = required[0].name
         params = node_parameters(spec, runner, overrides)
-        if "shard" not in params:
+        config_type = config_type_of(node_class(required[0].executable))
+        if "shard" not in params or config_type is None:
             raise ValueError(f"cell {spec.cell}'s runner {runner} does not run on the campaign "
                              "engine: it cannot run as shards")
+        fields = {f.name for f in dataclasses.fields(config_type)}
+        config_type(**{**{k: v for k, v in params.items() if k in fields},
+                       "shards": MIN_SHARDED if shards == AUTO else int(shards), "shard": 0})
         bag_root = Path(node_parameters(spec, recorders[0].name, overrides)["bag_root"])
         trials = params.get("trials")
         return cls(spec, overrides, shards, ray_address, shared_bag_root, runner,
@@ -134,7 +144,7 @@ class ShardedCampaign:
             ).remote(str(self.head_folder), plan)
             jobs = [ShardJob(str(self.spec.path), tuple(self.overrides), self.runner,
                              self.recorder, self.campaign, k, count, str(self.head_folder),
-                             self.shared_bag_root) for k in range(count)]
+                             self.shared_bag_root, os.getcwd()) for k in range(count)]
             task = ray.remote(_shard_task).options(num_cpus=1, max_retries=jobs[0].max_cell_starts)
             pending = [task.remote(job, intake) for job in jobs]
             results = self._follow(ray, pending, intake, count)

@@ -63,6 +63,7 @@ class ShardJob:
     shard_count: int
     head_folder: str  # the campaign folder on the head
     shared: bool  # the head folder is visible here: record in place
+    cwd: str = ""  # the command's working folder: relative paths of the parameters mean the same
     max_cell_starts: int = 3
 
     @property
@@ -179,7 +180,8 @@ def run_shard(job: ShardJob, intake: Intake, node_id: str) -> ShardState:
                 output.flush()
                 cell = subprocess.Popen(
                     die_with_me(job.cell_command(root)), stdout=output,
-                    stderr=subprocess.STDOUT, env={**os.environ, **lease.environment()})
+                    stderr=subprocess.STDOUT, env={**os.environ, **lease.environment()},
+                    cwd=job.cwd if job.cwd and Path(job.cwd).is_dir() else root)
                 try:
                     while cell.poll() is None:
                         time.sleep(FORWARD_PERIOD_S)

@@ -103,9 +103,9 @@ class OneStepLogic:
         return ""
 
 
-def run(log: FakeCampaignLog, shard: ShardSlice | None = None,
-        logic: OneStepLogic | None = None) -> tuple[OneStepLogic, CampaignRunner]:
-    logic = logic or OneStepLogic()
+def run(log: FakeCampaignLog, shard: ShardSlice | None = None
+        ) -> tuple[OneStepLogic, CampaignRunner]:
+    logic = OneStepLogic()
     runner = CampaignRunner(logic, log, FakeClock(),
                             CampaignSettings("test", "c", max_consecutive_failures=3,
                                              show_progress=False, max_consecutive_faults=2,
@@ -155,16 +155,6 @@ def test_a_shard_resumes_at_its_next_trial_after_the_last_indexed_one() -> None:
     assert logic.closed == [] and runner.result.complete
     logic, _ = run(FakeCampaignLog(next_trial_id=2), ShardSlice(1, 3))
     assert logic.closed == [(4, SEED + 4)]
-
-
-def test_a_sequential_logic_refuses_to_run_as_a_shard() -> None:
-    logic = OneStepLogic()
-    logic.shardable = False  # type: ignore[attr-defined]
-    _, runner = run(FakeCampaignLog(), ShardSlice(0, 2), logic)
-    assert not runner.result.complete and "cannot run as shards" in runner.result.reason
-    assert logic.closed == []
-    _, alone = run(FakeCampaignLog(), ShardSlice(), logic)
-    assert alone.result.complete and alone.result.trials_done == TRIALS
 
 
 @pytest.mark.parametrize(("offset", "count"), [(2, 2), (-1, 2), (0, 0)])

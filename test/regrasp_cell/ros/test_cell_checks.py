@@ -109,3 +109,13 @@ def test_a_cell_that_cannot_run_as_shards_is_refused_before_ray_starts(
     assert "cannot run as shards" in refused(capsys, demo_cell(tmp_path), "--shards", "2")
     assert "--shards wants a count >= 1 or auto" in refused(
         capsys, demo_cell(tmp_path), "--shards", "0")
+
+
+def test_a_sequential_protocol_is_refused_as_shards_by_its_config(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from regrasp_cell.ros.cell import find_cell_file
+
+    cell = find_cell_file("grasp_drop")
+    assert main([str(cell), "--shards", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "parameter 'shards' must be 1 (got 2)" in err and "cannot run as shards" in err
