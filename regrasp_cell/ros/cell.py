@@ -454,7 +454,7 @@ def main(argv: list[str] | None = None) -> int:
         from regrasp_cell.shards import ShardedCampaign
 
         try:
-            sharded = ShardedCampaign.prepare(spec, overrides, args.shards, args.ray_address,
+            sharded = ShardedCampaign.prepare(spec, args.set, args.shards, args.ray_address,
                                               shared_bag_root=args.shared_bag_root)
         except ValueError as error:
             print(f"error: {error}", file=sys.stderr)

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from regrasp_cell.bagio.boundary import campaign_folder
 from regrasp_cell.bagio.campaign import SHARDS_FILE, campaign_index
-from regrasp_cell.ros.cell import CellSpec, node_parameters
+from regrasp_cell.ros.cell import CellSpec, check_parameters, node_parameters
 from regrasp_cell.ros.params import config_type_of
 from regrasp_cell.ros.registry import node_class
 from regrasp_cell.shards.intake import ShardReport, ShardState, TrialIntake
@@ -76,7 +76,7 @@ class ShardedCampaign:
     """A campaign of one cell file, planned as shards; `run()` runs it to its end."""
 
     spec: CellSpec
-    overrides: list[str]
+    sets: list[str]  # the user's --set items, as typed: each shard's cell checks them again
     shards: str  # a count, or "auto"
     ray_address: str | None
     shared_bag_root: bool
@@ -88,10 +88,11 @@ class ShardedCampaign:
     head_folder: Path
 
     @classmethod
-    def prepare(cls, spec: CellSpec, overrides: list[str], shards: str,
+    def prepare(cls, spec: CellSpec, sets: list[str], shards: str,
                 ray_address: str | None, *, shared_bag_root: bool = False) -> ShardedCampaign:
-        """Check what can be checked before Ray starts (the runner's config with its shard
-        count too); ValueError naming the problem."""
+        """Check what can be checked before Ray starts (every parameter, and the runner's
+        config with its shard count); ValueError naming the problem."""
+        overrides = check_parameters(spec, sets)
         if shards != AUTO and not (shards.isdigit() and int(shards) >= 1):
             raise ValueError(f"--shards wants a count >= 1 or auto, got {shards!r}")
         required = [n for n in spec.nodes if n.required]
@@ -110,7 +111,7 @@ class ShardedCampaign:
                        "shards": MIN_SHARDED if shards == AUTO else int(shards), "shard": 0})
         bag_root = Path(node_parameters(spec, recorders[0].name, overrides)["bag_root"])
         trials = params.get("trials")
-        return cls(spec, overrides, shards, ray_address, shared_bag_root, runner,
+        return cls(spec, sets, shards, ray_address, shared_bag_root, runner,
                    recorders[0].name, str(params["campaign"]), int(params["seed"]),
                    trials if isinstance(trials, int) and trials > 0 else None,
                    campaign_folder(bag_root.resolve(), str(params["campaign"])))
@@ -142,7 +143,7 @@ class ShardedCampaign:
             intake = ray.remote(TrialIntake).options(
                 num_cpus=0, scheduling_strategy=NodeAffinitySchedulingStrategy(head, soft=False)
             ).remote(str(self.head_folder), plan)
-            jobs = [ShardJob(str(self.spec.path), tuple(self.overrides), self.runner,
+            jobs = [ShardJob(str(self.spec.path), tuple(self.sets), self.runner,
                              self.recorder, self.campaign, k, count, str(self.head_folder),
                              self.shared_bag_root, os.getcwd()) for k in range(count)]
             task = ray.remote(_shard_task).options(num_cpus=1, max_retries=jobs[0].max_cell_starts)

@@ -55,7 +55,7 @@ class ShardJob:
     """Everything one shard needs, picklable for Ray."""
 
     cell_file: str
-    overrides: tuple[str, ...]  # the user's checked --set items
+    sets: tuple[str, ...]  # the user's --set items, as typed
     runner: str  # node names in the cell
     recorder: str
     campaign: str
@@ -87,7 +87,7 @@ class ShardJob:
                f"{self.runner}.shards": str(self.shard_count),
                f"{self.runner}.show_progress": "false",
                f"{self.recorder}.bag_root": str(bag_root)}
-        for item in self.overrides:
+        for item in self.sets:
             if item.split("=", 1)[0] not in own:
                 command += ["--set", item]
         for key, value in own.items():

@@ -128,7 +128,7 @@ def test_a_shard_sends_each_finished_trial_once_and_resumes_on_another_node(
 
 def test_a_shard_cell_runs_its_own_trial_ids_into_its_own_folder() -> None:
     job = ShardJob("/cells/regrasp.cell.yaml", ("regrasp_runner.trials=8",
-                   "regrasp_runner.campaign='mine'", "bag_recorder.bag_root='/bags'"),
+                   "regrasp_runner.campaign=mine", "bag_recorder.bag_root=/bags"),
                    "regrasp_runner", "bag_recorder", "mine", 1, 2, "/bags/mine", shared=False)
     command = job.cell_command(Path("/tmp/stage/node/mine"))
     sets = [command[i + 1] for i, part in enumerate(command) if part == "--set"]
@@ -139,3 +139,18 @@ def test_a_shard_cell_runs_its_own_trial_ids_into_its_own_folder() -> None:
     assert ShardJob(*job.__dict__.values()).bag_root("node") != Path("/bags/mine")
     shared = ShardJob(**{**job.__dict__, "shared": True})
     assert shared.bag_root("node") == Path("/bags/mine")
+
+
+def test_the_shards_get_the_users_settings_as_typed(tmp_path: Path) -> None:
+    from regrasp_cell.ros.cell import find_cell_file, load_cell
+    from regrasp_cell.shards import ShardedCampaign
+
+    sets = ["regrasp_runner.campaign=big", "sim_world.world_name=lab cell",
+            f"bag_recorder.bag_root={tmp_path}"]
+    sharded = ShardedCampaign.prepare(load_cell(find_cell_file("regrasp")), sets, "2", None)
+    assert sharded.sets == sets  # not the checked form ("'lab cell'"), which a cell re-quotes
+    assert (sharded.campaign, sharded.head_folder) == ("big", tmp_path / "big")
+    assert sharded.runner == "regrasp_runner" and sharded.recorder == "bag_recorder"
+    with pytest.raises(ValueError, match="'clock_stall_s'"):
+        ShardedCampaign.prepare(load_cell(find_cell_file("regrasp")),
+                                ["regrasp_runner.clock_stall_s=0.0"], "2", None)
