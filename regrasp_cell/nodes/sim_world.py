@@ -370,6 +370,11 @@ class SimWorldNode(CellNode):
                                 "sim_stamp_ns": stamp_ns, "count": event.count,
                                 "drawn": event.drawn, "seed": self._seed})))
 
+    def apply_runtime_config(self, old: SimWorldConfig, new: SimWorldConfig) -> None:
+        """`ros2 param set` of a fault rate: drawn from now on, and published (recorded)."""
+        self.world.configure_faults(new.fault_config())
+        self._publish_fault_rates()
+
     def _publish_fault_rates(self) -> None:
         """The fault configuration and the seed of its stream, recorded with each trial."""
         fault_config = self.world.fault_config

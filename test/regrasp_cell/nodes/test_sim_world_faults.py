@@ -93,3 +93,31 @@ def test_a_slow_driver_holds_the_answer_in_wall_time_and_is_published(ros):
 def test_a_rate_outside_0_1_is_refused_naming_the_parameter(ros):
     with pytest.raises(ValueError, match="fault_nudge_per_trial must be a probability"):
         make_world(ros, fault_nudge_per_trial=1.5)
+
+
+def test_a_fault_rate_set_at_run_time_is_drawn_from_then_on_and_published(ros):
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    world = make_world(ros)
+    ros.add(GripperDriver(context=ros.context, parameter_overrides=params()))
+    helper, got = listen(ros)
+    assert close_gripper(ros, helper).gap_m < 0.07  # no faults: the fingers close
+    setter = helper.create_client(SetParameters, "/sim_world/set_parameters")
+
+    def set_rate(value: float):
+        return ros.call(setter, SetParameters.Request(parameters=[ParameterMsg(
+            name="fault_gripper_ignore_per_command", value=ParameterValue(
+                type=ParameterType.PARAMETER_DOUBLE, double_value=value))])).results[0]
+
+    refused = set_rate(1.5)
+    assert not refused.successful and "gripper_ignore_per_command" in refused.reason
+    assert set_rate(1.0).successful
+    assert world.world.fault_config.gripper_ignore_per_command == 1.0
+    assert ros.spin_until(lambda: any(
+        s.name == FAULT_RATES_NAME and values(s)["gripper_ignore_per_command"] == "1.0"
+        for s in got), 5)
+    assert not any(s.name == "sim_world/gripper_ignore" for s in got)
+    close_gripper(ros, helper)  # from now on every command is ignored, and published
+    assert ros.spin_until(lambda: any(s.name == "sim_world/gripper_ignore" for s in got), 5)
