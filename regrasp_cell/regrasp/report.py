@@ -28,13 +28,17 @@ from .sufficiency import CLASSIFIER, S_NEXT
 
 @dataclass
 class ConditionResult:
-    """Hold-out predictions of one condition; s_pred rows align with s_true rows."""
+    """Hold-out predictions of one condition; s_pred rows align with s_true rows.
+
+    `majority_grasped`: the larger class among the condition's training trials (True:
+    grasped), the trivial predictor Table I shows beside the models; None: not known."""
 
     name: str
     grasped: np.ndarray
     p_grasped: dict[str, np.ndarray]
     s_true: np.ndarray | None = None
     s_pred: dict[str, np.ndarray] = field(default_factory=dict)
+    majority_grasped: bool | None = None
 
 
 @dataclass
@@ -63,6 +67,8 @@ def density_example(model, s, a, s_true, *, n_grid: int = 80, n_theta: int = 64,
 
 
 DATA_DRIVEN = "data-driven"
+MAJORITY = "majority class"
+"""Table I's row of the trivial predictor: always the larger class of the training trials."""
 
 
 def _evidence(y: np.ndarray, p_grasped: dict[str, np.ndarray], seed: int) -> dict:
@@ -95,6 +101,8 @@ def summarize(conditions: list[ConditionResult], *, rho_mm: float = RHO_MM,
         out["counts"][c.name] = {"trials": int(y.size), "grasped": int(y.sum())}
         out["evidence"][c.name] = _evidence(y, c.p_grasped, seed)
         out["table_i_accuracy"][c.name] = {m: ev.accuracy(y, p) for m, p in c.p_grasped.items()}
+        if c.majority_grasped is not None:
+            out["table_i_accuracy"][c.name][MAJORITY] = float(np.mean(y == c.majority_grasped))
         out["calibration"][c.name] = {}
         out["precision_recall"][c.name] = {}
         for m, p in c.p_grasped.items():

@@ -134,11 +134,14 @@ def validate(
             s_pred[DATA_DRIVEN] = mode
             s_pred[DATA_DRIVEN_MEAN] = mean
         s_true = rows.s_next[measured]
+        trained_rows = trained.grasped[trained.condition_rows(condition)]
         conditions.append(
             ConditionResult(
                 name, rows.grasped, p,
                 s_true=s_true if measured.any() else None,
                 s_pred=s_pred if measured.any() else {},
+                majority_grasped=(bool(2 * trained_rows.sum() >= trained_rows.size)
+                                  if trained_rows.size else None),
             )
         )
         if condition == IN_HAND and measured.any() and models.conditional is not None:

@@ -26,7 +26,8 @@ def test_report_files_and_numbers(tmp_path):
         "in hand", y, {"data-driven": p, "geometric": geo.predict_proba(s, a)},
         s_true=d.s_next[te][y],
         s_pred={"data-driven": cond.predict(s[y], a[y], kind="mean"),
-                "geometric": geo.predict_s_next(s[y], a[y])})
+                "geometric": geo.predict_s_next(s[y], a[y])},
+        majority_grasped=False)
     i = int(np.flatnonzero(y)[0])
     dens = density_example(cond, s[i], a[i], d.s_next[te][i], n_grid=30, n_theta=16)
     md = write_report([res], tmp_path, density=dens)
@@ -37,6 +38,8 @@ def test_report_files_and_numbers(tmp_path):
         assert f"({name}.png)" in md.read_text()
     summ = json.loads((tmp_path / "summary.json").read_text())
     assert summ["table_i_accuracy"]["in hand"]["data-driven"] == accuracy(y, p)
+    assert summ["table_i_accuracy"]["in hand"]["majority class"] == pytest.approx(1 - y.mean())
+    assert "| in hand |" in md.read_text() and "majority class" in md.read_text()
     assert summ["table_ii_mean_pose_error_mm"]["in hand"]["geometric"] == mean_pose_error(
         geo.predict_s_next(s[y], a[y]), d.s_next[te][y])
     assert "Table I" in md.read_text()

@@ -223,7 +223,7 @@ def test_report_marks_the_platform_condition_not_fitted(tmp_path: Path) -> None:
     assert summary["not_fitted"]["platform"][0]["reason"].startswith(
         "platform classifier not fitted: 1 failure")
     assert {"data-driven", PAPER_DATA_DRIVEN} <= set(summary["table_i_accuracy"]["in hand"])
-    assert set(summary["table_i_accuracy"]["platform"]) == {"geometric"}
+    assert set(summary["table_i_accuracy"]["platform"]) == {"geometric", "majority class"}
     assert summary["evidence"]["in hand"] and summary["evidence"]["platform"] == {}
     for name in ("fig5_calibration.png", "fig6_precision_recall.png", "fig9_density.png"):
         assert (tmp_path / name).stat().st_size > 0

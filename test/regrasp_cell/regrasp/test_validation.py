@@ -50,6 +50,12 @@ def test_validation_compares_models_on_held_out_trials(tmp_path: Path) -> None:
     squared = [np.mean(pose_errors(p, hand.s_true) ** 2) for p in (mean, mode)]
     assert squared[0] < squared[1]
     assert result.density is not None and result.density.density.min() >= 0
+    # Table I's trivial row: the larger class of each condition's training trials
+    train, _ = split(data, ValidationConfig(c_mm=20.0, g_mm=14.0))
+    for condition, result_row in zip((IN_HAND, PLATFORM), result.conditions, strict=True):
+        trained = data.subset(train)
+        grasped = trained.grasped[trained.condition_rows(condition)]
+        assert result_row.majority_grasped == (grasped.mean() >= 0.5)
 
 
 def test_the_paper_classifier_alone_when_configured(tmp_path: Path) -> None:
