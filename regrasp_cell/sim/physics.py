@@ -37,6 +37,7 @@ class Physics:
             raise SimError("pybullet could not open a DIRECT client")
         self.rng = np.random.default_rng(0)
         self._hooks: dict[int, tuple[str, StepHook]] = {}
+        self._step_hooks: tuple[StepHook, ...] = ()
         self._event_hooks: dict[int, tuple[str, StepHook]] = {}
         self._event = False
         self._next_hook = 0
@@ -88,10 +89,13 @@ class Physics:
     # ----------------------------------------------------------------- hooks
     def add_step_hook(self, hook: StepHook, name: str = "") -> int:
         """Register ``hook(physics)``, called before every physics step; returns a handle."""
-        return self._register(self._hooks, hook, name)
+        handle = self._register(self._hooks, hook, name)
+        self._step_hooks = tuple(h for _name, h in self._hooks.values())
+        return handle
 
     def remove_step_hook(self, handle: int) -> None:
         self._hooks.pop(handle, None)
+        self._step_hooks = tuple(h for _name, h in self._hooks.values())
 
     def add_event_hook(self, hook: StepHook, name: str = "") -> int:
         """Register ``hook(physics)``, called after the last step of a tick that an event ended
@@ -120,7 +124,9 @@ class Physics:
         return self._steps
 
     def _step_once(self) -> None:
-        for _name, hook in list(self._hooks.values()):
+        # the hooks as registered when the step began (a hook may add or remove hooks); the
+        # tuple is rebuilt on registration, not copied from the dict every step
+        for hook in self._step_hooks:
             hook(self)
         p.stepSimulation(physicsClientId=self.client_id)
         self._steps += 1

@@ -12,6 +12,7 @@ module does not import the world.
 
 from __future__ import annotations
 
+import bisect
 import enum
 import math
 import os
@@ -29,6 +30,7 @@ from regrasp_cell.sim.scene import SceneConfig
 
 PANDA_URDF = os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf")
 ARM_JOINTS = tuple(range(7))
+ARM_JOINT_LIST = list(ARM_JOINTS)
 FINGER_JOINTS = (9, 10)
 TOOL_LINK = 11  # panda_grasptarget: between the fingertips, 105 mm below the hand flange
 REST_Q = (0.0, -0.35, 0.0, -2.3, 0.0, 1.95, math.pi / 4)
@@ -37,6 +39,10 @@ FINGER_JOINT_NAMES = ("panda_finger_joint1", "panda_finger_joint2")
 SHOULDER = np.array([0.0, 0.0, 0.333])
 MAX_REACH_M = 0.87
 TOP_DOWN_XYZW = (1.0, 0.0, 0.0, 0.0)  # tool z pointing down, fingers closing along world y
+JACOBIAN_DAMPING = 1e-6 * np.eye(6)
+"""Damping of the refinement's least-squares step (J J^T + this)."""
+ZERO_JOINTS_9 = [0.0] * 9
+"""Joint velocities and accelerations of a Jacobian query (the twin has 9 movable joints)."""
 
 
 class MoveResult(enum.IntEnum):
@@ -114,6 +120,19 @@ class _Trajectory:
     # body only above collision_force_N plus this, until the arm has left the body (force 0)
     tolerated_N: dict[int, float] = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
+    duration_s: float = field(init=False)
+    times_list: list[float] = field(init=False)
+    dt_s: np.ndarray = field(init=False)  # (K - 1,) s per waypoint segment
+    dq: np.ndarray = field(init=False)  # (K - 1, 7) joint change per segment
+    velocities: np.ndarray = field(init=False)  # (K - 1, 7) rad/s per segment
+
+    def __post_init__(self) -> None:
+        # what the step hook reads every step, computed once (the same float64 operations)
+        self.duration_s = float(self.times[-1])
+        self.times_list = self.times.tolist()
+        self.dt_s = np.diff(self.times)
+        self.dq = np.diff(self.qs, axis=0)
+        self.velocities = self.dq / self.dt_s[:, None]
 
 
 def quat_angle(q1: np.ndarray, q2: np.ndarray) -> float:
@@ -177,7 +196,14 @@ class PandaArm:
         self.upper = np.array([info[j][9] for j in ARM_JOINTS])
         self.max_force = np.array([info[j][10] for j in ARM_JOINTS])
         self.max_velocity = np.array([info[j][11] for j in ARM_JOINTS])
+        self._max_force_list = self.max_force.tolist()
         self.rest_q = np.array(REST_Q)
+        # null-space IK bounds of the 9 movable joints (arm, then the two fingers)
+        self._ik_lower = [*self.lower, 0.0, 0.0]
+        self._ik_upper = [*self.upper, 0.04, 0.04]
+        self._ik_ranges = [u - lo for u, lo in zip(self._ik_upper, self._ik_lower, strict=True)]
+        self._ik_rest = [*self.rest_q, 0.02, 0.02]
+        self._fk_cache: tuple[bytes, tuple[np.ndarray, np.ndarray]] | None = None
         self._traj: _Trajectory | None = None
         self.load()
         self._hook = physics.add_step_hook(self._on_step, "panda_arm")
@@ -211,7 +237,7 @@ class PandaArm:
 
     # ----------------------------------------------------------------- state
     def joint_positions(self) -> np.ndarray:
-        st = p.getJointStates(self.body_id, list(ARM_JOINTS),
+        st = p.getJointStates(self.body_id, ARM_JOINT_LIST,
                               physicsClientId=self.physics.client_id)
         return np.array([s[0] for s in st])
 
@@ -248,10 +274,21 @@ class PandaArm:
         qa = np.asarray(q, float).reshape(-1)
         if qa.shape != (7,) or not np.all(np.isfinite(qa)):
             raise ValueError(f"q must be 7 finite joint angles, got {q!r}")
-        self._twin_set(qa)
+        fp, fq = self._fk(qa)
+        return fp.copy(), fq.copy()
+
+    def _fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tool pose of the twin at q (7 float64), not to be modified: the last answer is
+        kept, since IK asks for the pose it just refined to a second time."""
+        key = q.tobytes()
+        if self._fk_cache is not None and self._fk_cache[0] == key:
+            return self._fk_cache[1]
+        self._twin_set(q)
         ls = p.getLinkState(self._twin_body, TOOL_LINK, computeForwardKinematics=True,
                             physicsClientId=self._twin)
-        return np.array(ls[4]), np.array(ls[5])
+        pose = (np.array(ls[4]), np.array(ls[5]))
+        self._fk_cache = (key, pose)
+        return pose
 
     def inverse_kinematics(
         self,
@@ -266,16 +303,12 @@ class PandaArm:
         orn = np.asarray(orientation_xyzw, float).reshape(4)
         orn = orn / np.linalg.norm(orn)
         q = self.rest_q.copy() if seed_q is None else np.asarray(seed_q, float).reshape(7).copy()
-        ll = [*self.lower, 0.0, 0.0]
-        ul = [*self.upper, 0.04, 0.04]
-        jr = [u - lo for u, lo in zip(ul, ll, strict=True)]
-        rp = [*self.rest_q, 0.02, 0.02]
         best = None
         if seed_q is not None:
             # near a known solution (path waypoints) Jacobian steps alone converge, and keep
             # the path continuous; pybullet's null-space IK is the fallback
             qr = self._refine(q, pos, orn, iters=8)
-            fp, fq = self.forward_kinematics(qr)
+            fp, fq = self._fk(qr)
             e_p, e_r = float(np.linalg.norm(fp - pos)), quat_angle(fq, orn)
             if e_p < 2e-4 and e_r < 1e-3:
                 return IKSolution(qr, e_p, e_r, True)
@@ -284,12 +317,13 @@ class PandaArm:
             self._twin_set(q)
             sol = p.calculateInverseKinematics(
                 self._twin_body, TOOL_LINK, pos.tolist(), orn.tolist(),
-                lowerLimits=ll, upperLimits=ul, jointRanges=jr, restPoses=rp,
+                lowerLimits=self._ik_lower, upperLimits=self._ik_upper,
+                jointRanges=self._ik_ranges, restPoses=self._ik_rest,
                 maxNumIterations=100, residualThreshold=1e-6,
                 physicsClientId=self._twin,
             )
             q = self._refine(np.clip(np.array(sol[:7]), self.lower, self.upper), pos, orn)
-            fp, fq = self.forward_kinematics(q)
+            fp, fq = self._fk(q)
             e_p = float(np.linalg.norm(fp - pos))
             e_r = quat_angle(fq, orn)
             if best is None or e_p + 0.05 * e_r < best[1] + 0.05 * best[2]:
@@ -317,11 +351,11 @@ class PandaArm:
         Hand-written: pybullet's null-space IK stalls about 1 mm off; a few Jacobian steps from
         its answer bring the residual to micrometres.
         """
-        zeros = [0.0] * 9
+        target = orn.tolist()
         for _ in range(iters):
-            fp, fq = self.forward_kinematics(q)
+            fp, fq = self._fk(q)
             e_p = pos - fp
-            dq_rot = p.getDifferenceQuaternion(fq.tolist(), orn.tolist())
+            dq_rot = p.getDifferenceQuaternion(fq.tolist(), target)
             axis, angle = p.getAxisAngleFromQuaternion(dq_rot)
             if angle > math.pi:
                 angle -= 2 * math.pi
@@ -329,12 +363,12 @@ class PandaArm:
             if np.linalg.norm(e_p) < 2e-5 and abs(angle) < 1e-4:
                 break
             lin, ang = p.calculateJacobian(
-                self._twin_body, TOOL_LINK, [0.0, 0.0, 0.0], [*q.tolist(), 0.0, 0.0], zeros, zeros,
-                physicsClientId=self._twin,
+                self._twin_body, TOOL_LINK, [0.0, 0.0, 0.0], [*q.tolist(), 0.0, 0.0],
+                ZERO_JOINTS_9, ZERO_JOINTS_9, physicsClientId=self._twin,
             )
             J = np.vstack([np.asarray(lin)[:, :7], np.asarray(ang)[:, :7]])
             e = np.concatenate([e_p, e_r])
-            dq = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), e)
+            dq = J.T @ np.linalg.solve(J @ J.T + JACOBIAN_DAMPING, e)
             q = np.clip(q + dq, self.lower, self.upper)
         return q
 
@@ -398,9 +432,9 @@ class PandaArm:
     # ----------------------------------------------------------------- motion
     def _hold(self, q: np.ndarray) -> None:
         p.setJointMotorControlArray(
-            self.body_id, list(ARM_JOINTS), p.POSITION_CONTROL,
+            self.body_id, ARM_JOINT_LIST, p.POSITION_CONTROL,
             targetPositions=list(map(float, q)), targetVelocities=[0.0] * 7,
-            forces=list(self.max_force), physicsClientId=self.physics.client_id,
+            forces=self._max_force_list, physicsClientId=self.physics.client_id,
         )
 
     def set_joint_positions(self, q: Iterable[float]) -> None:
@@ -616,18 +650,16 @@ class PandaArm:
                               physics.time_ns)
             physics.signal_event()
             return
-        T = float(tr.times[-1])
+        T = tr.duration_s
         if t <= T:
-            i = min(int(np.searchsorted(tr.times, t)), len(tr.times) - 1)
-            i = max(i, 1)
-            t0, t1 = tr.times[i - 1], tr.times[i]
-            a = (t - t0) / (t1 - t0)
-            q = tr.qs[i - 1] + a * (tr.qs[i] - tr.qs[i - 1])
-            v = (tr.qs[i] - tr.qs[i - 1]) / (t1 - t0)
+            i = max(min(bisect.bisect_left(tr.times_list, t), len(tr.times_list) - 1), 1)
+            a = (t - tr.times_list[i - 1]) / tr.dt_s[i - 1]
+            q = tr.qs[i - 1] + a * tr.dq[i - 1]
+            v = tr.velocities[i - 1]
             p.setJointMotorControlArray(
-                self.body_id, list(ARM_JOINTS), p.POSITION_CONTROL,
+                self.body_id, ARM_JOINT_LIST, p.POSITION_CONTROL,
                 targetPositions=q.tolist(), targetVelocities=v.tolist(),
-                forces=list(self.max_force), physicsClientId=physics.client_id,
+                forces=self._max_force_list, physicsClientId=physics.client_id,
             )
             return
         if k == math.ceil(T * physics.rate_hz):

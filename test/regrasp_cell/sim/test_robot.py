@@ -56,6 +56,25 @@ def test_ik_is_accurate_on_random_reachable_targets(world):
     assert max(ang_err) <= math.radians(1.0)
 
 
+def test_forward_kinematics_answers_each_pose_afresh_and_its_copies_are_the_callers(world):
+    """The twin's last pose is kept for IK's second question: a kept answer must be the pose
+    of the q asked (also after the twin was set elsewhere by IK), and a caller's edit of the
+    arrays it got must not reach the next answer."""
+    arm = world.arm
+    rng = np.random.default_rng(3)
+    qs = [np.clip(arm.rest_q + rng.uniform(-0.5, 0.5, 7), arm.lower, arm.upper) for _ in range(3)]
+    fresh = [world_tool_pose(world, q) for q in qs]
+    for q, (pos, orn) in zip([*qs, qs[0], qs[0]], [*fresh, fresh[0], fresh[0]], strict=True):
+        fp, fq = arm.forward_kinematics(q)
+        np.testing.assert_allclose(fp, pos, atol=1e-12)
+        assert quat_angle(fq, orn) < 1e-9
+        fp += 1.0
+        fq[:] = 0.0
+    arm.inverse_kinematics(fresh[1][0], fresh[1][1])
+    fp, _ = arm.forward_kinematics(qs[0])
+    np.testing.assert_allclose(fp, fresh[0][0], atol=1e-12)
+
+
 def test_batch_reachability_over_the_workspace(world):
     rng = np.random.default_rng(5)
     n = 60
