@@ -72,10 +72,13 @@ from regrasp_cell.campaign.effects import (
     ARM_DRIVER,
     CAMERAS,
     Effect,
+    Resend,
+    TrialEvents,
     capture_effect,
     effective,
     effective_gripper,
     move_effect,
+    publish_resend,
 )
 from regrasp_cell.fsm.machine import Machine, Transition
 from regrasp_cell.sim.objects import object_names
@@ -261,6 +264,7 @@ class ExpertPorts:
     setup: WorldSetup
     outputs: ExpertOutputs
     log: ErrorLog
+    events: TrialEvents  # the campaign's event stream (COMMAND_RESENT)
 
 
 @dataclass(kw_only=True)
@@ -404,6 +408,9 @@ class ExpertTrials:
         return guarded
 
     # ------------------------------------------------------------------ commands
+    def _resent(self, resend: Resend) -> None:
+        publish_resend(self.ports.events, self.trial, resend)
+
     async def _move_to(self, T: np.ndarray, what: str, *, speed_m_s: float = 0.0,
                        linear: bool = True) -> None:
         cfg = self.config
@@ -421,7 +428,7 @@ class ExpertTrials:
                                        if reached is None else reached)
 
         await effective(attempt, retries=cfg.command_retries, driver=ARM_DRIVER,
-                        command=f"move to {what}")
+                        command=f"move to {what}", resent=self._resent)
 
     async def _gripper(self, action: GripperAction, what: str) -> GripperResult:
         closing = action is GripperAction.CLOSE
@@ -437,7 +444,7 @@ class ExpertTrials:
 
         return await effective_gripper(self.ports.gripper, request, what,
                                        retries=self.config.command_retries,
-                                       open_width_m=OPEN_WIDTH_M, judge=judge)
+                                       open_width_m=OPEN_WIDTH_M, judge=judge, resent=self._resent)
 
     async def _true_pose(self, name: str) -> np.ndarray | None:
         """Ground truth of the object, for the audit fields only."""
@@ -483,7 +490,7 @@ class ExpertTrials:
             return capture, capture_effect(capture.points_m)
 
         capture = await effective(attempt, retries=self.config.command_retries,
-                                  driver=CAMERAS, command=what)
+                                  driver=CAMERAS, command=what, resent=self._resent)
         obj, env, note = split_object_environment(capture.points_m, self.config.split())
         trial.object_cloud, trial.env_cloud = obj, env
         self.ports.outputs.clouds(obj, env)

@@ -71,8 +71,11 @@ from regrasp_cell.campaign.effects import (
     CAMERAS,
     TACTILE_HAND_DRIVER,
     Effect,
+    Resend,
+    TrialEvents,
     capture_effect,
     effective,
+    publish_resend,
     tactile_effect,
 )
 from regrasp_cell.fsm.machine import Machine, Transition
@@ -305,6 +308,7 @@ class HapticPorts:
     explorer: Explorer
     world: World
     records: HapticRecords
+    events: TrialEvents  # the campaign's event stream (COMMAND_RESENT)
 
 
 @dataclass
@@ -415,6 +419,9 @@ class HapticTrials:
             outcome=Outcome(trial.outcome), reason=trial.reason)
 
     # ------------------------------------------------------------------ hand commands
+    def _resent(self, resend: Resend) -> None:
+        publish_resend(self.ports.events, self.trial, resend)
+
     async def _hand(self, request: TactileHandRequest, what: str, *,
                     tolerate_timeout: bool = False) -> None:
         """Command the hand; one answered SUCCEEDED that did not take effect is sent again,
@@ -437,7 +444,7 @@ class HapticTrials:
             return result, tactile_effect(request, target, result)
 
         await effective(attempt, retries=self.config.command_retries,
-                        driver=TACTILE_HAND_DRIVER, command=what)
+                        driver=TACTILE_HAND_DRIVER, command=what, resent=self._resent)
         if target is not None:
             self._palm_goal_m = target
 
@@ -558,7 +565,7 @@ class HapticTrials:
             return capture, capture_effect(capture.points_m)
 
         capture = await effective(attempt, retries=cfg.command_retries, driver=CAMERAS,
-                                  command="capture clouds")
+                                  command="capture clouds", resent=self._resent)
         try:
             det = detect_object(capture.points_m, workspace_min=np.asarray(cfg.workspace_min_m),
                                 workspace_max=np.asarray(cfg.workspace_max_m),

@@ -70,10 +70,13 @@ from regrasp_cell.campaign.effects import (
     ARM_DRIVER,
     CAMERAS,
     Effect,
+    Resend,
+    TrialEvents,
     capture_effect,
     effective,
     effective_gripper,
     move_effect,
+    publish_resend,
 )
 from regrasp_cell.campaign.ports import (
     Arm,
@@ -348,6 +351,7 @@ class GraspDropPorts:
     density: DensityServer
     demo_planner: DemoPlanner
     recorder: RecorderIndex
+    events: TrialEvents  # the campaign's event stream (COMMAND_RESENT)
 
 
 @dataclass
@@ -491,6 +495,9 @@ class GraspDropTrials:
             raise StepFailed("internal: no trial is open")
         return self.trial
 
+    def _resent(self, resend: Resend) -> None:
+        publish_resend(self.ports.events, self.trial, resend)
+
     async def _move_to(self, T: np.ndarray, what: str, *, linear: bool) -> MoveResult:
         """The move's result; one answered SUCCEEDED that did not reach T is sent again, then
         a Fault (a failure code is the caller's to judge)."""
@@ -507,7 +514,7 @@ class GraspDropTrials:
                                        if reached is None else reached)
 
         return await effective(attempt, retries=cfg.command_retries, driver=ARM_DRIVER,
-                               command=f"move to {what}")
+                               command=f"move to {what}", resent=self._resent)
 
     async def _gripper(self, action: GripperAction, what: str) -> GripperResult:
         width_m = 0.0 if action is GripperAction.CLOSE else OPEN_WIDTH_M
@@ -519,7 +526,7 @@ class GraspDropTrials:
 
         return await effective_gripper(self.ports.gripper, request, what,
                                        retries=self.config.command_retries,
-                                       open_width_m=OPEN_WIDTH_M, judge=judge)
+                                       open_width_m=OPEN_WIDTH_M, judge=judge, resent=self._resent)
 
     def _home(self) -> np.ndarray:
         return top_down_hand(self.config.home_xyz_m)
@@ -540,7 +547,7 @@ class GraspDropTrials:
             return capture, capture_effect(capture.points_m)
 
         capture = await effective(attempt, retries=self.config.command_retries,
-                                  driver=CAMERAS, command="capture clouds")
+                                  driver=CAMERAS, command="capture clouds", resent=self._resent)
         points = np.asarray(capture.points_m, dtype=float)
         lo, hi = np.array(self.config.workspace_min_m), np.array(self.config.workspace_max_m)
         return points[np.all((points >= lo) & (points <= hi), axis=1)]

@@ -5,21 +5,25 @@ ignored it: `/sim_world/inject_fault` GRIPPER_IGNORE). The trial logic then must
 the unchanged hardware as the trial's outcome (fingers "closed on nothing" at 80 mm). Each
 check compares what the driver reports after the command with what the command asked for;
 `effective` retries a command without effect and then ends the trial as a `Fault`, which no
-cell fits or counts. A command answered with a failure code is not judged here: the cells
-handle those as failed steps.
+cell fits or counts; every resend is published as a COMMAND_RESENT trial event (`Resend`, its
+detail JSON), so the trial's bag shows which ignored command was sent again and whether that
+took effect. A command answered with a failure code is not judged here: the cells handle those
+as failed steps.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
-from typing import TypeVar
+from dataclasses import asdict, dataclass
+from typing import Protocol, TypeVar
 
 import numpy as np
 
 from .errors import Fault
 from .ports import (
+    EventKind,
     Gripper,
     GripperAction,
     GripperRequest,
@@ -27,7 +31,9 @@ from .ports import (
     TactileHandAction,
     TactileHandRequest,
     TactileHandResult,
+    TrialEvent,
 )
+from .runner import Trial
 
 GAP_CHANGE_M = 1e-3
 """A gap change smaller than this is no finger motion (solver slack and sensor noise are
@@ -140,16 +146,68 @@ def tactile_effect(request: TactileHandRequest, palm_target_m: np.ndarray | None
                   f"palm {_mm(distance_m)} from the target")
 
 
+@dataclass(frozen=True)
+class Resend:
+    """One resend of a command that had no effect: the detail of a COMMAND_RESENT event.
+
+    `attempt` counts from 1 (the first send), so a resend has `attempt` >= 2 of `attempts`;
+    `evidence_before` is why the attempt before had no effect, `evidence` what this one did."""
+
+    driver: str
+    command: str
+    attempt: int
+    attempts: int
+    took_effect: bool
+    evidence: str
+    evidence_before: str
+
+    def detail(self) -> str:
+        """The event's reason: this resend as JSON (sorted keys)."""
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_detail(cls, detail: str) -> Resend:
+        """A resend back from its event's reason; ValueError naming what is wrong."""
+        try:
+            fields = json.loads(detail)
+            return cls(**fields)
+        except (json.JSONDecodeError, TypeError) as error:
+            raise ValueError(f"COMMAND_RESENT reason is no resend: {detail!r} ({error})") from error
+
+    def event(self, trial_id: int, seed: int) -> TrialEvent:
+        """The COMMAND_RESENT event of trial `trial_id`."""
+        return TrialEvent(EventKind.COMMAND_RESENT, trial_id, seed, "", reason=self.detail())
+
+
+class TrialEvents(Protocol):
+    """Where a cell's trial logic publishes its own trial events (the campaign's event stream,
+    /trial_events, numbered with the engine's)."""
+
+    def event(self, event: TrialEvent) -> None: ...
+
+
+def publish_resend(events: TrialEvents, trial: Trial | None, resend: Resend) -> None:
+    """Publish `resend` as a COMMAND_RESENT event of the open trial (of trial 0 when none is
+    open: a command between trials, as a recovery's)."""
+    events.event(resend.event(trial.trial_id if trial else 0, trial.seed if trial else 0))
+
+
 R = TypeVar("R")
 
 
 async def effective(attempt: Callable[[], Awaitable[tuple[R, Effect]]], *, retries: int,
-                    driver: str, command: str) -> R:
+                    driver: str, command: str, resent: Callable[[Resend], None]) -> R:
     """The result of the first of `1 + retries` attempts that took effect; a `Fault` naming
-    the driver, the command and the last attempt's evidence when none did."""
+    the driver, the command and the last attempt's evidence when none did. Each resend is
+    handed to `resent` once its attempt has answered."""
     effect = Effect(False, "not attempted")
-    for _ in range(1 + retries):
+    attempts = 1 + retries
+    for number in range(1, attempts + 1):
+        before = effect
         result, effect = await attempt()
+        if number > 1:
+            resent(Resend(driver, command, number, attempts, effect.took_effect,
+                          effect.evidence, before.evidence))
         if effect.took_effect:
             return result
     raise Fault(f"{driver}: {command} had no effect ({effect.evidence})")
@@ -157,7 +215,8 @@ async def effective(attempt: Callable[[], Awaitable[tuple[R, Effect]]], *, retri
 
 async def effective_gripper(gripper: Gripper, request: GripperRequest, what: str, *,
                             retries: int, open_width_m: float,
-                            judge: Callable[[GripperResult], None]) -> GripperResult:
+                            judge: Callable[[GripperResult], None],
+                            resent: Callable[[Resend], None]) -> GripperResult:
     """Send a gripper command until it takes effect (`effective`, judged by `gripper_effect`
     against the gap before each attempt); `judge` raises the cell's StepFailed for a result
     code it does not accept, before the effect is looked at."""
@@ -173,4 +232,4 @@ async def effective_gripper(gripper: Gripper, request: GripperRequest, what: str
         return result, effect
 
     return await effective(attempt, retries=retries, driver=GRIPPER_DRIVER,
-                           command=gripper_command(request.action, what))
+                           command=gripper_command(request.action, what), resent=resent)

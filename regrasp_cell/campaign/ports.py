@@ -236,6 +236,7 @@ class EventKind(enum.IntEnum):
     STATE_ENTERED = 1
     TRIAL_ENDED = 2
     CAMPAIGN_ENDED = 3
+    COMMAND_RESENT = 4
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,7 @@ from regrasp_cell.ros.ports import (
     RosCameras,
     RosGripper,
     RosReachability,
+    RosTrialEvents,
     RosWorldSetup,
 )
 from regrasp_cell.ros.qos import EVENT_QOS, SNAPSHOT_QOS
@@ -108,7 +109,8 @@ class ExpertGraspRunner(RunnerNode):
             cameras=RosCameras(self, timeout_s=cfg.service_timeout_s),
             planner=RosBoxPlanner(self, cfg.planner_service, timeout_s=cfg.service_timeout_s),
             reachability=RosReachability(self, timeout_s=cfg.service_timeout_s),
-            world=world, setup=world, outputs=self, log=self.get_logger())
+            world=world, setup=world, outputs=self, log=self.get_logger(),
+            events=RosTrialEvents(self))
         self.trials = ExpertTrials(cfg, ports)
         self.start_campaign(
             self.trials, cfg, status_topic="/expert/status", record_publishers=[self._records],

@@ -40,6 +40,7 @@ from regrasp_cell.ros.ports import (
     RosGripper,
     RosPoseEstimator,
     RosReachability,
+    RosTrialEvents,
     RosWorld,
 )
 from regrasp_cell.ros.qos import EVENT_QOS
@@ -71,7 +72,7 @@ class GraspDropRunner(RunnerNode):
             density=RosDensityServer(self, timeout_s=timeout_s),
             demo_planner=RosBoxPlanner(self, timeout_s=timeout_s),
             recorder=RosRecorderIndex(self, campaign=cfg.campaign, timeout_s=timeout_s),
-            records=self)
+            records=self, events=RosTrialEvents(self))
         self.trials = GraspDropTrials(cfg, ports)
         self.start_campaign(
             self.trials, cfg, status_topic="/grasp_drop/status",

@@ -41,6 +41,7 @@ from regrasp_cell.ros.ports import (
     TACTILE_HAND_TOPIC,
     RosCameras,
     RosTactileHand,
+    RosTrialEvents,
     RosWorld,
     pose_from_quat_pose,
     tactile_state,
@@ -74,7 +75,8 @@ class HapticRunner(RunnerNode):
             clock=self.clock_port, hand=hand,
             cameras=RosCameras(self, timeout_s=cfg.service_timeout_s),
             explorer=RosExplorer(self, timeout_s=cfg.service_timeout_s),
-            world=RosWorld(self, timeout_s=cfg.service_timeout_s), records=self)
+            world=RosWorld(self, timeout_s=cfg.service_timeout_s), records=self,
+            events=RosTrialEvents(self))
         self.trials = HapticTrials(cfg, ports)
         self.start_campaign(
             self.trials, cfg, status_topic="/haptic/status",

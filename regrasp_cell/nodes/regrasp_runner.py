@@ -35,6 +35,7 @@ from regrasp_cell.ros.ports import (
     RosCameras,
     RosGripper,
     RosPoseEstimator,
+    RosTrialEvents,
     RosWorld,
 )
 from regrasp_cell.ros.qos import EVENT_QOS
@@ -66,7 +67,8 @@ class RegraspRunner(RunnerNode):
             clock=self.clock_port, arm=arm, gripper=gripper,
             cameras=RosCameras(self, timeout_s=cfg.service_timeout_s),
             estimator=RosPoseEstimator(self, timeout_s=cfg.service_timeout_s),
-            world=RosWorld(self, timeout_s=cfg.service_timeout_s), records=self)
+            world=RosWorld(self, timeout_s=cfg.service_timeout_s), records=self,
+            events=RosTrialEvents(self))
         self.trials = RegraspTrials(cfg, load_scene(cfg.scene, config_dirs()), ports)
         self.start_campaign(
             self.trials, cfg, status_topic="/regrasp/status",

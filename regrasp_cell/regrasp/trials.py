@@ -53,9 +53,12 @@ from regrasp_cell.campaign.config import CampaignConfig
 from regrasp_cell.campaign.effects import (
     ARM_DRIVER,
     Effect,
+    Resend,
+    TrialEvents,
     effective,
     effective_gripper,
     move_effect,
+    publish_resend,
 )
 from regrasp_cell.fsm.machine import Machine, Transition
 from regrasp_cell.geometry import lifted, retreat, top_down_hand
@@ -349,6 +352,7 @@ class RegraspPorts:
     estimator: PoseEstimator
     world: World
     records: TrialRecords
+    events: TrialEvents  # the campaign's event stream (COMMAND_RESENT)
 
 
 R = TypeVar("R")
@@ -468,6 +472,9 @@ class RegraspTrials:
         )
 
     # ------------------------------------------------------------------ commands
+    def _resent(self, resend: Resend) -> None:
+        publish_resend(self.ports.events, self.trial, resend)
+
     async def _move_to(self, T_world_hand: np.ndarray, what: str, *,
                        transit: bool = False, speed_m_s: float = 0.0) -> None:
         """Move the hand; `transit` moves (the empty hand, clear of the cube) go at the
@@ -500,7 +507,7 @@ class RegraspTrials:
                                        if reached is None else reached)
 
         result = await effective(attempt, retries=cfg.command_retries, driver=ARM_DRIVER,
-                                 command=f"move to {what}")
+                                 command=f"move to {what}", resent=self._resent)
         # the driver's pose at the end of the move; the published tool pose may lag behind
         self._T_world_hand = result.T_world_hand
 
@@ -520,7 +527,7 @@ class RegraspTrials:
 
         return await effective_gripper(self.ports.gripper, request, what,
                                        retries=self.config.command_retries,
-                                       open_width_m=OPEN_WIDTH_M, judge=judge)
+                                       open_width_m=OPEN_WIDTH_M, judge=judge, resent=self._resent)
 
     async def _fresh_gripper_state(self) -> GripperReading:
         return await self.ports.gripper.fresh_state()

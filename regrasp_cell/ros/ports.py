@@ -52,6 +52,7 @@ from regrasp_cell.campaign import (
     TactileHandRequest,
     TactileHandResult,
     TactileReading,
+    TrialEvent,
 )
 from regrasp_cell.ros.conversions import (
     cloud_from_points,
@@ -91,6 +92,21 @@ class RosClock:
 
     async def sleep(self, seconds: float) -> None:
         await self._node._sleep(seconds)
+
+
+class RosTrialEvents:
+    """The trial logic's own events (COMMAND_RESENT) on the node's campaign log, so they are
+    numbered in the one stream of /trial_events the recorder accepts; the ports are built
+    before `start_campaign` makes that log, hence the lookup at each event."""
+
+    def __init__(self, node: RunnerNode) -> None:
+        self._node = node
+
+    def event(self, event: TrialEvent) -> None:
+        campaign = self._node.campaign
+        if campaign is None:
+            raise StepFailed("internal: a trial event before the campaign started")
+        campaign.log.event(event)
 
 
 class RosArm:

@@ -42,6 +42,7 @@ from regrasp_cell.campaign import (
     PoseEstimate,
     StepFailed,
 )
+from regrasp_cell.campaign.effects import Resend
 from regrasp_cell.campaign.ports import CampaignStatus, EventKind, TrialEvent
 from regrasp_cell.testing.fake_world import FakeWorld
 
@@ -117,6 +118,11 @@ class FakeCampaignLog:
 
     def ended(self) -> list[TrialEvent]:
         return [e for e in self.events if e.kind is EventKind.TRIAL_ENDED]
+
+    def resends(self) -> list[tuple[int, Resend]]:
+        """(trial id, resend) of each COMMAND_RESENT event, in order."""
+        return [(e.trial_id, Resend.from_detail(e.reason)) for e in self.events
+                if e.kind is EventKind.COMMAND_RESENT]
 
     def states(self, trial_id: int) -> list[str]:
         """The states trial `trial_id` entered, in order."""

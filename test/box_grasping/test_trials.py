@@ -69,7 +69,7 @@ class Cell:
         ports = ExpertPorts(clock=self.clock, arm=self.arm, gripper=self.gripper,
                             cameras=self.cameras, planner=self.planner,
                             reachability=self.reachability, world=self.table, setup=self.table,
-                            outputs=self.outputs, log=self.outputs)
+                            outputs=self.outputs, log=self.outputs, events=self.log)
         self.logic = ExpertTrials(cfg, ports)
         runner = CampaignRunner(self.logic, self.log, self.clock, cfg.campaign_settings())
         return asyncio.run(runner.run())
@@ -305,6 +305,8 @@ def test_an_ignored_close_or_move_is_sent_again_and_the_trial_is_a_success() -> 
     assert len(closes) == 3 and len(cell.arm.requests) == 2 * 3 + 1
     np.testing.assert_array_equal(cell.arm.requests[0][0].T_world_hand,
                                   cell.arm.requests[1][0].T_world_hand)
+    resent = sorted((r.driver, r.took_effect) for _, r in cell.log.resends())
+    assert resent == [("gripper_driver", True), ("robot_driver", True)]
 
 
 @pytest.mark.parametrize("port", ["gripper", "arm"])

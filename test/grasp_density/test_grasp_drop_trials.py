@@ -84,7 +84,7 @@ class Cell:
             clock=self.clock, arm=self.arm, gripper=self.gripper, reachability=self.reach,
             cameras=self.cameras, estimator=FakeEstimator(self.world), world=self.world_ports,
             density=self.density, demo_planner=self.demo, recorder=self.recorder,
-            records=self.records)
+            records=self.records, events=self.log)
         self.logic = GraspDropTrials(cfg, ports)
         runner = CampaignRunner(self.logic, self.log, self.clock, cfg.campaign_settings())
         return asyncio.run(runner.run())
@@ -341,6 +341,8 @@ def test_an_ignored_close_is_sent_again_and_the_trial_is_a_success() -> None:
     assert result.complete and result.outcomes == {"success": 3}
     closes = [r for r, _ in cell.gripper.requests if r.action is GripperAction.CLOSE]
     assert len(closes) == 3 + 1
+    assert [(r.driver, r.command, r.took_effect) for _, r in cell.log.resends()] == [
+        ("gripper_driver", "close", True)]
 
 
 def test_a_close_that_never_takes_effect_is_a_fault_never_an_empty_grasp() -> None:

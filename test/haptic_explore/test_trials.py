@@ -65,7 +65,8 @@ class Cell:
         cfg = HapticConfig(**settings)  # type: ignore[arg-type]
         self.log.next_trial_id = next_trial_id
         ports = HapticPorts(clock=self.clock, hand=self.hand, cameras=self.cameras,
-                            explorer=self.explorer, world=self.world, records=self.records)
+                            explorer=self.explorer, world=self.world, records=self.records,
+                            events=self.log)
         self.logic = HapticTrials(cfg, ports)
         runner = CampaignRunner(self.logic, self.log, self.clock, cfg.campaign_settings())
         return asyncio.run(runner.run())
@@ -301,6 +302,9 @@ def test_an_ignored_hand_command_is_sent_again_and_the_run_is_the_same(
     assert [p.metric.q_v for p in cell.records.probes] == [
         p.metric.q_v for p in clean.records.probes]
     assert len(cell.hand.requests) == len(clean.hand.requests) + 1
+    [(_, resend)] = cell.log.resends()
+    assert resend.driver == "tactile_hand_driver" and resend.took_effect
+    assert resend.command.startswith(action.name.lower()) and clean.log.resends() == []
 
 
 def test_a_close_that_never_takes_effect_is_a_fault_never_a_probe() -> None:

@@ -1,10 +1,14 @@
-# One event in the life of a trial, published by a cell's trial runner on /<cell>/trial_events.
+# One event in the life of a trial, published by a cell's trial runner on /trial_events.
 # The bag recorder starts a trial's bag on TRIAL_STARTED and closes it on TRIAL_ENDED.
+# COMMAND_RESENT: a driver answered a command that had no effect and the runner sent it again;
+# `reason` is the resend as JSON (driver, command, attempt, attempts, took_effect, evidence,
+# evidence_before; regrasp_cell.campaign.effects.Resend).
 
 uint8 TRIAL_STARTED = 0
 uint8 STATE_ENTERED = 1
 uint8 TRIAL_ENDED = 2
 uint8 CAMPAIGN_ENDED = 3
+uint8 COMMAND_RESENT = 4
 
 builtin_interfaces/Time stamp
 string cell               # e.g. "regrasp"

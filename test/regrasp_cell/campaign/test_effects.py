@@ -23,12 +23,14 @@ from regrasp_cell.campaign import (
 )
 from regrasp_cell.campaign.effects import (
     Effect,
+    Resend,
     capture_effect,
     effective,
     gripper_effect,
     move_effect,
     tactile_effect,
 )
+from regrasp_cell.campaign.ports import EventKind
 
 OPEN_M = 0.08
 OPEN, CLOSE = GripperAction.OPEN, GripperAction.CLOSE
@@ -112,14 +114,41 @@ def test_effective_retries_then_faults() -> None:
         calls.append(1)
         return len(calls), next(answers)
 
-    assert asyncio.run(effective(attempt, retries=1, driver="d", command="c")) == 2
+    resent: list[Resend] = []
+    assert asyncio.run(effective(attempt, retries=1, driver="d", command="c",
+                                 resent=resent.append)) == 2
+    assert resent == [Resend("d", "c", 2, 2, True, "b", "a")]
 
     async def never() -> tuple[int, Effect]:
         calls.append(1)
         return 0, Effect(False, "gap 80.0 mm before and after")
 
     calls.clear()
+    resent.clear()
     reason = r"^d: c had no effect \(gap 80\.0 mm before and after\)$"
     with pytest.raises(Fault, match=reason) as error:
-        asyncio.run(effective(never, retries=2, driver="d", command="c"))
+        asyncio.run(effective(never, retries=2, driver="d", command="c", resent=resent.append))
     assert error.value.outcome == FAULT_OUTCOME and len(calls) == 3
+    assert [(r.attempt, r.took_effect) for r in resent] == [(2, False), (3, False)]
+
+
+def test_a_first_attempt_with_effect_is_no_resend() -> None:
+    async def attempt() -> tuple[int, Effect]:
+        return 7, Effect(True, "moved")
+
+    resent: list[Resend] = []
+    assert asyncio.run(effective(attempt, retries=2, driver="d", command="c",
+                                 resent=resent.append)) == 7
+    assert resent == []
+
+
+def test_a_resend_round_trips_through_its_event() -> None:
+    resend = Resend("gripper_driver", "close at regrasp", 2, 3, True, "gap 80.0 mm before, "
+                    "31.0 mm after", "gap 80.0 mm before and after")
+    event = resend.event(trial_id=4, seed=104)
+    assert event.kind is EventKind.COMMAND_RESENT and (event.trial_id, event.seed) == (4, 104)
+    assert Resend.from_detail(event.reason) == resend
+    with pytest.raises(ValueError, match="no resend"):
+        Resend.from_detail('{"driver": "gripper_driver"}')
+    with pytest.raises(ValueError, match="no resend"):
+        Resend.from_detail("gripper_driver: close resent")

@@ -61,7 +61,7 @@ class Cell:
         self.log.next_trial_id = next_trial_id
         ports = RegraspPorts(clock=self.clock, arm=self.arm, gripper=self.gripper,
                              cameras=self.cameras, estimator=FakeEstimator(self.world),
-                             world=self.world_ports, records=self.records)
+                             world=self.world_ports, records=self.records, events=self.log)
         self.logic = RegraspTrials(cfg, SceneConfig(), ports)
         self.runner = CampaignRunner(self.logic, self.log, self.clock, cfg.campaign_settings())
         return asyncio.run(self.runner.run())
@@ -194,6 +194,10 @@ def test_an_ignored_close_is_sent_again_and_the_trial_goes_on() -> None:
     assert actions.count(GripperAction.CLOSE) == 4
     first = actions.index(GripperAction.CLOSE, actions.index(GripperAction.CLOSE) + 1)
     assert actions[first + 1] is GripperAction.CLOSE
+    [(trial_id, resend)] = cell.log.resends()
+    assert trial_id == 0 and resend.took_effect and resend.attempt == 2
+    assert (resend.driver, resend.command) == ("gripper_driver", "close at regrasp")
+    assert resend.evidence_before == "gap 80.0 mm before and after"
 
 
 def test_a_close_that_never_takes_effect_is_a_fault_never_an_outcome() -> None:
@@ -210,3 +214,6 @@ def test_a_close_that_never_takes_effect_is_a_fault_never_an_outcome() -> None:
     assert not any(r.grasped for r in records)
     closes = [r for r, _ in cell.gripper.requests if r.action is GripperAction.CLOSE]
     assert len(closes) == 1 + 2 * 3  # the queue pick, then 1 + 2 retries in each trial
+    assert [(t, r.attempt, r.took_effect) for t, r in cell.log.resends()] == [
+        (0, 2, False), (0, 3, False), (1, 2, False), (1, 3, False)]
+
