@@ -62,6 +62,9 @@ regrasp_runner:
     max_consecutive_faults: 2     # trials ended by a fault of the cell (clock stopped, driver gone)
     clock_stall_s: 3.0            # wall s a wait may see the clock stand still or its server gone
     command_retries: 1            # a command answered done without effect is sent again this often, then a fault
+    recheck_before_use: true      # a cube measured in an earlier trial is measured again before use
+    moved_tolerance_mm: 8.0       # a cube that moved farther since is a fault
+    moved_tolerance_rad: 0.3
     status_period_s: 1.0
     show_progress: true
     exit_when_done: true

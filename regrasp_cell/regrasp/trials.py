@@ -32,6 +32,7 @@ from regrasp_cell.campaign import (
     Clock,
     EstimateFailure,
     EstimateQuery,
+    Fault,
     Gripper,
     GripperAction,
     GripperCode,
@@ -181,6 +182,17 @@ def regrasp_machine() -> Machine[State, Trigger]:
     return Machine(REGRASP_TRANSITIONS, State.IDLE)
 
 
+CUBE_PERIOD_RAD = math.pi / 2  # a cube's state angle is defined up to a quarter turn
+
+
+def moved_by(s_before: np.ndarray, s_now: np.ndarray) -> tuple[float, float]:
+    """How far a cube state moved between two measurements: (distance of (x, y) in mm, angle
+    of theta in rad up to a quarter turn)."""
+    distance_mm = math.hypot(float(s_now[0] - s_before[0]), float(s_now[1] - s_before[1]))
+    turn = abs(float(s_now[2] - s_before[2])) % CUBE_PERIOD_RAD
+    return distance_mm, min(turn, CUBE_PERIOD_RAD - turn)
+
+
 class Cube(enum.Enum):
     """What the runner believes about the cube between trials (never from ground truth)."""
 
@@ -276,6 +288,19 @@ class RegraspConfig(CampaignConfig):
         "state_timeout_s longer for the driver's answer")
     gripper_timeout_s: float = param(10.0, "longest wait for a gripper command (node clock s)")
     state_timeout_s: float = param(2.0, "longest wait for a fresh gripper state (node clock s)")
+    recheck_before_use: bool = param(
+        True, "a cube state s measured in an earlier trial (the cube kept in hand, or left on "
+        "the platform) is measured again right before its use, and a cube that moved since is "
+        "a fault (a disturbance of the cell between two trials, e.g. a nudge)"
+    )
+    moved_tolerance_mm: float = param(
+        8.0, "a re-measured cube whose (x, y) is farther than this from s moved (mm); above "
+        "the spread of two estimates of a still cube (soak: one in-hand estimate is within "
+        "4.7 mm of the truth in 99 of 100 trials)"
+    )
+    moved_tolerance_rad: float = param(
+        0.3, "the same for the angle theta, up to a quarter turn (rad)"
+    )
     wait_for_recorder_topics: bool = param(
         True, "start only once /regrasp/trials has a subscriber (the recorder), so no record "
         "is lost to discovery"
@@ -291,6 +316,9 @@ class RegraspConfig(CampaignConfig):
             if getattr(self, name) < 0:
                 raise ValueError(f"parameter '{name}' must be >= 0, got {getattr(self, name)}")
         for name in ("move_timeout_s", "gripper_timeout_s", "state_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
+        for name in ("moved_tolerance_mm", "moved_tolerance_rad"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
         for name in ("speed_m_s", "angular_speed_rad_s", "queue_carry_speed_m_s",
@@ -390,6 +418,7 @@ class RegraspTrials:
         self.s_in_hand: np.ndarray | None = None
         self.s_in_hand_true: np.ndarray | None = None
         self.s_in_hand_fitness = 0.0
+        self._s_in_hand_trial = -1  # the trial that measured s_in_hand
         self.platform_estimate: Estimate | None = None
         # the cube on the platform could not be measured (every capture failed): counted lost,
         # so that the next trial takes a cube from the queue instead of looking again
@@ -470,6 +499,36 @@ class RegraspTrials:
             duration_s=(self.ports.clock.now_ns() - trial.started_ns) * 1e-9,
             wall_duration_s=time.monotonic() - trial.started_wall_s,
         )
+
+    # ------------------------------------------------------------------ moved since measured
+    def _moved_fault(self, s_before: np.ndarray, s_now: np.ndarray, where: str) -> None:
+        """A Fault when the cube moved beyond the tolerances between two measurements."""
+        distance_mm, angle_rad = moved_by(s_before, s_now)
+        if (distance_mm > self.config.moved_tolerance_mm
+                or angle_rad > self.config.moved_tolerance_rad):
+            raise Fault(f"cube moved by {distance_mm:.1f} mm and {angle_rad:.2f} rad since it "
+                        f"was measured ({where})")
+
+    async def _recheck_in_hand(self, s: np.ndarray) -> np.ndarray:
+        """Measure the held cube again before the place (s came from an earlier trial); a
+        Fault when it moved; the true s now (the record's s_true: the truth at s's use)."""
+        s_now, in_plane, _, s_now_true = await self._measure_in_hand(
+            "cube in hand before the place (s again)")
+        if not in_plane:
+            raise Fault("cube tilted out of plane since it was measured (in hand)")
+        self._moved_fault(s, s_now, "in hand")
+        return s_now_true
+
+    async def _recheck_on_platform(self, estimate: Estimate, roi: tuple[np.ndarray, np.ndarray]
+                                   ) -> Estimate | None:
+        """Measure the cube left on the platform by an earlier trial again before the grasp;
+        a Fault when it moved; None when it is not there any more (as a first look finds)."""
+        now = await self._estimate_cube(roi, "cube on the platform (again)")
+        if now is None:
+            return None
+        self._moved_fault(platform_state(self.edge, estimate.T_world_cube).as_array(),
+                          platform_state(self.edge, now.T_world_cube).as_array(), "on the platform")
+        return estimate
 
     # ------------------------------------------------------------------ commands
     def _resent(self, resend: Resend) -> None:
@@ -748,6 +807,7 @@ class RegraspTrials:
             return Trigger.OUT_OF_PLANE, "out-of-plane grasp: put the cube on the platform"
         self.cube, self.s_in_hand = Cube.IN_HAND, s
         self.s_in_hand_fitness, self.s_in_hand_true = fitness, s_true
+        self._s_in_hand_trial = self._need_trial().trial_id
         return Trigger.MEASURED, f"s = ({s[0]:.1f} mm, {s[1]:.1f} mm, {s[2]:.3f} rad)"
 
     async def _put_down(self, release_what: str, retreat_what: str) -> None:
@@ -770,6 +830,8 @@ class RegraspTrials:
         trial.s = np.array(self.s_in_hand)
         trial.fitness_before = self.s_in_hand_fitness
         trial.s_true = np.array(self.s_in_hand_true)
+        if self.config.recheck_before_use and self._s_in_hand_trial != trial.trial_id:
+            trial.s_true = await self._recheck_in_hand(trial.s)
         trial.a = self.space.sample(trial.rng)
         self._along_edge_mm = self.place.along_edge_mm
         await self._put_down("release on the platform", "retreat from the place")
@@ -784,8 +846,11 @@ class RegraspTrials:
             self.cube = Cube.NONE
             return Trigger.NOT_FOUND, ("the cube on the platform could not be measured: "
                                        "counted lost, take one from the queue")
-        if estimate is None:
-            roi = platform_roi(self.edge, cube_size_m=self.cube_size_m)
+        roi = platform_roi(self.edge, cube_size_m=self.cube_size_m)
+        looked = estimate is not None and self.config.recheck_before_use
+        if looked:
+            estimate = await self._recheck_on_platform(estimate, roi)
+        if estimate is None and not looked:
             try:
                 estimate = await self._estimate_cube(roi, "cube on the platform")
             except StepFailed as error:
@@ -843,6 +908,7 @@ class RegraspTrials:
         trial.grasped, trial.outcome, trial.s_next = True, Outcome.GRASPED, s
         self.cube, self.s_in_hand = Cube.IN_HAND, s
         self.s_in_hand_fitness, self.s_in_hand_true = fitness, s_true
+        self._s_in_hand_trial = self._need_trial().trial_id
         return Trigger.MEASURED, f"s' = ({s[0]:.1f} mm, {s[1]:.1f} mm, {s[2]:.3f} rad)"
 
     async def _check_platform(self) -> tuple[Trigger, str]:

@@ -240,6 +240,9 @@ class FakeWorldPorts:
         self.world = world
         self.refuse: dict[str, str] = {}  # service ("spawn", "remove", ...) -> refusal message
         self.randomized_seeds: list[int] = []
+        # displacements (m, world) of the cube in play at the next randomizes, one each: a
+        # disturbance between two trials
+        self.nudges: deque[np.ndarray] = deque()
 
     def _refused(self, service: str, what: str) -> None:
         if service in self.refuse:
@@ -262,6 +265,8 @@ class FakeWorldPorts:
     async def randomize(self, seed: int, what: str) -> str:
         self._refused("randomize", what)
         self.randomized_seeds.append(seed)
+        if self.nudges:
+            self.world.nudge(self.nudges.popleft())
         return json.dumps({"fake": True, "seed": seed})
 
     async def object_names(self, what: str) -> list[str]:

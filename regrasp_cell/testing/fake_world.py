@@ -6,7 +6,8 @@ released over the platform lands flat on it, elsewhere on the table. What happen
 near the platform can be scripted (`regrasp_script`: "grasp", "drop", "fall", "tilt"), and pose
 estimates can be scripted to fail (`estimate_failures["hand" | "platform" | "queue"]`: that many
 next estimates whose crop box holds the hand / lies over the platform / elsewhere answer
-POOR_FITNESS). Ground truth is exact; estimates add seeded noise, so tests can tell measured
+POOR_FITNESS), and the cube in play nudged (`nudge`; `FakeWorldPorts.nudges` at the next trial
+starts). Ground truth is exact; estimates add seeded noise, so tests can tell measured
 from true values. No ROS: `fake_ports` wraps it as campaign ports, `fake_cell` as ROS drivers.
 """
 
@@ -101,6 +102,21 @@ class FakeWorld:
 
     def poses(self) -> dict[str, np.ndarray]:
         return {name: self.cube_pose(name) for name in self.cubes}
+
+    def nudge(self, displacement_m: np.ndarray) -> str | None:
+        """Displace the cube in play by `displacement_m` (world frame): the held one (it slides
+        in the hand), else the free one nearest the platform edge, as sim_world's nudge; its
+        name, None without a cube."""
+        d = np.asarray(displacement_m, dtype=float)
+        if self.held is not None:
+            self.T_hand_cube[:3, 3] += self.T_world_hand[:3, :3].T @ d
+            return self.held
+        if not self.cubes:
+            return None
+        middle = self.edge.to_world(np.array([0.0, 0.0, 0.0]))
+        name = min(self.cubes, key=lambda n: float(np.linalg.norm(self.cubes[n][:3, 3] - middle)))
+        self.cubes[name][:3, 3] += d
+        return name
 
     def move(self, T_world_hand: np.ndarray) -> None:
         self.T_world_hand = np.array(T_world_hand, dtype=float)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -217,3 +218,68 @@ def test_a_close_that_never_takes_effect_is_a_fault_never_an_outcome() -> None:
     assert [(t, r.attempt, r.took_effect) for t, r in cell.log.resends()] == [
         (0, 2, False), (0, 3, False), (1, 2, False), (1, 3, False)]
 
+
+def _nudged(cell: Cell, *displacements_m: tuple[float, float, float]) -> None:
+    """Nudge the cube in play at the start of trials 1, 2, ... by these (world, m)."""
+    cell.world_ports.nudges.append(np.zeros(3))  # trial 0's start
+    cell.world_ports.nudges.extend(np.array(d) for d in displacements_m)
+
+
+def test_a_cube_moved_in_hand_between_trials_is_a_fault_before_the_place() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["grasp"] * 3)
+    _nudged(cell, (0.0, 0.0, 0.012))
+    result = cell.run(3)
+    records = cell.records.records
+    assert [r.outcome for r in records] == [Outcome.GRASPED, FAULT_OUTCOME, Outcome.GRASPED]
+    assert re.fullmatch(r"cube moved by 1[0-2]\.\d mm and 0\.0\d rad since it was measured "
+                        r"\(in hand\)", records[1].reason)
+    assert result.complete and "PLACE" in cell.log.states(1)
+    assert "REGRASP" not in cell.log.states(1)  # never placed: nothing of it is fitted
+
+
+def test_a_still_cube_in_hand_is_measured_again_and_its_truth_is_the_one_at_use() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["grasp"] * 3)
+    _nudged(cell, (0.0, 0.0, 0.003))  # within moved_tolerance_mm
+    cell.run(2)
+    records = cell.records.records
+    assert [r.outcome for r in records] == [Outcome.GRASPED] * 2
+    np.testing.assert_array_equal(records[1].s, records[0].s_next)
+    moved_mm = np.hypot(*(records[1].s_true - records[0].s_next_true)[:2])
+    assert 2.5 < moved_mm < 3.5  # s_true: the cube as it was placed, not as measured
+    in_hand = [q for q in cell.world.estimate_log if q == "hand"]
+    assert len(in_hand) == 4  # s and s' of trial 0; s again and s' of trial 1
+
+
+def test_without_the_recheck_a_moved_cube_in_hand_is_placed() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["grasp"] * 3)
+    _nudged(cell, (0.0, 0.0, 0.012))
+    cell.run(2, recheck_before_use=False)
+    assert [r.outcome for r in cell.records.records] == [Outcome.GRASPED] * 2
+
+
+def test_a_cube_moved_on_the_platform_between_trials_is_a_fault_before_the_grasp() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["drop", "grasp", "grasp"])
+    _nudged(cell, (0.01, 0.0, 0.0))
+    result = cell.run(3)
+    records = cell.records.records
+    assert records[0].outcome == Outcome.ON_PLATFORM
+    assert records[1].outcome == FAULT_OUTCOME
+    assert re.fullmatch(r"cube moved by (9\.\d|10\.\d) mm and 0\.0\d rad since it was measured "
+                        r"\(on the platform\)", records[1].reason)
+    assert cell.log.states(1)[:2] == ["BEGIN_TRIAL", "LOCATE_PLATFORM"]
+    assert "REGRASP" not in cell.log.states(1) and result.complete
+
+
+def test_a_still_cube_on_the_platform_is_grasped_from_its_first_measurement() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["drop", "grasp", "grasp"])
+    cell.run(2)
+    records = cell.records.records
+    assert [r.outcome for r in records] == [Outcome.ON_PLATFORM, Outcome.GRASPED]
+    assert records[1].condition is Condition.PLATFORM
+    # trial 0's look at the empty platform and its check after the drop, trial 1's recheck
+    assert cell.world.estimate_log.count("platform") == 3
