@@ -17,12 +17,18 @@ Checks, once the campaign is complete (from its index and bags, `regrasp_cell.ba
   `soak_trials_duplicated`: index lines beyond the first for an id (and ids outside 0..N-1).
 - `soak_trials_mislabeled`: trials whose outcome the fit uses (`USABLE_OUTCOMES`) and which
   ground truth contradicts (s or s' more than `--tol-mm` / `--tol-rad` from s_true /
-  s_next_true; grasped or out of plane with no true cube in the hand; on_platform with no
-  cube on the platform, or lost with one there, in the trial's last /sim/ground_truth) or
-  whose bag holds an injected fault that could have made the outcome (an ignored gripper
-  command, a nudge; a dropped camera frame is judged by the truth check, a slow driver or a
-  dropped clock tick changes timing only). Ignored gripper commands count whatever the command
-  was (the fault log does not say which): an ignored open of open fingers counts too.
+  s_next_true, s_true being the truth when s was used; grasped or out of plane with no true
+  cube in the hand; on_platform with no cube on the platform, or lost with one there, in the
+  trial's last /sim/ground_truth) or whose bag holds an ignored gripper command that no
+  recorded resend answered (`unanswered_ignores`: each ignore needs a COMMAND_RESENT event of
+  the gripper driver after it, and a resend without effect needs the next attempt's; the
+  fault log does not say which command was ignored, so an ignored open of open fingers, which
+  the runner rightly does not resend, counts too). A nudge is a disturbance the label may
+  contain (docs/nodes.md "Faults": the runner measures a cube kept from an earlier trial again
+  before its use and ends the trial as a fault when it moved; one nudged while the hand works
+  on it is what happened to the cube); it counts only through the truth checks. A dropped
+  camera frame is judged by the truth check, a slow driver or a dropped clock tick changes
+  timing only.
 - `soak_kills_survived`: kills after which the campaign went on to record a trial.
 - `soak_stall_reaction_s`: the longest wall time from a simulator kill to the runner's next
   TRIAL_ENDED with outcome "fault" (the perception kills' reaction is printed on stderr).
@@ -61,6 +67,7 @@ from regrasp_cell_interfaces.msg import TrialEvent as TrialEventMsg  # noqa: E40
 
 from regrasp_cell.bagio import read_campaign  # noqa: E402
 from regrasp_cell.bagio.campaign import INDEX_FILE  # noqa: E402
+from regrasp_cell.campaign.effects import GRIPPER_DRIVER, Resend  # noqa: E402
 from regrasp_cell.campaign.errors import FAULT_OUTCOME  # noqa: E402
 from regrasp_cell.campaign.ports import EventKind  # noqa: E402
 from regrasp_cell.nodes.sim_world import FAULT_RATES_NAME, FAULTS_TOPIC  # noqa: E402
@@ -95,8 +102,9 @@ FAULT_RATES = {
 """The soak's default rates (sim_world parameters): high, yet low enough that most trials end.
 Beside processes that read /clock the world ticks whenever idle, some hundred /clock messages a
 wall s, hence the low rate per message."""
-FAKING_FAULTS = {f"sim_world/{FaultKind.GRIPPER_IGNORE}", f"sim_world/{FaultKind.NUDGE}"}
-"""Faults that can make a trial's outcome without the action having been tried as recorded."""
+IGNORED_COMMAND = f"sim_world/{FaultKind.GRIPPER_IGNORE}"
+"""The fault that can make a trial's outcome without the action having been tried as recorded,
+unless the runner sent the command again."""
 CUBE_PERIOD_RAD = math.pi / 2  # a cube's state angle is defined up to a quarter turn
 FAULT_WORDS = ("the clock stopped", "its server is gone")
 """How the runners' fault reasons begin (docs/nodes.md "Faults")."""
@@ -366,15 +374,47 @@ def cube_on_platform(poses: Any, scene: SceneConfig) -> bool:
     return False
 
 
-def check_trial(record: Any, truth: Any | None, faults: list[Any], tol_mm: float,
-                tol_rad: float, scene: SceneConfig) -> tuple[str | None, bool]:
+def fault_stamp_ns(fault: Any) -> int:
+    """The cell-clock stamp of a /sim/faults entry (its `sim_stamp_ns` value)."""
+    values = {kv.key: kv.value for kv in fault.values}
+    return int(values["sim_stamp_ns"])
+
+
+def unanswered_ignores(ignored_ns: list[int], resends: list[tuple[int, Resend]]) -> list[int]:
+    """The ignored gripper commands (their stamps) no recorded resend answered.
+
+    In time order each ignore takes the first unused resend of the gripper driver stamped at
+    or after it (the resend's event comes once its attempt answered); a taken resend that had
+    no effect itself answers only when the next attempt of the same command was recorded too
+    (else its command ended without effect: the trial would be a fault)."""
+    gripper = sorted((t, r) for t, r in resends if r.driver == GRIPPER_DRIVER)
+    used: set[int] = set()
+    unanswered = []
+    for ignored in sorted(ignored_ns):
+        k = next((i for i, (t, _) in enumerate(gripper) if i not in used and t >= ignored), None)
+        if k is None:
+            unanswered.append(ignored)
+            continue
+        used.add(k)
+        t, resend = gripper[k]
+        if not resend.took_effect and not any(
+                t2 >= t and r2.command == resend.command and r2.attempt == resend.attempt + 1
+                for t2, r2 in gripper):
+            unanswered.append(ignored)
+    return unanswered
+
+
+def check_trial(record: Any, truth: Any | None, faults: list[Any],
+                resends: list[tuple[int, Resend]], tol_mm: float, tol_rad: float,
+                scene: SceneConfig) -> tuple[str | None, bool]:
     """(why a usable trial is mislabeled or None, whether it could be checked: its s_true or
     its ground truth there, and its fault log, i.e. the rates every trial's randomize
-    publishes)."""
+    publishes). `resends`: (stamp ns, resend) of the trial's COMMAND_RESENT events."""
     outcome = Outcome(str(record.outcome))
-    faked = sorted({f.name for f in faults if f.name in FAKING_FAULTS})
-    if faked:
-        return f"{outcome}: fault log {faked}", True
+    ignored = [fault_stamp_ns(f) for f in faults if f.name == IGNORED_COMMAND]
+    if unanswered := unanswered_ignores(ignored, resends):
+        return (f"{outcome}: fault log: {len(unanswered)} of {len(ignored)} ignored gripper "
+                "commands without a resend that took effect"), True
     s_true = np.asarray(record.s_true, float)
     checked = bool(np.all(np.isfinite(s_true)))
     if checked and (why := state_mismatch(record.s, s_true, tol_mm, tol_rad)):
@@ -396,6 +436,14 @@ def check_trial(record: Any, truth: Any | None, faults: list[Any], tol_mm: float
     return None, checked and logged
 
 
+def trial_resends(trial: Any) -> list[tuple[int, Resend]]:
+    """(stamp ns, resend) of a read trial's COMMAND_RESENT events."""
+    return [(int(m.msg.stamp.sec) * 10**9 + int(m.msg.stamp.nanosec),
+             Resend.from_detail(m.msg.reason))
+            for m in trial.messages.get(EVENTS_TOPIC, [])
+            if m.msg.kind == EventKind.COMMAND_RESENT]
+
+
 def check_campaign(root: Path, trials: int, tol_mm: float, tol_rad: float) -> Checks:
     folder = root / CAMPAIGN
     ids = index_ids(folder)
@@ -406,7 +454,8 @@ def check_campaign(root: Path, trials: int, tol_mm: float, tol_rad: float) -> Ch
                                + [k for k in counts if not 0 <= k < trials])
     if not folder.is_dir():
         return report
-    read = read_campaign(folder, topics=[TRIALS_TOPIC, FAULTS_TOPIC, GROUND_TRUTH_TOPIC])
+    read = read_campaign(folder, topics=[TRIALS_TOPIC, FAULTS_TOPIC, GROUND_TRUTH_TOPIC,
+                                         EVENTS_TOPIC])
     for note in read.skipped:
         print(f"skipped: {note}", file=sys.stderr)
     scene = SceneConfig()
@@ -417,8 +466,8 @@ def check_campaign(root: Path, trials: int, tol_mm: float, tol_rad: float) -> Ch
             continue
         truths = trial.messages.get(GROUND_TRUTH_TOPIC, [])
         faults = [m.msg for m in trial.messages.get(FAULTS_TOPIC, [])]
-        why, checked = check_trial(record, truths[-1].msg if truths else None, faults, tol_mm,
-                                   tol_rad, scene)
+        why, checked = check_trial(record, truths[-1].msg if truths else None, faults,
+                                   trial_resends(trial), tol_mm, tol_rad, scene)
         if why is not None:
             report.mislabeled[trial.trial_id] = why
         elif not checked:
