@@ -26,6 +26,7 @@ from .ports import (
     EventKind,
     Gripper,
     GripperAction,
+    GripperCode,
     GripperRequest,
     GripperResult,
     TactileHandAction,
@@ -63,6 +64,9 @@ GRIPPER_DRIVER = "gripper_driver"
 CAMERAS = "depth_camera"
 TACTILE_HAND_DRIVER = "tactile_hand_driver"
 """The drivers a fault names (the simulated cell's node names)."""
+
+ALREADY_OPEN = "already open: not sent"
+"""The message of a gripper OPEN that was not sent (`effective_gripper`)."""
 
 TACTILE_OPEN = "open"
 TACTILE_GRASPING = "grasping"
@@ -219,7 +223,16 @@ async def effective_gripper(gripper: Gripper, request: GripperRequest, what: str
                             resent: Callable[[Resend], None]) -> GripperResult:
     """Send a gripper command until it takes effect (`effective`, judged by `gripper_effect`
     against the gap before each attempt); `judge` raises the cell's StepFailed for a result
-    code it does not accept, before the effect is looked at."""
+    code it does not accept, before the effect is looked at.
+
+    An OPEN to the open width of fingers a fresh reading shows open is not sent: it would do
+    nothing, and an ignored one would look the same as one carried out (its trial could not be
+    told from one whose command was lost)."""
+    if request.action is GripperAction.OPEN and request.width_m >= open_width_m - OPEN_GAP_MARGIN_M:
+        state = await gripper.fresh_state()
+        if state.gap_m >= open_width_m - OPEN_GAP_MARGIN_M:
+            return GripperResult(GripperCode.SUCCEEDED, ALREADY_OPEN, state.gap_m,
+                                 state.object_held)
     latest = gripper.latest_state()
     gap_before_m = None if latest is None else latest.gap_m
 

@@ -119,6 +119,7 @@ def test_both_methods_grasp_every_placement_and_the_records_say_what_happened() 
 
 def test_the_commands_of_a_trial_in_order() -> None:
     cell = fake_cell()
+    cell.world.gap_m = 0.0  # fingers left closed: the open is sent (open ones are not)
     cell.run(max_trials=1)
     (record,) = cell.records()
     T = record.T_world_grasp

@@ -13,6 +13,7 @@ from regrasp_cell.campaign import (
     Fault,
     GripperAction,
     GripperCode,
+    GripperRequest,
     GripperResult,
     QuatPose,
     TactileHandAction,
@@ -22,15 +23,19 @@ from regrasp_cell.campaign import (
     TactileReading,
 )
 from regrasp_cell.campaign.effects import (
+    ALREADY_OPEN,
     Effect,
     Resend,
     capture_effect,
     effective,
+    effective_gripper,
     gripper_effect,
     move_effect,
     tactile_effect,
 )
 from regrasp_cell.campaign.ports import EventKind
+from regrasp_cell.testing.fake_ports import FakeClock, FakeGripper
+from regrasp_cell.testing.fake_world import FakeWorld
 
 OPEN_M = 0.08
 OPEN, CLOSE = GripperAction.OPEN, GripperAction.CLOSE
@@ -152,3 +157,24 @@ def test_a_resend_round_trips_through_its_event() -> None:
         Resend.from_detail('{"driver": "gripper_driver"}')
     with pytest.raises(ValueError, match="no resend"):
         Resend.from_detail("gripper_driver: close resent")
+
+
+def _open(gripper: FakeGripper) -> GripperResult:
+    def judge(result: GripperResult) -> None:
+        assert result.code is GripperCode.SUCCEEDED
+
+    return asyncio.run(effective_gripper(
+        gripper, GripperRequest(OPEN, width_m=OPEN_M), "open before the grasp", retries=1,
+        open_width_m=OPEN_M, judge=judge, resent=pytest.fail))
+
+
+def test_an_open_of_open_fingers_is_not_sent() -> None:
+    world = FakeWorld(initial_cubes=0)
+    gripper = FakeGripper(world, FakeClock())
+    result = _open(gripper)
+    assert gripper.requests == [] and result.message == ALREADY_OPEN
+    assert result.gap_m == pytest.approx(OPEN_M)
+    world.gap_m = 0.03
+    result = _open(gripper)
+    assert [r.action for r, _ in gripper.requests] == [OPEN] and result.message == ""
+    assert result.gap_m == pytest.approx(OPEN_M)
