@@ -47,7 +47,10 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
+import tempfile
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -63,6 +66,7 @@ DEFAULT_TRUNCATION_SIGMAS = 5.0
 DEFAULT_MAX_SAMPLES = 10_000_000
 DEFAULT_MAX_QUERIES = 10_000_000
 FORMAT_VERSION = 1
+NPZ_SUFFIX = ".npz"
 
 # Above this kappa the far antipodal half exp(-kappa (1 + |mu.q|)) is below e^-40 of the peak:
 # dropped in dense evaluation (its contribution is below float64 resolution of the peak).
@@ -525,10 +529,34 @@ class SE3Density:
         return SE3Density(**self.get_params()).fit(p, q, self.weights_)
 
     def save(self, path: str | Path) -> None:
-        """Write particles, weights and parameters to an npz file (no pickle)."""
+        """Write particles, weights and parameters to an npz file (no pickle), atomically: a
+        temporary file beside it, synced, renamed over `path`, the folder synced, so a reader
+        (or a crash) finds the old density or the new one, never part of one. As np.savez,
+        ".npz" is appended to a path without it."""
         self._check_fitted()
+        target = Path(path)
+        if target.suffix != NPZ_SUFFIX:
+            target = target.with_name(target.name + NPZ_SUFFIX)
+        fd, staging = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.",
+                                       suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as handle:
+                self._write_npz(handle)
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.replace(staging, target)
+        except BaseException:
+            Path(staging).unlink(missing_ok=True)
+            raise
+        folder = os.open(target.parent, os.O_RDONLY)
+        try:
+            os.fsync(folder)
+        finally:
+            os.close(folder)
+
+    def _write_npz(self, handle: BinaryIO) -> None:
         np.savez(
-            path,
+            handle,
             format_version=FORMAT_VERSION,
             positions_mm=self.positions_,
             quaternions_xyzw=self.quaternions_,

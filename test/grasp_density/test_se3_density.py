@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -279,6 +280,32 @@ def test_save_load_roundtrip(tmp_path) -> None:
     np.testing.assert_array_equal(e.positions_, d.positions_)
     np.testing.assert_allclose(e.quaternions_, d.quaternions_, rtol=0, atol=1e-15)
     np.testing.assert_allclose(e.evaluate(x, q), d.evaluate(x, q), rtol=1e-12)
+
+
+def test_a_save_that_fails_midway_leaves_the_old_density_whole(tmp_path, monkeypatch) -> None:
+    rng = np.random.default_rng(13)
+    old = SE3Density().fit(rng.normal(size=(8, 3)), quat.uniform(8, rng))
+    new = SE3Density().fit(rng.normal(size=(9, 3)), quat.uniform(9, rng))
+    path = tmp_path / "g.npz"
+    old.save(path)
+
+    def broken_savez(file, **arrays) -> None:
+        """As a full disk: part of the archive written, then the write fails."""
+        opened = open(file, "wb") if isinstance(file, (str, Path)) else file  # noqa: SIM115
+        opened.write(b"PK\x03\x04 half an archive")
+        opened.flush()
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(np, "savez", broken_savez)
+    with pytest.raises(OSError, match="No space left"):
+        new.save(path)
+    monkeypatch.undo()
+    np.testing.assert_array_equal(SE3Density.load(path).positions_, old.positions_)
+    assert [p.name for p in tmp_path.iterdir()] == ["g.npz"]  # no staging file left
+    new.save(path)
+    np.testing.assert_array_equal(SE3Density.load(path).positions_, new.positions_)
+    new.save(tmp_path / "h")  # as np.savez: the suffix is appended
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g.npz", "h.npz"]
 
 
 def test_bad_inputs_raise_value_error_naming_field() -> None:
