@@ -108,6 +108,9 @@ unless the runner sent the command again."""
 CUBE_PERIOD_RAD = math.pi / 2  # a cube's state angle is defined up to a quarter turn
 FAULT_WORDS = ("the clock stopped", "its server is gone")
 """How the runners' fault reasons begin (docs/nodes.md "Faults")."""
+DDS_PROFILE = "fastdds.xml"
+"""The cell's DDS participant profile beside its cell file (short lease: a killed group is out
+of the DDS graph within about 2 wall s), as the `cell` command loads it."""
 POLL_S = 0.1
 RUNNER_RESTART_S = 1.0
 STOP_GRACE_S = 15.0
@@ -248,7 +251,8 @@ def make_groups(root: Path, logs: Path, domain: int, args: argparse.Namespace) -
     if args.service_timeout_s is not None:
         overrides[f"{RUNNER}.service_timeout_s"] = args.service_timeout_s
     checked = check_parameters(spec, [f"{k}={v}" for k, v in overrides.items()])
-    env = {**os.environ, "PYTHONPATH": str(REPO), "ROS_DOMAIN_ID": str(domain),
+    env = {"FASTRTPS_DEFAULT_PROFILES_FILE": str(spec.path.with_name(DDS_PROFILE)),
+           **os.environ, "PYTHONPATH": str(REPO), "ROS_DOMAIN_ID": str(domain),
            "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "RCUTILS_COLORIZED_OUTPUT": "0"}
     members: dict[str, list[Any]] = {}
     for node in spec.nodes:

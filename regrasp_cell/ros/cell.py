@@ -374,6 +374,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(spec.path.with_name("fastdds.xml")))
     run = run_processes if args.processes and args.group is None else run_embedded
     return run(spec, overrides)
 
