@@ -214,7 +214,10 @@ class RosCameras:
 
 
 class RosPoseEstimator:
-    """/pose_estimator/estimate."""
+    """/pose_estimator/estimate, its answer awaited in wall seconds: an estimate is computation,
+    while the simulated clock runs on meanwhile (often several sim s per wall s), so a deadline
+    on it expired before a killed estimator could be seen gone (its DDS lease, then
+    `clock_stall_s`) and the trial ended `timeout` instead of `fault`."""
 
     def __init__(self, node: RunnerNode, *, timeout_s: float) -> None:
         self._node = node
@@ -235,7 +238,8 @@ class RosPoseEstimator:
                                               self._node.get_clock().now().to_msg())
         elif query.cloud is not None:
             request.cloud = query.cloud
-        answer = await self._node._service_answer(self.client, request, what, self._timeout_s)
+        answer = await self._node._service_answer(self.client, request, what, self._timeout_s,
+                                                  steady=True)
         return PoseEstimate(
             bool(answer.success), _code(EstimateFailure, answer.failure, what), answer.message,
             matrix_from_pose(answer.pose.pose) if answer.success else None,
