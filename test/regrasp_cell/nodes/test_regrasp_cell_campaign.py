@@ -12,7 +12,10 @@ import numpy as np
 import pytest
 
 from regrasp_cell.bagio import read_campaign
+from regrasp_cell.campaign.effects import Resend
+from regrasp_cell.campaign.ports import EventKind
 from regrasp_cell.regrasp.dataset import TRIALS_TOPIC
+from regrasp_cell.ros.runner_node import EVENTS_TOPIC
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -50,22 +53,23 @@ def test_small_regrasp_campaign_end_to_end(tmp_path: Path) -> None:
 @pytest.mark.campaign
 @pytest.mark.timeout(240)
 def test_an_ignored_close_in_the_simulator_is_a_fault_never_an_outcome(tmp_path: Path) -> None:
-    """The simulated gripper dies as the first regrasp begins (its fourth command: open and
-    close at the queue pick, open at the release, then the regrasp's open): the regrasp's close
-    leaves the fingers at 80 mm, which must end the trial as a fault (issue 18), not as "fingers
-    closed on nothing" and a cube on the platform. The scripted fault counts commands in the
-    simulator, so it lands on the same command however loaded the machine is."""
+    """The simulated gripper dies at the first regrasp's close (its third command: the close at
+    the queue pick, the open at the release, then the regrasp's close; the opens of open fingers
+    are not sent): the close leaves the fingers at 80 mm, which must end the trial as a fault
+    (issue 18), not as "fingers closed on nothing" and a cube on the platform, and its resend is
+    in the trial's bag. The scripted fault counts commands in the simulator, so it lands on the
+    same command however loaded the machine is."""
     command = [str(Path(sys.executable).parent / "cell"), "regrasp"]
     for key, value in {
         "regrasp_runner.campaign": "ignored", "regrasp_runner.trials": 3,
         "regrasp_runner.show_progress": "false", "bag_recorder.bag_root": tmp_path,
-        "sim_world.fault_gripper_dead_from_command": 3,
+        "sim_world.fault_gripper_dead_from_command": 2,
     }.items():
         command += ["--set", f"{key}={value}"]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     done = subprocess.run(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                           text=True, timeout=220, cwd=REPO)
-    read = read_campaign(tmp_path / "ignored", topics=[TRIALS_TOPIC])
+    read = read_campaign(tmp_path / "ignored", topics=[TRIALS_TOPIC, EVENTS_TOPIC])
     records = [t.first(TRIALS_TOPIC) for t in read.trials]
     assert records and all(r is not None for r in records)
     assert not [r for r in records if r.outcome in ("on_platform", "lost")], [
@@ -74,6 +78,10 @@ def test_an_ignored_close_in_the_simulator_is_a_fault_never_an_outcome(tmp_path:
     assert first.outcome == "fault", (first.outcome, first.reason)
     assert first.reason == ("gripper_driver: close at regrasp had no effect "
                             "(gap 80.0 mm before and after)")
+    resent = [Resend.from_detail(m.msg.reason) for m in read.trials[0].messages[EVENTS_TOPIC]
+              if m.msg.kind == EventKind.COMMAND_RESENT]
+    assert [(r.driver, r.command, r.attempt, r.took_effect) for r in resent] == [
+        ("gripper_driver", "close at regrasp", 2, False)]
     # every later trial meets the same gripper: two faults in a row end the campaign
     assert [r.outcome for r in records] == ["fault", "fault"]
     assert done.returncode == 1 and "2 faults in a row" in done.stderr, done.stderr[-3000:]

@@ -1,15 +1,28 @@
-"""Message <-> record conversions of the campaign ports' ROS side (no nodes needed)."""
+"""Message <-> record conversions and the event sink of the campaign ports' ROS side (no
+nodes needed)."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
+import pytest
 from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
 from regrasp_cell_interfaces.msg import TactileState
 from scipy.spatial.transform import Rotation
 from std_msgs.msg import Header
 
+from regrasp_cell.campaign import StepFailed
+from regrasp_cell.campaign.effects import Resend
 from regrasp_cell.ros.conversions import stamp_from_ns
-from regrasp_cell.ros.ports import pose_from_quat_pose, quat_pose, tactile_reading, tactile_state
+from regrasp_cell.ros.ports import (
+    RosTrialEvents,
+    pose_from_quat_pose,
+    quat_pose,
+    tactile_reading,
+    tactile_state,
+)
+from regrasp_cell.testing.fake_ports import FakeCampaignLog
 
 
 def _state(rng: np.random.Generator) -> TactileState:
@@ -44,3 +57,14 @@ def test_a_pose_keeps_its_quaternion_exactly() -> None:
         q = [float(v) for v in Rotation.from_euler("z", yaw).as_quat()]
         pose = Pose(orientation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
         assert pose_from_quat_pose(quat_pose(pose)) == pose
+
+
+def test_the_trial_logic_events_go_into_the_campaign_log_once_it_runs() -> None:
+    node = SimpleNamespace(campaign=None)
+    events = RosTrialEvents(node)  # built with the ports, before start_campaign
+    resend = Resend("gripper_driver", "close", 2, 2, True, "gap 31.0 mm", "gap 80.0 mm")
+    with pytest.raises(StepFailed, match="before the campaign started"):
+        events.event(resend.event(3, 103))
+    node.campaign = SimpleNamespace(log=FakeCampaignLog())
+    events.event(resend.event(3, 103))
+    assert node.campaign.log.resends() == [(3, resend)]
