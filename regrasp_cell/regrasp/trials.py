@@ -7,12 +7,14 @@ action a, check the grasp, measure s', and go on with a new action while the cub
 hand. A cube left on the platform is measured there and picked up (a recorded PLATFORM trial);
 a cube that fell off is counted lost and replaced from the queue (refilled through the world's
 spawn service when empty). Perception failures are retried, then the trial ends with outcome
-perception_failed and the machine recovers.
+perception_failed and the machine recovers. A state s measured in an earlier trial (the cube
+kept in hand, or left on the platform) is measured again right before its use; a cube that
+moved in between is a fault (`recheck_before_use`, docs/nodes.md "Faults").
 
 `RegraspTrials` is the cell's `TrialLogic` for `regrasp_cell.campaign.CampaignRunner`; it
 awaits only the ports (`RegraspPorts`), so it runs the same over ROS (the regrasp_runner node)
 and over the scripted fakes of the tests. Ground truth (`World.true_poses`) only fills the
-record's s_true fields.
+record's s_true fields (the truth when s is used, s' when measured).
 """
 
 from __future__ import annotations
