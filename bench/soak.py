@@ -31,7 +31,11 @@ Checks, once the campaign is complete (from its index and bags, `regrasp_cell.ba
   timing only.
 - `soak_kills_survived`: kills after which the campaign went on to record a trial.
 - `soak_stall_reaction_s`: the longest wall time from a simulator kill to the runner's next
-  TRIAL_ENDED with outcome "fault" (the perception kills' reaction is printed on stderr).
+  TRIAL_ENDED with outcome "fault".
+- `soak_perception_reaction_s`: the same for the perception kills whose next ended trial is a
+  fault (the one in flight, or the next to ask); a kill that came and went while no trial
+  asked the estimator ends no trial, and one whose next trial ended `timeout` is counted in
+  the figure's `timeouts` (a killed server seen only when the deadline passed).
 - `soak_trials_unchecked`: usable trials the checks could not judge: no s_true, no ground truth
   in the bag, or no fault log (their bag lacks the rates status every randomize publishes).
 Targets: 0 lost, 0 duplicated, 0 mislabeled, reaction under 5 s. --quick: 8 trials and one kill
@@ -560,6 +564,10 @@ def main() -> None:
               f"against ground truth {checks.unverified}", file=sys.stderr)
     reactions = [k.fault_ended_s for k in run.kills if k.group == SIM]
     reaction = (max(reactions) if reactions and None not in reactions else None)
+    seen = [k.next_ended_s for k in run.kills
+            if k.group == PERCEPTION and k.next_outcome == FAULT_OUTCOME]
+    timeouts = sum(k.group == PERCEPTION and k.next_outcome == str(Outcome.TIMEOUT)
+                   for k in run.kills)
     for figure, value, unit in (
         ("soak_trials", checks.trials, "trials"),
         ("soak_trials_lost", len(checks.lost), "trials"),
@@ -567,10 +575,12 @@ def main() -> None:
         ("soak_trials_mislabeled", len(checks.mislabeled), "trials"),
         ("soak_kills_survived", sum(k.survived for k in run.kills), "kills"),
         ("soak_stall_reaction_s", None if reaction is None else round(reaction, 2), "s"),
+        ("soak_perception_reaction_s", round(max(seen), 2) if seen else None, "s"),
         ("soak_trials_unchecked", len(checks.unverified), "trials"),
     ):
+        extra = {"timeouts": timeouts} if figure == "soak_perception_reaction_s" else {}
         print(json.dumps({"figure": figure, "ours": value, "anchor": None, "unit": unit,
-                          "ratio": None, "kills": len(run.kills), "seed": args.seed}))
+                          "ratio": None, "kills": len(run.kills), "seed": args.seed, **extra}))
 
 
 if __name__ == "__main__":
