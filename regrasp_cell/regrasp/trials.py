@@ -8,8 +8,9 @@ hand. A cube left on the platform is measured there and picked up (a recorded PL
 a cube that fell off is counted lost and replaced from the queue (refilled through the world's
 spawn service when empty). Perception failures are retried, then the trial ends with outcome
 perception_failed and the machine recovers. A state s measured in an earlier trial (the cube
-kept in hand, or left on the platform) is measured again right before its use; a cube that
-moved in between is a fault (`recheck_before_use`, docs/nodes.md "Faults").
+kept in hand, or left on the platform) is measured again right before its use, and that
+measurement is the trial's s; a cube that moved beyond a tolerance in between is a fault
+(`recheck_before_use`, docs/nodes.md "Faults").
 
 `RegraspTrials` is the cell's `TrialLogic` for `regrasp_cell.campaign.CampaignRunner`; it
 awaits only the ports (`RegraspPorts`), so it runs the same over ROS (the regrasp_runner node)
@@ -511,26 +512,28 @@ class RegraspTrials:
             raise Fault(f"cube moved by {distance_mm:.1f} mm and {angle_rad:.2f} rad since it "
                         f"was measured ({where})")
 
-    async def _recheck_in_hand(self, s: np.ndarray) -> np.ndarray:
-        """Measure the held cube again before the place (s came from an earlier trial); a
-        Fault when it moved; the true s now (the record's s_true: the truth at s's use)."""
-        s_now, in_plane, _, s_now_true = await self._measure_in_hand(
+    async def _recheck_in_hand(self, s: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        """Measure the held cube again before the place (s came from an earlier trial): a
+        Fault when it moved beyond the tolerances, else (s, fitness, s_true) now, the state
+        the place starts from (a held cube also turns a little in the fingers between trials)."""
+        s_now, in_plane, fitness, s_now_true = await self._measure_in_hand(
             "cube in hand before the place (s again)")
         if not in_plane:
             raise Fault("cube tilted out of plane since it was measured (in hand)")
         self._moved_fault(s, s_now, "in hand")
-        return s_now_true
+        return s_now, fitness, s_now_true
 
     async def _recheck_on_platform(self, estimate: Estimate, roi: tuple[np.ndarray, np.ndarray]
                                    ) -> Estimate | None:
-        """Measure the cube left on the platform by an earlier trial again before the grasp;
-        a Fault when it moved; None when it is not there any more (as a first look finds)."""
+        """Measure the cube left on the platform by an earlier trial again before the grasp:
+        a Fault when it moved beyond the tolerances, else the new estimate; None when it is not
+        there any more (as a first look finds)."""
         now = await self._estimate_cube(roi, "cube on the platform (again)")
         if now is None:
             return None
         self._moved_fault(platform_state(self.edge, estimate.T_world_cube).as_array(),
                           platform_state(self.edge, now.T_world_cube).as_array(), "on the platform")
-        return estimate
+        return now
 
     # ------------------------------------------------------------------ commands
     def _resent(self, resend: Resend) -> None:
@@ -833,7 +836,7 @@ class RegraspTrials:
         trial.fitness_before = self.s_in_hand_fitness
         trial.s_true = np.array(self.s_in_hand_true)
         if self.config.recheck_before_use and self._s_in_hand_trial != trial.trial_id:
-            trial.s_true = await self._recheck_in_hand(trial.s)
+            trial.s, trial.fitness_before, trial.s_true = await self._recheck_in_hand(trial.s)
         trial.a = self.space.sample(trial.rng)
         self._along_edge_mm = self.place.along_edge_mm
         await self._put_down("release on the platform", "retreat from the place")
@@ -852,6 +855,7 @@ class RegraspTrials:
         looked = estimate is not None and self.config.recheck_before_use
         if looked:
             estimate = await self._recheck_on_platform(estimate, roi)
+            reason = "pose measured at the end of the last trial and again now"
         if estimate is None and not looked:
             try:
                 estimate = await self._estimate_cube(roi, "cube on the platform")

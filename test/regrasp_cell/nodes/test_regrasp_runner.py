@@ -146,9 +146,11 @@ def test_in_hand_sequence_is_recorded(ros, tmp_path: Path) -> None:
         assert all(1000 <= m.msg.stamp.sec < 10_000 for m in events)
         assert 1000 <= rec.header.stamp.sec < 10_000
         assert all(m.msg.reason for m in events)
-    # the next trial's s is the previous s' (the cube stayed in hand)
+    # the next trial's s is the previous s' (the cube stayed in hand), measured again before
+    # the place
     for before, after in itertools.pairwise(records):
-        np.testing.assert_array_equal(after.s, before.s_next)
+        np.testing.assert_allclose(after.s, before.s_next, atol=3.0)
+        assert not np.array_equal(after.s, before.s_next)
     assert states_of(trials[0])[:4] == ["BEGIN_TRIAL", "CHECK_HAND", "LOCATE_PLATFORM",
                                         "LOCATE_QUEUE"]
     assert states_of(trials[1]) == ["BEGIN_TRIAL", "PLACE", "REGRASP", "CHECK_GRASPED",
@@ -177,7 +179,7 @@ def test_cube_dropped_on_the_platform_gives_a_platform_trial(ros, tmp_path: Path
     assert 0.0 < pick.s[0] < 160.0 and abs(pick.s[2]) <= math.pi / 4
     assert abs(pick.a[0] - pick.s[0]) <= 25.0  # sampled around the measured distance
     assert again.condition == RegraspTrial.IN_HAND
-    np.testing.assert_array_equal(again.s, pick.s_next)
+    np.testing.assert_allclose(again.s, pick.s_next, atol=3.0)  # measured again
     assert "REGRASP" in states_of(trials[1]) and "PLACE" not in states_of(trials[1])
 
 

@@ -87,7 +87,10 @@ def test_in_hand_sequence_on_the_fakes() -> None:
     for k, r in enumerate(records):
         np.testing.assert_array_equal(r.a, space.sample(np.random.default_rng(100 + k)))
     for before, after in itertools.pairwise(records):
-        np.testing.assert_array_equal(after.s, before.s_next)
+        # the cube stayed in hand: its s is measured again before the place, the same state
+        # up to the estimates' noise
+        np.testing.assert_allclose(after.s, before.s_next, atol=3.0)
+        assert not np.array_equal(after.s, before.s_next)
     assert cell.log.states(1) == ["BEGIN_TRIAL", "PLACE", "REGRASP", "CHECK_GRASPED",
                                   "MEASURE_AFTER", "RECORD"]
     assert cell.world_ports.randomized_seeds == [100, 101, 102, 103]
@@ -245,9 +248,11 @@ def test_a_still_cube_in_hand_is_measured_again_and_its_truth_is_the_one_at_use(
     cell.run(2)
     records = cell.records.records
     assert [r.outcome for r in records] == [Outcome.GRASPED] * 2
-    np.testing.assert_array_equal(records[1].s, records[0].s_next)
+    # s and s_true: the cube as it was placed (measured again), not as trial 0 measured it
     moved_mm = np.hypot(*(records[1].s_true - records[0].s_next_true)[:2])
-    assert 2.5 < moved_mm < 3.5  # s_true: the cube as it was placed, not as measured
+    assert 2.5 < moved_mm < 3.5
+    assert 2.0 < np.hypot(*(records[1].s - records[0].s_next)[:2]) < 4.0
+    np.testing.assert_allclose(records[1].s[:2], records[1].s_true[:2], atol=2.0)  # noise
     in_hand = [q for q in cell.world.estimate_log if q == "hand"]
     assert len(in_hand) == 4  # s and s' of trial 0; s again and s' of trial 1
 
