@@ -293,8 +293,9 @@ class RegraspConfig(CampaignConfig):
     state_timeout_s: float = param(2.0, "longest wait for a fresh gripper state (node clock s)")
     recheck_before_use: bool = param(
         True, "a cube state s measured in an earlier trial (the cube kept in hand, or left on "
-        "the platform) is measured again right before its use, and a cube that moved since is "
-        "a fault (a disturbance of the cell between two trials, e.g. a nudge)"
+        "the platform) is measured again right before its use and that is the trial's s; a "
+        "cube that moved beyond the tolerances since is a fault (a disturbance of the cell "
+        "between two trials, e.g. a nudge)"
     )
     moved_tolerance_mm: float = param(
         8.0, "a re-measured cube whose (x, y) is farther than this from s moved (mm); above "
