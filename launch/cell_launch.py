@@ -8,16 +8,18 @@ any process that fails, ends the launch, as it ends the cell.
 
 `cell_processes` is the description as data and needs no launch packages (they are not on the
 package index: the tests check the description in the venv); `cell_launch_description` turns
-it into launch and launch_ros actions on a full ROS 2 install.
+it into launch and launch_ros actions on a full ROS 2 install, with the cell's DDS profile
+(config/fastdds.xml) set for every process as `cell` sets it, unless the user set one.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from regrasp_cell.ros.cell import find_cell_file, load_cell
+from regrasp_cell.ros.cell import DDS_PROFILE_ENV, dds_profile, find_cell_file, load_cell
 
 PACKAGE = "regrasp_cell"
 CELL_EXECUTABLE = "cell"
@@ -105,6 +107,9 @@ def _actions(process: LaunchProcess) -> list[Any]:
 def cell_launch_description(cell: str) -> Any:
     """The LaunchDescription of config/<cell>.cell.yaml (needs the launch packages)."""
     from launch import LaunchDescription
+    from launch.actions import SetEnvironmentVariable
 
-    return LaunchDescription(
-        [a for p in cell_processes(installed_cell_file(cell)) for a in _actions(p)])
+    cell_file = installed_cell_file(cell)
+    profile = os.environ.get(DDS_PROFILE_ENV, str(dds_profile(load_cell(cell_file))))
+    return LaunchDescription([SetEnvironmentVariable(DDS_PROFILE_ENV, profile)]
+                             + [a for p in cell_processes(cell_file) for a in _actions(p)])

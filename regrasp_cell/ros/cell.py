@@ -64,6 +64,7 @@ from regrasp_cell.ros.params import (
 SOURCE_CONFIG = Path(__file__).resolve().parents[2] / "config"
 SHUTDOWN_GRACE_S = 10.0
 ROS_PARAMETERS = "ros__parameters"
+DDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
 WILDCARD_SECTIONS = frozenset({"/**", "**"})
 
 
@@ -85,6 +86,12 @@ class CellSpec:
 
 LIVE_VIEW = NodeSpec(executable="live_view", name="live_view", required=False, group="live_view")
 """The node `--foxglove` adds (regrasp_cell.nodes.live_view)."""
+
+
+def dds_profile(spec: CellSpec) -> Path:
+    """The cell's Fast DDS participant profile beside its cell file (config/fastdds.xml: a 2 s
+    lease, so a killed process leaves the DDS graph in about 2 wall s instead of 20)."""
+    return spec.path.with_name("fastdds.xml")
 
 
 def config_dirs() -> list[Path]:
@@ -450,6 +457,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    os.environ.setdefault(DDS_PROFILE_ENV, str(dds_profile(spec)))
     if args.shards is not None and args.group is None:
         from regrasp_cell.shards import ShardedCampaign
 

@@ -52,6 +52,7 @@ from regrasp_cell.campaign import (
     TactileHandRequest,
     TactileHandResult,
     TactileReading,
+    TrialEvent,
 )
 from regrasp_cell.ros.conversions import (
     cloud_from_points,
@@ -91,6 +92,21 @@ class RosClock:
 
     async def sleep(self, seconds: float) -> None:
         await self._node._sleep(seconds)
+
+
+class RosTrialEvents:
+    """The trial logic's own events (COMMAND_RESENT) on the node's campaign log, so they are
+    numbered in the one stream of /trial_events the recorder accepts; the ports are built
+    before `start_campaign` makes that log, hence the lookup at each event."""
+
+    def __init__(self, node: RunnerNode) -> None:
+        self._node = node
+
+    def event(self, event: TrialEvent) -> None:
+        campaign = self._node.campaign
+        if campaign is None:
+            raise StepFailed("internal: a trial event before the campaign started")
+        campaign.log.event(event)
 
 
 class RosArm:
@@ -198,7 +214,10 @@ class RosCameras:
 
 
 class RosPoseEstimator:
-    """/pose_estimator/estimate."""
+    """/pose_estimator/estimate, its answer awaited in wall seconds: an estimate is computation,
+    while the simulated clock runs on meanwhile (often several sim s per wall s), so a deadline
+    on it expired before a killed estimator could be seen gone (its DDS lease, then
+    `clock_stall_s`) and the trial ended `timeout` instead of `fault`."""
 
     def __init__(self, node: RunnerNode, *, timeout_s: float) -> None:
         self._node = node
@@ -219,7 +238,8 @@ class RosPoseEstimator:
                                               self._node.get_clock().now().to_msg())
         elif query.cloud is not None:
             request.cloud = query.cloud
-        answer = await self._node._service_answer(self.client, request, what, self._timeout_s)
+        answer = await self._node._service_answer(self.client, request, what, self._timeout_s,
+                                                  steady=True)
         return PoseEstimate(
             bool(answer.success), _code(EstimateFailure, answer.failure, what), answer.message,
             matrix_from_pose(answer.pose.pose) if answer.success else None,

@@ -42,6 +42,7 @@ from regrasp_cell.campaign import (
     PoseEstimate,
     StepFailed,
 )
+from regrasp_cell.campaign.effects import Resend
 from regrasp_cell.campaign.ports import CampaignStatus, EventKind, TrialEvent
 from regrasp_cell.testing.fake_world import FakeWorld
 
@@ -117,6 +118,11 @@ class FakeCampaignLog:
 
     def ended(self) -> list[TrialEvent]:
         return [e for e in self.events if e.kind is EventKind.TRIAL_ENDED]
+
+    def resends(self) -> list[tuple[int, Resend]]:
+        """(trial id, resend) of each COMMAND_RESENT event, in order."""
+        return [(e.trial_id, Resend.from_detail(e.reason)) for e in self.events
+                if e.kind is EventKind.COMMAND_RESENT]
 
     def states(self, trial_id: int) -> list[str]:
         """The states trial `trial_id` entered, in order."""
@@ -234,6 +240,9 @@ class FakeWorldPorts:
         self.world = world
         self.refuse: dict[str, str] = {}  # service ("spawn", "remove", ...) -> refusal message
         self.randomized_seeds: list[int] = []
+        # displacements (m, world) of the cube in play at the next randomizes, one each: a
+        # disturbance between two trials
+        self.nudges: deque[np.ndarray] = deque()
 
     def _refused(self, service: str, what: str) -> None:
         if service in self.refuse:
@@ -256,6 +265,8 @@ class FakeWorldPorts:
     async def randomize(self, seed: int, what: str) -> str:
         self._refused("randomize", what)
         self.randomized_seeds.append(seed)
+        if self.nudges:
+            self.world.nudge(self.nudges.popleft())
         return json.dumps({"fake": True, "seed": seed})
 
     async def object_names(self, what: str) -> list[str]:

@@ -69,7 +69,7 @@ class Cell:
         ports = ExpertPorts(clock=self.clock, arm=self.arm, gripper=self.gripper,
                             cameras=self.cameras, planner=self.planner,
                             reachability=self.reachability, world=self.table, setup=self.table,
-                            outputs=self.outputs, log=self.outputs)
+                            outputs=self.outputs, log=self.outputs, events=self.log)
         self.logic = ExpertTrials(cfg, ports)
         runner = CampaignRunner(self.logic, self.log, self.clock, cfg.campaign_settings())
         return asyncio.run(runner.run())
@@ -119,6 +119,7 @@ def test_both_methods_grasp_every_placement_and_the_records_say_what_happened() 
 
 def test_the_commands_of_a_trial_in_order() -> None:
     cell = fake_cell()
+    cell.world.gap_m = 0.0  # fingers left closed: the open is sent (open ones are not)
     cell.run(max_trials=1)
     (record,) = cell.records()
     T = record.T_world_grasp
@@ -305,6 +306,8 @@ def test_an_ignored_close_or_move_is_sent_again_and_the_trial_is_a_success() -> 
     assert len(closes) == 3 and len(cell.arm.requests) == 2 * 3 + 1
     np.testing.assert_array_equal(cell.arm.requests[0][0].T_world_hand,
                                   cell.arm.requests[1][0].T_world_hand)
+    resent = sorted((r.driver, r.took_effect) for _, r in cell.log.resends())
+    assert resent == [("gripper_driver", True), ("robot_driver", True)]
 
 
 @pytest.mark.parametrize("port", ["gripper", "arm"])

@@ -116,7 +116,8 @@ def fake_launch(monkeypatch: pytest.MonkeyPatch) -> None:
     """Stand-ins of the launch and launch_ros modules the description imports."""
     names = {
         "launch": ["LaunchDescription"],
-        "launch.actions": ["EmitEvent", "ExecuteProcess", "RegisterEventHandler"],
+        "launch.actions": ["EmitEvent", "ExecuteProcess", "RegisterEventHandler",
+                           "SetEnvironmentVariable"],
         "launch.event_handlers": ["OnProcessExit"],
         "launch.events": ["Shutdown"],
         "launch_ros.actions": ["Node"],
@@ -130,9 +131,13 @@ def fake_launch(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 @pytest.mark.parametrize("cell_file", CELL_FILES, ids=cell_name)
-def test_each_launch_file_builds_its_cells_processes(cell_file: Path, fake_launch) -> None:
+def test_each_launch_file_builds_its_cells_processes(cell_file: Path, fake_launch,
+                                                     monkeypatch) -> None:
+    monkeypatch.delenv(cell_module.DDS_PROFILE_ENV, raising=False)
     description = load(LAUNCH / f"{cell_name(cell_file)}.launch.py").generate_launch_description()
-    actions = description.args[0]
+    profile, *actions = description.args[0]
+    assert (type(profile).__name__, profile.args) == (
+        "SetEnvironmentVariable", (cell_module.DDS_PROFILE_ENV, str(REPO / "config/fastdds.xml")))
     processes = cell_launch.cell_processes(cell_file)
     assert len(actions) == 2 * len(processes)
     for process, action, handler in zip(processes, actions[::2], actions[1::2], strict=True):
@@ -152,3 +157,9 @@ def test_each_launch_file_builds_its_cells_processes(cell_file: Path, fake_launc
         clean, failed = (types.SimpleNamespace(returncode=code) for code in (0, 1))
         assert len(on_exit(clean, None)) == int(process.required)
         assert len(on_exit(failed, None)) == 1
+
+
+def test_a_users_dds_profile_is_kept(fake_launch, monkeypatch) -> None:
+    monkeypatch.setenv(cell_module.DDS_PROFILE_ENV, "/etc/lab/fastdds.xml")
+    description = load(LAUNCH / "regrasp.launch.py").generate_launch_description()
+    assert description.args[0][0].args == (cell_module.DDS_PROFILE_ENV, "/etc/lab/fastdds.xml")

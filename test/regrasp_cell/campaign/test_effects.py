@@ -13,6 +13,7 @@ from regrasp_cell.campaign import (
     Fault,
     GripperAction,
     GripperCode,
+    GripperRequest,
     GripperResult,
     QuatPose,
     TactileHandAction,
@@ -22,13 +23,19 @@ from regrasp_cell.campaign import (
     TactileReading,
 )
 from regrasp_cell.campaign.effects import (
+    ALREADY_OPEN,
     Effect,
+    Resend,
     capture_effect,
     effective,
+    effective_gripper,
     gripper_effect,
     move_effect,
     tactile_effect,
 )
+from regrasp_cell.campaign.ports import EventKind
+from regrasp_cell.testing.fake_ports import FakeClock, FakeGripper
+from regrasp_cell.testing.fake_world import FakeWorld
 
 OPEN_M = 0.08
 OPEN, CLOSE = GripperAction.OPEN, GripperAction.CLOSE
@@ -112,14 +119,62 @@ def test_effective_retries_then_faults() -> None:
         calls.append(1)
         return len(calls), next(answers)
 
-    assert asyncio.run(effective(attempt, retries=1, driver="d", command="c")) == 2
+    resent: list[Resend] = []
+    assert asyncio.run(effective(attempt, retries=1, driver="d", command="c",
+                                 resent=resent.append)) == 2
+    assert resent == [Resend("d", "c", 2, 2, True, "b", "a")]
 
     async def never() -> tuple[int, Effect]:
         calls.append(1)
         return 0, Effect(False, "gap 80.0 mm before and after")
 
     calls.clear()
+    resent.clear()
     reason = r"^d: c had no effect \(gap 80\.0 mm before and after\)$"
     with pytest.raises(Fault, match=reason) as error:
-        asyncio.run(effective(never, retries=2, driver="d", command="c"))
+        asyncio.run(effective(never, retries=2, driver="d", command="c", resent=resent.append))
     assert error.value.outcome == FAULT_OUTCOME and len(calls) == 3
+    assert [(r.attempt, r.took_effect) for r in resent] == [(2, False), (3, False)]
+
+
+def test_a_first_attempt_with_effect_is_no_resend() -> None:
+    async def attempt() -> tuple[int, Effect]:
+        return 7, Effect(True, "moved")
+
+    resent: list[Resend] = []
+    assert asyncio.run(effective(attempt, retries=2, driver="d", command="c",
+                                 resent=resent.append)) == 7
+    assert resent == []
+
+
+def test_a_resend_round_trips_through_its_event() -> None:
+    resend = Resend("gripper_driver", "close at regrasp", 2, 3, True, "gap 80.0 mm before, "
+                    "31.0 mm after", "gap 80.0 mm before and after")
+    event = resend.event(trial_id=4, seed=104)
+    assert event.kind is EventKind.COMMAND_RESENT and (event.trial_id, event.seed) == (4, 104)
+    assert Resend.from_detail(event.reason) == resend
+    with pytest.raises(ValueError, match="no resend"):
+        Resend.from_detail('{"driver": "gripper_driver"}')
+    with pytest.raises(ValueError, match="no resend"):
+        Resend.from_detail("gripper_driver: close resent")
+
+
+def _open(gripper: FakeGripper) -> GripperResult:
+    def judge(result: GripperResult) -> None:
+        assert result.code is GripperCode.SUCCEEDED
+
+    return asyncio.run(effective_gripper(
+        gripper, GripperRequest(OPEN, width_m=OPEN_M), "open before the grasp", retries=1,
+        open_width_m=OPEN_M, judge=judge, resent=pytest.fail))
+
+
+def test_an_open_of_open_fingers_is_not_sent() -> None:
+    world = FakeWorld(initial_cubes=0)
+    gripper = FakeGripper(world, FakeClock())
+    result = _open(gripper)
+    assert gripper.requests == [] and result.message == ALREADY_OPEN
+    assert result.gap_m == pytest.approx(OPEN_M)
+    world.gap_m = 0.03
+    result = _open(gripper)
+    assert [r.action for r, _ in gripper.requests] == [OPEN] and result.message == ""
+    assert result.gap_m == pytest.approx(OPEN_M)
