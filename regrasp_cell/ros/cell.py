@@ -65,6 +65,7 @@ SOURCE_CONFIG = Path(__file__).resolve().parents[2] / "config"
 SHUTDOWN_GRACE_S = 10.0
 ROS_PARAMETERS = "ros__parameters"
 DDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
+DDS_PROFILE_FILE = "fastdds.xml"
 WILDCARD_SECTIONS = frozenset({"/**", "**"})
 
 
@@ -88,15 +89,19 @@ LIVE_VIEW = NodeSpec(executable="live_view", name="live_view", required=False, g
 """The node `--foxglove` adds (regrasp_cell.nodes.live_view)."""
 
 
-def dds_profile(spec: CellSpec) -> Path:
-    """The cell's Fast DDS participant profile beside its cell file (config/fastdds.xml: a 2 s
-    lease, so a killed process leaves the DDS graph in about 2 wall s instead of 20)."""
-    return spec.path.with_name("fastdds.xml")
-
-
 def config_dirs() -> list[Path]:
     """Where cell and parameter files are looked up: the source tree, then the install."""
     return [SOURCE_CONFIG, Path(sys.prefix) / "share" / "regrasp_cell" / "config"]
+
+
+def dds_profile(spec: CellSpec) -> Path:
+    """The cell's Fast DDS participant profile: DDS_PROFILE_FILE beside its cell file, else the
+    package's (a 2 s lease, so a killed process leaves the DDS graph in about 2 wall s instead
+    of 20). A lab's own cell file in a folder of its own gets the package's profile."""
+    for folder in (spec.path.parent, *config_dirs()):
+        if (folder / DDS_PROFILE_FILE).is_file():
+            return folder / DDS_PROFILE_FILE
+    raise ValueError(f"no {DDS_PROFILE_FILE} beside {spec.path} or in the package's config")
 
 
 def find_cell_file(name_or_path: str) -> Path:

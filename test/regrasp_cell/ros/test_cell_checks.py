@@ -7,7 +7,14 @@ from pathlib import Path
 
 import pytest
 
-from regrasp_cell.ros.cell import check_parameters, load_cell, main
+from regrasp_cell.ros.cell import (
+    DDS_PROFILE_FILE,
+    SOURCE_CONFIG,
+    check_parameters,
+    dds_profile,
+    load_cell,
+    main,
+)
 
 DEMO_PARAMETERS = """\
 bag_recorder:
@@ -119,3 +126,10 @@ def test_a_sequential_protocol_is_refused_as_shards_by_its_config(
     assert main([str(cell), "--shards", "2"]) == 2
     err = capsys.readouterr().err
     assert "parameter 'shards' must be 1 (got 2)" in err and "cannot run as shards" in err
+
+
+def test_a_cell_file_of_its_own_folder_gets_the_packages_dds_profile(tmp_path: Path) -> None:
+    spec = load_cell(demo_cell(tmp_path))
+    assert dds_profile(spec) == SOURCE_CONFIG / DDS_PROFILE_FILE
+    (tmp_path / DDS_PROFILE_FILE).write_text("<profiles/>\n")
+    assert dds_profile(spec) == tmp_path / DDS_PROFILE_FILE
