@@ -25,6 +25,7 @@ EXECUTABLES = {
     "grasp_drop_runner": "regrasp_cell.nodes.grasp_drop_runner:main",
     "grasp_drop_report": "grasp_density.grasp_drop_report:main",
     "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:main",
+    "regrasp_planner": "regrasp_cell.nodes.regrasp_planner:main",
     "box_grasp_planner": "regrasp_cell.nodes.box_grasp_planner:main",
     "expert_grasp_runner": "regrasp_cell.nodes.expert_grasp_runner:main",
     "demonstration_recorder": "regrasp_cell.nodes.demonstration_recorder:main",
