@@ -11,6 +11,7 @@ PACKAGE = "regrasp_cell"
 EXECUTABLES = {
     "cell": "regrasp_cell.ros.cell:main",
     "regrasp_report": "regrasp_cell.regrasp.report_cli:main",
+    "regrasp_goal_report": "regrasp_cell.regrasp.goal_report:main",
     "bag_recorder": "regrasp_cell.nodes.bag_recorder:main",
     "bag_replay": "regrasp_cell.nodes.bag_replay:main",
     "demo_campaign": "regrasp_cell.nodes.demo_campaign:main",
@@ -36,6 +37,7 @@ EXECUTABLES = {
     "haptic_runner": "regrasp_cell.nodes.haptic_runner:main",
     "haptic_report": "haptic_explore.report_cli:main",
     "regrasp_runner": "regrasp_cell.nodes.regrasp_runner:main",
+    "regrasp_goal_runner": "regrasp_cell.nodes.regrasp_goal_runner:main",
     "regrasp_fake_cell": "regrasp_cell.testing.fake_cell:main",
 }
 

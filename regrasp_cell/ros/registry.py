@@ -26,6 +26,8 @@ NODE_CLASSES = {
     "haptic_explorer": "regrasp_cell.nodes.haptic_explorer:HapticExplorer",
     "haptic_runner": "regrasp_cell.nodes.haptic_runner:HapticRunner",
     "regrasp_runner": "regrasp_cell.nodes.regrasp_runner:RegraspRunner",
+    "regrasp_planner": "regrasp_cell.nodes.regrasp_planner:RegraspPlanner",
+    "regrasp_goal_runner": "regrasp_cell.nodes.regrasp_goal_runner:RegraspGoalRunner",
     "regrasp_fake_cell": "regrasp_cell.testing.fake_cell:FakeCellNode",
 }
 
