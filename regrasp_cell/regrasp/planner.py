@@ -246,6 +246,7 @@ def _propagate(model: TransitionModel, beliefs: list[Belief], actions: np.ndarra
 class _Node:
     actions: list[np.ndarray]
     beliefs: list[Belief] = field(default_factory=list)
+    score: float = 0.0
 
     @property
     def belief(self) -> Belief:
@@ -279,7 +280,9 @@ def plan_regrasps(model: TransitionModel, s: object, goal: GoalRegion, *, max_re
                   config: PlannerConfig = PlannerConfig(),
                   rng: np.random.Generator | None = None) -> Plan:
     """The action sequence of at most max_regrasps regrasps with the highest probability of
-    ending in the goal with the cube held (the shortest one within min_step_gain of the best).
+    ending in the goal with the cube held (the shortest one within min_step_gain of the best;
+    when none reaches the goal, the one whose held mass ends nearest to it, so that a
+    closed loop that replans after every regrasp can still move towards the goal).
 
     The search's own estimates favour plans whose few particles were lucky, so the chosen
     plan is evaluated again with n_eval_particles fresh particles; that is its prediction."""
@@ -305,11 +308,14 @@ def plan_regrasps(model: TransitionModel, s: object, goal: GoalRegion, *, max_re
         for k in np.argsort(-score, kind="stable")[: config.beam_width]:
             i, j = divmod(int(k), len(candidates))
             beam.append(_Node([*parents[i].actions, candidates[j]],
-                              [*parents[i].beliefs, children[i].belief(j)]))
+                              [*parents[i].beliefs, children[i].belief(j)], float(score[k])))
         visited.extend(beam)
     best = max(n.belief.reached for n in visited)
-    chosen = min((n for n in visited if n.belief.reached >= best - config.min_step_gain),
-                 key=lambda n: (len(n.actions), -n.belief.reached))
+    if best > 0.0 or len(visited) == 1:
+        chosen = min((n for n in visited if n.belief.reached >= best - config.min_step_gain),
+                     key=lambda n: (len(n.actions), -n.belief.reached))
+    else:  # nothing reaches the goal: the plan that ends held nearest to it, for a replanner
+        chosen = max(visited[1:], key=lambda n: n.score)
     evaluation = evaluate_plan(model, s, goal, chosen.actions,
                                n_particles=config.n_eval_particles, rng=rng)
     p = evaluation.success_probability

@@ -71,6 +71,8 @@ def test_a_goal_three_reaches_away_takes_three_regrasps():
                           space=SPACE, config=PlannerConfig(n_actions=64))
     assert short.success_probability == 0.0 and not short.meets_threshold
     assert "at most 2 regrasps" in short.reason and "0.500" in short.reason
+    # out of reach, the plan still leads towards the goal (for a cell that replans)
+    assert short.actions.shape[0] == 2 and short.evaluation.expected_states[-1, 1] >= 25.0
     plan = plan_regrasps(model, [0, 0, 0], GOAL, max_regrasps=3, success_threshold=0.5,
                          space=SPACE, config=PlannerConfig(n_actions=64))
     assert plan.meets_threshold and plan.reason == ""
