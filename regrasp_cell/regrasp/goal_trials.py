@@ -199,7 +199,7 @@ class GoalTrials(RegraspTrials):
         return super().open_trial(trial_id)
 
     def status_message(self) -> str:
-        return (f"episode {self.episodes_done + 1} of {self.config.episodes}, reached "
+        return (f"episodes {self.episodes_done} of {self.config.episodes}, reached "
                 f"{self.reached}; {super().status_message()}")
 
     def progress_note(self) -> str:
