@@ -2,6 +2,10 @@
 
 import itertools
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +21,7 @@ from regrasp_cell.regrasp.planner import (
 from regrasp_cell.regrasp.task import ActionSpace
 from regrasp_cell.regrasp.transition import GeometricTransition
 
+REPO = Path(__file__).resolve().parents[3]
 SPACE = ActionSpace(d_mm=(0.0, 100.0), z_mm=(15.0, 60.0), alpha_rad=(0.0, math.pi / 2))
 OFFSET_MM = 30.0
 """The synthetic models' action d sets y' = d - OFFSET_MM."""
@@ -197,3 +202,13 @@ def test_theta_goal_is_symmetric_under_a_quarter_turn():
 def test_bad_input_names_the_field(call, field):
     with pytest.raises(ValueError, match=f"^{field}:"):
         call()
+
+
+def test_the_planner_and_the_goal_trials_import_no_ros():
+    code = ("import sys\nimport regrasp_cell.regrasp.planner, regrasp_cell.regrasp.transition, "
+            "regrasp_cell.regrasp.goal_trials\n"
+            "print([m for m in ('rclpy', 'regrasp_cell_interfaces', 'pybullet') "
+            "if m in sys.modules])\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert out.stdout.strip() == "[]", out.stderr
