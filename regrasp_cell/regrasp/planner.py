@@ -184,9 +184,10 @@ def initial_belief(s: object, n_particles: int, rng: np.random.Generator,
 
 
 def candidate_actions(space: ActionSpace, n: int, seed: int) -> np.ndarray:
-    """n quasi-random actions spread over the action limits (scrambled Sobol, seeded)."""
+    """n quasi-random actions spread over the action limits (scrambled Sobol, seeded); a
+    coordinate whose limits are equal is held there."""
     unit = qmc.Sobol(d=ACTION_DIM, scramble=True, seed=seed).random(n)
-    return qmc.scale(unit, space.low, space.high)
+    return space.low + unit * (space.high - space.low)
 
 
 def _live(belief: Belief) -> np.ndarray:

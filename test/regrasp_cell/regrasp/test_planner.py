@@ -212,3 +212,11 @@ def test_the_planner_and_the_goal_trials_import_no_ros():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, env={**os.environ, "PYTHONPATH": str(REPO)})
     assert out.stdout.strip() == "[]", out.stderr
+
+
+def test_candidates_fill_the_limits_and_a_fixed_coordinate_stays_fixed():
+    space = ActionSpace(d_mm=(10.0, 50.0), z_mm=(30.0, 30.0), alpha_rad=(0.0, 1.0))
+    a = candidate_actions(space, 32, seed=3)
+    assert np.all(a[:, 1] == 30.0) and all(space.contains(row) for row in a)
+    # a Sobol set: every eighth of the d range holds 4 of the 32
+    np.testing.assert_array_equal(np.histogram(a[:, 0], bins=8, range=(10, 50))[0], 4)
