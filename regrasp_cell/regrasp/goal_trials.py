@@ -58,7 +58,13 @@ class EpisodeOutcome(enum.StrEnum):
     DROPPED = "dropped"
     OUT_OF_PLANE = "out_of_plane"
     K_SPENT = "k_spent"
-    FAILED = "failed"  # a failure of the cell (motion, perception, planner): not a result
+    INFEASIBLE = "infeasible"  # the planned regrasp's own motion failed (e.g. hit the platform)
+    FAILED = "failed"  # any other failure of the cell (perception, planner, ...): not a result
+
+
+REGRASP_MOVE = "move to regrasp"
+"""How RegraspTrials names the failed moves of a regrasp (its approach, grasp and lift): the
+motion the planned action itself asks for."""
 
 
 @dataclass(frozen=True)
@@ -227,7 +233,11 @@ class GoalTrials(RegraspTrials):
         episode = self.episode
         if episode is None or not isinstance(trial, RegraspTrial):
             return
-        if trial.failed:
+        if (trial.failed and trial.outcome == Outcome.MOVE_FAILED
+                and trial.reason.startswith(REGRASP_MOVE)):
+            self._end_episode(EpisodeOutcome.INFEASIBLE, f"trial {trial.trial_id}: "
+                              f"{trial.reason}")
+        elif trial.failed:
             self._end_episode(EpisodeOutcome.FAILED, f"trial {trial.trial_id}: {trial.reason}")
         elif trial.trial_id not in episode.trial_ids:
             return

@@ -311,12 +311,14 @@ def plan_regrasps(model: TransitionModel, s: object, goal: GoalRegion, *, max_re
             beam.append(_Node([*parents[i].actions, candidates[j]],
                               [*parents[i].beliefs, children[i].belief(j)], float(score[k])))
         visited.extend(beam)
-    best = max(n.belief.reached for n in visited)
-    if best > 0.0 or len(visited) == 1:
-        chosen = min((n for n in visited if n.belief.reached >= best - config.min_step_gain),
+    # no regrasp is a plan only when the cube may be in the goal already
+    plans = visited if root.belief.reached > 0.0 or len(visited) == 1 else visited[1:]
+    best = max(n.belief.reached for n in plans)
+    if best > 0.0 or len(plans) == 1:
+        chosen = min((n for n in plans if n.belief.reached >= best - config.min_step_gain),
                      key=lambda n: (len(n.actions), -n.belief.reached))
     else:  # nothing reaches the goal: the plan that ends held nearest to it, for a replanner
-        chosen = max(visited[1:], key=lambda n: n.score)
+        chosen = max(plans, key=lambda n: n.score)
     evaluation = evaluate_plan(model, s, goal, chosen.actions,
                                n_particles=config.n_eval_particles, rng=rng)
     p = evaluation.success_probability

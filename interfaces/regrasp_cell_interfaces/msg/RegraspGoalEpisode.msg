@@ -12,7 +12,7 @@ uint32 max_regrasps          # K
 float64[3] s_start           # measured in-hand state the episode started from
 uint32 regrasps              # regrasps executed
 bool reached                 # the measured state reached the goal with the cube held
-string outcome               # reached, dropped, out_of_plane, k_spent, failed
+string outcome               # reached, dropped, out_of_plane, k_spent, infeasible, failed
 string reason
 float64 predicted_success    # the first plan's probability of reaching the goal within K
 float64[] step_predicted     # before each regrasp: the plan's probability within the K left

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from regrasp_cell.campaign import CampaignRunner, StepFailed
+from regrasp_cell.campaign import CampaignRunner, MoveCode, StepFailed
 from regrasp_cell.regrasp.goal_trials import (
     EpisodeOutcome,
     GoalConfig,
@@ -63,13 +63,25 @@ class FakeEpisodes:
         self.records.append(record)
 
 
-def run(world: FakeWorld, goal_planner: ScriptedPlanner, **config: object):
+def _at_the_regrasp(world: FakeWorld, T_target: np.ndarray) -> bool:
+    """A move of the empty hand to ACTION's grasp pose (30 mm above the platform top)."""
+    p = world.edge.to_edge(T_target[:3, 3])
+    depth, length = world.edge.top_size_m
+    return (world.held is None and 0.0 < p[2] < 0.045 and 0.0 <= p[0] <= depth
+            and abs(p[1]) <= 0.5 * length)
+
+
+def run(world: FakeWorld, goal_planner: ScriptedPlanner, arm_failures=(), **config: object):
     clock = FakeClock()
     records, episodes = FakeRecords(), FakeEpisodes()
     world_ports = FakeWorldPorts(world)
     cfg = GoalConfig(campaign="g", seed=100, show_progress=False, place_d_mm=60.0,
                      randomize_world=False, **config)
-    ports = GoalPorts(clock=clock, arm=FakeArm(world, clock), gripper=FakeGripper(world, clock),
+    arm = FakeArm(world, clock)
+    if arm_failures:
+        arm.failures.extend(arm_failures)
+        arm.fail_when = _at_the_regrasp
+    ports = GoalPorts(clock=clock, arm=arm, gripper=FakeGripper(world, clock),
                       cameras=FakeCameras(), estimator=FakeEstimator(world), world=world_ports,
                       records=records, planner=goal_planner, episodes=episodes)
     logic = GoalTrials(cfg, SceneConfig(), ports)
@@ -144,6 +156,15 @@ def test_a_planner_failure_ends_the_episode_as_failed() -> None:
                                       max_consecutive_failures=5)
     assert result.complete and episodes[0].outcome == EpisodeOutcome.FAILED
     assert "planner refused" in episodes[0].reason and trials[0].outcome == "failed"
+
+
+def test_a_planned_regrasp_that_collides_is_infeasible_not_a_cell_failure() -> None:
+    world = FakeWorld(seed=6)
+    world.regrasp_script.extend(["grasp"] * 2)
+    _, trials, episodes, _ = run(world, ScriptedPlanner(), arm_failures=[MoveCode.COLLISION],
+                                 episodes=1, **GOAL)
+    assert episodes[0].outcome == EpisodeOutcome.INFEASIBLE
+    assert trials[0].outcome == "move_failed" and "COLLISION" in episodes[0].reason
 
 
 @pytest.mark.parametrize(("name", "value"), [

@@ -220,3 +220,15 @@ def test_candidates_fill_the_limits_and_a_fixed_coordinate_stays_fixed():
     assert np.all(a[:, 1] == 30.0) and all(space.contains(row) for row in a)
     # a Sobol set: every eighth of the d range holds 4 of the 32
     np.testing.assert_array_equal(np.histogram(a[:, 0], bins=8, range=(10, 50))[0], 4)
+
+
+def test_a_state_outside_the_goal_always_gets_a_regrasp():
+    # the best plan's probability (1e-3) is below min_step_gain: still a plan, not "no regrasp"
+    class Unlikely(RiskyModel):
+        def transition(self, s, a, rng):
+            p, s_next = super().transition(s, a, rng)
+            return 1e-3 * p / p.max(), s_next
+
+    plan = plan_regrasps(Unlikely(), [0, 0, 0], GOAL, max_regrasps=2, success_threshold=0.5,
+                         space=SPACE, config=PlannerConfig(min_step_gain=0.01))
+    assert plan.actions.shape[0] >= 1 and 0.0 < plan.success_probability < 0.01
