@@ -86,8 +86,8 @@ def summarize(rows: Sequence[EpisodeRow]) -> list[VariantSummary]:
     return out
 
 
-def _cell(value: float, fmt: str) -> str:
-    return "-" if not math.isfinite(value) else format(value, fmt)
+def _cell(value: float, fmt: str, unit: str = "") -> str:
+    return "-" if not math.isfinite(value) else format(value, fmt) + unit
 
 
 def markdown(summaries: Sequence[VariantSummary]) -> str:
@@ -96,10 +96,10 @@ def markdown(summaries: Sequence[VariantSummary]) -> str:
              "|---|---:|---:|---|---:|---:|---:|---:|"]
     for s in summaries:
         lines.append(
-            f"| {s.planner} | {s.episodes} | {_cell(100 * s.rate, '.1f')} % "
+            f"| {s.planner} | {s.episodes} | {_cell(100 * s.rate, '.1f', ' %')} "
             f"({s.reached}) | [{_cell(100 * s.interval[0], '.1f')}, "
             f"{_cell(100 * s.interval[1], '.1f')}] | {_cell(s.mean_regrasps_reached, '.2f')} | "
-            f"{_cell(100 * s.mean_predicted, '.1f')} % | {_cell(s.brier, '.3f')} | "
+            f"{_cell(100 * s.mean_predicted, '.1f', ' %')} | {_cell(s.brier, '.3f')} | "
             f"{s.failed} |")
     return "\n".join(lines) + "\n"
 

@@ -27,4 +27,5 @@ def test_rates_intervals_and_calibration_per_variant():
     assert planned.brier == pytest.approx((0.1**2 + 0.5**2 + 0.4**2) / 3)
     assert random.rate == 0.5 and math.isnan(random.mean_predicted)
     table = markdown([planned, random])
-    assert "| data_driven | 3 | 66.7 % (2) |" in table and "| random | 2 | 50.0 % (1) |" in table
+    assert "| data_driven | 3 | 66.7 % (2) |" in table
+    assert "| random | 2 | 50.0 % (1) | [9.5, 90.5] | 2.00 | - | - | 0 |" in table
