@@ -1,9 +1,10 @@
 """Latency of the regrasp planner (issue 24) on the data-driven models, one core.
 
-Figures: plan_latency_ms_k1, _k2, _k3 (median over start states of `plan_regrasps` with the
-default PlannerConfig, K = 1, 2, 3 regrasps), each against the anchor of the same search over
-the models' own queries (KDEBayesClassifier.predict_proba over every (particle, action) row,
-ConditionalKDE.sample once per row); plan_latency_ms_k3_vs_target against issue 24's 100 ms.
+Figures: plan_latency_ms_k1, _k2, _k3 (median over start states of the CPU time of
+`plan_regrasps` on one thread with the default PlannerConfig, K = 1, 2, 3 regrasps), each
+against the anchor of the same search over the models' own queries
+(KDEBayesClassifier.predict_proba over every (particle, action) row, ConditionalKDE.sample
+once per row); plan_latency_ms_k3_vs_target against issue 24's 100 ms.
 The models are paper-sized (3304 regrasp-shaped synthetic trials, synthetic.make_regrasp_data)
 with fixed bandwidths of the size the evidence run's fit chose (docs/regrasp_evidence.md), so
 that no bandwidth search runs here: the cost of a query depends on the number of training
@@ -73,13 +74,14 @@ class RowByRowTransition:
 
 
 def latencies_ms(model, starts: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per start state: ms of one plan and its predicted success probability."""
+    """Per start state: CPU ms of one plan (one thread, so one core's time whatever else
+    shares the machine) and its predicted success probability."""
     ms, p = [], []
     for s in starts:
-        started = time.perf_counter()
+        started = time.process_time()
         plan = plan_regrasps(model, s, GOAL, max_regrasps=k, success_threshold=0.5,
                              space=ActionSpace(), config=PlannerConfig())
-        ms.append((time.perf_counter() - started) * 1000.0)
+        ms.append((time.process_time() - started) * 1000.0)
         p.append(plan.success_probability)
     return np.array(ms), np.array(p)
 
