@@ -11,6 +11,7 @@ PACKAGE = "regrasp_cell"
 EXECUTABLES = {
     "cell": "regrasp_cell.ros.cell:main",
     "regrasp_report": "regrasp_cell.regrasp.report_cli:main",
+    "regrasp_goal_report": "regrasp_cell.regrasp.goal_report:main",
     "bag_recorder": "regrasp_cell.nodes.bag_recorder:main",
     "bag_replay": "regrasp_cell.nodes.bag_replay:main",
     "live_view": "regrasp_cell.nodes.live_view:main",
@@ -26,6 +27,7 @@ EXECUTABLES = {
     "grasp_drop_runner": "regrasp_cell.nodes.grasp_drop_runner:main",
     "grasp_drop_report": "grasp_density.grasp_drop_report:main",
     "regrasp_model_server": "regrasp_cell.nodes.regrasp_model_server:main",
+    "regrasp_planner": "regrasp_cell.nodes.regrasp_planner:main",
     "box_grasp_planner": "regrasp_cell.nodes.box_grasp_planner:main",
     "expert_grasp_runner": "regrasp_cell.nodes.expert_grasp_runner:main",
     "demonstration_recorder": "regrasp_cell.nodes.demonstration_recorder:main",
@@ -36,6 +38,7 @@ EXECUTABLES = {
     "haptic_runner": "regrasp_cell.nodes.haptic_runner:main",
     "haptic_report": "haptic_explore.report_cli:main",
     "regrasp_runner": "regrasp_cell.nodes.regrasp_runner:main",
+    "regrasp_goal_runner": "regrasp_cell.nodes.regrasp_goal_runner:main",
     "regrasp_fake_cell": "regrasp_cell.testing.fake_cell:main",
 }
 

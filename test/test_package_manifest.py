@@ -16,7 +16,7 @@ ROSDEP_KEY = {  # import name -> key (ROS packages by name, libraries from rosde
     "numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yaml",
     "sklearn": "python3-sklearn", "matplotlib": "python3-matplotlib", "tqdm": "python3-tqdm",
     "pybullet": "python3-pybullet-pip", "pybullet_data": "python3-pybullet-pip",
-    "open3d": "python3-open3d-pip",
+    "open3d": "python3-open3d-pip", "statsmodels": "python3-statsmodels",
 }
 PIP_ONLY = {"rosbags": "rosbags", "mcap": "mcap", "mcap_ros2": "mcap-ros2-support",
             "threadpoolctl": "threadpoolctl", "ray": "ray", "foxglove": "foxglove-sdk"}

@@ -118,11 +118,12 @@ def test_a_cell_that_cannot_run_as_shards_is_refused_before_ray_starts(
         capsys, demo_cell(tmp_path), "--shards", "0")
 
 
+@pytest.mark.parametrize("cell_name", ["grasp_drop", "regrasp_goal"])
 def test_a_sequential_protocol_is_refused_as_shards_by_its_config(
-        capsys: pytest.CaptureFixture[str]) -> None:
+        capsys: pytest.CaptureFixture[str], cell_name: str) -> None:
     from regrasp_cell.ros.cell import find_cell_file
 
-    cell = find_cell_file("grasp_drop")
+    cell = find_cell_file(cell_name)
     assert main([str(cell), "--shards", "2"]) == 2
     err = capsys.readouterr().err
     assert "parameter 'shards' must be 1 (got 2)" in err and "cannot run as shards" in err
