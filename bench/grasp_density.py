@@ -1,11 +1,20 @@
-"""Benchmark of the SE(3) grasp density library against a plain scipy implementation.
+"""Benchmark of the SE(3) grasp density library against the fastest general tools a user would
+pick for the same job.
 
 Figures (paper 001 / issue 5 targets):
 - samples_per_s: grasps drawn per second from a 1000-particle density (target >= 5e6);
   anchor: scipy.stats.vonmises_fisher + multivariate_normal, one call per particle group
   (scipy's vMF takes one mean direction per call), with the antipodal sign flip.
-- eval_10k_x_1k_ms: d(x) of 10,000 query poses against 1,000 particles (target < 20 ms);
-  anchor: the antipodal half-sum of scipy vMF pdfs times scipy Gaussian pdfs, per particle.
+- eval_10k_x_1k_ms: d(x) of 10,000 query poses against 1,000 particles (target < 20 ms) by
+  the library's default (``method="auto"``: the 7-D kd-tree); two anchors, each its own line:
+  - eval_10k_x_1k_ms_vs_dense: the library's own vectorised all-pairs path
+    (``method="dense"``, blockwise matrix products, exact);
+  - eval_10k_x_1k_ms_vs_position_kdtree: what a user would write with scipy's cKDTree (as
+    Nuklei does): a dual-tree radius search on positions alone at ``truncation_sigmas``
+    position sigmas, then the full kernel (Gaussian times antipodal vMF) on every pair found;
+    its truncation error is below ours (orientations are not pruned).
+  The per-particle loop of scipy vMF and Gaussian pdfs is kept only as the correctness
+  reference (max |ours - reference|, printed), not timed as an anchor.
 
 The density is the initial density of a 120 x 80 x 50 mm box from its edge cues (particles
 along the 12 edges, the third orientation angle uniform); the queries are samples of it,
@@ -34,8 +43,10 @@ from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from scipy.spatial import cKDTree
+
 from grasp_density import visual_cues
-from grasp_density.se3_density import SE3Density
+from grasp_density.se3_density import SE3Density, antipodal_vmf_pdf, gaussian_pdf
 
 
 def box_cloud(rng: np.random.Generator, size=(120.0, 80.0, 50.0), spacing=2.0):
@@ -76,6 +87,19 @@ def scipy_evaluate(d: SE3Density, x: np.ndarray, q: np.ndarray) -> np.ndarray:
     return out
 
 
+def position_kdtree_evaluate(d: SE3Density, x: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """d(x) from a cKDTree on particle positions: pairs within ``truncation_sigmas`` sigma_t of
+    a query (dual-tree search), the full SE(3) kernel on each pair."""
+    radius_mm = d.truncation_sigmas * d.sigma_t_mm
+    pairs = cKDTree(x).sparse_distance_matrix(cKDTree(d.positions_), radius_mm,
+                                              output_type="ndarray")
+    i, j = pairs["i"], pairs["j"]
+    gauss = gaussian_pdf(pairs["v"][:, None], 0.0, d.sigma_t_mm)  # the search's distances
+    cos = np.einsum("ij,ij->i", q[i], d.quaternions_[j])
+    val = d.weights_[j] * gauss * antipodal_vmf_pdf(cos[:, None], 1.0, d.kappa_)
+    return np.bincount(i, weights=val, minlength=x.shape[0])
+
+
 def scipy_sample(d: SE3Density, n: int, rng: np.random.Generator):
     counts = rng.multinomial(n, d.weights_)
     pos, quat = [], []
@@ -105,11 +129,16 @@ def main() -> None:
         xq, qq = d.sample(10_000, rng=rng)
         d.evaluate(xq, qq)  # builds the particle embedding once, as a server would
         eval_ours = best_time(lambda: d.evaluate(xq, qq), repeats * 2)
-        t0 = time.process_time()
-        ref = scipy_evaluate(d, xq, qq / np.linalg.norm(qq, axis=1, keepdims=True))
-        eval_anchor = time.process_time() - t0
+        dense = SE3Density(**{**d.get_params(), "method": "dense"}).fit(
+            d.positions_, d.quaternions_, d.weights_)
+        eval_dense = best_time(lambda: dense.evaluate(xq, qq), repeats * 2)
+        qn = qq / np.linalg.norm(qq, axis=1, keepdims=True)
+        eval_kdtree = best_time(lambda: position_kdtree_evaluate(d, xq, qn), repeats * 2)
+        ref = scipy_evaluate(d, xq, qn)
         ours = d.evaluate(xq, qq)
         diff = float(np.max(np.abs(ours - ref)))
+        diff_dense = float(np.max(np.abs(dense.evaluate(xq, qq) - ref)))
+        diff_kdtree = float(np.max(np.abs(position_kdtree_evaluate(d, xq, qn) - ref)))
 
         d.sample(1000, rng=rng)
         samp_ours = best_time(lambda: d.sample(n_samples, rng=rng), repeats)
@@ -118,9 +147,10 @@ def main() -> None:
         samp_anchor = time.process_time() - t0
 
     print(
-        f"# eval 10k x 1k: ours {eval_ours * 1e3:.1f} ms, scipy {eval_anchor * 1e3:.0f} ms, "
-        f"max |ours - scipy| = {diff:.1e} <= truncation bound {d.truncation_bound_:.1e} "
-        f"(max d {ref.max():.1e})"
+        f"# eval 10k x 1k: ours {eval_ours * 1e3:.1f} ms, dense {eval_dense * 1e3:.1f} ms, "
+        f"position kd-tree {eval_kdtree * 1e3:.1f} ms; max |x - per-particle scipy reference|: "
+        f"ours {diff:.1e} (truncation bound {d.truncation_bound_:.1e}), dense "
+        f"{diff_dense:.1e}, position kd-tree {diff_kdtree:.1e} (max d {ref.max():.1e})"
     )
     print(
         f"# sampling: ours {n_samples} in {samp_ours:.3f} s, scipy {n_anchor_samples} in "
@@ -136,13 +166,16 @@ def main() -> None:
             "unit": "samples/s",
             "ratio": round(ours_rate / anchor_rate, 2),
         },
-        {
-            "figure": "eval_10k_x_1k_ms",
-            "ours": round(eval_ours * 1e3, 2),
-            "anchor": round(eval_anchor * 1e3, 1),
-            "unit": "ms",
-            "ratio": round(eval_anchor / eval_ours, 1),
-        },
+        *(
+            {
+                "figure": f"eval_10k_x_1k_ms_vs_{name}",
+                "ours": round(eval_ours * 1e3, 2),
+                "anchor": round(anchor * 1e3, 2),
+                "unit": "ms CPU time, single thread",
+                "ratio": round(anchor / eval_ours, 2),
+            }
+            for name, anchor in (("dense", eval_dense), ("position_kdtree", eval_kdtree))
+        ),
     ]
     for line in lines:
         print(json.dumps(line))

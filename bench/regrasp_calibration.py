@@ -19,7 +19,9 @@ a prediction, n_eff = (sum w)^2 / sum w^2 of the kernel weights of the grasped c
 (under a minute).
 Ends with one JSON line per figure: {"figure", "ours", "anchor", "unit", "ratio"}; ratio > 1
 means ours is better: anchor / ours for ECE, log-loss and rejected hold-outs, ours / anchor
-for accuracy, p-value and n_eff.
+for accuracy and n_eff. The calibration p-value gets ratio null: a larger p-value is weaker
+evidence of miscalibration, not better calibration (its count of rejections at 0.05 over the
+hold-outs is the figure with a direction).
 """
 
 from __future__ import annotations
@@ -60,7 +62,8 @@ VARIANTS = {
 QUICK_VARIANTS = ("posterior_per_coordinate", "likelihood")  # (ours, anchor)
 FULL_VARIANTS = ("posterior_per_coordinate", "likelihood", "posterior")
 QUICK_EVERY = 6
-HIGHER_IS_BETTER = ("_accuracy_", "_p_value_", "_n_eff_")
+HIGHER_IS_BETTER = ("_accuracy_", "_n_eff_")
+NO_DIRECTION = ("_p_value_",)
 
 
 # -- data -------------------------------------------------------------------------------------
@@ -160,6 +163,9 @@ def figures(rows: list[dict], seeds: list[int]) -> list[dict]:
             out.append({"figure": f"{cname}_splits_with_calibration_rejected_p_lt_0.05",
                         "ours": ours, "anchor": anchor, "unit": f"of {len(seeds)} hold-outs"})
     for f in out:  # rates (higher is better): ours / anchor; costs: anchor / ours
+        if any(k in f["figure"] for k in NO_DIRECTION):
+            f["ratio"] = None
+            continue
         higher_better = any(k in f["figure"] for k in HIGHER_IS_BETTER)
         num, den = (f["ours"], f["anchor"]) if higher_better else (f["anchor"], f["ours"])
         f["ratio"] = num / den if den else None
