@@ -78,9 +78,11 @@ class GraspDensityServerConfig:
     bag_root: str = param("bags", "folder whose campaign sub-folders the fit service may read")
     load_at_start: bool = param(True, "load every <object>.npz of model_folder at start")
     frame_id: str = param("world", "frame of the poses and clouds of requests and answers")
-    max_samples: int = param(10_000, "most grasps one sample / best_achievable request draws")
-    max_queries: int = param(100_000, "most poses one evaluate / fit request holds")
-    max_cloud_points: int = param(500_000, "most points of a set_density cloud")
+    max_samples: int = param(10_000, "most grasps one sample / best_achievable request draws",
+                             runtime=True)
+    max_queries: int = param(100_000, "most poses one evaluate / fit request holds",
+                             runtime=True)
+    max_cloud_points: int = param(500_000, "most points of a set_density cloud", runtime=True)
     n_particles: int = param(1000, "particles of an initial density when the request says 0")
     max_particles: int = param(20_000, "most particles of an initial density")
     sigma_t_mm: float = param(DEFAULT_SIGMA_T_MM, "position bandwidth of initial densities (mm)")
@@ -216,6 +218,13 @@ class GraspDensityServer(CellNode):
         )
         self.create_service(GraspDensityFit, "~/fit", guarded(self, self._on_fit))
         self.create_service(Trigger, "~/status", guarded(self, self._on_status))
+
+    def apply_runtime_config(self, old: GraspDensityServerConfig,
+                             new: GraspDensityServerConfig) -> None:
+        """`ros2 param set` of a request limit: the next request is checked against it."""
+        for density in self.densities.values():
+            density.max_samples = new.max_samples
+            density.max_queries = new.max_queries
 
     # ------------------------------------------------------------------ helpers
     def _hold(self, name: str, density: SE3Density, source: str) -> None:

@@ -64,7 +64,7 @@ class PoseEstimatorNodeConfig:
     capture_timeout_s: float = param(10.0, "longest wait for the cameras (wall s)")
     max_cloud_points: int = param(
         400_000, "most points of a cloud, given or captured, an estimate takes (bounds its cost; "
-        "four 320 x 240 views fuse to at most 307 200)")
+        "four 320 x 240 views fuse to at most 307 200)", runtime=True)
     camera_positions_m: list[float] = param(
         [], "camera centres x, y, z, ... in frame_id: enables visibility-aware in-hand refinement"
     )
@@ -160,6 +160,11 @@ class PoseEstimatorNode(CellNode):
             raise RuntimeError(f"capture failed: {answer.message}")
         self._check_size(answer.fused.width * answer.fused.height, "captured cloud")
         return points_from_cloud(answer.fused)
+
+    def apply_runtime_config(self, old: PoseEstimatorNodeConfig,
+                             new: PoseEstimatorNodeConfig) -> None:
+        """`ros2 param set max_cloud_points`: the next estimate is checked against it (the
+        check reads `config`, which is the new one already)."""
 
     def _check_size(self, count: int, what: str) -> None:
         """ValueError (BAD_INPUT) naming the limit when a cloud has more points than it."""

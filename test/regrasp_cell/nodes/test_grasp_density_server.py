@@ -542,3 +542,26 @@ def test_parameter_file_and_bad_parameters(ros, tmp_path) -> None:
     with pytest.raises(ValueError, match="cloud_voxel_mm"):
         GraspDensityServer(context=ros.context, parameter_overrides=[
             Parameter("cloud_voxel_mm", value=4.0)])
+
+
+def test_request_limits_set_at_run_time_bound_the_next_requests(ros, tmp_path) -> None:
+    from rcl_interfaces.srv import SetParameters
+
+    two_cluster_density().save(tmp_path / "pan.npz")
+    node = server(ros, tmp_path)
+    sample = client(ros, GraspDensitySample, "sample")
+    setter = ros.node("ros2_param").create_client(
+        SetParameters, "/grasp_density_server/set_parameters")
+
+    def set_limit(name: str, value: int) -> bool:
+        [done] = ros.call(setter, SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()])).results
+        return done.successful
+
+    asked = GraspDensitySample.Request(object="pan", n=50, object_pose=object_pose())
+    assert ros.call(sample, asked).success
+    assert set_limit("max_samples", 49) and node.densities["pan"].max_samples == 49
+    answer = ros.call(sample, asked)
+    assert not answer.success and answer.message.startswith("n:") and "49" in answer.message
+    assert not set_limit("max_samples", 0)
+    assert node.config.max_samples == 49 and node.densities["pan"].max_samples == 49

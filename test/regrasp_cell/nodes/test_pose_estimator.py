@@ -183,3 +183,24 @@ def test_bad_parameters_stop_the_node(ros) -> None:
             context=ros.context,
             parameter_overrides=[Parameter("camera_positions_m", value=[1.0, 2.0])],
         )
+
+
+def test_max_cloud_points_set_at_run_time_bounds_the_next_estimate(ros) -> None:
+    from rcl_interfaces.srv import SetParameters
+
+    scan = cube_on_table_scan(np.random.default_rng(3))
+    estimator(ros)
+    cloud = cloud_from_points(scan.points, "world", stamp_from_ns(1))
+    client = ros.node("asker").create_client(EstimatePose, "/pose_estimator/estimate")
+    assert ros.call(client, EstimatePose.Request(object="cube", cloud=cloud)).success
+    setter = ros.node("ros2_param").create_client(SetParameters, "/pose_estimator/set_parameters")
+    limit = len(scan.points) - 1
+    [done] = ros.call(setter, SetParameters.Request(parameters=[
+        Parameter("max_cloud_points", value=limit).to_parameter_msg()])).results
+    assert done.successful
+    answer = ros.call(client, EstimatePose.Request(object="cube", cloud=cloud))
+    assert not answer.success and answer.failure == EstimatePose.Response.BAD_INPUT
+    assert f"max_cloud_points {limit}" in answer.message
+    [bad] = ros.call(setter, SetParameters.Request(parameters=[
+        Parameter("max_cloud_points", value=0).to_parameter_msg()])).results
+    assert not bad.successful and "max_cloud_points" in bad.reason

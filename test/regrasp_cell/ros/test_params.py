@@ -171,8 +171,10 @@ def test_a_node_that_does_not_apply_runtime_parameters_refuses_them(ros) -> None
     assert node.get_parameter("verbose").value is False and not config.verbose
 
 
-def test_the_runtime_parameters_of_runner_recorder_and_sim_world() -> None:
+def test_the_runtime_parameters_of_runner_recorder_sim_world_and_servers() -> None:
     from regrasp_cell.campaign.config import CampaignConfig
+    from regrasp_cell.nodes.grasp_density_server import GraspDensityServerConfig
+    from regrasp_cell.nodes.pose_estimator import PoseEstimatorNodeConfig
     from regrasp_cell.nodes.sim_world import SimWorldConfig
 
     assert runtime_parameters(CampaignConfig) == {"status_period_s", "show_progress"}
@@ -181,6 +183,9 @@ def test_the_runtime_parameters_of_runner_recorder_and_sim_world() -> None:
         "fault_camera_drop_per_frame", "fault_gripper_ignore_per_command",
         "fault_nudge_per_trial", "fault_slow_driver_per_command",
         "fault_dropped_message_per_message"}
+    assert runtime_parameters(PoseEstimatorNodeConfig) == {"max_cloud_points"}
+    assert runtime_parameters(GraspDensityServerConfig) == {
+        "max_samples", "max_queries", "max_cloud_points"}
 
 
 def test_the_recorder_follows_a_new_close_delay(ros, tmp_path: Path) -> None:
