@@ -9,15 +9,16 @@ uses what regrasp_runner uses and `/regrasp_planner/plan` (PlanRegrasp).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
-from regrasp_cell_interfaces.msg import RegraspGoalEpisode, RegraspTrial
+from regrasp_cell_interfaces.msg import RegraspGoalEpisode
 from regrasp_cell_interfaces.srv import PlanRegrasp
 from std_msgs.msg import Header
 
 from regrasp_cell.campaign import StepFailed
-from regrasp_cell.nodes.regrasp_runner import TRIALS_TOPIC, RegraspRunner
+from regrasp_cell.nodes.regrasp_runner import RegraspRunner
 from regrasp_cell.regrasp.goal_trials import (
     GoalConfig,
     GoalEpisodeRecord,
@@ -27,22 +28,11 @@ from regrasp_cell.regrasp.goal_trials import (
     PlannerVariant,
     PlanQuery,
 )
-from regrasp_cell.ros.cell import config_dirs
+from regrasp_cell.regrasp.trials import RegraspPorts
 from regrasp_cell.ros.main import run_node
-from regrasp_cell.ros.params import declare_config
-from regrasp_cell.ros.ports import (
-    GRIPPER_TOPIC,
-    MOVE_TOPIC,
-    RosArm,
-    RosCameras,
-    RosGripper,
-    RosPoseEstimator,
-    RosTrialEvents,
-    RosWorld,
-)
 from regrasp_cell.ros.qos import EVENT_QOS
 from regrasp_cell.ros.runner_node import RunnerNode
-from regrasp_cell.sim.scene import load_scene
+from regrasp_cell.sim.scene import SceneConfig
 
 EPISODES_TOPIC = "/regrasp_goal/episodes"
 PLAN_SERVICE = "/regrasp_planner/plan"
@@ -77,30 +67,19 @@ class RegraspGoalRunner(RegraspRunner):
 
     config_type = GoalConfig
 
-    def __init__(self, **node_kwargs: Any) -> None:
-        RunnerNode.__init__(self, "regrasp_goal_runner", **node_kwargs)
-        cfg = self.config = declare_config(self, self.config_type)
-        self._records = self.create_publisher(RegraspTrial, TRIALS_TOPIC, EVENT_QOS)
+    node_name = "regrasp_goal_runner"
+    status_topic = "/regrasp_goal/status"
+
+    def trial_logic(self, config: GoalConfig, scene: SceneConfig,
+                    ports: RegraspPorts) -> GoalTrials:
+        """The regrasp cell's ports plus the planner and the episode records."""
         self._episodes = self.create_publisher(RegraspGoalEpisode, EPISODES_TOPIC, EVENT_QOS)
-        arm = RosArm(self, goal_timeout_s=cfg.service_timeout_s,
-                     answer_grace_s=cfg.state_timeout_s)
-        gripper = RosGripper(self, goal_timeout_s=cfg.service_timeout_s,
-                             result_timeout_s=cfg.gripper_timeout_s,
-                             state_timeout_s=cfg.state_timeout_s)
-        ports = GoalPorts(
-            clock=self.clock_port, arm=arm, gripper=gripper,
-            cameras=RosCameras(self, timeout_s=cfg.service_timeout_s),
-            estimator=RosPoseEstimator(self, timeout_s=cfg.service_timeout_s),
-            world=RosWorld(self, timeout_s=cfg.service_timeout_s), records=self,
-            events=RosTrialEvents(self),
-            planner=RosGoalPlanner(self, timeout_s=cfg.service_timeout_s), episodes=self)
-        self.trials = GoalTrials(cfg, load_scene(cfg.scene, config_dirs()), ports)
-        publishers = [self._records, self._episodes]
-        self.start_campaign(
-            self.trials, cfg, status_topic="/regrasp_goal/status",
-            record_publishers=publishers if cfg.wait_for_recorder_topics else [],
-            leftover_clients={f"robot_driver ({MOVE_TOPIC})": arm.client,
-                              f"gripper_driver ({GRIPPER_TOPIC})": gripper.client})
+        planner = RosGoalPlanner(self, timeout_s=config.service_timeout_s)
+        fields = {f.name: getattr(ports, f.name) for f in dataclasses.fields(ports)}
+        return GoalTrials(config, scene, GoalPorts(**fields, planner=planner, episodes=self))
+
+    def record_publishers(self) -> list[Any]:
+        return [self._records, self._episodes]
 
     def publish_episode(self, record: GoalEpisodeRecord) -> None:
         """Publish an episode's record as its RegraspGoalEpisode message."""

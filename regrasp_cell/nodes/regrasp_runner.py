@@ -40,7 +40,7 @@ from regrasp_cell.ros.ports import (
 )
 from regrasp_cell.ros.qos import EVENT_QOS
 from regrasp_cell.ros.runner_node import RunnerNode
-from regrasp_cell.sim.scene import load_scene
+from regrasp_cell.sim.scene import SceneConfig, load_scene
 
 TRIALS_TOPIC = "/regrasp/trials"
 
@@ -53,9 +53,11 @@ class RegraspRunner(RunnerNode):
     """Runs the regrasp campaign; stops its cell when the campaign has ended."""
 
     config_type = RegraspConfig
+    node_name = "regrasp_runner"
+    status_topic = "/regrasp/status"
 
     def __init__(self, **node_kwargs: Any) -> None:
-        super().__init__("regrasp_runner", **node_kwargs)
+        super().__init__(self.node_name, **node_kwargs)
         cfg = self.config = declare_config(self, self.config_type)
         self._records = self.create_publisher(RegraspTrial, TRIALS_TOPIC, EVENT_QOS)
         arm = RosArm(self, goal_timeout_s=cfg.service_timeout_s,
@@ -69,12 +71,21 @@ class RegraspRunner(RunnerNode):
             estimator=RosPoseEstimator(self, timeout_s=cfg.service_timeout_s),
             world=RosWorld(self, timeout_s=cfg.service_timeout_s), records=self,
             events=RosTrialEvents(self))
-        self.trials = RegraspTrials(cfg, load_scene(cfg.scene, config_dirs()), ports)
+        self.trials = self.trial_logic(cfg, load_scene(cfg.scene, config_dirs()), ports)
         self.start_campaign(
-            self.trials, cfg, status_topic="/regrasp/status",
-            record_publishers=[self._records] if cfg.wait_for_recorder_topics else [],
+            self.trials, cfg, status_topic=self.status_topic,
+            record_publishers=self.record_publishers() if cfg.wait_for_recorder_topics else [],
             leftover_clients={f"robot_driver ({MOVE_TOPIC})": arm.client,
                               f"gripper_driver ({GRIPPER_TOPIC})": gripper.client})
+
+    def trial_logic(self, config: RegraspConfig, scene: SceneConfig,
+                    ports: RegraspPorts) -> RegraspTrials:
+        """The cell's trial logic over its ports (a cell built on this runner adds its own)."""
+        return RegraspTrials(config, scene, ports)
+
+    def record_publishers(self) -> list[Any]:
+        """The record topics the recorder must subscribe to before the campaign starts."""
+        return [self._records]
 
     def publish(self, record: RegraspTrialRecord) -> None:
         """Publish a trial's record as its RegraspTrial message."""
