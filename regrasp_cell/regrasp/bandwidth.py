@@ -30,6 +30,30 @@ from .kernels import (
     sqdist,
     total_dim,
 )
+from .pairsum import PairSums, query_subset
+
+DENSE = "dense"
+PAIRS = "pairs"
+ENGINES = (DENSE, PAIRS)
+"""How an objective sums over pairs: DENSE keeps one N x N matrix per kernel group (the
+reference), PAIRS streams them (pairsum, O(N) memory)."""
+
+
+def check_engine(engine: str) -> str:
+    if engine not in ENGINES:
+        raise ValueError(f"engine: expected one of {ENGINES}, got {engine!r}")
+    return engine
+
+
+def check_query_rows(query_rows: int | None) -> int | None:
+    if query_rows is not None and int(query_rows) < 2:
+        raise ValueError(f"query_rows: expected None or at least 2, got {query_rows}")
+    return None if query_rows is None else int(query_rows)
+
+
+def _dense_scores_all(rows: np.ndarray, n: int) -> None:
+    if rows.size != n:
+        raise ValueError(f"query_rows: the {DENSE} engine scores all {n} rows, got {rows.size}")
 
 
 def _pair_matrices(groups: Sequence[KernelGroup], X: np.ndarray) -> list[np.ndarray]:
@@ -42,20 +66,40 @@ class LooLikelihood:
 
     NLL(h) = -(1/N) sum_j log( (1/(N-1)) sum_{k != j} prod_g K_{h_g}(X_j, X_k) ).
     statsmodels' KDEMultivariate.loo_likelihood(bw, np.log) equals N * NLL - N log(N - 1).
+    engine: DENSE or PAIRS (ENGINES).  query_rows (PAIRS only): above this many samples the
+    mean runs over a seeded subset of that many rows j, every sample staying a kernel centre
+    (exact at or below it).
     """
 
-    def __init__(self, groups: Sequence[KernelGroup], X: np.ndarray, *, block_rows: int = 512):
+    def __init__(self, groups: Sequence[KernelGroup], X: np.ndarray, *, block_rows: int = 512,
+                 engine: str = PAIRS, query_rows: int | None = None, seed: int = 0):
         self.groups = tuple(groups)
         self.n = X.shape[0]
         if self.n < 2:
             raise ValueError(f"X: leave-one-out needs at least 2 samples, got {self.n}")
-        self.D = _pair_matrices(self.groups, X)
+        self.engine = check_engine(engine)
         self.block_rows = int(block_rows)
         self.nfev = 0
+        self.rows = query_subset(self.n, check_query_rows(query_rows), seed)
+        if self.engine == PAIRS:
+            self.pairs = PairSums(self.groups, X[self.rows], X, exclude=self.rows)
+        else:
+            _dense_scores_all(self.rows, self.n)
+            self.D = _pair_matrices(self.groups, X)
 
     def __call__(self, u: np.ndarray, with_grad: bool = True):
         self.nfev += 1
         h = np.exp(np.asarray(u, dtype=np.float64))
+        if self.engine == DENSE:
+            return self._dense(h, with_grad)
+        norms = [log_norm(g, hg) for g, hg in zip(self.groups, h, strict=True)]
+        log_sum, mean_d = self.pairs.log_sums(h, with_grad)
+        nll = -(float(np.mean(log_sum)) - math.log(self.n - 1) - sum(v for v, _ in norms))
+        if not with_grad:
+            return nll
+        return nll, -mean_d.mean(axis=0) / (h * h) + np.array([d for _, d in norms])
+
+    def _dense(self, h: np.ndarray, with_grad: bool):
         inv = 1.0 / (2.0 * h * h)
         norms = [log_norm(g, hg) for g, hg in zip(self.groups, h, strict=True)]
         n = self.n
@@ -88,27 +132,51 @@ class ConditionalLooLikelihood:
     """Mean negative log leave-one-out conditional density of Y given X (cv_ml objective).
 
     statsmodels' KDEMultivariateConditional.loo_likelihood(bw, np.log) equals N * value.
-    u = log h for y_groups then x_groups.  Rows are processed in blocks (bounded memory).
+    u = log h for y_groups then x_groups.  engine and query_rows as in LooLikelihood.
     """
 
     def __init__(self, y_groups: Sequence[KernelGroup], x_groups: Sequence[KernelGroup],
-                 Y: np.ndarray, X: np.ndarray, *, block_rows: int = 512):
+                 Y: np.ndarray, X: np.ndarray, *, block_rows: int = 512, engine: str = PAIRS,
+                 query_rows: int | None = None, seed: int = 0):
         self.y_groups, self.x_groups = tuple(y_groups), tuple(x_groups)
         self.n = X.shape[0]
         if self.n < 2:
             raise ValueError(f"X: leave-one-out needs at least 2 samples, got {self.n}")
-        self.Dy = _pair_matrices(self.y_groups, Y)
-        self.Dx = _pair_matrices(self.x_groups, X)
+        self.engine = check_engine(engine)
         self.block_rows = int(block_rows)
         self.nfev = 0
+        rows = query_subset(self.n, check_query_rows(query_rows), seed)
+        if self.engine == PAIRS:
+            YX = np.hstack([Y, X])
+            self.pairs_x = PairSums(self.x_groups, X[rows], X, exclude=rows)
+            self.pairs_yx = PairSums(self.y_groups + self.x_groups, YX[rows], YX, exclude=rows)
+        else:
+            _dense_scores_all(rows, self.n)
+            self.Dy = _pair_matrices(self.y_groups, Y)
+            self.Dx = _pair_matrices(self.x_groups, X)
 
     def __call__(self, u: np.ndarray, with_grad: bool = True):
         self.nfev += 1
         h = np.exp(np.asarray(u, dtype=np.float64))
         ny = len(self.y_groups)
+        ynorm = [log_norm(g, hg) for g, hg in zip(self.y_groups, h[:ny], strict=True)]
+        if self.engine == DENSE:
+            return self._dense(h, ynorm, with_grad)
+        lx, mx = self.pairs_x.log_sums(h[ny:], with_grad)
+        lyx, myx = self.pairs_yx.log_sums(h, with_grad)
+        val = -(float(np.mean(lyx - lx)) - sum(v for v, _ in ynorm))
+        if not with_grad:
+            return val
+        md = myx.mean(axis=0)
+        md[ny:] -= mx.mean(axis=0)
+        grad = -md / (h * h)
+        grad[:ny] += np.array([d for _, d in ynorm])
+        return val, grad
+
+    def _dense(self, h: np.ndarray, ynorm: list, with_grad: bool):
+        ny = len(self.y_groups)
         hy, hx = h[:ny], h[ny:]
         n = self.n
-        ynorm = [log_norm(g, hg) for g, hg in zip(self.y_groups, hy, strict=True)]
         total = 0.0
         grad = np.zeros(len(h))
         for start in range(0, n, self.block_rows):
@@ -154,15 +222,24 @@ class ConditionalLSCV:
     The quadratic term sum_l w_l^T C w_l = <C, W^T W> needs one SYRK (half a GEMM); the
     x-gradient one GEMM W C, done in row blocks.  Full N x N arrays held per evaluation: W, C,
     W^T W (and dC/dlog h with gradients); everything else is row-blocked.
+    engine PAIRS holds no N x N array: per block of block_rows rows l it computes W_l and
+    W_l C from the coordinates, C in column blocks (memory O(block_rows x N), time O(N^3 /
+    block_rows) special-function evaluations: exact, for the subsample a large fit searches on).
     u = log h for y_groups then x_groups.
     """
 
     def __init__(self, y_groups: Sequence[KernelGroup], x_groups: Sequence[KernelGroup],
-                 Y: np.ndarray, X: np.ndarray, *, block_rows: int = 512):
+                 Y: np.ndarray, X: np.ndarray, *, block_rows: int = 512, engine: str = PAIRS):
         self.y_groups, self.x_groups = tuple(y_groups), tuple(x_groups)
         self.n = X.shape[0]
         if self.n < 3:
             raise ValueError(f"X: least-squares CV needs at least 3 samples, got {self.n}")
+        self.engine = check_engine(engine)
+        self.block_rows = int(block_rows)
+        self.nfev = 0
+        if self.engine == PAIRS:
+            self.Y, self.X = np.asarray(Y, dtype=np.float64), np.asarray(X, dtype=np.float64)
+            return
         self.Dy = _pair_matrices(self.y_groups, Y)
         self.Dx = _pair_matrices(self.x_groups, X)
         # C is symmetric: its special functions (i0e, i1e) are evaluated on the upper triangle
@@ -176,8 +253,6 @@ class ConditionalLSCV:
             self.Cparts.append({"lin": full["lin"][iu, ju],
                                 "ang": [(rho, cc[iu, ju]) for rho, cc in full["ang"]]})
             del full
-        self.block_rows = int(block_rows)
-        self.nfev = 0
 
     def weights(self, hx: np.ndarray) -> np.ndarray:
         """Leave-one-out conditioning weights w_li (rows sum to 1, zero diagonal)."""
@@ -194,6 +269,8 @@ class ConditionalLSCV:
     def __call__(self, u: np.ndarray, with_grad: bool = True):
         self.nfev += 1
         h = np.exp(np.asarray(u, dtype=np.float64))
+        if self.engine == PAIRS:
+            return self._blocked(h, with_grad)
         ny = len(self.y_groups)
         hy, hx = h[:ny], h[ny:]
         n = self.n
@@ -244,6 +321,67 @@ class ConditionalLSCV:
             k_rows = K.sum(axis=1)
             for gi, (Dg, hg) in enumerate(zip(self.Dx, hx, strict=True)):
                 G = Dg[sl] / (hg * hg)
+                gbar = (Wb * G).sum(axis=1)
+                dq = 2.0 * (float(np.sum(PW * G)) - float(gbar @ pw_rows))
+                db = float(np.sum(K * G)) - float(gbar @ k_rows)
+                grad[ny + gi] += dq - 2.0 * db
+        val = (quad - 2.0 * bsum) / n
+        if not with_grad:
+            return val
+        return val, grad / n
+
+    def _blocked(self, h: np.ndarray, with_grad: bool):
+        ny = len(self.y_groups)
+        hy, hx = h[:ny], h[ny:]
+        n, Y, X = self.n, self.Y, self.X
+        ysl, xsl = column_slices(self.y_groups), column_slices(self.x_groups)
+        ynorm = [log_norm(g, hg) for g, hg in zip(self.y_groups, hy, strict=True)]
+        lnorm = sum(v for v, _ in ynorm)
+        quad = bsum = 0.0
+        grad = np.zeros(len(h))
+        for start in range(0, n, self.block_rows):
+            rows = np.arange(start, min(start + self.block_rows, n))
+            Gx = [sqdist(g, X[rows, sl], X[:, sl]) / (hg * hg)
+                  for g, sl, hg in zip(self.x_groups, xsl, hx, strict=True)]
+            E = -0.5 * sum(Gx)
+            E[np.arange(rows.size), rows] = -np.inf
+            E -= E.max(axis=1, keepdims=True)
+            Wb = np.exp(E)
+            Wb /= Wb.sum(axis=1, keepdims=True)
+            WC = np.empty_like(Wb)
+            for cstart in range(0, n, self.block_rows):
+                cols = slice(cstart, min(cstart + self.block_rows, n))
+                logc = np.zeros((n, cols.stop - cstart))
+                dlogc = []
+                for g, sl, hg in zip(self.y_groups, ysl, hy, strict=True):
+                    lc, dlc = log_conv_from_parts(g, conv_parts(g, Y[:, sl], Y[cols, sl]), hg,
+                                                  with_grad=with_grad)
+                    logc += lc
+                    dlogc.append(dlc)
+                Cb = np.exp(logc)
+                WC[:, cols] = Wb @ Cb
+                if with_grad:
+                    for gi, dlc in enumerate(dlogc):
+                        dlc *= Cb
+                        grad[gi] += float(np.sum((Wb @ dlc) * Wb[:, cols]))
+            PW = WC
+            PW *= Wb
+            quad += float(PW.sum())
+            Dy = [sqdist(g, Y[rows, sl], Y[:, sl]) for g, sl in zip(self.y_groups, ysl,
+                                                                    strict=True)]
+            K = np.full((rows.size, n), -lnorm)
+            for Dg, hg in zip(Dy, hy, strict=True):
+                K -= Dg / (2.0 * hg * hg)
+            np.exp(K, out=K)
+            K *= Wb
+            k_total = float(K.sum())
+            bsum += k_total
+            if not with_grad:
+                continue
+            for gi, (Dg, hg) in enumerate(zip(Dy, hy, strict=True)):
+                grad[gi] -= 2.0 * (float(np.sum(K * Dg)) / (hg * hg) - ynorm[gi][1] * k_total)
+            pw_rows, k_rows = PW.sum(axis=1), K.sum(axis=1)
+            for gi, G in enumerate(Gx):
                 gbar = (Wb * G).sum(axis=1)
                 dq = 2.0 * (float(np.sum(PW * G)) - float(gbar @ pw_rows))
                 db = float(np.sum(K * G)) - float(gbar @ k_rows)
@@ -310,11 +448,13 @@ class LooPosteriorLogLoss:
     probabilities themselves.
 
     u = log h: shared=True one bandwidth per group for both classes (len G), else the
-    not-grasped class's G then the grasped class's G (len 2 G).
+    not-grasped class's G then the grasped class's G (len 2 G).  engine and query_rows as in
+    LooLikelihood (the subset's rows j are scored against every trial of both classes).
     """
 
     def __init__(self, groups: Sequence[KernelGroup], X: np.ndarray, y: np.ndarray, *,
-                 shared: bool = False, block_rows: int = 512):
+                 shared: bool = False, block_rows: int = 512, engine: str = PAIRS,
+                 query_rows: int | None = None, seed: int = 0):
         self.groups = tuple(groups)
         y = np.asarray(y, dtype=bool)
         self.n = X.shape[0]
@@ -327,13 +467,39 @@ class LooPosteriorLogLoss:
         self.y = y
         self.shared = bool(shared)
         self.cols = [np.flatnonzero(~y), np.flatnonzero(y)]
+        self.engine = check_engine(engine)
+        self.block_rows = int(block_rows)
+        self.nfev = 0
+        self.rows = query_subset(self.n, check_query_rows(query_rows), seed)
+        if self.engine == PAIRS:
+            self.pairs = []
+            for k, cols in enumerate(self.cols):
+                own = self.y[self.rows] == bool(k)
+                exclude = np.full(self.rows.size, -1)
+                exclude[own] = np.searchsorted(cols, self.rows[own])
+                self.pairs.append(PairSums(self.groups, X[self.rows], X[cols], exclude))
+            return
+        _dense_scores_all(self.rows, self.n)
         # per class: its columns of every group's pair matrix, (G, N, N_k) contiguous, so an
         # evaluation reads each once (no column gather per call)
         self.D = [np.stack([sqdist(g, X[:, sl], X[cols][:, sl]) for g, sl in
                             zip(self.groups, column_slices(self.groups), strict=True)])
                   for cols in self.cols]
-        self.block_rows = int(block_rows)
-        self.nfev = 0
+
+    def _pair_log_density(self, k: int, h: np.ndarray, with_grad: bool):
+        """LOO log P(X_j | pi_k) for the scored rows, and d/d log h_kg (rows x G)."""
+        own = self.y[self.rows] == bool(k)
+        norms = [log_norm(g, hg) for g, hg in zip(self.groups, h, strict=True)]
+        log_sum, mean_d = self.pairs[k].log_sums(h, with_grad)
+        L = log_sum - np.log(self.counts[k] - own) - sum(v for v, _ in norms)
+        if not with_grad:
+            return L, None
+        return L, mean_d / (h * h) - np.array([d for _, d in norms])
+
+    def _dense_block(self, hk: list[np.ndarray], start: int, with_grad: bool):
+        stop = min(start + self.block_rows, self.n)
+        return (np.arange(start, stop), self._class_log_density(0, hk[0], start, stop, with_grad),
+                self._class_log_density(1, hk[1], start, stop, with_grad))
 
     def _class_log_density(self, k: int, h: np.ndarray, start: int, stop: int,
                            with_grad: bool):
@@ -369,19 +535,22 @@ class LooPosteriorLogLoss:
         lp = np.log(self.counts / self.counts.sum())
         total = 0.0
         g0, g1 = np.zeros(G), np.zeros(G)
-        for start in range(0, self.n, self.block_rows):
-            stop = min(start + self.block_rows, self.n)
-            L0, d0 = self._class_log_density(0, hk[0], start, stop, with_grad)
-            L1, d1 = self._class_log_density(1, hk[1], start, stop, with_grad)
+        if self.engine == PAIRS:
+            blocks = [(self.rows, self._pair_log_density(0, hk[0], with_grad),
+                       self._pair_log_density(1, hk[1], with_grad))]
+        else:
+            blocks = (self._dense_block(hk, start, with_grad)
+                      for start in range(0, self.n, self.block_rows))
+        for rows, (L0, d0), (L1, d1) in blocks:
             f = (L1 + lp[1]) - (L0 + lp[0])
-            sign = np.where(self.y[start:stop], 1.0, -1.0)
+            sign = np.where(self.y[rows], 1.0, -1.0)
             total += float(np.sum(np.logaddexp(0.0, -sign * f)))
             if with_grad:
-                r = expit(f) - self.y[start:stop]          # d loss_j / d f_j
+                r = expit(f) - self.y[rows]          # d loss_j / d f_j
                 g1 += r @ d1
                 g0 -= r @ d0
-        val = total / self.n
+        val = total / self.rows.size
         if not with_grad:
             return val
         grad = (g0 + g1) if self.shared else np.concatenate([g0, g1])
-        return val, grad / self.n
+        return val, grad / self.rows.size
