@@ -8,6 +8,15 @@ on regrasp-shaped synthetic data.
   .venv/bin/python bench/regrasp_fit.py --n 2642     # full: statsmodels' searches take ~20 min
                                                      # each at N = 2642 (use --n 1000 for ~4 min)
 
+  .venv/bin/python bench/regrasp_fit.py --scale [--quick]   # issue 21: fleet-scale fits
+
+--scale fits RegraspModels (the cell's default options, as ~/fit uses them) on 1k ... 100k
+synthetic in-hand trials, each fit in its own process: fit_time_s_<n> and fit_peak_rss_mb_<n>
+(wall s and peak RSS; ours beside the dense reference, the exact search over every trial with
+N x N pair matrices, where that fits), fit_growth_exponent (least-squares slope of log time over
+log N above 10 000 trials) and objective_rel_diff_vs_dense (every CV objective and gradient,
+streamed vs dense, at a few N <= 8000).  --quick: 1k and 4k, the dense reference at 1k.
+
 Figures (one JSON line each): classifier_fit_time_s, conditional_fit_time_s (our whole search
 with the paper's kernels vs statsmodels' cv_ml search on the same data), objective_eval_ms and
 objective_eval_vs_dense_numpy (per objective: classifier cv_ml, conditional cv_ml, conditional
@@ -25,6 +34,8 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 import argparse
 import json
 import math
+import resource
+import subprocess
 import sys
 import time
 import warnings
@@ -101,12 +112,141 @@ def line(figure, ours, anchor, unit, ratio, **extra):
     print(json.dumps(d), flush=True)
 
 
+SCALE_SIZES = {False: (1000, 4000, 16_000, 64_000, 100_000), True: (1000, 4000)}
+DENSE_MAX = {False: 4000, True: 1000}
+"""Largest fit of the dense reference: 648 s and 5.5 GB at 8000 trials (issue 21), too much
+for the shared machine."""
+EXACTNESS_SIZES = {False: {"classifier": (2000, 8000), "conditional": (1000, 3000)},
+                   True: {"classifier": (1500,), "conditional": (600,)}}
+"""N of the streamed-vs-dense objective checks; the dense LSCV holds ~10 N^2 arrays."""
+GROWTH_ABOVE = 10_000
+
+
+def one_fit(n: int, reference: bool, seed: int) -> dict:
+    """Fit RegraspModels on n synthetic in-hand trials in this process; wall s, peak RSS MB."""
+    from regrasp_cell.regrasp.bandwidth import DENSE
+    from regrasp_cell.regrasp.dataset import RegraspDataset
+    from regrasp_cell.regrasp.models import RegraspModels
+
+    data = make_regrasp_data(n, seed=seed)
+    dataset = RegraspDataset(
+        condition=np.zeros(n, dtype=int), s=data.s, a=data.a, grasped=data.grasped,
+        s_next=data.s_next, s_next_valid=data.grasped.copy(), s_true=data.s,
+        s_next_true=data.s_next, s_next_true_valid=data.grasped.copy(),
+        trial_id=np.arange(n), campaign=["bench"] * n, outcome=[""] * n)
+    options = {"engine": DENSE, "large_fits": False} if reference else {}
+    started = time.perf_counter()
+    models = RegraspModels(seed=seed, **options).fit(dataset)
+    wall = time.perf_counter() - started
+    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return {"n": n, "wall_s": wall, "peak_rss_mb": rss_mb,
+            "classifier_bandwidths_mm": np.ravel(models.in_hand.bandwidth_).tolist(),
+            "conditional_bandwidths_mm": models.conditional.bandwidth_.tolist()}
+
+
+def fit_in_child(n: int, reference: bool, seed: int) -> dict:
+    cmd = [sys.executable, __file__, "--one", str(n), "--seed", str(seed)]
+    if reference:
+        cmd.append("--reference")
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def rel_diff(a, b) -> float:
+    a, b = np.atleast_1d(a), np.atleast_1d(b)
+    return float(np.max(np.abs(a - b)) / max(float(np.max(np.abs(b))), 1e-300))
+
+
+def objective_rel_diffs(sizes: dict, seed: int) -> list[dict]:
+    """Streamed vs dense value and gradient of every CV objective, the cell's kernels."""
+    from regrasp_cell.regrasp.bandwidth import DENSE, PAIRS, LooPosteriorLogLoss
+    from regrasp_cell.regrasp.kernels import per_coordinate
+
+    out = []
+    paper = (state_group(), action_group())
+    yg, xg = (state_group(),), paper
+    h_coord = np.log(np.array([1487.0, 1.9, 2.1, 2.6, 16.0, 737.0, 56.0, 1.3, 2.2, 2.8, 19.0,
+                               26.7]))
+    for n in sizes["classifier"]:
+        d = make_regrasp_data(n, seed=seed)
+        X = np.hstack([d.s, d.a])
+        cases = [("posterior_per_coordinate", lambda e, X=X, d=d: LooPosteriorLogLoss(
+                     per_coordinate(paper), X, d.grasped, engine=e), h_coord),
+                 ("class_likelihood", lambda e, X=X, d=d: LooLikelihood(
+                     paper, X[d.grasped], engine=e), np.log([2.5, 6.0]))]
+        out += [_compare(name, n, make, u, DENSE, PAIRS) for name, make, u in cases]
+    for n in sizes["conditional"]:
+        d = make_regrasp_data(2 * n, seed=seed)
+        g = d.grasped
+        X, Y = np.hstack([d.s, d.a])[g][:n], d.s_next[g][:n]
+        u = np.log([3.0, 4.2, 2.9])
+        cases = [("conditional_lscv", lambda e, X=X, Y=Y: ConditionalLSCV(
+                     yg, xg, Y, X, engine=e, block_rows=1024), u),
+                 ("conditional_loo_likelihood", lambda e, X=X, Y=Y: ConditionalLooLikelihood(
+                     yg, xg, Y, X, engine=e), u)]
+        out += [_compare(name, X.shape[0], make, u, DENSE, PAIRS) for name, make, u in cases]
+    return out
+
+
+def _compare(name, n, make, u, dense, pairs) -> dict:
+    t0 = time.perf_counter()
+    vd, gd = make(dense)(u)
+    t_dense = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    vp, gp = make(pairs)(u)
+    t_pairs = time.perf_counter() - t0
+    return {"objective": name, "n": n, "value": rel_diff(vp, vd), "gradient": rel_diff(gp, gd),
+            "dense_s": t_dense, "ours_s": t_pairs}
+
+
+def scale(args) -> None:
+    load = os.getloadavg()
+    print(f"load average at start: {load}", file=sys.stderr)
+    diffs = objective_rel_diffs(EXACTNESS_SIZES[args.quick], args.seed)
+    worst = max(max(d["value"], d["gradient"]) for d in diffs)
+    line("objective_rel_diff_vs_dense", worst, 1e-6, "relative", None, per_objective=diffs,
+         anchor_name="issue 21 bound")
+    times = {}
+    for n in SCALE_SIZES[args.quick]:
+        ours = fit_in_child(n, False, args.seed)
+        ref = fit_in_child(n, True, args.seed) if n <= DENSE_MAX[args.quick] else None
+        times[n] = ours["wall_s"]
+        tag = f"{n // 1000}k"
+        extra = {"n": n, "load_average": os.getloadavg()[0],
+                 "classifier_bandwidths_mm": ours["classifier_bandwidths_mm"],
+                 "conditional_bandwidths_mm": ours["conditional_bandwidths_mm"]}
+        if ref is not None:
+            extra["reference_classifier_bandwidths_mm"] = ref["classifier_bandwidths_mm"]
+            extra["reference_conditional_bandwidths_mm"] = ref["conditional_bandwidths_mm"]
+        line(f"fit_time_s_{tag}", ours["wall_s"], None if ref is None else ref["wall_s"], "s",
+             None if ref is None else ref["wall_s"] / ours["wall_s"],
+             anchor_name="dense reference (exact search, N x N matrices)", **extra)
+        line(f"fit_peak_rss_mb_{tag}", ours["peak_rss_mb"],
+             None if ref is None else ref["peak_rss_mb"], "MB",
+             None if ref is None else ref["peak_rss_mb"] / ours["peak_rss_mb"], n=n,
+             anchor_name="dense reference")
+    big = sorted(n for n in times if n > GROWTH_ABOVE)
+    if len(big) >= 2:
+        slope = float(np.polyfit(np.log(big), np.log([times[n] for n in big]), 1)[0])
+        line("fit_growth_exponent", slope, 1.3, "exponent", None, sizes=big,
+             anchor_name="issue 21 target (at most)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="small N, under a minute")
     ap.add_argument("--n", type=int, default=2642, help="full mode: trials for the searches")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scale", action="store_true", help="issue 21: fits of 1k ... 100k trials")
+    ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--reference", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.one is not None:
+        print(json.dumps(one_fit(args.one, args.reference, args.seed)))
+        return
+    if args.scale:
+        scale(args)
+        return
     n_fit = 240 if args.quick else args.n
     n_eval = 1000 if args.quick else max(args.n, 1000)
     n_ls_sm = 150 if args.quick else 400

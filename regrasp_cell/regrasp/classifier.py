@@ -32,8 +32,10 @@ import numpy as np
 from scipy.special import expit, logsumexp
 
 from .bandwidth import (
+    PAIRS,
     LooLikelihood,
     LooPosteriorLogLoss,
+    check_engine,
     minimize_bandwidth,
     start_bandwidths,
 )
@@ -72,6 +74,12 @@ class KDEBayesClassifier:
     criterion: "likelihood" (the paper's, III.B: each class density's LOO likelihood) or
         "posterior" (LOO log-loss of P(grasped | s, a), started from the paper's bandwidths;
         shared_bandwidth applies to both).
+    engine: how the CV objectives sum over pairs (bandwidth.ENGINES; "pairs" streams them in
+        O(N) memory, "dense" is the N x N reference).
+    warm_start_n, query_rows: above warm_start_n trials the search runs exactly on a seeded
+        stratified subsample of warm_start_n trials; its bandwidths, scaled by
+        (warm_start_n / N)^(1/(4+d)), start one search over all N trials as kernel centres
+        whose CV mean is over query_rows seeded rows (the fit's time then grows like N).
     """
 
     CRITERIA = ("likelihood", "posterior")
@@ -84,7 +92,8 @@ class KDEBayesClassifier:
                  per_coordinate: bool = False, shared_bandwidth: bool = False,
                  bandwidth: Sequence[float] | None = None,
                  criterion: str = "likelihood", block_rows: int = 512,
-                 max_iter: int = 100) -> None:
+                 max_iter: int = 100, engine: str = PAIRS, warm_start_n: int | None = 4000,
+                 query_rows: int = 2000, seed: int = 0) -> None:
         if criterion not in self.CRITERIA:
             raise ValueError(f"criterion: expected one of {self.CRITERIA}, got {criterion!r}")
         if plain_gaussian and per_coordinate:
@@ -100,6 +109,10 @@ class KDEBayesClassifier:
         self.bandwidth = bandwidth
         self.block_rows = block_rows
         self.max_iter = max_iter
+        self.engine = engine
+        self.warm_start_n = warm_start_n
+        self.query_rows = query_rows
+        self.seed = seed
 
     # -- configuration -------------------------------------------------------------------------
     def _blocks(self) -> tuple[KernelGroup, KernelGroup]:
@@ -133,9 +146,15 @@ class KDEBayesClassifier:
             raise FitError(f"fit: need at least {self.MIN_CLASS_TRIALS} samples of each class, "
                            f"got counts "
                            f"(not grasped, grasped) = {tuple(int(c) for c in counts)}")
+        check_engine(self.engine)
         Xc = [X[~y], X[y]]
         G = len(groups)
+        large = (self.bandwidth is None and self.warm_start_n is not None
+                 and X.shape[0] > self.warm_start_n)
+        opts = {"block_rows": self.block_rows, "engine": self.engine, "seed": self.seed,
+                "query_rows": self.query_rows if large else None}
         info = {"nfev": [0, 0], "objective": [math.nan, math.nan], "success": [True, True]}
+        posterior = None
         if self.bandwidth is not None:
             bw = np.asarray(self.bandwidth, dtype=np.float64)
             if bw.shape == (G,):
@@ -143,45 +162,33 @@ class KDEBayesClassifier:
             if bw.shape != (2, G) or not np.all(np.isfinite(bw)) or np.any(bw <= 0):
                 raise ValueError(f"bandwidth: expected {G} (or 2 x {G}) positive values, "
                                  f"got {np.asarray(self.bandwidth).tolist()}")
-            objs = [LooLikelihood(groups, Xi, block_rows=self.block_rows) for Xi in Xc]
-            info["objective"] = [float(o(np.log(b), False)) for o, b in zip(objs, bw,
-                                                                             strict=True)]
+        elif large:
+            bw, posterior = self._fit_large(groups, X, y, Xc, opts, info)
         elif self.shared_bandwidth:
-            objs = [LooLikelihood(groups, Xi, block_rows=self.block_rows) for Xi in Xc]
-            w = counts / counts.sum()
-
-            def joint(u, with_grad=True):
-                parts = [o(u, with_grad) for o in objs]
-                if not with_grad:
-                    return float(sum(wi * p for wi, p in zip(w, parts, strict=True)))
-                return (float(sum(wi * p[0] for wi, p in zip(w, parts, strict=True))),
-                        sum(wi * p[1] for wi, p in zip(w, parts, strict=True)))
-
+            joint, objs = self._joint_likelihood(groups, Xc, counts, opts)
             res = minimize_bandwidth(joint, start_bandwidths(groups, X), max_iter=self.max_iter)
             bw = np.vstack([res.bandwidth, res.bandwidth])
             info["nfev"] = [objs[0].nfev, objs[1].nfev]
-            info["objective"] = [float(o(np.log(res.bandwidth), False)) for o in objs]
             info["success"] = [res.success, res.success]
         else:
             bws = []
             for k, Xi in enumerate(Xc):
-                obj = LooLikelihood(groups, Xi, block_rows=self.block_rows)
-                res = minimize_bandwidth(obj, start_bandwidths(groups, Xi),
-                                         max_iter=self.max_iter)
+                res = minimize_bandwidth(LooLikelihood(groups, Xi, **opts),
+                                         start_bandwidths(groups, Xi), max_iter=self.max_iter)
                 bws.append(res.bandwidth)
                 info["nfev"][k] = res.nfev
-                info["objective"][k] = res.objective
                 info["success"][k] = res.success
             bw = np.vstack(bws)
+        if self.criterion == "posterior" and self.bandwidth is None and not large:
+            bw, posterior = self._fit_posterior(groups, X, y, bw, opts)
         self.posterior_log_loss_ = math.nan
-        if self.criterion == "posterior" and self.bandwidth is None:
-            bw, info["posterior"] = self._fit_posterior(groups, X, y, bw)
-            self.posterior_log_loss_ = info["posterior"].objective
-            info["nfev"] = [n + info["posterior"].nfev for n in info["nfev"]]
-            info["success"] = [ok and info["posterior"].success for ok in info["success"]]
-            # cv_nll_ stays the class-density LOO NLL, at the bandwidths actually used
-            info["objective"] = [float(LooLikelihood(groups, Xi, block_rows=self.block_rows)(
-                np.log(b), False)) for Xi, b in zip(Xc, bw, strict=True)]
+        if posterior is not None:
+            self.posterior_log_loss_ = posterior.objective
+            info["nfev"] = [n + posterior.nfev for n in info["nfev"]]
+            info["success"] = [ok and posterior.success for ok in info["success"]]
+        # cv_nll_: the class-density LOO NLL at the bandwidths used
+        info["objective"] = [float(LooLikelihood(groups, Xi, **opts)(np.log(b), False))
+                             for Xi, b in zip(Xc, bw, strict=True)]
         self.groups_ = groups
         self.bandwidth_ = bw
         self.X_ = [Xc[0].copy(), Xc[1].copy()]
@@ -193,11 +200,68 @@ class KDEBayesClassifier:
         self.fit_time_s_ = time.perf_counter() - t0
         return self
 
-    def _fit_posterior(self, groups, X, y, bw_likelihood):
+    @staticmethod
+    def _joint_likelihood(groups, Xc, counts, opts):
+        """Both classes' LOO NLL weighted by N_k / N, for one shared set of bandwidths, and
+        the two objectives (their nfev)."""
+        objs = [LooLikelihood(groups, Xi, **opts) for Xi in Xc]
+        w = counts / counts.sum()
+
+        def joint(u, with_grad=True):
+            parts = [o(u, with_grad) for o in objs]
+            if not with_grad:
+                return float(sum(wi * p for wi, p in zip(w, parts, strict=True)))
+            return (float(sum(wi * p[0] for wi, p in zip(w, parts, strict=True))),
+                    sum(wi * p[1] for wi, p in zip(w, parts, strict=True)))
+
+        return joint, objs
+
+    def _fit_large(self, groups, X, y, Xc, opts, info):
+        """Search on a stratified subsample of warm_start_n trials, then once over all trials
+        from its scaled bandwidths (query_rows CV rows); (bandwidths, posterior result)."""
+        rng = np.random.default_rng(self.seed)
+        n = X.shape[0]
+        take = []
+        for rows in (np.flatnonzero(~y), np.flatnonzero(y)):
+            m = min(rows.size, max(2 * self.MIN_CLASS_TRIALS,
+                                   round(self.warm_start_n * rows.size / n)))
+            take.append(rng.choice(rows, size=m, replace=False))
+        sub_rows = np.sort(np.concatenate(take))
+        dim = self._blocks()[0].dim
+        params = {k: getattr(self, k) for k in (
+            "state", "action", "rho_mm", "plain_gaussian", "per_coordinate",
+            "shared_bandwidth", "criterion", "block_rows", "max_iter", "engine", "seed")}
+        sub = KDEBayesClassifier(warm_start_n=None, **params).fit(
+            X[sub_rows, :dim], X[sub_rows, dim:], y[sub_rows])
+        h0 = sub.bandwidth_ * (sub_rows.size / n) ** (1.0 / (4.0 + X.shape[1]))
+        info["nfev"] = [int(v) for v in sub.n_evaluations_]
+        if self.criterion == "posterior":
+            obj = LooPosteriorLogLoss(groups, X, y, shared=self.shared_bandwidth, **opts)
+            res = minimize_bandwidth(obj, h0[0] if self.shared_bandwidth else h0.ravel(),
+                                     max_iter=self.max_iter)
+            h = res.bandwidth
+            return (np.vstack([h, h]) if self.shared_bandwidth
+                    else h.reshape(2, len(groups))), res
+        if self.shared_bandwidth:
+            counts = np.array([Xc[0].shape[0], Xc[1].shape[0]])
+            joint, objs = self._joint_likelihood(groups, Xc, counts, opts)
+            res = minimize_bandwidth(joint, h0[0], max_iter=self.max_iter)
+            info["nfev"] = [v + o.nfev for v, o in zip(info["nfev"], objs, strict=True)]
+            info["success"] = [res.success, res.success]
+            return np.vstack([res.bandwidth, res.bandwidth]), None
+        bws = []
+        for k, Xi in enumerate(Xc):
+            res = minimize_bandwidth(LooLikelihood(groups, Xi, **opts), h0[k],
+                                     max_iter=self.max_iter)
+            bws.append(res.bandwidth)
+            info["nfev"][k] += res.nfev
+            info["success"][k] = res.success
+        return np.vstack(bws), None
+
+    def _fit_posterior(self, groups, X, y, bw_likelihood, opts):
         """Minimise the LOO posterior log-loss from the paper's bandwidths and from the rule
         of thumb; the better of the two optima."""
-        obj = LooPosteriorLogLoss(groups, X, y, shared=self.shared_bandwidth,
-                                  block_rows=self.block_rows)
+        obj = LooPosteriorLogLoss(groups, X, y, shared=self.shared_bandwidth, **opts)
         if self.shared_bandwidth:
             starts = [bw_likelihood[0], start_bandwidths(groups, X)]
         else:
@@ -259,7 +323,9 @@ class KDEBayesClassifier:
                            "per_coordinate": self.per_coordinate,
                            "shared_bandwidth": self.shared_bandwidth,
                            "criterion": self.criterion, "block_rows": self.block_rows,
-                           "max_iter": self.max_iter,
+                           "max_iter": self.max_iter, "engine": self.engine,
+                           "warm_start_n": self.warm_start_n, "query_rows": self.query_rows,
+                           "seed": self.seed,
                            "state": st.to_dict(), "action": ac.to_dict()},
                 "fit_time_s": self.fit_time_s_,
                 "posterior_log_loss": _enc_nan(self.posterior_log_loss_)}
@@ -277,7 +343,9 @@ class KDEBayesClassifier:
                 per_coordinate=p.get("per_coordinate", False),
                 shared_bandwidth=p["shared_bandwidth"],
                 criterion=p.get("criterion", "likelihood"), block_rows=p["block_rows"],
-                max_iter=p["max_iter"])
+                max_iter=p["max_iter"], engine=p.get("engine", PAIRS),
+                warm_start_n=p.get("warm_start_n"), query_rows=p.get("query_rows", 2000),
+                seed=p.get("seed", 0))
         m.groups_ = m._groups()
         m.bandwidth_ = np.asarray(arrays["bandwidth"], dtype=np.float64)
         m.X_ = [np.asarray(arrays["X0"]), np.asarray(arrays["X1"])]

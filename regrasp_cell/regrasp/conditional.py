@@ -5,6 +5,9 @@ over the grasped trials (Hall, Racine & Li 2004).  Bandwidths (h3, h4, h5) by le
 cross-validation (the ISE of III.C, closed-form integral over s'); method="ml" uses the
 leave-one-out conditional likelihood instead.  Large data sets are searched first on a random
 subsample (warm_start_n), whose optimum scaled by (n_sub / N)^(1/(4+d)) starts the full search.
+Above search_n trials the whole search runs on a seeded subsample of search_n trials and its
+bandwidths are scaled the same way (the LSCV's quadratic term costs O(N^3) exactly; the
+issue-21 measurements: a 2000-trial search at N = 8000 gave bandwidths within 5-10 %).
 
 Note: the paper writes K^s_{h3}(s', s_i); the kernel is centred on the observed final pose s'_i.
 Modes are found by mean-shift (exact fixed-point iteration of the Gaussian/von Mises mixture,
@@ -21,6 +24,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from .bandwidth import (
+    DENSE,
     ConditionalLooLikelihood,
     ConditionalLSCV,
     minimize_bandwidth,
@@ -53,7 +57,10 @@ class ConditionalKDE:
     def __init__(self, *, state: KernelGroup | None = None, action: KernelGroup | None = None,
                  rho_mm: float = RHO_MM, plain_gaussian: bool = False, method: str = "ls",
                  bandwidth: Sequence[float] | None = None, warm_start_n: int | None = 600,
-                 seed: int = 0, max_iter: int = 100, block_rows: int = 512) -> None:
+                 seed: int = 0, max_iter: int = 100, block_rows: int = 512,
+                 search_n: int | None = 3000, engine: str = DENSE) -> None:
+        """engine: the CV objective's pair sums (bandwidth.ENGINES); DENSE by default, twice
+        as fast as PAIRS for the LSCV at 2000 trials, and at most search_n^2 in size."""
         self.state = state
         self.action = action
         self.rho_mm = rho_mm
@@ -64,6 +71,8 @@ class ConditionalKDE:
         self.seed = seed
         self.max_iter = max_iter
         self.block_rows = block_rows
+        self.search_n = search_n
+        self.engine = engine
 
     def _blocks(self) -> tuple[KernelGroup, KernelGroup]:
         return state_action_groups(self.state, self.action, self.rho_mm)
@@ -85,8 +94,9 @@ class ConditionalKDE:
     def _objective(self, Y, X):
         yg, xg = self._groups()
         if self.method == "ls":
-            return ConditionalLSCV(yg, xg, Y, X, block_rows=self.block_rows)
-        return ConditionalLooLikelihood(yg, xg, Y, X, block_rows=self.block_rows)
+            return ConditionalLSCV(yg, xg, Y, X, block_rows=self.block_rows, engine=self.engine)
+        return ConditionalLooLikelihood(yg, xg, Y, X, block_rows=self.block_rows,
+                                        engine=self.engine)
 
     def fit(self, s: object, a: object, s_next: object) -> ConditionalKDE:
         """Fit on grasped trials: initial states s, actions a, final states s_next."""
@@ -115,6 +125,13 @@ class ConditionalKDE:
                 raise ValueError(f"bandwidth: expected {n_bw} positive values, got "
                                  f"{np.asarray(self.bandwidth).tolist()}")
             objective = float(self._objective(Y, X)(np.log(bw), False))
+        elif self.search_n is not None and n > self.search_n:
+            rows = np.sort(np.random.default_rng(self.seed).choice(n, size=self.search_n,
+                                                                   replace=False))
+            sub = ConditionalKDE(**{**self._params(), "search_n": None}).fit(
+                X[rows, :st.dim], X[rows, st.dim:], Y[rows])
+            bw = sub.bandwidth_ * (self.search_n / n) ** (1.0 / (4.0 + d))
+            nfev, objective, success = sub.n_evaluations_, sub.cv_score_, sub.converged_
         else:
             h0 = np.concatenate([start_bandwidths(yg, Y, d), start_bandwidths(xg, X, d)])
             if self.warm_start_n is not None and n > self.warm_start_n:
@@ -140,6 +157,13 @@ class ConditionalKDE:
         self.n_samples_ = n
         self.fit_time_s_ = time.perf_counter() - t0
         return self
+
+    def _params(self) -> dict:
+        return {"state": self.state, "action": self.action, "rho_mm": self.rho_mm,
+                "plain_gaussian": self.plain_gaussian, "method": self.method,
+                "bandwidth": self.bandwidth, "warm_start_n": self.warm_start_n,
+                "seed": self.seed, "max_iter": self.max_iter, "block_rows": self.block_rows,
+                "search_n": self.search_n, "engine": self.engine}
 
     # -- queries -------------------------------------------------------------------------------
     def _check_fitted(self) -> None:
@@ -391,7 +415,8 @@ class ConditionalKDE:
                 "params": {"rho_mm": self.rho_mm, "plain_gaussian": self.plain_gaussian,
                            "method": self.method, "warm_start_n": self.warm_start_n,
                            "seed": self.seed, "max_iter": self.max_iter,
-                           "block_rows": self.block_rows,
+                           "block_rows": self.block_rows, "search_n": self.search_n,
+                           "engine": self.engine,
                            "state": st.to_dict(), "action": ac.to_dict()},
                 "cv_score": self.cv_score_, "n_evaluations": self.n_evaluations_,
                 "converged": self.converged_, "fit_time_s": self.fit_time_s_}
@@ -404,7 +429,8 @@ class ConditionalKDE:
                 action=KernelGroup.from_dict(p["action"]), rho_mm=p["rho_mm"],
                 plain_gaussian=p["plain_gaussian"], method=p["method"],
                 warm_start_n=p["warm_start_n"], seed=p["seed"], max_iter=p["max_iter"],
-                block_rows=p["block_rows"])
+                block_rows=p["block_rows"], search_n=p.get("search_n"),
+                engine=p.get("engine", DENSE))
         m.y_groups_, m.x_groups_ = m._groups()
         m.bandwidth_ = np.asarray(arrays["bandwidth"], dtype=np.float64)
         m.X_ = np.asarray(arrays["X"], dtype=np.float64)

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 from sklearn.metrics import log_loss
 
+from .bandwidth import PAIRS, check_engine
 from .classifier import KDEBayesClassifier
 from .conditional import ConditionalKDE
 from .dataset import IN_HAND, PLATFORM, RegraspDataset
@@ -116,7 +117,8 @@ class RegraspModels:
                  platform_criterion: str = "posterior",
                  hand_per_coordinate: bool = True,
                  platform_per_coordinate: bool = True,
-                 per_coordinate_min_class_trials: int = 100) -> None:
+                 per_coordinate_min_class_trials: int = 100, engine: str = PAIRS,
+                 large_fits: bool = True) -> None:
         """hand_criterion, platform_criterion: each classifier's bandwidth criterion
         (`KDEBayesClassifier.criterion`): "likelihood" is III.B's, "posterior" the leave-one-out
         log-loss of P(grasped | s, a).  hand_per_coordinate, platform_per_coordinate: one
@@ -125,7 +127,10 @@ class RegraspModels:
         classifiers of docs/regrasp_evidence.md; "likelihood" with False is III.B exactly.
         per_coordinate_min_class_trials: a condition whose smaller class has fewer training
         trials gets per-coordinate bandwidths only where cross-validation prefers them
-        (`choose_per_coordinate`)."""
+        (`choose_per_coordinate`).  engine: the classifiers' CV pair sums
+        (`KDEBayesClassifier.engine`).  large_fits: above a few thousand trials search on a
+        subsample first (`KDEBayesClassifier.warm_start_n`, `ConditionalKDE.search_n`);
+        False searches over every trial exactly (the fit before issue 21)."""
         for name, value in (("hand_criterion", hand_criterion),
                             ("platform_criterion", platform_criterion)):
             if value not in KDEBayesClassifier.CRITERIA:
@@ -141,6 +146,8 @@ class RegraspModels:
         self.hand_per_coordinate = bool(hand_per_coordinate)
         self.platform_per_coordinate = bool(platform_per_coordinate)
         self.per_coordinate_min_class_trials = int(per_coordinate_min_class_trials)
+        self.engine = check_engine(engine)
+        self.large_fits = bool(large_fits)
         self.in_hand: KDEBayesClassifier | None = None
         self.platform: KDEBayesClassifier | None = None
         self.conditional: ConditionalKDE | None = None
@@ -220,6 +227,9 @@ class RegraspModels:
             options = {"state": platform_pose_group(self.rho_mm), "rho_mm": self.rho_mm,
                        "criterion": self.platform_criterion}
             wanted = self.platform_per_coordinate
+        options["engine"] = self.engine
+        if not self.large_fits:
+            options["warm_start_n"] = None
         per_coordinate = wanted and choose_per_coordinate(
             rows.s, rows.a, rows.grasped, min_class_trials=self.per_coordinate_min_class_trials,
             seed=self.seed, **options)
@@ -230,7 +240,8 @@ class RegraspModels:
         """P(s' | s, a, grasped) of one condition on its trials `rows` (their grasped trials
         with a measured s'); FitError when they are too few (sufficiency)."""
         keep = measured_s_next(rows)
-        return ConditionalKDE(rho_mm=self.rho_mm, seed=self.seed).fit(
+        search_n = {} if self.large_fits else {"search_n": None}
+        return ConditionalKDE(rho_mm=self.rho_mm, seed=self.seed, **search_n).fit(
             rows.s[keep], rows.a[keep], rows.s_next[keep])
 
     def _why_not(self, key: str) -> str:

@@ -7,11 +7,10 @@ one N x N matrix per group; this module streams the pairs instead, one query row
 
 Every coordinate is embedded so that its distance is Euclidean: a linear coordinate u with
 scale sigma as sigma u, an angular one with radius rho as rho (cos u, sin u) (the chord:
-|rho e^{ia} - rho e^{ib}|^2 = 2 rho^2 (1 - cos(a - b)), III.B's D_s term).  A pair whose
-exponent falls more than CUTOFF below the row's running maximum is dropped before its exp:
-it and every other dropped pair weigh under exp(-CUTOFF) of the largest term, so the sum of a
-row changes by less than N exp(-CUTOFF) relative (1e-13 at N = 1e5), and coordinates whose
-bandwidth is larger than their data range need no special case (their exponent stays near 0).
+|rho e^{ia} - rho e^{ib}|^2 = 2 rho^2 (1 - cos(a - b)), III.B's D_s term).  Every pair is
+summed (log-sum-exp from the row's largest term), so the sums are exact: no truncation, and
+coordinates whose bandwidth is larger than their data range need no special case.  Measured
+at N = 4000, one thread: 14 ns per pair with gradients, against 47 ns for the dense path.
 Hand-written (numba) because no library fuses these sums with their gradients.
 """
 
@@ -24,8 +23,9 @@ import numpy as np
 
 from .kernels import KernelGroup, column_slices
 
-CUTOFF = 40.0
-"""Pairs below exp(-CUTOFF) of a row's largest term are dropped (see the module docstring)."""
+_FASTMATH = {"nsz", "contract", "reassoc"}
+"""Lets the sums over centres vectorise (their order of addition changes, by rounding only);
+exp and log stay exact (no approximate-function flag)."""
 
 NO_EXCLUSION = -1
 """exclude value of a query row that leaves no centre out."""
@@ -47,48 +47,38 @@ def embed(groups: Sequence[KernelGroup], X: np.ndarray) -> tuple[np.ndarray, np.
     return np.ascontiguousarray(np.column_stack(features)), np.asarray(owner, dtype=np.int64)
 
 
-@numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy")
-def _row_sums(Fq, Fc, owner, weight, exclude, cutoff, n_groups, with_mean):
-    """Features in order of weight (1 / (2 h^2) of their group), largest first."""
-    m, p = Fq.shape
-    n = Fc.shape[0]
+@numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
+def _row_sums(FqT, FcT, owner, weight, exclude, n_groups, with_mean):
+    """Per query row: the exponents of all centres (one feature at a time, vectorised), their
+    log-sum-exp, then the kernel-weighted sum of each group's distance."""
+    p, m = FqT.shape
+    n = FcT.shape[1]
     log_sum = np.empty(m)
     mean_d = np.zeros((m, n_groups))
     for r in numba.prange(m):
-        top = -np.inf
+        e = np.zeros(n)
+        for f in range(p):
+            q = FqT[f, r]
+            wf = weight[f]
+            for k in range(n):
+                diff = q - FcT[f, k]
+                e[k] -= diff * diff * wf
+        if exclude[r] >= 0:
+            e[exclude[r]] = -np.inf
+        top = e.max()
         total = 0.0
-        acc = np.zeros(n_groups)
-        q = Fq[r]
-        skip = exclude[r]
         for k in range(n):
-            if k == skip:
-                continue
-            c = Fc[k]
-            e = 0.0
-            f = 0
-            while f < p:
-                diff = q[f] - c[f]
-                e -= diff * diff * weight[f]
-                if e < top - cutoff:
-                    break
-                f += 1
-            if f < p:
-                continue
-            if e > top:
-                rescale = np.exp(top - e)
-                total *= rescale
-                if with_mean:
-                    acc *= rescale
-                top = e
-            w = np.exp(e - top)
-            total += w
-            if with_mean:
-                for f in range(p):
-                    diff = q[f] - c[f]
-                    acc[owner[f]] += w * diff * diff
+            e[k] = np.exp(e[k] - top)
+            total += e[k]
         log_sum[r] = np.log(total) + top
         if with_mean:
-            mean_d[r] = acc / total
+            for f in range(p):
+                q = FqT[f, r]
+                acc = 0.0
+                for k in range(n):
+                    diff = q - FcT[f, k]
+                    acc += e[k] * diff * diff
+                mean_d[r, owner[f]] += acc / total
     return log_sum, mean_d
 
 
@@ -103,23 +93,19 @@ class PairSums:
     def __init__(self, groups: Sequence[KernelGroup], queries: np.ndarray, centres: np.ndarray,
                  exclude: np.ndarray | None = None) -> None:
         self.groups = tuple(groups)
-        self.Fq, self.owner = embed(self.groups, queries)
-        self.Fc, _ = embed(self.groups, centres)
-        m = self.Fq.shape[0]
+        Fq, self.owner = embed(self.groups, queries)
+        self.FqT = np.ascontiguousarray(Fq.T)
+        self.FcT = np.ascontiguousarray(embed(self.groups, centres)[0].T)
+        m = Fq.shape[0]
         self.exclude = (np.full(m, NO_EXCLUSION, dtype=np.int64) if exclude is None
                         else np.ascontiguousarray(exclude, dtype=np.int64))
         if self.exclude.shape != (m,):
             raise ValueError(f"exclude: expected {m} indices, got shape {self.exclude.shape}")
-        self.feature_var = self.Fc.var(axis=0)
 
     def log_sums(self, h: np.ndarray, with_mean: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        inv2h2 = 1.0 / (2.0 * np.asarray(h, dtype=np.float64) ** 2)
-        weight = inv2h2[self.owner]
-        # most discriminating features first: the cutoff then drops far pairs soonest
-        order = np.argsort(-(weight * self.feature_var))
-        return _row_sums(np.ascontiguousarray(self.Fq[:, order]),
-                         np.ascontiguousarray(self.Fc[:, order]), self.owner[order],
-                         weight[order], self.exclude, CUTOFF, len(self.groups), with_mean)
+        weight = 1.0 / (2.0 * np.asarray(h, dtype=np.float64)[self.owner] ** 2)
+        return _row_sums(self.FqT, self.FcT, self.owner, weight, self.exclude,
+                         len(self.groups), with_mean)
 
 
 def query_subset(n: int, query_rows: int | None, seed: int) -> np.ndarray:

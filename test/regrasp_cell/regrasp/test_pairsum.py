@@ -31,8 +31,7 @@ from .gradient_check import assert_gradient_matches_finite_differences
 PAPER = (state_group(), action_group())
 PER_COORD = per_coordinate(PAPER)
 REL = 1e-10
-"""Streamed and dense sums agree to rounding (the cutoff drops terms under e^-40 of a row's
-largest): far inside the 1e-6 the issue asks."""
+"""Streamed and dense sums agree to rounding: far inside the 1e-6 the issue asks."""
 
 # per-coordinate bandwidths of an in-hand fit (x, y, theta, d, z, alpha), x and alpha wider
 # than their data range
@@ -99,10 +98,10 @@ def test_streamed_gradients_match_finite_differences():
 
 
 def test_row_sums_match_logsumexp_with_far_and_excluded_centres():
-    """A query far from every centre (its terms all under e^-40 of 1) keeps its sum: the cutoff
-    is relative to the row's own largest term."""
+    """A query far from every centre (each term under e^-700, below the smallest double) keeps
+    its sum: the log-sum-exp starts from the row's own largest term."""
     _, X = _data(60)
-    Q = np.vstack([X[:5], X[5] + [500.0, 0, 0, 0, 0, 0]])
+    Q = np.vstack([X[:5], X[5] + [1e3, 0, 0, 0, 0, 0]])
     exclude = np.array([0, 1, -1, 3, -1, -1])
     h = np.array([2.0, 6.0])
     log_sum, mean_d = PairSums(PAPER, Q, X, exclude).log_sums(h)
