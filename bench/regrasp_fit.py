@@ -12,10 +12,12 @@ on regrasp-shaped synthetic data.
 
 --scale fits RegraspModels (the cell's default options, as ~/fit uses them) on 1k ... 100k
 synthetic in-hand trials, each fit in its own process: fit_time_s_<n> and fit_peak_rss_mb_<n>
-(wall s and peak RSS; ours beside the dense reference, the exact search over every trial with
+(wall s, with the process CPU s and the load average beside it, and peak RSS; ours beside the
+dense reference, the exact search over every trial with
 N x N pair matrices, where that fits), fit_growth_exponent (least-squares slope of log time over
 log N above 10 000 trials) and objective_rel_diff_vs_dense (every CV objective and gradient,
-streamed vs dense, at a few N <= 8000).  --quick: 1k and 4k, the dense reference at 1k.
+streamed vs dense, at a few N <= 8000).  --quick: 1k only, ours and the dense reference.
+The exponent is fitted to process CPU s (the machine is shared; wall s too, beside it).
 
 Figures (one JSON line each): classifier_fit_time_s, conditional_fit_time_s (our whole search
 with the paper's kernels vs statsmodels' cv_ml search on the same data), objective_eval_ms and
@@ -112,7 +114,7 @@ def line(figure, ours, anchor, unit, ratio, **extra):
     print(json.dumps(d), flush=True)
 
 
-SCALE_SIZES = {False: (1000, 4000, 16_000, 64_000, 100_000), True: (1000, 4000)}
+SCALE_SIZES = {False: (1000, 4000, 16_000, 64_000, 100_000), True: (1000,)}
 DENSE_MAX = {False: 4000, True: 1000}
 """Largest fit of the dense reference: 648 s and 5.5 GB at 8000 trials (issue 21), too much
 for the shared machine."""
@@ -135,11 +137,14 @@ def one_fit(n: int, reference: bool, seed: int) -> dict:
         s_next_true=data.s_next, s_next_true_valid=data.grasped.copy(),
         trial_id=np.arange(n), campaign=["bench"] * n, outcome=[""] * n)
     options = {"engine": DENSE, "large_fits": False} if reference else {}
+    before = resource.getrusage(resource.RUSAGE_SELF)
+    cpu_before = before.ru_utime + before.ru_stime
     started = time.perf_counter()
     models = RegraspModels(seed=seed, **options).fit(dataset)
     wall = time.perf_counter() - started
-    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return {"n": n, "wall_s": wall, "peak_rss_mb": rss_mb,
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return {"n": n, "wall_s": wall, "peak_rss_mb": usage.ru_maxrss / 1024.0,
+            "cpu_s": usage.ru_utime + usage.ru_stime - cpu_before,
             "classifier_bandwidths_mm": np.ravel(models.in_hand.bandwidth_).tolist(),
             "conditional_bandwidths_mm": models.conditional.bandwidth_.tolist()}
 
@@ -206,13 +211,14 @@ def scale(args) -> None:
     worst = max(max(d["value"], d["gradient"]) for d in diffs)
     line("objective_rel_diff_vs_dense", worst, 1e-6, "relative", None, per_objective=diffs,
          anchor_name="issue 21 bound")
-    times = {}
+    times, cpu = {}, {}
     for n in SCALE_SIZES[args.quick]:
         ours = fit_in_child(n, False, args.seed)
         ref = fit_in_child(n, True, args.seed) if n <= DENSE_MAX[args.quick] else None
-        times[n] = ours["wall_s"]
+        times[n], cpu[n] = ours["wall_s"], ours["cpu_s"]
         tag = f"{n // 1000}k"
-        extra = {"n": n, "load_average": os.getloadavg()[0],
+        extra = {"n": n, "load_average": os.getloadavg()[0], "cpu_s": ours["cpu_s"],
+                 "reference_cpu_s": None if ref is None else ref["cpu_s"],
                  "classifier_bandwidths_mm": ours["classifier_bandwidths_mm"],
                  "conditional_bandwidths_mm": ours["conditional_bandwidths_mm"]}
         if ref is not None:
@@ -227,9 +233,11 @@ def scale(args) -> None:
              anchor_name="dense reference")
     big = sorted(n for n in times if n > GROWTH_ABOVE)
     if len(big) >= 2:
-        slope = float(np.polyfit(np.log(big), np.log([times[n] for n in big]), 1)[0])
-        line("fit_growth_exponent", slope, 1.3, "exponent", None, sizes=big,
-             anchor_name="issue 21 target (at most)")
+        def slope(values: dict) -> float:
+            return float(np.polyfit(np.log(big), np.log([values[n] for n in big]), 1)[0])
+
+        line("fit_growth_exponent", slope(cpu), 1.3, "exponent", None, sizes=big,
+             wall_exponent=slope(times), anchor_name="issue 21 target (at most)")
 
 
 def main() -> None:

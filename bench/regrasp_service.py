@@ -1,8 +1,11 @@
 """Latency of regrasp_model_server's predict service through ROS (one process, loopback DDS).
 
 Figures: predict_latency_p50_ms and predict_latency_p99_ms (one query: p_grasped, mean and mode
-of s'), predict_batch1000_ms (median of a batch of 1000 queries); no library answers these
-queries, so they have no anchor. predict_p99_during_large_ms: the p99 of one-query predicts
+of s'), predict_batch1000_ms (median of a batch of 1000 queries, p_grasped, mean and mode);
+predict_p_batch1000_ms, predict_mean_batch1000_ms and predict_mode_batch1000_ms (1000 queries
+asking for p_grasped only, with the mean of s', with the mode of s'; issue 21's targets 50 and
+200 ms are their anchors); no library answers these queries, so the others have no anchor.
+predict_p99_during_large_ms: the p99 of one-query predicts
 sent one after another while a large predict (LARGE_ROWS rows) runs on the same server; its
 anchor is the 50 ms target of issue 18 (the p99 with no large request running is
 predict_latency_p99_ms). p_grasped_batch1000_ms compares like with like: P(grasped) of 1000
@@ -50,6 +53,11 @@ def fitted_model(folder: Path, n: int) -> Path:
 
 P99_TARGET_MS = 50.0
 """Issue 18: while one large request runs, small predicts keep p99 under this."""
+PARTS = {"predict_p_batch1000_ms": {"with_mean": False, "with_mode": False},
+         "predict_mean_batch1000_ms": {"with_mean": True, "with_mode": False},
+         "predict_mode_batch1000_ms": {"with_mean": False, "with_mode": True}}
+"""What each batch figure asks for besides p_grasped."""
+PART_TARGETS_MS = {"predict_p_batch1000_ms": 50.0, "predict_mean_batch1000_ms": 200.0}
 LARGE_ROWS = {True: 3000, False: 20_000}
 """Rows of the large predict, with --quick and without."""
 
@@ -113,10 +121,11 @@ def main() -> None:
             executor.spin_once(timeout_sec=0.05)
         probe = make_regrasp_data(1000, seed=1)
 
-        def request(rows: slice) -> PredictRegrasp.Request:
+        def request(rows: slice, with_mean: bool = True,
+                    with_mode: bool = True) -> PredictRegrasp.Request:
             return PredictRegrasp.Request(
                 condition=0, states=probe.s[rows].ravel().tolist(),
-                actions=probe.a[rows].ravel().tolist(),
+                actions=probe.a[rows].ravel().tolist(), with_mean=with_mean, with_mode=with_mode,
             )
 
         call(executor, client, request(slice(0, 1)))  # warm-up
@@ -124,6 +133,9 @@ def main() -> None:
                            for k in range(repeats)])
         batch = np.array([call(executor, client, request(slice(0, 1000)))[0]
                           for _ in range(batches)])
+        parts = {name: float(np.median([call(executor, client, request(slice(0, 1000), **ask))[0]
+                                        for _ in range(batches)]))
+                 for name, ask in PARTS.items()}
         during = latencies_during_large(executor, client, request, LARGE_ROWS[args.quick])
         classifier = server.models.in_hand
         core = []
@@ -144,6 +156,11 @@ def main() -> None:
     ):
         print(json.dumps({"figure": name, "ours": round(ours, 3), "anchor": None,
                           "unit": "ms", "ratio": None}))
+    for name, ours in parts.items():
+        target = PART_TARGETS_MS.get(name)
+        print(json.dumps({"figure": name, "ours": round(ours, 3), "anchor": target, "unit": "ms",
+                          "ratio": None if target is None else round(target / ours, 3),
+                          "anchor_name": None if target is None else "issue 21 target"}))
     ours = float(np.percentile(during, 99))
     print(json.dumps({"figure": "predict_p99_during_large_ms", "ours": round(ours, 3),
                       "anchor": P99_TARGET_MS, "unit": "ms",

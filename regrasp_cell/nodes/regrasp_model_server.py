@@ -1,13 +1,15 @@
 """regrasp_model_server: fits the regrasp models (paper 000) from bags and answers queries.
 
-Serves `~/predict` (regrasp_cell_interfaces/srv/PredictRegrasp: batches of (s, a) ->
-p_grasped, mean and mode of s', optionally a density grid and samples), `~/fit`
-(regrasp_cell_interfaces/srv/FitRegrasp: campaigns under `bag_root` -> bandwidths, CV scores,
-counts) and `~/status` (std_srvs/srv/Trigger: the serving model's summary as JSON). A fit runs
-in a worker thread: queries keep being answered by the previous model, and a failed fit keeps
-it. The fit service reads only campaign folders directly under `bag_root`. A predict's cost is
-bounded before it is computed (rows, and rows jointly with grid cells and samples); any but a
-small one is computed in a worker thread too, while further predicts are answered.
+Serves `~/predict` (regrasp_cell_interfaces/srv/PredictRegrasp: batches of (s, a) of either
+condition -> p_grasped, and only when asked the mean, mode, a density grid and samples of that
+condition's s'), `~/fit` (regrasp_cell_interfaces/srv/FitRegrasp: campaigns under `bag_root` ->
+bandwidths, CV scores, counts, the hold-out log-loss, what was saved where; evaluate_only fits
+without saving or serving) and `~/status` (std_srvs/srv/Trigger: the serving model's summary as
+JSON). A fit runs in a worker thread: queries keep being answered by the previous model, and a
+failed fit keeps it. The fit service reads only campaign folders directly under `bag_root`.
+A predict's cost is bounded before it is computed (rows, and rows jointly with grid cells and
+samples); any but a small one is computed in a worker thread too, while further predicts are
+answered.
 
 A model whose condition had too few trials (regrasp.sufficiency) is not fitted: the fit still
 succeeds when a classifier could be fitted, and its message, `~/status` ("not_fitted") and
@@ -26,10 +28,11 @@ from typing import Any
 import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from regrasp_cell_interfaces.srv import FitRegrasp, PredictRegrasp
+from sklearn.metrics import log_loss
 from std_srvs.srv import Trigger
 
 from regrasp_cell.bagio import campaign_folder, skipped_note
-from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, read_campaigns
+from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, RegraspDataset, read_campaigns
 from regrasp_cell.regrasp.errors import FitError, NotFittedError, RegraspModelError
 from regrasp_cell.regrasp.evaluation import holdout_split
 from regrasp_cell.regrasp.kernels import RHO_MM
@@ -39,10 +42,6 @@ from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.services import guarded_async
-
-NO_S_NEXT = "in-hand s' model not fitted"
-
-"""Skipped bags named in a fit answer; the log names every one."""
 
 
 @dataclass(frozen=True)
@@ -87,6 +86,13 @@ class ModelServerConfig:
         RegraspModels(**classifier_options(self))  # its own checks, naming the bad option
 
 
+def s_next_fields(request: PredictRegrasp.Request) -> list[str]:
+    """The request's fields that ask for something of s' (each needs a model of s')."""
+    return [name for name, asked in (
+        ("with_mean", request.with_mean), ("with_mode", request.with_mode),
+        ("grid_size", request.grid_size > 0), ("n_samples", request.n_samples > 0)) if asked]
+
+
 def _rows(values: Any, field: str, n_max: int) -> np.ndarray:
     array = np.asarray(values, dtype=float)
     if array.size == 0 or array.size % 3:
@@ -100,6 +106,18 @@ def _rows(values: Any, field: str, n_max: int) -> np.ndarray:
     if bad.any():
         raise ValueError(f"{field}: row {int(np.flatnonzero(bad)[0])} is not finite")
     return rows
+
+
+def holdout_log_loss(models: RegraspModels, test: RegraspDataset | None) -> float:
+    """Log-loss of the in-hand P(grasped | s, a) on held-out trials; NaN without any (or
+    without an in-hand classifier)."""
+    if test is None or models.in_hand is None:
+        return math.nan
+    rows = test.subset(test.condition_rows(IN_HAND))
+    if not len(rows):
+        return math.nan
+    p = models.p_grasped(IN_HAND, rows.s, rows.a)
+    return float(log_loss(rows.grasped, p, labels=[False, True]))
 
 
 class RegraspModelServer(CellNode):
@@ -165,12 +183,12 @@ class RegraspModelServer(CellNode):
             raise ValueError(
                 f"n_samples: {len(s)} rows x {request.n_samples} = {draws} samples exceed "
                 f"max_sample_draws {self.config.max_sample_draws}")
-        if request.condition == IN_HAND and models.conditional is None and (
-                request.grid_size or request.n_samples):
-            # P(grasped) without s', as a platform query is answered; a density grid or samples
-            # of s' cannot be
-            why = models.not_fitted.get("conditional", NO_S_NEXT)
-            raise ValueError(f"grid_size, n_samples: {why}")
+        asked = s_next_fields(request)
+        if asked:
+            try:
+                models.conditional_for(request.condition)
+            except NotFittedError as error:
+                raise ValueError(f"{', '.join(asked)}: {error}") from None
         return s, a
 
     async def _on_predict(
@@ -184,21 +202,19 @@ class RegraspModelServer(CellNode):
         else:
             await in_worker(lambda: self._compute(models, request, s, a, answer), self._wake)
         response.p_grasped = answer["p_grasped"].tolist()
-        note = ""
-        if request.condition == IN_HAND and models.conditional is None:
-            note = f"; no s': {models.not_fitted.get('conditional', NO_S_NEXT)}"
-        elif request.condition == IN_HAND:
+        if request.with_mean:
             response.s_next_mean = answer["mean"].ravel().tolist()
+        if request.with_mode:
             response.s_next_mode = answer["mode"].ravel().tolist()
-            if request.grid_size:
-                response.grid_x_mm, response.grid_y_mm, response.grid_theta_rad = (
-                    ax.tolist() for ax in self._grid_axes(int(request.grid_size))
-                )
-                response.grid_density = answer["grid"].ravel().tolist()
-            if request.n_samples:
-                response.samples = answer["samples"].ravel().tolist()
+        if request.grid_size:
+            response.grid_x_mm, response.grid_y_mm, response.grid_theta_rad = (
+                ax.tolist() for ax in self._grid_axes(int(request.grid_size))
+            )
+            response.grid_density = answer["grid"].ravel().tolist()
+        if request.n_samples:
+            response.samples = answer["samples"].ravel().tolist()
         response.success = True
-        response.message = f"{len(s)} queries{note}"
+        response.message = f"{len(s)} queries: " + ", ".join(("p_grasped", *s_next_fields(request)))
         return response
 
     def _grid_axes(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -208,30 +224,34 @@ class RegraspModelServer(CellNode):
 
     def _compute(self, models: RegraspModels, request: PredictRegrasp.Request,
                  s: np.ndarray, a: np.ndarray, answer: dict[str, np.ndarray]) -> None:
-        """Fill `answer` with a checked predict's numbers, rows in blocks of `rows_per_step`
-        (the mixture weights of a block take rows x trials x 8 bytes)."""
-        conditional = models.conditional if request.condition == IN_HAND else None
+        """Fill `answer` with what a checked predict asks for, rows in blocks of
+        `rows_per_step` (the mixture weights of a block take rows x trials x 8 bytes)."""
+        condition = request.condition
         n_rows, step = len(s), self.config.rows_per_step
-        answer["p_grasped"] = np.empty(n_rows)
-        if conditional is not None:
-            answer["mean"], answer["mode"] = np.empty((n_rows, 3)), np.empty((n_rows, 3))
+        parts = {"p_grasped": lambda s_, a_: models.p_grasped(condition, s_, a_)}
+        if request.with_mean:
+            parts["mean"] = lambda s_, a_: models.s_next_mean(s_, a_, condition)
+        if request.with_mode:
+            parts["mode"] = lambda s_, a_: models.s_next_mode(s_, a_, condition)
+        for name in parts:
+            answer[name] = np.empty(n_rows) if name == "p_grasped" else np.empty((n_rows, 3))
         for start in range(0, n_rows, step):
             rows = slice(start, start + step)
-            try:
-                answer["p_grasped"][rows] = models.p_grasped(request.condition, s[rows], a[rows])
-            except NotFittedError as error:
-                raise ValueError(str(error)) from error
-            if conditional is not None:
-                answer["mean"][rows], answer["mode"][rows] = models.s_next(s[rows], a[rows])
-        if conditional is None:
+            for name, compute in parts.items():
+                try:
+                    answer[name][rows] = compute(s[rows], a[rows])
+                except NotFittedError as error:
+                    raise ValueError(str(error)) from error
+        if not (request.grid_size or request.n_samples):
             return
+        conditional = models.conditional_for(condition)
         if request.grid_size:
             axes = self._grid_axes(int(request.grid_size))
             answer["grid"] = np.stack([conditional.pdf_grid(s[i : i + 1], a[i : i + 1], axes)
                                        for i in range(n_rows)])
         if request.n_samples:
-            answer["samples"] = np.stack([
-                conditional.sample(s[i : i + 1], a[i : i + 1], int(request.n_samples), self._rng)
+            answer["samples"] = np.stack([conditional.fold(conditional.sample(
+                s[i : i + 1], a[i : i + 1], int(request.n_samples), self._rng))
                 for i in range(n_rows)])
 
     async def _on_fit(
@@ -259,16 +279,20 @@ class RegraspModelServer(CellNode):
         def work() -> None:
             try:
                 data, skipped = read_campaigns(folders)
+                test = None
                 if request.holdout_fraction > 0 and len(data) > 1:
-                    train, _ = holdout_split(
+                    train, held_out = holdout_split(
                         len(data), test_fraction=request.holdout_fraction,
                         rng=np.random.default_rng(request.seed),
                     )
-                    data = data.subset(train)
+                    data, test = data.subset(train), data.subset(held_out)
                 models = RegraspModels(
                     rho_mm=self.config.rho_mm, seed=self.config.seed,
                     **classifier_options(self.config)).fit(data)
-                models.save(self.config.model_path)
+                outcome["holdout_log_loss"] = holdout_log_loss(models, test)
+                if not request.evaluate_only:
+                    folder = models.save(self.config.model_path)
+                    outcome["saved"] = sorted(str(f) for f in folder.iterdir())
                 outcome["models"], outcome["skipped"] = models, skipped
             except (FitError, ValueError, RegraspModelError, OSError) as error:
                 outcome["error"] = error
@@ -287,7 +311,9 @@ class RegraspModelServer(CellNode):
             response.message = f"fit failed, previous model kept: {outcome['error']}"
             return response
         models = outcome["models"]
-        self.models = models
+        saved = outcome.get("saved", [])
+        if not request.evaluate_only:
+            self.models = models
         summary = models.summary
         response.success = True
         kinds = {True: "one bandwidth per coordinate", False: "h1, h2", None: "not fitted"}
@@ -297,7 +323,11 @@ class RegraspModelServer(CellNode):
             "platform classifier: "
             f"{kinds[None if models.platform is None else models.platform.per_coordinate]}"
         ) + "".join(f"; {reason}" for reason in models.not_fitted.values()) + (
-            skipped_note(outcome["skipped"]))
+            skipped_note(outcome["skipped"])) + (
+            "; evaluate only: nothing saved, the served model is unchanged"
+            if request.evaluate_only else
+            f"; saved {', '.join(models.fitted())} to {self.config.model_path} "
+            f"({len(saved)} files) and serving it")
         for note in outcome["skipped"]:
             self.get_logger().warning(f"fit skipped {note}")
         response.trials_used = summary.trials_used
@@ -307,7 +337,9 @@ class RegraspModelServer(CellNode):
         response.classifier_bandwidths_mm = summary.classifier_bandwidths_mm
         response.conditional_bandwidths_mm = summary.conditional_bandwidths_mm
         response.cv_scores = summary.cv_scores
-        response.model_path = str(Path(self.config.model_path))
+        response.holdout_log_loss = outcome["holdout_log_loss"]
+        response.model_path = "" if request.evaluate_only else str(Path(self.config.model_path))
+        response.saved_files = saved
         return response
 
     def _on_status(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

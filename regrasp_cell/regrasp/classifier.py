@@ -29,7 +29,7 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.special import expit, logsumexp
+from scipy.special import expit
 
 from .bandwidth import (
     PAIRS,
@@ -43,13 +43,12 @@ from .errors import FitError, NotFittedError, as_labels, as_matrix, check_ranges
 from .kernels import (
     RHO_MM,
     KernelGroup,
-    column_slices,
     log_norm,
     per_coordinate,
     plain_gaussian,
-    sqdist,
     state_action_groups,
 )
+from .pairsum import PairSums
 
 
 def groups_ranges(groups: Sequence[KernelGroup]):
@@ -282,21 +281,16 @@ class KDEBayesClassifier:
             raise NotFittedError("KDEBayesClassifier: call fit() or load() first")
 
     def class_log_density(self, s: object, a: object) -> np.ndarray:
-        """log P(s, a | pi_i) for both classes, shape (n, 2) (column 1 = grasped)."""
+        """log P(s, a | pi_i) for both classes, shape (n, 2) (column 1 = grasped); the kernel
+        sums are streamed (pairsum), so memory stays O(n + N)."""
         self._check_fitted()
         X = self._stack(s, a)
         out = np.empty((X.shape[0], 2))
-        sl = column_slices(self.groups_)
         for k in range(2):
             Xk, h = self.X_[k], self.bandwidth_[k]
             lnorm = sum(log_norm(g, hg)[0] for g, hg in zip(self.groups_, h, strict=True))
-            for start in range(0, X.shape[0], self.block_rows):
-                Q = X[start:start + self.block_rows]
-                E = np.zeros((Q.shape[0], Xk.shape[0]))
-                for g, sg, hg in zip(self.groups_, sl, h, strict=True):
-                    E -= sqdist(g, Q[:, sg], Xk[:, sg]) / (2.0 * hg * hg)
-                out[start:start + Q.shape[0], k] = (logsumexp(E, axis=1)
-                                                    - math.log(Xk.shape[0]) - lnorm)
+            log_sum, _ = PairSums(self.groups_, X, Xk).log_sums(h, with_mean=False)
+            out[:, k] = log_sum - math.log(Xk.shape[0]) - lnorm
         return out
 
     def decision_function(self, s: object, a: object) -> np.ndarray:

@@ -253,7 +253,8 @@ class ConditionalKDE:
         return np.einsum(spec, w, *factors, optimize=True) * math.exp(-lnorm)
 
     def sample(self, s: object, a: object, n: int, rng: np.random.Generator) -> np.ndarray:
-        """n draws of s' for one (s, a): pick a trial by weight, then draw from its kernel."""
+        """n draws of s' for one (s, a): pick a trial by weight, then draw from its kernel
+        (theta on the whole circle; `fold` brings draws into the input range)."""
         if not isinstance(n, int | np.integer) or n < 1:
             raise ValueError(f"n: expected a positive integer, got {n!r}")
         if not isinstance(rng, np.random.Generator):
@@ -268,6 +269,17 @@ class ConditionalKDE:
                 out[:, j] = rng.vonmises(out[:, j], c.scale**2 / h**2)
             else:
                 out[:, j] += rng.normal(0.0, h / c.scale, size=n)
+        return out
+
+    def fold(self, s_next: np.ndarray) -> np.ndarray:
+        """s' rows with each angular coordinate of finite input range folded into it
+        ([low, high), period high - low: theta by the cube's quarter-turn symmetry into
+        [-pi/4, pi/4), where queries must lie); a copy."""
+        self._check_fitted()
+        out = np.array(s_next, dtype=np.float64)
+        for j, (c, _) in enumerate(self._coord_bw()):
+            if c.kind == "angular" and math.isfinite(c.low) and math.isfinite(c.high):
+                out[:, j] = c.low + np.mod(out[:, j] - c.low, c.high - c.low)
         return out
 
     def mean(self, s: object, a: object) -> np.ndarray:

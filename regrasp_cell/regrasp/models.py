@@ -273,6 +273,14 @@ class RegraspModels:
         model = self.conditional_for(condition)
         return model.mean(s, a), model.mode_batch(s, a)
 
+    def s_next_mean(self, s: np.ndarray, a: np.ndarray, condition: int = IN_HAND) -> np.ndarray:
+        """Mean of s' for each (s, a) row (circular in theta)."""
+        return self.conditional_for(condition).mean(s, a)
+
+    def s_next_mode(self, s: np.ndarray, a: np.ndarray, condition: int = IN_HAND) -> np.ndarray:
+        """Main mode of s' for each (s, a) row (ConditionalKDE.mode_batch)."""
+        return self.conditional_for(condition).mode_batch(s, a)
+
     def save(self, folder: Path | str) -> Path:
         """Write the bundle to a folder (npz + json per fitted model, bundle.json), no pickle.
 

@@ -88,15 +88,30 @@ def test_fit_predict_status_and_reload(ros, tmp_path: Path) -> None:
             else "h1, h2") in answer.message
     assert all(h > 0 for h in answer.conditional_bandwidths_mm)
 
-    result = ros.call(predict, predict_request(5, grid_size=8, n_samples=16))
+    result = ros.call(predict, predict_request(5, grid_size=8, n_samples=16, with_mean=True,
+                                               with_mode=True))
     assert result.success, result.message
+    assert result.message == "5 queries: p_grasped, with_mean, with_mode, grid_size, n_samples"
     assert len(result.p_grasped) == 5 and all(0 <= p <= 1 for p in result.p_grasped)
     assert len(result.s_next_mean) == len(result.s_next_mode) == 15
     assert len(result.grid_density) == 5 * 8**3 and min(result.grid_density) >= 0
     assert len(result.samples) == 5 * 16 * 3
-    platform = predict_request(4)
+    only_p = ros.call(predict, predict_request(5))
+    assert only_p.success and only_p.message == "5 queries: p_grasped"
+    assert not (only_p.s_next_mean or only_p.s_next_mode or only_p.samples)
+    np.testing.assert_allclose(only_p.p_grasped, result.p_grasped, rtol=1e-12)
+    # the platform condition's s' is answered too, from the platform model of s'
+    platform = predict_request(4, with_mean=True, with_mode=True, n_samples=50)
     platform.condition = PredictRegrasp.Request.PLATFORM
-    assert ros.call(predict, platform).success
+    answer = ros.call(predict, platform)
+    assert answer.success, answer.message
+    node = ros.nodes[0]
+    s, a = np.reshape(platform.states, (-1, 3)), np.reshape(platform.actions, (-1, 3))
+    np.testing.assert_allclose(answer.s_next_mean,
+                               node.models.platform_conditional.mean(s, a).ravel(), rtol=1e-12)
+    assert len(answer.s_next_mode) == 12
+    theta = np.reshape(answer.samples, (-1, 3))[:, 2]
+    assert np.all((-math.pi / 4 <= theta) & (theta < math.pi / 4))
 
     info = json.loads(ros.call(status, Trigger.Request()).message)
     assert info["loaded"] and info["trials_used"] == 240
@@ -174,7 +189,7 @@ def test_a_partial_fit_serves_what_was_fitted_and_says_why_not_the_rest(
     assert answer.n_platform == answer.trials_used - answer.n_grasped - answer.n_dropped > 0
     assert len(answer.classifier_bandwidths_mm) > 0 and len(answer.conditional_bandwidths_mm) == 3
 
-    hand = ros.call(predict, predict_request(3, n_samples=4))
+    hand = ros.call(predict, predict_request(3, n_samples=4, with_mean=True))
     assert hand.success and len(hand.p_grasped) == 3 and len(hand.s_next_mean) == 9
     platform = predict_request(3)
     platform.condition = PredictRegrasp.Request.PLATFORM
@@ -203,7 +218,7 @@ def test_a_partial_fit_serves_what_was_fitted_and_says_why_not_the_rest(
     assert ros.call(predict, predict_request(3)).success
 
 
-def test_without_a_model_of_s_prime_predicts_answer_p_grasped_and_say_why(
+def test_without_a_model_of_s_prime_p_grasped_is_answered_and_s_prime_refused_saying_why(
     ros, tmp_path: Path
 ) -> None:
     # two grasped in-hand trials: a classifier, but too few for P(s' | s, a, grasped)
@@ -214,9 +229,11 @@ def test_without_a_model_of_s_prime_predicts_answer_p_grasped_and_say_why(
     _, predict, _ = clients(ros)
     answer = ros.call(predict, predict_request(2))
     assert answer.success and len(answer.p_grasped) == 2 and len(answer.s_next_mean) == 0
-    assert "no s': in-hand s' model not fitted: 2 grasped trials" in answer.message
-    refused = ros.call(predict, predict_request(2, n_samples=3))
-    assert not refused.success and "needs at least 3" in refused.message
+    refused = ros.call(predict, predict_request(2, with_mean=True, n_samples=3))
+    assert not refused.success
+    assert refused.message.startswith("with_mean, n_samples: condition: in-hand s' model not "
+                                      "fitted: 2 grasped trials"), refused.message
+    assert "needs at least 3" in refused.message
 
 
 @pytest.mark.timeout(120)
@@ -321,7 +338,7 @@ def test_a_small_predict_is_answered_while_a_large_one_runs(
     small_client = user.create_client(PredictRegrasp, "/regrasp_model_server/predict")
     assert ros.spin_until(lambda: large_client.service_is_ready()
                           and small_client.service_is_ready())
-    large_request = predict_request(100, seed=3)
+    large_request = predict_request(100, seed=3, with_mean=True, with_mode=True)
     large = large_client.call_async(large_request)
     assert ros.spin_until(started.is_set)
     small = small_client.call_async(predict_request(1))
@@ -356,7 +373,8 @@ def test_a_grid_and_samples_from_the_worker_equal_the_model_s(
                             for i in range(2)])
     np.testing.assert_allclose(answer.grid_density, whole, rtol=1e-12, atol=0)
     rng = np.random.default_rng(node.config.seed)
-    drawn = np.concatenate([model.sample(s[i : i + 1], a[i : i + 1], 5, rng) for i in range(2)])
+    drawn = np.concatenate([model.fold(model.sample(s[i : i + 1], a[i : i + 1], 5, rng))
+                            for i in range(2)])
     np.testing.assert_array_equal(answer.samples, drawn.ravel())
 
 
@@ -369,3 +387,34 @@ def test_the_parameter_file_sets_the_limits_and_bad_limits_stop_the_node(ros) ->
     for name in ("max_grid_cells", "max_sample_draws", "inline_rows", "rows_per_step"):
         with pytest.raises(ValueError, match=name):
             ModelServerConfig(**{name: 0})
+
+
+@pytest.mark.timeout(120)
+def test_an_evaluate_only_fit_neither_saves_nor_serves_and_a_fit_says_what_it_saved(
+    ros, tmp_path: Path
+) -> None:
+    write_regrasp_campaign(tmp_path, "first", 80, seed=2)
+    write_regrasp_campaign(tmp_path, "second", 120, seed=4)
+    node = server(ros, tmp_path)
+    fit, predict, _ = clients(ros)
+    first = ros.call(fit, FitRegrasp.Request(campaigns=["first"]), timeout_s=90)
+    assert first.success, first.message
+    folder = Path(node.config.model_path)
+    assert first.model_path == str(folder)
+    assert sorted(first.saved_files) == sorted(str(f) for f in folder.iterdir())
+    assert str(folder / "bundle.json") in first.saved_files
+    assert f"saved in_hand, conditional to {folder} ({len(first.saved_files)} files)" in (
+        first.message)
+    assert math.isnan(first.holdout_log_loss)
+    served = node.models
+    stamp = (folder / "bundle.json").stat().st_mtime_ns
+    before = ros.call(predict, predict_request(4)).p_grasped
+
+    trial = ros.call(fit, FitRegrasp.Request(campaigns=["second"], holdout_fraction=0.25,
+                                             evaluate_only=True), timeout_s=90)
+    assert trial.success, trial.message
+    assert trial.model_path == "" and list(trial.saved_files) == []
+    assert "evaluate only: nothing saved, the served model is unchanged" in trial.message
+    assert trial.trials_used == 90 and 0 < trial.holdout_log_loss < 2
+    assert node.models is served and (folder / "bundle.json").stat().st_mtime_ns == stamp
+    np.testing.assert_array_equal(ros.call(predict, predict_request(4)).p_grasped, before)

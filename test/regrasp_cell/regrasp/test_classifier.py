@@ -128,3 +128,34 @@ def test_bad_inputs_name_the_field(fitted):
     with pytest.raises(ValueError, match="bandwidth"):
         KDEBayesClassifier(bandwidth=[1.0, -2.0]).fit(np.zeros((4, 3)), np.tile(a[0], (4, 1)),
                                                       [True, False, True, False])
+
+
+@pytest.mark.parametrize("criterion", ["likelihood", "posterior"])
+def test_a_large_fit_refines_the_subsample_optimum_and_predicts_as_well(data, criterion):
+    """Above warm_start_n trials: the bandwidths minimise the query-row CV objective over all
+    trials (started from the scaled subsample optimum), and the held-out log-loss is that of
+    the exact search."""
+    from regrasp_cell.regrasp.bandwidth import LooLikelihood, LooPosteriorLogLoss
+
+    n = 900
+    s, a, y = data.s[:n], data.a[:n], data.grasped[:n]
+    large = KDEBayesClassifier(criterion=criterion, warm_start_n=300, query_rows=250,
+                               seed=2).fit(s, a, y)
+    exact = KDEBayesClassifier(criterion=criterion, warm_start_n=None).fit(s, a, y)
+    X = np.hstack([s, a])
+    u = np.log(large.bandwidth_)
+    if criterion == "posterior":
+        obj = LooPosteriorLogLoss(large.groups_, X, y, query_rows=250, seed=2)
+        grad = obj(u.ravel())[1]
+    else:
+        grad = np.concatenate([LooLikelihood(large.groups_, Xk, query_rows=250, seed=2)(uk)[1]
+                               for Xk, uk in zip((X[~y], X[y]), u, strict=True)])
+    assert np.max(np.abs(grad)) < 1e-3
+    test = slice(1400, 2000)
+
+    def loss(model):
+        p = np.clip(model.predict_proba(data.s[test], data.a[test]), 1e-12, 1 - 1e-12)
+        yt = data.grasped[test]
+        return -np.mean(np.where(yt, np.log(p), np.log(1 - p)))
+
+    assert loss(large) == pytest.approx(loss(exact), abs=0.02)

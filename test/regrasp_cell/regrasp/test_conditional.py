@@ -226,3 +226,33 @@ def test_batched_modes_equal_the_converged_fixed_point_row_by_row(fitted) -> Non
                                    atol=MODE_TOLERANCE)
         # each row stops on its own step: its mode is the same in any batch (chunked queries)
         np.testing.assert_array_equal(fitted.mode_batch(*row)[0], batch[i])
+
+
+def test_fold_brings_samples_of_theta_into_the_query_range(data):
+    """Final poses at theta = pi/4 - 0.01 with a wide theta kernel: about half the von Mises
+    draws land past pi/4 (the issue's 0.7861); folded by the quarter turn they lie in
+    [-pi/4, pi/4)."""
+    s, a, sn = data
+    near_edge = sn[:200].copy()
+    near_edge[:, 2] = math.pi / 4 - 0.01
+    model = ConditionalKDE(bandwidth=[3.0, 4.0, 3.0]).fit(s[:200], a[:200], near_edge)
+    drawn = model.sample(s[:1], a[:1], 2000, np.random.default_rng(3))
+    past = drawn[:, 2] >= math.pi / 4
+    assert 0.2 < past.mean() < 0.8
+    folded = model.fold(drawn)
+    theta = folded[:, 2]
+    assert np.all((-math.pi / 4 <= theta) & (theta < math.pi / 4))
+    np.testing.assert_allclose(theta[past], drawn[past, 2] - math.pi / 2, atol=1e-12)
+    np.testing.assert_array_equal(theta[~past], drawn[~past, 2])
+    np.testing.assert_array_equal(folded[:, :2], drawn[:, :2])
+
+
+def test_above_search_n_the_search_runs_on_a_subsample_with_scaled_bandwidths(data):
+    s, a, sn = data
+    big = ConditionalKDE(search_n=150, seed=4).fit(s[:300], a[:300], sn[:300])
+    rows = np.sort(np.random.default_rng(4).choice(300, size=150, replace=False))
+    sub = ConditionalKDE(search_n=None, seed=4).fit(s[rows], a[rows], sn[rows])
+    np.testing.assert_allclose(big.bandwidth_, sub.bandwidth_ * (150 / 300) ** (1 / 13),
+                               rtol=1e-12)
+    assert big.cv_score_ == sub.cv_score_ and big.n_samples_ == 300
+    assert big.X_.shape == (300, 6)
