@@ -143,10 +143,19 @@ def one_fit(n: int, reference: bool, seed: int) -> dict:
     models = RegraspModels(seed=seed, **options).fit(dataset)
     wall = time.perf_counter() - started
     usage = resource.getrusage(resource.RUSAGE_SELF)
-    return {"n": n, "wall_s": wall, "peak_rss_mb": usage.ru_maxrss / 1024.0,
+    return {"n": n, "wall_s": wall, "peak_rss_mb": peak_rss_mb(),
             "cpu_s": usage.ru_utime + usage.ru_stime - cpu_before,
             "classifier_bandwidths_mm": np.ravel(models.in_hand.bandwidth_).tolist(),
             "conditional_bandwidths_mm": models.conditional.bandwidth_.tolist()}
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident set (VmHWM: unlike ru_maxrss it does not carry over the
+    parent's peak from before the exec)."""
+    for row in Path("/proc/self/status").read_text().splitlines():
+        if row.startswith("VmHWM:"):
+            return float(row.split()[1]) / 1024.0
+    raise RuntimeError("no VmHWM in /proc/self/status")
 
 
 def fit_in_child(n: int, reference: bool, seed: int) -> dict:
@@ -207,12 +216,15 @@ def _compare(name, n, make, u, dense, pairs) -> dict:
 def scale(args) -> None:
     load = os.getloadavg()
     print(f"load average at start: {load}", file=sys.stderr)
-    diffs = objective_rel_diffs(EXACTNESS_SIZES[args.quick], args.seed)
-    worst = max(max(d["value"], d["gradient"]) for d in diffs)
-    line("objective_rel_diff_vs_dense", worst, 1e-6, "relative", None, per_objective=diffs,
-         anchor_name="issue 21 bound")
+    if args.sizes is None:
+        diffs = objective_rel_diffs(EXACTNESS_SIZES[args.quick], args.seed)
+        worst = max(max(d["value"], d["gradient"]) for d in diffs)
+        line("objective_rel_diff_vs_dense", worst, 1e-6, "relative", None, per_objective=diffs,
+             anchor_name="issue 21 bound")
+    sizes = (SCALE_SIZES[args.quick] if args.sizes is None
+             else [int(v) for v in args.sizes.split(",")])
     times, cpu = {}, {}
-    for n in SCALE_SIZES[args.quick]:
+    for n in sizes:
         ours = fit_in_child(n, False, args.seed)
         ref = fit_in_child(n, True, args.seed) if n <= DENSE_MAX[args.quick] else None
         times[n], cpu[n] = ours["wall_s"], ours["cpu_s"]
@@ -246,6 +258,8 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=2642, help="full mode: trials for the searches")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scale", action="store_true", help="issue 21: fits of 1k ... 100k trials")
+    ap.add_argument("--sizes", help="--scale: comma-separated trial counts instead of "
+                    "1k ... 100k (and no exactness check)")
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--reference", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()

@@ -27,6 +27,11 @@ _FASTMATH = {"nsz", "contract", "reassoc"}
 """Lets the sums over centres vectorise (their order of addition changes, by rounding only);
 exp and log stay exact (no approximate-function flag)."""
 
+PARALLEL_MIN_PAIRS = 4_000_000
+"""Sums of fewer pairs run serially: a parallel call for them cost 6x the CPU time (a 260-trial
+bundle fit: 62 CPU s in parallel calls, 14 in parallel calls on one thread, 6 serially; the
+dense path took 10)."""
+
 NO_EXCLUSION = -1
 """exclude value of a query row that leaves no centre out."""
 
@@ -47,38 +52,53 @@ def embed(groups: Sequence[KernelGroup], X: np.ndarray) -> tuple[np.ndarray, np.
     return np.ascontiguousarray(np.column_stack(features)), np.asarray(owner, dtype=np.int64)
 
 
-@numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
-def _row_sums(FqT, FcT, owner, weight, exclude, n_groups, with_mean):
-    """Per query row: the exponents of all centres (one feature at a time, vectorised), their
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
+def _one_row(r, FqT, FcT, owner, weight, exclude, with_mean, log_sum, mean_d):
+    """Query row r: the exponents of all centres (one feature at a time, vectorised), their
     log-sum-exp, then the kernel-weighted sum of each group's distance."""
-    p, m = FqT.shape
-    n = FcT.shape[1]
+    p, n = FcT.shape
+    e = np.zeros(n)
+    for f in range(p):
+        q = FqT[f, r]
+        wf = weight[f]
+        for k in range(n):
+            diff = q - FcT[f, k]
+            e[k] -= diff * diff * wf
+    if exclude[r] >= 0:
+        e[exclude[r]] = -np.inf
+    top = e.max()
+    total = 0.0
+    for k in range(n):
+        e[k] = np.exp(e[k] - top)
+        total += e[k]
+    log_sum[r] = np.log(total) + top
+    if with_mean:
+        for f in range(p):
+            q = FqT[f, r]
+            acc = 0.0
+            for k in range(n):
+                diff = q - FcT[f, k]
+                acc += e[k] * diff * diff
+            mean_d[r, owner[f]] += acc / total
+
+
+@numba.njit(parallel=True, cache=True, nogil=True)
+def _rows_parallel(FqT, FcT, owner, weight, exclude, n_groups, with_mean):
+    m = FqT.shape[1]
     log_sum = np.empty(m)
     mean_d = np.zeros((m, n_groups))
     for r in numba.prange(m):
-        e = np.zeros(n)
-        for f in range(p):
-            q = FqT[f, r]
-            wf = weight[f]
-            for k in range(n):
-                diff = q - FcT[f, k]
-                e[k] -= diff * diff * wf
-        if exclude[r] >= 0:
-            e[exclude[r]] = -np.inf
-        top = e.max()
-        total = 0.0
-        for k in range(n):
-            e[k] = np.exp(e[k] - top)
-            total += e[k]
-        log_sum[r] = np.log(total) + top
-        if with_mean:
-            for f in range(p):
-                q = FqT[f, r]
-                acc = 0.0
-                for k in range(n):
-                    diff = q - FcT[f, k]
-                    acc += e[k] * diff * diff
-                mean_d[r, owner[f]] += acc / total
+        _one_row(r, FqT, FcT, owner, weight, exclude, with_mean, log_sum, mean_d)
+    return log_sum, mean_d
+
+
+@numba.njit(cache=True, nogil=True)
+def _rows_serial(FqT, FcT, owner, weight, exclude, n_groups, with_mean):
+    m = FqT.shape[1]
+    log_sum = np.empty(m)
+    mean_d = np.zeros((m, n_groups))
+    for r in range(m):
+        _one_row(r, FqT, FcT, owner, weight, exclude, with_mean, log_sum, mean_d)
     return log_sum, mean_d
 
 
@@ -104,8 +124,10 @@ class PairSums:
 
     def log_sums(self, h: np.ndarray, with_mean: bool = True) -> tuple[np.ndarray, np.ndarray]:
         weight = 1.0 / (2.0 * np.asarray(h, dtype=np.float64)[self.owner] ** 2)
-        return _row_sums(self.FqT, self.FcT, self.owner, weight, self.exclude,
-                         len(self.groups), with_mean)
+        small = self.FqT.shape[1] * self.FcT.shape[1] < PARALLEL_MIN_PAIRS
+        rows = _rows_serial if small else _rows_parallel
+        return rows(self.FqT, self.FcT, self.owner, weight, self.exclude, len(self.groups),
+                    with_mean)
 
 
 def query_subset(n: int, query_rows: int | None, seed: int) -> np.ndarray:
