@@ -42,6 +42,7 @@ from .kernels import (
     state_action_groups,
     total_dim,
 )
+from .pairsum import weighted_means
 
 
 class ConditionalKDE:
@@ -283,14 +284,25 @@ class ConditionalKDE:
         return out
 
     def mean(self, s: object, a: object) -> np.ndarray:
-        """Mean of s' per condition; angular coordinates get the circular mean direction."""
-        w = self.weights(s, a)
-        out = np.empty((w.shape[0], self.Y_.shape[1]))
-        for j, (c, _) in enumerate(self._coord_bw()):
+        """Mean of s' per condition; angular coordinates get the circular mean direction.
+        The mixture weights are streamed (pairsum.weighted_means), never rows x trials."""
+        self._check_fitted()
+        X = self._condition(s, a)
+        cb = self._coord_bw()
+        columns = []
+        for j, (c, _) in enumerate(cb):
+            col = self.Y_[:, j]
+            columns += [np.sin(col), np.cos(col)] if c.kind == "angular" else [col]
+        means = weighted_means(self.x_groups_, X, self.X_, self._hx, np.column_stack(columns))
+        out = np.empty((X.shape[0], self.Y_.shape[1]))
+        i = 0
+        for j, (c, _) in enumerate(cb):
             if c.kind == "angular":
-                out[:, j] = np.arctan2(w @ np.sin(self.Y_[:, j]), w @ np.cos(self.Y_[:, j]))
+                out[:, j] = np.arctan2(means[:, i], means[:, i + 1])
+                i += 2
             else:
-                out[:, j] = w @ self.Y_[:, j]
+                out[:, j] = means[:, i]
+                i += 1
         return out
 
     def modes(self, s: object, a: object, *, max_starts: int = 20, max_iter: int = 300,

@@ -102,6 +102,45 @@ def _rows_serial(FqT, FcT, owner, weight, exclude, n_groups, with_mean):
     return log_sum, mean_d
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
+def _weighted_row(r, FqT, FcT, weight, values, out):
+    """Query row r: the kernel-weighted mean of each row of values over the centres."""
+    p, n = FcT.shape
+    e = np.zeros(n)
+    for f in range(p):
+        q = FqT[f, r]
+        wf = weight[f]
+        for k in range(n):
+            diff = q - FcT[f, k]
+            e[k] -= diff * diff * wf
+    top = e.max()
+    total = 0.0
+    for k in range(n):
+        e[k] = np.exp(e[k] - top)
+        total += e[k]
+    for j in range(values.shape[0]):
+        acc = 0.0
+        for k in range(n):
+            acc += e[k] * values[j, k]
+        out[r, j] = acc / total
+
+
+@numba.njit(parallel=True, cache=True, nogil=True)
+def _means_parallel(FqT, FcT, weight, values):
+    out = np.empty((FqT.shape[1], values.shape[0]))
+    for r in numba.prange(FqT.shape[1]):
+        _weighted_row(r, FqT, FcT, weight, values, out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _means_serial(FqT, FcT, weight, values):
+    out = np.empty((FqT.shape[1], values.shape[0]))
+    for r in range(FqT.shape[1]):
+        _weighted_row(r, FqT, FcT, weight, values, out)
+    return out
+
+
 class PairSums:
     """Streams kernel sums of query rows against centres for one set of kernel groups.
 
@@ -128,6 +167,18 @@ class PairSums:
         rows = _rows_serial if small else _rows_parallel
         return rows(self.FqT, self.FcT, self.owner, weight, self.exclude, len(self.groups),
                     with_mean)
+
+
+def weighted_means(groups: Sequence[KernelGroup], queries: np.ndarray, centres: np.ndarray,
+                   h: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """sum_k K_h(q, c_k) values_k / sum_k K_h(q, c_k) per query row q (rows x columns of
+    values), the kernel a product over groups; streamed like PairSums (O(rows + N) memory)."""
+    Fq, owner = embed(groups, queries)
+    Fc, _ = embed(groups, centres)
+    weight = 1.0 / (2.0 * np.asarray(h, dtype=np.float64)[owner] ** 2)
+    means = _means_serial if Fq.shape[0] * Fc.shape[0] < PARALLEL_MIN_PAIRS else _means_parallel
+    return means(np.ascontiguousarray(Fq.T), np.ascontiguousarray(Fc.T), weight,
+                 np.ascontiguousarray(np.asarray(values, dtype=np.float64).T))
 
 
 def query_subset(n: int, query_rows: int | None, seed: int) -> np.ndarray:

@@ -256,3 +256,13 @@ def test_above_search_n_the_search_runs_on_a_subsample_with_scaled_bandwidths(da
                                rtol=1e-12)
     assert big.cv_score_ == sub.cv_score_ and big.n_samples_ == 300
     assert big.X_.shape == (300, 6)
+
+
+def test_streamed_mean_equals_the_mixture_weights_formula(fitted, data):
+    s, a, _ = data
+    w = fitted.weights(s[400:460], a[400:460])
+    Y = fitted.Y_
+    expected = np.column_stack([w @ Y[:, 0], w @ Y[:, 1],
+                                np.arctan2(w @ np.sin(Y[:, 2]), w @ np.cos(Y[:, 2]))])
+    np.testing.assert_allclose(fitted.mean(s[400:460], a[400:460]), expected, rtol=0,
+                               atol=1e-12)
