@@ -6,9 +6,13 @@
 - ConditionalLSCV: least-squares cross-validation of Hall, Racine & Li (2004) for
   P(s'|s,a) (III.C), with the integral over s' in closed form (kernels.log_conv_parts).
 
-All objectives take log-bandwidths u = log h (one per kernel group), return (value, gradient)
-with analytic gradients, and reuse pair-distance matrices computed once per data set (no library
-computes these CV objectives with reusable pair matrices or gradients, hence hand-written).
+All objectives take log-bandwidths u = log h (one per kernel group) and return (value,
+gradient) with analytic gradients (no library computes these CV objectives with gradients,
+hence hand-written).  Each has two engines (issue 21): DENSE reuses pair-distance matrices
+computed once per data set (N x N per kernel group: the reference), PAIRS streams the pairs
+(pairsum; O(N) memory) and is the default.  The leave-one-out objectives can average over a
+seeded subset of query_rows rows, every sample staying a kernel centre, which makes one
+evaluation cost O(query_rows x N) (KDEBayesClassifier's large fits).
 """
 
 from __future__ import annotations
