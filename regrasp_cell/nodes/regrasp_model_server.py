@@ -41,7 +41,7 @@ from regrasp_cell.ros.futures import in_worker, wait_until
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
-from regrasp_cell.ros.services import guarded_async
+from regrasp_cell.ros.services import guarded_async, triplet_rows
 
 
 @dataclass(frozen=True)
@@ -50,19 +50,21 @@ class ModelServerConfig:
     model_path: str = param("bags/models/regrasp", "folder the fitted model is saved in")
     load_at_start: bool = param(True, "load the saved model at start when it exists")
     rho_mm: float = param(RHO_MM, "radius of gyration of the cube (mm), the kernels' rho")
-    max_batch: int = param(100_000, "largest query batch")
-    max_grid_size: int = param(64, "largest density grid per axis")
-    max_samples: int = param(10_000, "largest number of s' samples per query")
+    max_batch: int = param(100_000, "largest query batch", runtime=True)
+    max_grid_size: int = param(64, "largest density grid per axis", runtime=True)
+    max_samples: int = param(10_000, "largest number of s' samples per query", runtime=True)
     max_grid_cells: int = param(
         2_097_152, "most density-grid cells one predict answers: rows x grid_size^3 (8 bytes "
-        "each in the answer; 0.1 s per 64^3 grid on the bench model)")
+        "each in the answer; 0.1 s per 64^3 grid on the bench model)", runtime=True)
     max_sample_draws: int = param(
-        1_000_000, "most samples of s' one predict answers: rows x n_samples")
+        1_000_000, "most samples of s' one predict answers: rows x n_samples", runtime=True)
     inline_rows: int = param(
         8, "a predict of at most this many rows, without grid or samples, is answered in its "
-        "callback; any other is computed in a worker thread while the executor answers others")
+        "callback; any other is computed in a worker thread while the executor answers others",
+        runtime=True)
     rows_per_step: int = param(
-        256, "rows of a predict computed at once (bounds its memory: rows x trials x 8 bytes)")
+        256, "rows of a predict computed at once (bounds its memory: rows x trials x 8 bytes)",
+        runtime=True)
     grid_half_width_mm: float = param(30.0, "density grid: x and y span +- this around 0 (mm)")
     seed: int = param(0, "seed of fitting and sampling")
     hand_criterion: str = param(
@@ -91,21 +93,6 @@ def s_next_fields(request: PredictRegrasp.Request) -> list[str]:
     return [name for name, asked in (
         ("with_mean", request.with_mean), ("with_mode", request.with_mode),
         ("grid_size", request.grid_size > 0), ("n_samples", request.n_samples > 0)) if asked]
-
-
-def _rows(values: Any, field: str, n_max: int) -> np.ndarray:
-    array = np.asarray(values, dtype=float)
-    if array.size == 0 or array.size % 3:
-        raise ValueError(
-            f"{field}: expected a non-empty N x 3 row-major array, got {array.size} values"
-        )
-    rows = array.reshape(-1, 3)
-    if len(rows) > n_max:
-        raise ValueError(f"{field}: {len(rows)} rows exceed max_batch {n_max}")
-    bad = ~np.all(np.isfinite(rows), axis=1)
-    if bad.any():
-        raise ValueError(f"{field}: row {int(np.flatnonzero(bad)[0])} is not finite")
-    return rows
 
 
 def holdout_log_loss(models: RegraspModels, test: RegraspDataset | None) -> float:
@@ -153,6 +140,10 @@ class RegraspModelServer(CellNode):
         )
         self.create_service(Trigger, "~/status", self._on_status)
 
+    def apply_runtime_config(self, old: ModelServerConfig, new: ModelServerConfig) -> None:
+        """`ros2 param set` of a request limit: the next predict is checked and split by it (a
+        predict already running keeps the limits it started with)."""
+
     def _check_predict(self, models: RegraspModels | None,
                        request: PredictRegrasp.Request) -> tuple[np.ndarray, np.ndarray]:
         """The request's states and actions; ValueError naming the field or the limit (the
@@ -163,8 +154,8 @@ class RegraspModelServer(CellNode):
             raise ValueError(
                 f"condition: expected 0 (in hand) or 1 (platform), got {request.condition}"
             )
-        s = _rows(request.states, "states", self.config.max_batch)
-        a = _rows(request.actions, "actions", self.config.max_batch)
+        s = triplet_rows(request.states, "states", "max_batch", self.config.max_batch)
+        a = triplet_rows(request.actions, "actions", "max_batch", self.config.max_batch)
         if len(s) != len(a):
             raise ValueError(f"states and actions: {len(s)} and {len(a)} rows differ")
         if np.any(np.abs(s[:, 2]) > math.pi / 4 + 1e-9):

@@ -32,7 +32,7 @@ from regrasp_cell.regrasp.transition import (
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
-from regrasp_cell.ros.services import guarded
+from regrasp_cell.ros.services import guarded, triplet_rows
 
 TRIPLET = 3
 """Values of a state, action, goal or tolerance row."""
@@ -112,20 +112,6 @@ def _triplet(values: Any, name: str) -> np.ndarray:
     return row
 
 
-def _states(values: Any, n_max: int) -> np.ndarray:
-    array = np.asarray(values, dtype=float)
-    if array.size == 0 or array.size % TRIPLET:
-        raise ValueError(f"states: expected a non-empty N x 3 row-major array, got "
-                         f"{array.size} values")
-    rows = array.reshape(-1, TRIPLET)
-    if len(rows) > n_max:
-        raise ValueError(f"states: {len(rows)} rows exceed max_states {n_max}")
-    bad = ~np.all(np.isfinite(rows), axis=1)
-    if bad.any():
-        raise ValueError(f"states: row {int(np.flatnonzero(bad)[0])} is not finite")
-    return rows
-
-
 class RegraspPlanner(CellNode):
     """Answers PlanRegrasp with the saved data-driven models or the geometric model."""
 
@@ -169,7 +155,7 @@ class RegraspPlanner(CellNode):
 
     def _on_plan(self, request: PlanRegrasp.Request,
                  response: PlanRegrasp.Response) -> PlanRegrasp.Response:
-        s = _states(request.states, self.config.max_states)
+        s = triplet_rows(request.states, "states", "max_states", self.config.max_states)
         if np.any(np.abs(s[:, 2]) > math.pi / 4 + 1e-9):
             raise ValueError("states: theta must lie in [-pi/4, pi/4] (the cube's symmetry)")
         centre = _triplet(request.goal, "goal")

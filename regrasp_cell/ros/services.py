@@ -8,6 +8,7 @@ import traceback
 from collections.abc import Awaitable, Callable
 from typing import Any
 
+import numpy as np
 from rclpy.node import Node
 
 _TERMINAL_CODES = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
@@ -25,6 +26,23 @@ def error_text(error: BaseException) -> str:
     if _OPEN3D_ERROR.match(first):
         first = "Open3D: " + _OPEN3D_ERROR.sub("", first)
     return _C_SOURCE_SUFFIX.sub("", first)
+
+
+def triplet_rows(values: Any, field: str, limit_name: str, limit: int) -> np.ndarray:
+    """A request's row-major N x 3 float array as N rows, or ValueError naming the field: not
+    a non-empty multiple of 3, more than `limit` rows (the parameter `limit_name`), or a row
+    that is not finite."""
+    array = np.asarray(values, dtype=float)
+    if array.size == 0 or array.size % 3:
+        raise ValueError(f"{field}: expected a non-empty N x 3 row-major array, got "
+                         f"{array.size} values")
+    rows = array.reshape(-1, 3)
+    if len(rows) > limit:
+        raise ValueError(f"{field}: {len(rows)} rows exceed {limit_name} {limit}")
+    bad = ~np.all(np.isfinite(rows), axis=1)
+    if bad.any():
+        raise ValueError(f"{field}: row {int(np.flatnonzero(bad)[0])} is not finite")
+    return rows
 
 
 def _failed(node: Node, name: str, response: Any, error: Exception) -> Any:

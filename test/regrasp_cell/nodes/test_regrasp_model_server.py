@@ -314,6 +314,29 @@ def test_rows_times_grid_cells_or_samples_over_their_limit_are_refused_naming_it
     assert fewer.success, fewer.message
 
 
+def test_limits_set_at_run_time_bound_the_next_predict(
+    ros, tmp_path: Path, fitted_model: Path
+) -> None:
+    from rcl_interfaces.srv import SetParameters
+
+    node = server(ros, tmp_path, fitted_model)
+    _, predict, _ = clients(ros)
+    setter = ros.node("ros2_param").create_client(
+        SetParameters, "/regrasp_model_server/set_parameters")
+
+    def set_limit(name: str, value: int) -> bool:
+        [done] = ros.call(setter, SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()])).results
+        return done.successful
+
+    assert ros.call(predict, predict_request(3)).success
+    assert set_limit("max_batch", 2) and node.config.max_batch == 2
+    answer = ros.call(predict, predict_request(3))
+    assert not answer.success and answer.message == "states: 3 rows exceed max_batch 2"
+    assert ros.call(predict, predict_request(2)).success
+    assert not set_limit("max_batch", 0) and node.config.max_batch == 2
+
+
 @pytest.mark.timeout(120)
 def test_a_small_predict_is_answered_while_a_large_one_runs(
     ros, tmp_path: Path, fitted_model: Path

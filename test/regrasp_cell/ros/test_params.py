@@ -175,6 +175,7 @@ def test_the_runtime_parameters_of_runner_recorder_sim_world_and_servers() -> No
     from regrasp_cell.campaign.config import CampaignConfig
     from regrasp_cell.nodes.grasp_density_server import GraspDensityServerConfig
     from regrasp_cell.nodes.pose_estimator import PoseEstimatorNodeConfig
+    from regrasp_cell.nodes.regrasp_model_server import ModelServerConfig
     from regrasp_cell.nodes.sim_world import SimWorldConfig
 
     assert runtime_parameters(CampaignConfig) == {"status_period_s", "show_progress"}
@@ -184,6 +185,9 @@ def test_the_runtime_parameters_of_runner_recorder_sim_world_and_servers() -> No
         "fault_nudge_per_trial", "fault_slow_driver_per_command",
         "fault_dropped_message_per_message"}
     assert runtime_parameters(PoseEstimatorNodeConfig) == {"max_cloud_points"}
+    assert runtime_parameters(ModelServerConfig) == {
+        "max_batch", "max_grid_size", "max_samples", "max_grid_cells", "max_sample_draws",
+        "inline_rows", "rows_per_step"}
     assert runtime_parameters(GraspDensityServerConfig) == {
         "max_samples", "max_queries", "max_cloud_points"}
 
