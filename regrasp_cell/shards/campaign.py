@@ -32,6 +32,11 @@ MIN_SHARDED = 2  # what `--shards auto` is checked as before the cluster's size 
 PROGRESS_PERIOD_S = 0.5
 RECORDER_EXECUTABLE = "bag_recorder"
 WATCHED_OUTCOMES = ("lost", "fault")
+LOCAL_RAY_SYSTEM_CONFIG = {"worker_niceness": 0}
+"""Ray starts its workers at niceness 15 by default (to keep its own daemons responsive); a
+shard's cell is the campaign's work and gets the user's priority, as a plain cell does (under
+load a niced shard ran at half the speed of a plain cell). A cluster started by hand sets it
+with RAY_worker_niceness=0 (docs/scaling.md)."""
 """Outcomes the progress bar counts beside the trials (cubes lost, faults of the cells)."""
 
 
@@ -130,7 +135,9 @@ class ShardedCampaign:
         import ray
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-        ray.init(address=self.ray_address, log_to_driver=False, logging_level=logging.WARNING)
+        local = {} if self.ray_address else {"_system_config": LOCAL_RAY_SYSTEM_CONFIG}
+        ray.init(address=self.ray_address, log_to_driver=False, logging_level=logging.WARNING,
+                 **local)
         try:
             count = self._shard_count(ray)
             try:

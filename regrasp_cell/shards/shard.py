@@ -176,7 +176,8 @@ def run_shard(job: ShardJob, intake: Intake, node_id: str) -> ShardState:
             intake.started(job.shard, node_id)
             with log.open("a") as output:
                 output.write(f"--- start {start + 1} on node {node_id}, shard process "
-                             f"{os.getpid()}, DDS domain {lease.domain_id}\n")
+                             f"{os.getpid()}, DDS domain {lease.domain_id}, niceness "
+                             f"{os.nice(0)}\n")
                 output.flush()
                 cell = subprocess.Popen(
                     die_with_me(job.cell_command(root)), stdout=output,

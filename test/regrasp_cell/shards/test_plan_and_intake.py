@@ -154,3 +154,33 @@ def test_the_shards_get_the_users_settings_as_typed(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="'clock_stall_s'"):
         ShardedCampaign.prepare(load_cell(find_cell_file("regrasp")),
                                 ["regrasp_runner.clock_stall_s=0.0"], "2", None)
+
+
+def test_a_local_ray_runs_the_shards_at_the_users_priority(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ray's default worker niceness (15) would run a local campaign's cells below every other
+    process of the machine; a cluster given by address keeps its own setting."""
+    import ray
+
+    from regrasp_cell.ros.cell import find_cell_file, load_cell
+    from regrasp_cell.shards.campaign import LOCAL_RAY_SYSTEM_CONFIG, ShardedCampaign
+
+    class StartedError(Exception):
+        pass
+
+    asked: dict = {}
+
+    def init(**options) -> None:
+        asked.update(options)
+        raise StartedError
+
+    monkeypatch.setattr(ray, "init", init)
+    spec = load_cell(find_cell_file("regrasp"))
+    for address, system_config in ((None, LOCAL_RAY_SYSTEM_CONFIG), ("10.0.0.9:6379", None)):
+        asked.clear()
+        campaign = ShardedCampaign.prepare(spec, [f"bag_recorder.bag_root={tmp_path}"], "2",
+                                           address)
+        with pytest.raises(StartedError):
+            campaign.run()
+        assert asked["address"] == address and asked.get("_system_config") == system_config
+    assert LOCAL_RAY_SYSTEM_CONFIG == {"worker_niceness": 0}
