@@ -308,7 +308,7 @@ def calibration_figure(summaries: Sequence[VariantSummary], bins: Sequence[Calib
                     fmt="o", capsize=3, color=f"C{i}", label=s.planner)
         for b in mine:
             ax.annotate(str(b.episodes), (100 * b.mean_predicted, 100 * b.rate),
-                        textcoords="offset points", xytext=(5, -10), fontsize=7,
+                        textcoords="offset points", xytext=(5, 3), fontsize=7,
                         color=f"C{i}")
         ax.plot([100 * s.mean_predicted], [100 * s.rate], marker="D", markersize=10,
                 markerfacecolor="none", color=f"C{i}", linestyle="none",
