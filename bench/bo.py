@@ -6,13 +6,20 @@ Figures (one JSON line each, docs/conventions.md):
   50-observation state; anchor = skopt gp_minimize(acq_func="EI") CPU time over 50 evaluations
   / 50. CPU time because the machine is shared (wall time inflates with other workers' load);
   bo_step_wall_ms / ubo_step_wall_ms give the wall times of the same runs.
-- regret_vs_skopt_ei: final simple regret (best observed f minus the global minimum) after 50
-  evaluations, mean over seeds, on Branin and a bumpy 2-D function; ours = BayesOpt (EI).
-  ours/anchor are the geometric means over the two functions, ratio = anchor / ours.
-  Per-function lines follow (regret_branin, regret_bumpy).
+- regret_<function> for each test function (Branin, a bumpy 2-D bowl): final simple regret
+  (best observed f minus the global minimum) after 50 evaluations, mean over the seeds (the same
+  seeds for both), ours = BayesOpt (EI) with its defaults, anchor = gp_minimize EI with its
+  defaults and 10 random initial points; ratio = anchor / ours. The unit text carries the 95 %
+  percentile-bootstrap interval of each seed mean, the paired-bootstrap interval of the ratio
+  and on how many seeds ours is lower; regret_<function>_ci95_low / _ci95_high give the interval
+  ends as figures (ratio null) and regret_<function>_median the seed medians.
+- regret_vs_skopt_ei_worst_function: the per-function line with the smallest ratio (no average
+  over functions, which would hide a function where ours loses).
 
 Everything runs single-threaded (OMP/OpenBLAS env + threadpoolctl).
-Run: .venv/bin/python bench/bo.py [--quick]   (--quick: 1 seed per function instead of 5)
+Run: .venv/bin/python bench/bo.py [--quick] [--seeds N]
+(default 20 seeds per function, 0..19; --quick: 1 seed, 0, without intervals, under a minute;
+ one seed is no evidence: on bumpy, seed 0 is ours' worst of 20 and skopt's second best)
 """
 
 from __future__ import annotations
@@ -96,13 +103,40 @@ def run_skopt(f, bounds, seed) -> tuple[float, float, float]:
             1e3 * (time.perf_counter() - t) / N_EVALS)
 
 
+N_BOOT = 10000
+
+
+def bootstrap_ci(ours: np.ndarray, anchor: np.ndarray, seed: int = 0
+                 ) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
+    """95 % percentile-bootstrap intervals of the seed mean of ``ours`` and of ``anchor`` and
+    of the ratio mean(anchor) / mean(ours), resampling seeds (paired: one draw picks a seed for
+    both methods)."""
+    idx = np.random.default_rng(seed).integers(0, ours.shape[0], (N_BOOT, ours.shape[0]))
+    mo, ma = ours[idx].mean(axis=1), anchor[idx].mean(axis=1)
+    ratio = ma / np.maximum(mo, 1e-300)
+
+    def q(v: np.ndarray) -> tuple[float, float]:
+        lo, hi = np.quantile(v, [0.025, 0.975])
+        return float(lo), float(hi)
+
+    return q(mo), q(ma), q(ratio)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="1 seed per function (under a minute)")
+    ap.add_argument("--quick", action="store_true",
+                    help="1 seed per function (seed 0, no interval; under a minute)")
+    ap.add_argument("--seeds", type=int, default=20, help="seeds per function (default 20)")
     args = ap.parse_args()
-    seeds = [0] if args.quick else [0, 1, 2, 3, 4]
+    n_seeds = 1 if args.quick else args.seeds
+    if n_seeds < 1:
+        ap.error("--seeds must be at least 1")
+    seeds = list(range(n_seeds))
     log = sys.stderr
-    regrets: dict[str, tuple[list[float], list[float]]] = {}
+    print(f"bench/bo.py: {n_seeds} seeds per function ({seeds[0]}..{seeds[-1]})"
+          f"{' (--quick)' if args.quick else ''}; load average {os.getloadavg()[0]:.2f}",
+          file=log, flush=True)
+    regrets: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     bo_steps, ubo_steps, sk_steps = [], [], []  # (cpu, wall) ms
     with threadpool_limits(1):
         for name, (f, bounds, fmin, offset) in FUNCTIONS.items():
@@ -121,28 +155,58 @@ def main() -> None:
                 print(f"{name} seed {seed}: regret ours {ours_r[-1]:.4g} skopt {sk_r[-1]:.4g}; "
                       "step ms cpu/wall bo %.1f/%.1f ubo %.1f/%.1f skopt %.1f/%.1f"
                       % (*bo_steps[-1], *ubo_steps[-1], *sk_steps[-1]), file=log, flush=True)
-            regrets[name] = (ours_r, sk_r)
+            regrets[name] = (np.asarray(ours_r), np.asarray(sk_r))
+    print(f"load average at the end {os.getloadavg()[0]:.2f}", file=log, flush=True)
 
     def line(figure, ours, anchor, unit, cost=True):
         ratio = None if anchor is None else (anchor / ours if cost else ours / anchor)
-        print(json.dumps({"figure": figure, "ours": ours, "anchor": anchor, "unit": unit,
-                          "ratio": ratio}))
+        return {"figure": figure, "ours": ours, "anchor": anchor, "unit": unit, "ratio": ratio}
 
+    out = []
     med = {k: np.median(np.asarray(v), axis=0) for k, v in
            (("bo", bo_steps), ("ubo", ubo_steps), ("sk", sk_steps))}
     unit = "ms CPU time per step, single thread (skopt: gp_minimize total / 50)"
-    line("bo_step_ms", float(med["bo"][0]), float(med["sk"][0]), unit)
-    line("ubo_step_ms", float(med["ubo"][0]), float(med["sk"][0]), unit)
+    out.append(line("bo_step_ms", float(med["bo"][0]), float(med["sk"][0]), unit))
+    out.append(line("ubo_step_ms", float(med["ubo"][0]), float(med["sk"][0]), unit))
     unit = "ms wall time per step, single thread, on the shared machine"
-    line("bo_step_wall_ms", float(med["bo"][1]), float(med["sk"][1]), unit)
-    line("ubo_step_wall_ms", float(med["ubo"][1]), float(med["sk"][1]), unit)
-    means = {k: (float(np.mean(o)), float(np.mean(s))) for k, (o, s) in regrets.items()}
-    g_ours = float(np.exp(np.mean([np.log(max(o, 1e-12)) for o, _ in means.values()])))
-    g_sk = float(np.exp(np.mean([np.log(max(s, 1e-12)) for _, s in means.values()])))
-    line("regret_vs_skopt_ei", g_ours, g_sk, f"regret after {N_EVALS} evals (geometric mean "
-         f"over branin, bumpy of the mean over {len(seeds)} seeds)")
-    for k, (o, s) in means.items():
-        line(f"regret_{k}", o, s, f"regret after {N_EVALS} evals, mean over {len(seeds)} seeds")
+    out.append(line("bo_step_wall_ms", float(med["bo"][1]), float(med["sk"][1]), unit))
+    out.append(line("ubo_step_wall_ms", float(med["ubo"][1]), float(med["sk"][1]), unit))
+    per_function = []
+    for k, (o, s) in regrets.items():
+        wins = int(np.sum(o < s))
+        if len(seeds) == 1:
+            where = f"after {N_EVALS} evals, 1 seed ({seeds[0]})"
+            main_line = line(f"regret_{k}", float(o[0]), float(s[0]),
+                             f"regret {where}: no interval, not evidence either way")
+            per_function.append((k, main_line))
+            out.append(main_line)
+            continue
+        ci_o, ci_s, ci_r = bootstrap_ci(o, s)
+        where = f"after {N_EVALS} evals over {len(seeds)} seeds ({seeds[0]}..{seeds[-1]})"
+        main_line = line(
+            f"regret_{k}", float(o.mean()), float(s.mean()),
+            f"regret {where}, seed mean; 95 % percentile bootstrap of the seed mean "
+            f"({N_BOOT} resamples): ours [{ci_o[0]:.3g}, {ci_o[1]:.3g}], skopt EI "
+            f"[{ci_s[0]:.3g}, {ci_s[1]:.3g}]; ratio [{ci_r[0]:.3g}, {ci_r[1]:.3g}] (paired); "
+            f"ours lower on {wins} of {len(seeds)} seeds")
+        per_function.append((k, main_line))
+        out.append(main_line)
+        out.append(line(f"regret_{k}_ci95_low", ci_o[0], ci_s[0],
+                        f"regret {where}: lower end of the 95 % bootstrap interval of the "
+                        "seed mean"))
+        out[-1]["ratio"] = None
+        out.append(line(f"regret_{k}_ci95_high", ci_o[1], ci_s[1],
+                        f"regret {where}: upper end of the 95 % bootstrap interval of the "
+                        "seed mean"))
+        out[-1]["ratio"] = None
+        out.append(line(f"regret_{k}_median", float(np.median(o)), float(np.median(s)),
+                        f"regret {where}, seed median"))
+    k, worst = min(per_function, key=lambda kv: kv[1]["ratio"])
+    out.insert(4, {**worst, "figure": "regret_vs_skopt_ei_worst_function",
+                   "unit": f"the per-function regret line with the smallest ratio: {k}; "
+                           + worst["unit"]})
+    for d in out:
+        print(json.dumps(d))
 
 
 if __name__ == "__main__":
