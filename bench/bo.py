@@ -133,7 +133,8 @@ def main() -> None:
         ap.error("--seeds must be at least 1")
     seeds = list(range(n_seeds))
     log = sys.stderr
-    print(f"bench/bo.py: {n_seeds} seeds per function ({seeds[0]}..{seeds[-1]})"
+    print(f"bench/bo.py: {n_seeds} seed{'s' if n_seeds > 1 else ''} per function "
+          f"({seeds[0]}..{seeds[-1]})"
           f"{' (--quick)' if args.quick else ''}; load average {os.getloadavg()[0]:.2f}",
           file=log, flush=True)
     regrets: dict[str, tuple[np.ndarray, np.ndarray]] = {}
