@@ -19,7 +19,7 @@ Figures (one JSON line each, docs/conventions.md):
 Everything runs single-threaded (OMP/OpenBLAS env + threadpoolctl).
 Run: .venv/bin/python bench/bo.py [--quick] [--seeds N]
 (default 20 seeds per function, 0..19; --quick: 1 seed, 0, without intervals, under a minute;
- one seed is no evidence: on bumpy, seed 0 is ours' worst of 20 and skopt's second best)
+ one seed is no evidence: on bumpy, seed 0 is ours' worst of 20 and skopt's third best)
 """
 
 from __future__ import annotations
