@@ -17,7 +17,8 @@ Figures (one JSON line each, docs/conventions.md):
   over functions, which would hide a function where ours loses).
 
 Everything runs single-threaded (OMP/OpenBLAS env + threadpoolctl).
-Run: .venv/bin/python bench/bo.py [--quick] [--seeds N]
+Run: .venv/bin/python bench/bo.py [--quick] [--seeds N] [--diagnose bumpy]
+(--diagnose: what limits ours on one function, JSON lines, no figures; docs/benchmarks.md)
 (default 20 seeds per function, 0..19; --quick: 1 seed, 0, without intervals, under a minute;
  one seed is no evidence: on bumpy, seed 0 is ours' worst of 20 and skopt's third best)
 """
@@ -103,6 +104,68 @@ def run_skopt(f, bounds, seed) -> tuple[float, float, float]:
             1e3 * (time.perf_counter() - t) / N_EVALS)
 
 
+DIAGNOSIS_VARIANTS = {
+    # name: BayesOpt keyword arguments, one setting changed from the defaults at a time
+    "default": {}, "n_restarts=5": {"n_restarts": 5}, "xi=0": {"xi": 0.0},
+    "xi=0.1": {"xi": 0.1}, "n_polish=8": {"n_polish": 8}, "n_candidates=4096":
+    {"n_candidates": 4096}, "n_initial=20": {"n_initial": 20},
+}
+
+
+def diagnose(name: str, seeds: list[int], trace_seeds: list[int]) -> None:
+    """What limits ours on one function (issue 22), printed to stdout as JSON lines (no figures):
+    the regret of each BayesOpt variant over ``seeds``, then for each of ``trace_seeds`` every
+    model step's log marginal likelihood against a 30-restart fit and the chosen point's EI
+    against the best of a 201 x 201 grid polished from its 10 best points."""
+    from scipy.optimize import minimize
+
+    from haptic_explore.gp import GaussianProcess
+
+    f, bounds, fmin, offset = FUNCTIONS[name]
+    for v, kw in DIAGNOSIS_VARIANTS.items():
+        r = np.array([offset - float(run_ours(BayesOpt, f, bounds, offset, s, **kw)[0].y_.max())
+                      - fmin for s in seeds])
+        print(json.dumps({"diagnosis": "variant", "function": name, "variant": v,
+                          "seeds": len(seeds), "mean": float(r.mean()),
+                          "median": float(np.median(r)), "max": float(r.max()),
+                          "worst_seed": seeds[int(r.argmax())]}), flush=True)
+    g = np.linspace(0.0, 1.0, 201)
+    grid = np.array(np.meshgrid(g, g)).reshape(2, -1).T
+    for seed in trace_seeds:
+        ex = BayesOpt(bounds=bounds, n_probes=N_EVALS, seed=seed)
+        gaps, fracs, near = [], [], 0
+        while not ex.done:
+            x = ex.ask()
+            if ex.n_observed >= ex.n_initial and ex._gp is not None:
+                gp = ex._gp
+                big = GaussianProcess(x_bounds=ex.bounds_, n_restarts=30, seed=99).fit(ex.X_,
+                                                                                        ex.y_)
+                gaps.append(big.log_marginal_likelihood_value_
+                            - gp.log_marginal_likelihood_value_)
+                acq = ex._acquisition(gp)
+                u = (x - ex.bounds_[:, 0]) / (ex.bounds_[:, 1] - ex.bounds_[:, 0])
+                vals = acq.value_unit(grid)
+
+                def neg(v: np.ndarray, acq=acq) -> tuple[float, np.ndarray]:
+                    a, da = acq.value_and_grad_unit(v)
+                    return -a, -da
+
+                best = max(-minimize(neg, grid[i], jac=True, method="L-BFGS-B",
+                                     bounds=[(0.0, 1.0)] * 2).fun
+                           for i in np.argsort(-vals)[:10])
+                fracs.append(float(acq.value_unit(u[None])[0]) / best if best > 0 else 1.0)
+                near += int(f(x) - fmin < 0.1)
+            ex.tell(x, offset - f(x))
+        gaps, fracs = np.array(gaps), np.array(fracs)
+        print(json.dumps({
+            "diagnosis": "trace", "function": name, "seed": seed, "model_steps": len(gaps),
+            "lml_short_of_30_restarts_by_gt_0.01": int((gaps > 0.01).sum()),
+            "lml_gap_max": float(gaps.max()),
+            "acq_ge_0.99_of_dense": int((fracs >= 0.99).sum()),
+            "acq_fraction_min": float(fracs.min()), "model_probes_near_optimum": near,
+            "final_regret": offset - float(ex.y_.max()) - fmin}), flush=True)
+
+
 N_BOOT = 10000
 
 
@@ -127,7 +190,14 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true",
                     help="1 seed per function (seed 0, no interval; under a minute)")
     ap.add_argument("--seeds", type=int, default=20, help="seeds per function (default 20)")
+    ap.add_argument("--diagnose", metavar="FUNCTION", choices=sorted(FUNCTIONS),
+                    help="instead of the figures: BayesOpt variants over the seeds and traces "
+                         "of the model fit and acquisition on seeds 0, 4, 17 (~10 min)")
     args = ap.parse_args()
+    if args.diagnose:
+        with threadpool_limits(1):
+            diagnose(args.diagnose, list(range(args.seeds)), [0, 4, 17])
+        return
     n_seeds = 1 if args.quick else args.seeds
     if n_seeds < 1:
         ap.error("--seeds must be at least 1")
