@@ -36,7 +36,7 @@
   <exec_depend>python3-pybullet-pip</exec_depend>
   <exec_depend>python3-open3d-pip</exec_depend>
   <exec_depend>python3-statsmodels</exec_depend>
-  <!-- rosbags, mcap, mcap-ros2-support, threadpoolctl, ray and foxglove-sdk have no rosdep
+  <!-- rosbags, mcap, mcap-ros2-support, threadpoolctl, ray, foxglove-sdk and numba have no rosdep
        key: install them with `pip install -r requirements.txt` (the pinned pip path of every
        dependency) -->
 

@@ -19,7 +19,8 @@ ROSDEP_KEY = {  # import name -> key (ROS packages by name, libraries from rosde
     "open3d": "python3-open3d-pip", "statsmodels": "python3-statsmodels",
 }
 PIP_ONLY = {"rosbags": "rosbags", "mcap": "mcap", "mcap_ros2": "mcap-ros2-support",
-            "threadpoolctl": "threadpoolctl", "ray": "ray", "foxglove": "foxglove-sdk"}
+            "threadpoolctl": "threadpoolctl", "ray": "ray", "foxglove": "foxglove-sdk",
+            "numba": "numba"}
 """Imports without a rosdep key, and their requirements.txt names."""
 
 
