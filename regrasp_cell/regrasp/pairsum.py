@@ -53,9 +53,10 @@ def embed(groups: Sequence[KernelGroup], X: np.ndarray) -> tuple[np.ndarray, np.
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
-def _one_row(r, FqT, FcT, owner, weight, exclude, with_mean, log_sum, mean_d):
-    """Query row r: the exponents of all centres (one feature at a time, vectorised), their
-    log-sum-exp, then the kernel-weighted sum of each group's distance."""
+def _row_weights(r, FqT, FcT, weight, excluded):
+    """Query row r's kernel weights of every centre over the largest one, their sum and the
+    largest exponent: the exponents (minus the weighted squared distances, one feature at a
+    time, vectorised; centre `excluded` left out when >= 0), then their exponentials."""
     p, n = FcT.shape
     e = np.zeros(n)
     for f in range(p):
@@ -64,15 +65,24 @@ def _one_row(r, FqT, FcT, owner, weight, exclude, with_mean, log_sum, mean_d):
         for k in range(n):
             diff = q - FcT[f, k]
             e[k] -= diff * diff * wf
-    if exclude[r] >= 0:
-        e[exclude[r]] = -np.inf
+    if excluded >= 0:
+        e[excluded] = -np.inf
     top = e.max()
     total = 0.0
     for k in range(n):
         e[k] = np.exp(e[k] - top)
         total += e[k]
+    return e, total, top
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
+def _one_row(r, FqT, FcT, owner, weight, exclude, with_mean, log_sum, mean_d):
+    """Query row r: the log-sum-exp of its kernel exponents, then the kernel-weighted sum of
+    each group's distance."""
+    e, total, top = _row_weights(r, FqT, FcT, weight, exclude[r])
     log_sum[r] = np.log(total) + top
     if with_mean:
+        p, n = FcT.shape
         for f in range(p):
             q = FqT[f, r]
             acc = 0.0
@@ -105,19 +115,8 @@ def _rows_serial(FqT, FcT, owner, weight, exclude, n_groups, with_mean):
 @numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
 def _weighted_row(r, FqT, FcT, weight, values, out):
     """Query row r: the kernel-weighted mean of each row of values over the centres."""
-    p, n = FcT.shape
-    e = np.zeros(n)
-    for f in range(p):
-        q = FqT[f, r]
-        wf = weight[f]
-        for k in range(n):
-            diff = q - FcT[f, k]
-            e[k] -= diff * diff * wf
-    top = e.max()
-    total = 0.0
-    for k in range(n):
-        e[k] = np.exp(e[k] - top)
-        total += e[k]
+    e, total, _ = _row_weights(r, FqT, FcT, weight, -1)
+    n = FcT.shape[1]
     for j in range(values.shape[0]):
         acc = 0.0
         for k in range(n):
