@@ -32,12 +32,12 @@ MIN_SHARDED = 2  # what `--shards auto` is checked as before the cluster's size 
 PROGRESS_PERIOD_S = 0.5
 RECORDER_EXECUTABLE = "bag_recorder"
 WATCHED_OUTCOMES = ("lost", "fault")
+"""Outcomes the progress bar counts beside the trials (cubes lost, faults of the cells)."""
 LOCAL_RAY_SYSTEM_CONFIG = {"worker_niceness": 0}
 """Ray starts its workers at niceness 15 by default (to keep its own daemons responsive); a
 shard's cell is the campaign's work and gets the user's priority, as a plain cell does (under
 load a niced shard ran at half the speed of a plain cell). A cluster started by hand sets it
 with RAY_worker_niceness=0 (docs/scaling.md)."""
-"""Outcomes the progress bar counts beside the trials (cubes lost, faults of the cells)."""
 
 
 class _RayIntake:
