@@ -15,6 +15,9 @@ Figures (paper 001 / issue 5 targets):
     its truncation error is below ours (orientations are not pruned).
   The per-particle loop of scipy vMF and Gaussian pdfs is kept only as the correctness
   reference (max |ours - reference|, printed), not timed as an anchor.
+- eval_10k_x_100k_ms_vs_dense (issue 21): the same with a 100 000-particle initial density of
+  the same box (as set_density builds it), against the dense path; the process's peak RSS is
+  printed.
 
 The density is the initial density of a 120 x 80 x 50 mm box from its edge cues (particles
 along the 12 edges, the third orientation angle uniform); the queries are samples of it,
@@ -65,6 +68,17 @@ def box_cloud(rng: np.random.Generator, size=(120.0, 80.0, 50.0), spacing=2.0):
             nrm.append(n)
     p = np.vstack(pts)
     return p + 0.2 * rng.standard_normal(p.shape), np.vstack(nrm)
+
+
+FLEET_PARTICLES = 100_000
+"""Issue 21: a density of this many particles (from the same box's edge cues) is evaluated too."""
+
+
+def peak_rss_mb() -> float:
+    """The process's peak resident memory (VmHWM), MB."""
+    line = next(x for x in Path("/proc/self/status").read_text().splitlines()
+                if x.startswith("VmHWM"))
+    return float(line.split()[1]) / 1024.0
 
 
 def best_time(fn, repeats: int) -> float:
@@ -140,6 +154,15 @@ def main() -> None:
         diff_dense = float(np.max(np.abs(dense.evaluate(xq, qq) - ref)))
         diff_kdtree = float(np.max(np.abs(position_kdtree_evaluate(d, xq, qn) - ref)))
 
+        fleet = visual_cues.initial_density(p, n, n_particles=FLEET_PARTICLES, rng=rng)
+        xf, qf = fleet.sample(10_000, rng=rng)
+        fleet.evaluate(xf, qf)
+        eval_fleet = best_time(lambda: fleet.evaluate(xf, qf), repeats)
+        fleet_dense = SE3Density(**{**fleet.get_params(), "method": "dense"}).fit(
+            fleet.positions_, fleet.quaternions_, fleet.weights_)
+        eval_fleet_dense = best_time(lambda: fleet_dense.evaluate(xf, qf), 1)
+        diff_fleet = float(np.max(np.abs(fleet.evaluate(xf, qf) - fleet_dense.evaluate(xf, qf))))
+
         d.sample(1000, rng=rng)
         samp_ours = best_time(lambda: d.sample(n_samples, rng=rng), repeats)
         t0 = time.process_time()
@@ -151,6 +174,11 @@ def main() -> None:
         f"position kd-tree {eval_kdtree * 1e3:.1f} ms; max |x - per-particle scipy reference|: "
         f"ours {diff:.1e} (truncation bound {d.truncation_bound_:.1e}), dense "
         f"{diff_dense:.1e}, position kd-tree {diff_kdtree:.1e} (max d {ref.max():.1e})"
+    )
+    print(
+        f"# eval 10k x {FLEET_PARTICLES} particles: ours {eval_fleet * 1e3:.0f} ms, dense "
+        f"{eval_fleet_dense * 1e3:.0f} ms, max |ours - dense| {diff_fleet:.1e} (truncation bound "
+        f"{fleet.truncation_bound_:.1e}); peak RSS {peak_rss_mb():.0f} MB"
     )
     print(
         f"# sampling: ours {n_samples} in {samp_ours:.3f} s, scipy {n_anchor_samples} in "
@@ -176,6 +204,13 @@ def main() -> None:
             }
             for name, anchor in (("dense", eval_dense), ("position_kdtree", eval_kdtree))
         ),
+        {
+            "figure": "eval_10k_x_100k_ms_vs_dense",
+            "ours": round(eval_fleet * 1e3, 1),
+            "anchor": round(eval_fleet_dense * 1e3, 1),
+            "unit": "ms CPU time, single thread",
+            "ratio": round(eval_fleet_dense / eval_fleet, 2),
+        },
     ]
     for line in lines:
         print(json.dumps(line))
