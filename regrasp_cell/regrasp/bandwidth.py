@@ -18,7 +18,7 @@ evaluation cost O(query_rows x N) (KDEBayesClassifier's large fits).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -216,6 +216,21 @@ class ConditionalLooLikelihood:
         return val, grad
 
 
+def _x_gradient_block(Wb: np.ndarray, PW: np.ndarray, K: np.ndarray,
+                      scaled_sqdists: Iterable[np.ndarray]) -> np.ndarray:
+    """One row block's part of LSCV's gradient in the conditioning bandwidths, one entry per
+    x group: the block's weights Wb, its W C W products PW and kernel sums K, and per group
+    its squared distances over h^2 (the dense and the blocked engine share it)."""
+    pw_rows, k_rows = PW.sum(axis=1), K.sum(axis=1)
+    out = []
+    for G in scaled_sqdists:
+        gbar = (Wb * G).sum(axis=1)
+        dq = 2.0 * (float(np.sum(PW * G)) - float(gbar @ pw_rows))
+        db = float(np.sum(K * G)) - float(gbar @ k_rows)
+        out.append(dq - 2.0 * db)
+    return np.array(out)
+
+
 class ConditionalLSCV:
     """Hall-Racine-Li least-squares CV of the conditional density f(y|x) (III.C, ISE).
 
@@ -321,14 +336,8 @@ class ConditionalLSCV:
                 grad[gi] -= 2.0 * db
             PW = Wb @ C
             PW *= Wb
-            pw_rows = PW.sum(axis=1)
-            k_rows = K.sum(axis=1)
-            for gi, (Dg, hg) in enumerate(zip(self.Dx, hx, strict=True)):
-                G = Dg[sl] / (hg * hg)
-                gbar = (Wb * G).sum(axis=1)
-                dq = 2.0 * (float(np.sum(PW * G)) - float(gbar @ pw_rows))
-                db = float(np.sum(K * G)) - float(gbar @ k_rows)
-                grad[ny + gi] += dq - 2.0 * db
+            grad[ny:] += _x_gradient_block(
+                Wb, PW, K, (Dg[sl] / (hg * hg) for Dg, hg in zip(self.Dx, hx, strict=True)))
         val = (quad - 2.0 * bsum) / n
         if not with_grad:
             return val
@@ -384,12 +393,7 @@ class ConditionalLSCV:
                 continue
             for gi, (Dg, hg) in enumerate(zip(Dy, hy, strict=True)):
                 grad[gi] -= 2.0 * (float(np.sum(K * Dg)) / (hg * hg) - ynorm[gi][1] * k_total)
-            pw_rows, k_rows = PW.sum(axis=1), K.sum(axis=1)
-            for gi, G in enumerate(Gx):
-                gbar = (Wb * G).sum(axis=1)
-                dq = 2.0 * (float(np.sum(PW * G)) - float(gbar @ pw_rows))
-                db = float(np.sum(K * G)) - float(gbar @ k_rows)
-                grad[ny + gi] += dq - 2.0 * db
+            grad[ny:] += _x_gradient_block(Wb, PW, K, Gx)
         val = (quad - 2.0 * bsum) / n
         if not with_grad:
             return val
