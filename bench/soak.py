@@ -16,17 +16,18 @@ Checks, once the campaign is complete (from its index and bags, `regrasp_cell.ba
 - `soak_trials`: trials indexed; `soak_trials_lost`: ids in 0..N-1 with no index line;
   `soak_trials_duplicated`: index lines beyond the first for an id (and ids outside 0..N-1).
 - `soak_trials_mislabeled`: trials whose outcome the fit uses (`USABLE_OUTCOMES`) and which
-  ground truth contradicts (s or s' more than `--tol-mm` / `--tol-rad` from s_true /
-  s_next_true, s_true being the truth when s was used; grasped or out of plane with no true
-  cube in the hand; on_platform with no cube on the platform, or lost with one there, in the
-  trial's last /sim/ground_truth) or whose bag holds an ignored gripper command that no
-  recorded resend answered (`unanswered_ignores`: each ignore needs a COMMAND_RESENT event of
-  the gripper driver after it, and a resend without effect needs the next attempt's; the
-  fault log does not say which command was ignored, so an ignored open of open fingers, which
-  the runner rightly does not resend, counts too). A nudge is a disturbance the label may
-  contain (docs/nodes.md "Faults": the runner measures a cube kept from an earlier trial again
-  before its use and ends the trial as a fault when it moved; one nudged while the hand works
-  on it is what happened to the cube); it counts only through the truth checks. A dropped
+  ground truth contradicts (s or s' more than `--tol-mm` / `--tol-rad` from s_true / s_next_true,
+  s_true being the truth when s was used and s_next_true the truth at the capture of the look that
+  measured s'; grasped or out of plane with no true cube within the runner's
+  `max_in_hand_offset_mm` of the hand centre then; on_platform with no cube on the platform, or
+  lost with one there, in the trial's last /sim/ground_truth) or whose bag holds an ignored
+  gripper command that no recorded resend answered (`unanswered_ignores`: each ignore needs a
+  COMMAND_RESENT event of the gripper driver after it, and a resend without effect needs the next
+  attempt's; the fault log does not say which command was ignored, so an ignored open of open
+  fingers, which the runner rightly does not resend, counts too). A nudge is a disturbance the
+  label may contain (docs/nodes.md "Faults": the runner measures a cube kept from an earlier trial
+  again before its use and ends the trial as a fault when it moved; one nudged while the hand
+  works on it is what happened to the cube); it counts only through the truth checks. A dropped
   camera frame is judged by the truth check, a slow driver or a dropped clock tick changes
   timing only.
 - `soak_kills_survived`: kills after which the campaign went on to record a trial.
@@ -36,8 +37,9 @@ Checks, once the campaign is complete (from its index and bags, `regrasp_cell.ba
   fault (the one in flight, or the next to ask); a kill that came and went while no trial
   asked the estimator ends no trial, and one whose next trial ended `timeout` is counted in
   the figure's `timeouts` (a killed server seen only when the deadline passed).
-- `soak_trials_unchecked`: usable trials the checks could not judge: no s_true, no ground truth
-  in the bag, or no fault log (their bag lacks the rates status every randomize publishes).
+- `soak_trials_unchecked`: usable trials the checks could not judge: no s_true or s_next_true (the
+  runner's ground-truth query failed), no ground truth in the bag, or no fault log (their bag
+  lacks the rates status every randomize publishes).
 Targets: 0 lost, 0 duplicated, 0 mislabeled, reaction under 5 s. --quick: 8 trials and one kill
 of each; the full run 300 trials and three of each.
 """
@@ -112,6 +114,10 @@ IGNORED_COMMAND = f"sim_world/{FaultKind.GRIPPER_IGNORE}"
 """The fault that can make a trial's outcome without the action having been tried as recorded,
 unless the runner sent the command again."""
 CUBE_PERIOD_RAD = math.pi / 2  # a cube's state angle is defined up to a quarter turn
+IN_HAND_MM = float(yaml.safe_load((REPO / "config" / "regrasp.yaml").read_text())[
+    RUNNER]["ros__parameters"]["max_in_hand_offset_mm"])
+"""A true cube farther than this from the hand centre is not in the hand (the runner's bound
+for an in-hand estimate)."""
 FAULT_WORDS = ("the clock stopped", "its server is gone")
 """How the runners' fault reasons begin (docs/nodes.md "Faults")."""
 POLL_S = 0.1
@@ -427,9 +433,13 @@ def check_trial(record: Any, truth: Any | None, faults: list[Any],
     if checked and (why := state_mismatch(record.s, s_true, tol_mm, tol_rad)):
         return f"{outcome}: s {why}", True
     if outcome in (Outcome.GRASPED, Outcome.OUT_OF_PLANE):
-        s_next_true = np.asarray(record.s_next_true, float)
+        s_next_true = (np.full(3, np.nan) if record.s_next_true is None
+                       else np.asarray(record.s_next_true, float))
         if s_next_true.size != 3 or not np.all(np.isfinite(s_next_true)):
-            return f"{outcome}: no true cube in the hand", True
+            return None, False  # no ground truth at the look
+        if (off_mm := math.hypot(*s_next_true[:2])) > IN_HAND_MM:
+            return (f"{outcome}: no true cube in the hand (the nearest {off_mm:.0f} mm from "
+                    "the hand centre)"), True
         if outcome is Outcome.GRASPED and (
                 why := state_mismatch(record.s_next, s_next_true, tol_mm, tol_rad)):
             return f"{outcome}: s' {why}", True

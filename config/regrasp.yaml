@@ -65,6 +65,10 @@ regrasp_runner:
     recheck_before_use: true      # a cube measured in an earlier trial is measured again before use
     moved_tolerance_mm: 8.0       # a cube that moved farther since is a fault
     moved_tolerance_rad: 0.3
+    s_next_looks: 2               # looks at s' from different views that must agree
+    max_s_next_looks: 3
+    look_agreement_mm: 4.0
+    look_agreement_rad: 0.12
     shards: 1                     # set by `cell --shards N`: this runner runs every N-th trial id
     shard: 0                      # ... from this one on
     status_period_s: 1.0

@@ -43,8 +43,9 @@ gripper, infrastructure) are recorded for audit but not fitted."""
 
 @dataclass(frozen=True)
 class RegraspTrialRecord:
-    """One recorded trial; units of paper 000 (mm, rad), frame `platform_edge`. s_next and
-    s_next_true are None when not measured."""
+    """One recorded trial; units of paper 000 (mm, rad), frame `platform_edge`. s_next is None
+    when not measured; s_next_true is the true state of the cube nearest the hand at the look
+    that measured s' (an out-of-plane grasp has one, and no s_next), None without that look."""
 
     campaign: str
     trial_id: int

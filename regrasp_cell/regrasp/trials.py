@@ -167,6 +167,7 @@ REGRASP_TRANSITIONS: tuple[Transition[State, Trigger], ...] = (
     Transition(_S.CHECK_GRASPED, _T.NOT_HELD, _S.CHECK_PLATFORM),
     Transition(_S.MEASURE_AFTER, _T.MEASURED, _S.RECORD),
     Transition(_S.MEASURE_AFTER, _T.OUT_OF_PLANE, _S.RECORD),
+    Transition(_S.MEASURE_AFTER, _T.NOT_HELD, _S.CHECK_PLATFORM),
     Transition(_S.CHECK_PLATFORM, _T.ON_PLATFORM, _S.RECORD),
     Transition(_S.CHECK_PLATFORM, _T.LOST, _S.RECORD),
     *(Transition(s, _T.FAILED, _S.RECOVER) for s in _FAILING),
@@ -305,6 +306,24 @@ class RegraspConfig(CampaignConfig):
     moved_tolerance_rad: float = param(
         0.3, "the same for the angle theta, up to a quarter turn (rad)"
     )
+    s_next_looks: int = param(
+        2, "in-hand looks at s' (each from its own view pose) that must agree before s' is "
+        "recorded; 1: the first look is s'. One look can be wrong by 6 to 11 mm and 0.2 to "
+        "0.33 rad with a good fitness (soak: 2 to 4 in 190 grasped trials, the cube near a "
+        "diagonal theta), a second look from another view is not wrong the same way"
+    )
+    max_s_next_looks: int = param(
+        3, "looks at s' before the trial ends perception_failed because no s_next_looks of "
+        "them agree"
+    )
+    look_agreement_mm: float = param(
+        4.0, "two looks agree when their (x, y) are within this (mm): above the spread of "
+        "two estimates of a still cube (soak: 2.4 mm from the truth at the 95th percentile)"
+    )
+    look_agreement_rad: float = param(
+        0.12, "... and their theta within this, up to a quarter turn (rad; soak: 0.09 rad "
+        "from the truth at the 95th percentile)"
+    )
     wait_for_recorder_topics: bool = param(
         True, "start only once /regrasp/trials has a subscriber (the recorder), so no record "
         "is lost to discovery"
@@ -322,7 +341,12 @@ class RegraspConfig(CampaignConfig):
         for name in ("move_timeout_s", "gripper_timeout_s", "state_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
-        for name in ("moved_tolerance_mm", "moved_tolerance_rad"):
+        if not 1 <= self.s_next_looks <= self.max_s_next_looks:
+            raise ValueError("parameters 's_next_looks' and 'max_s_next_looks' must satisfy "
+                             f"1 <= s_next_looks <= max_s_next_looks, got {self.s_next_looks} "
+                             f"and {self.max_s_next_looks}")
+        for name in ("moved_tolerance_mm", "moved_tolerance_rad", "look_agreement_mm",
+                     "look_agreement_rad"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
         for name in ("speed_m_s", "angular_speed_rad_s", "queue_carry_speed_m_s",
@@ -367,6 +391,20 @@ class RegraspTrial(Trial):
 class Estimate:
     T_world_cube: np.ndarray
     fitness: float
+    truth: dict[str, np.ndarray] | None = None
+    """Ground-truth poses right after the capture (in-hand looks; decides nothing): the world
+    goes on while the estimator works, and a held cube can slip in that time."""
+
+
+@dataclass(frozen=True)
+class InHandLook:
+    """One in-hand measurement: s (mm, mm, rad), whether the grasp is in plane, the
+    estimate's fitness and the true state then (NaN without ground truth; decides nothing)."""
+
+    s: np.ndarray
+    in_plane: bool
+    fitness: float
+    s_true: np.ndarray
 
 
 class TrialRecords(Protocol):
@@ -488,7 +526,7 @@ class RegraspTrials:
     def record(self, trial: RegraspTrial) -> RegraspTrialRecord:
         """The trial's frozen record, as it ends now."""
         measured = trial.s_next is not None
-        s_next_true = trial.s_next_true if measured else None
+        s_next_true = trial.s_next_true
         return RegraspTrialRecord(
             campaign=self.config.campaign, trial_id=trial.trial_id, seed=trial.seed,
             condition=trial.condition, s=np.array(trial.s, dtype=float),
@@ -517,12 +555,11 @@ class RegraspTrials:
         """Measure the held cube again before the place (s came from an earlier trial): a
         Fault when it moved beyond the tolerances, else (s, fitness, s_true) now, the state
         the place starts from (a held cube also turns a little in the fingers between trials)."""
-        s_now, in_plane, fitness, s_now_true = await self._measure_in_hand(
-            "cube in hand before the place (s again)")
-        if not in_plane:
+        now = await self._measure_in_hand("cube in hand before the place (s again)")
+        if not now.in_plane:
             raise Fault("cube tilted out of plane since it was measured (in hand)")
-        self._moved_fault(s, s_now, "in hand")
-        return s_now, fitness, s_now_true
+        self._moved_fault(s, now.s, "in hand")
+        return now.s, now.fitness, now.s_true
 
     async def _recheck_on_platform(self, estimate: Estimate, roi: tuple[np.ndarray, np.ndarray]
                                    ) -> Estimate | None:
@@ -615,18 +652,20 @@ class RegraspTrials:
             T_world_hand = self._hand()
             latest = self.ports.gripper.latest_state()
             gap_m = float(latest.gap_m if latest is not None else self.cube_size_m)
-        cloud = None
+        cloud, truth = None, None
         if self.config.runner_captures:
             capture = await self.ports.cameras.capture(roi[0], roi[1], "capture clouds")
             if not capture.success:
                 return None, f"capture: {capture.message}"
             cloud = capture.cloud
+            if in_hand:
+                truth = await self.ports.world.true_poses()
         answer = await self.ports.estimator.estimate(
             EstimateQuery(object=self.config.object, roi_min=roi[0], roi_max=roi[1],
                           cloud=cloud, T_world_hand=T_world_hand, finger_gap_m=gap_m),
             f"estimate {what}")
         if answer.success and answer.T_world_object is not None:
-            return Estimate(answer.T_world_object, float(answer.fitness)), ""
+            return Estimate(answer.T_world_object, float(answer.fitness), truth), ""
         # the cameras saw the box and nothing in it: only the noise of the surface under an
         # empty box reaches into it, a few points or none (NO_POINTS is "nothing" only when
         # the capture is known to have worked)
@@ -677,25 +716,28 @@ class RegraspTrials:
             poses.append(T)
         return poses if self.view_yaw > 0 else [base]
 
-    async def _true_cube(self, T_estimate: np.ndarray) -> np.ndarray | None:
-        """The ground-truth pose nearest to an estimate (to fill s_true; decides nothing):
-        among the objects named like `object` (e.g. cube_3), else among all."""
-        poses = await self.ports.world.true_poses()
+    async def _true_cube(self, estimate: Estimate) -> np.ndarray | None:
+        """The ground-truth pose nearest to an estimate (to fill s_true; decides nothing), as
+        it was at the capture when known: among the objects named like `object` (e.g.
+        cube_3), else among all."""
+        poses = estimate.truth or await self.ports.world.true_poses()
+        T_estimate = estimate.T_world_cube
         if not poses:
             return None
         cubes = {n: T for n, T in poses.items() if n.startswith(self.config.object)} or poses
         p = T_estimate[:3, 3]
         return min(cubes.values(), key=lambda T: float(np.linalg.norm(T[:3, 3] - p)))
 
-    async def _measure_in_hand(self, what: str) -> tuple[np.ndarray, bool, float, np.ndarray]:
-        """(s, in_plane, fitness, s_true) of the held cube, from the cameras; a retry first
-        turns the hand to the next view pose."""
+    async def _measure_in_hand(self, what: str, first_view: int = 0) -> InHandLook:
+        """The held cube's state from the cameras, looking from view pose `first_view` (0: the
+        hand where it is); a retry first turns the hand to the next view pose."""
         views = self._view_poses()
         reasons: list[str] = []
         estimate = None
         for attempt in range(1 + self.config.perception_retries):
-            if attempt:
-                await self._move_to(views[attempt % len(views)], "another in-hand view")
+            if attempt or first_view:
+                await self._move_to(views[(first_view + attempt) % len(views)],
+                                    "another in-hand view")
             T_hand = self._hand()
             estimate, why = await self._estimate_once(hand_roi(T_hand), what, in_hand=True)
             if estimate is not None:
@@ -711,9 +753,41 @@ class RegraspTrials:
             reasons.append(why)
         if estimate is None:
             raise self._perception_failed(what, reasons)
-        truth = await self._true_cube(estimate.T_world_cube)
+        truth = await self._true_cube(estimate)
         s_true = np.full(3, np.nan) if truth is None else regrasp_state(T_hand, truth).as_array()
-        return state.as_array(), state.in_plane, estimate.fitness, s_true
+        return InHandLook(state.as_array(), state.in_plane, estimate.fitness, s_true)
+
+    def _agree(self, one: InHandLook, other: InHandLook) -> bool:
+        """Two looks at a held cube agree: both out of plane, or both in plane with states
+        within the look agreement tolerances."""
+        if one.in_plane != other.in_plane:
+            return False
+        if not one.in_plane:
+            return True
+        distance_mm, angle_rad = moved_by(one.s, other.s)
+        return (distance_mm <= self.config.look_agreement_mm
+                and angle_rad <= self.config.look_agreement_rad)
+
+    async def _measure_in_hand_agreed(self, what: str) -> InHandLook:
+        """Looks at the held cube from the view poses in turn until `s_next_looks` of them
+        agree: the earliest look that enough others agree with (one pose estimate can be far
+        off with a good fitness; two from different views rarely are the same way).
+        StepFailed (perception_failed) when `max_s_next_looks` looks leave no such look."""
+        needed = self.config.s_next_looks
+        looks: list[InHandLook] = []
+        for view in range(self.config.max_s_next_looks):
+            label = what if needed == 1 else f"{what}, look {view + 1}"
+            looks.append(await self._measure_in_hand(label, first_view=view))
+            for look in looks:
+                if sum(self._agree(look, other) for other in looks) >= needed:
+                    return look
+        described = "; ".join(
+            f"({k.s[0]:.1f} mm, {k.s[1]:.1f} mm, {k.s[2]:.3f} rad)" if k.in_plane
+            else "out of plane" for k in looks)
+        raise StepFailed(f"{what}: no {needed} of {len(looks)} looks agree within "
+                         f"{self.config.look_agreement_mm:g} mm and "
+                         f"{self.config.look_agreement_rad:g} rad: {described}",
+                         Outcome.PERCEPTION_FAILED)
 
     # ------------------------------------------------------------------ state handlers
     def _need_trial(self) -> RegraspTrial:
@@ -807,7 +881,8 @@ class RegraspTrials:
 
     async def _measure_before(self) -> tuple[Trigger, str]:
         await self._move_to(self._measure_pose(), "in-hand view")
-        s, in_plane, fitness, s_true = await self._measure_in_hand("cube in hand (s)")
+        look = await self._measure_in_hand("cube in hand (s)")
+        s, in_plane, fitness, s_true = look.s, look.in_plane, look.fitness, look.s_true
         if not in_plane:
             self.cube = Cube.HELD
             return Trigger.OUT_OF_PLANE, "out-of-plane grasp: put the cube on the platform"
@@ -878,7 +953,7 @@ class RegraspTrials:
         trial.condition = Condition.PLATFORM
         trial.s = state.as_array()
         trial.fitness_before = estimate.fitness
-        truth = await self._true_cube(estimate.T_world_cube)
+        truth = await self._true_cube(estimate)
         if truth is not None:
             trial.s_true = platform_state(self.edge, truth).as_array()
         trial.a = sample_platform_pick(trial.rng, state, self.space,
@@ -905,7 +980,22 @@ class RegraspTrials:
     async def _measure_after(self) -> tuple[Trigger, str]:
         trial = self._need_trial()
         await self._move_to(self._measure_pose(), "in-hand view")
-        s, in_plane, fitness, s_true = await self._measure_in_hand("cube in hand (s')")
+        look, failed = None, None
+        try:
+            look = await self._measure_in_hand_agreed("cube in hand (s')")
+        except StepFailed as failure:
+            if failure.outcome != Outcome.PERCEPTION_FAILED or isinstance(failure, Fault):
+                raise
+            failed = failure
+        gripper = await self._fresh_gripper_state()
+        if not gripper.object_held:
+            # it slipped out while the cameras looked: a grasp that does not hold the cube
+            trial.grasped = False
+            return Trigger.NOT_HELD, (f"the cube left the hand while s' was measured (gap "
+                                      f"{gripper.gap_m * 1000:.1f} mm)")
+        if look is None:
+            raise failed
+        s, in_plane, fitness, s_true = look.s, look.in_plane, look.fitness, look.s_true
         trial.fitness_after = fitness
         trial.s_next_true = s_true
         if not in_plane:

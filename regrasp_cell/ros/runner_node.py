@@ -42,6 +42,7 @@ from regrasp_cell.campaign import (
     CampaignResult,
     CampaignRunner,
     CampaignStatus,
+    EventKind,
     Fault,
     StepFailed,
     TrialEvent,
@@ -76,11 +77,22 @@ class RunnerNode(steps.RunnerSteps, CellNode):
         self.finished = False
         self.exit_code = 0
 
-    def event_stamp(self) -> Time:
+    def event_stamp(self, *, opens_trial: bool = False) -> Time:
         """Now on the node clock, strictly after the previous event or record: a simulated
         clock that ticks coarsely must not give a trial's end and the next trial's start one
-        stamp (the recorder assigns messages to trials by stamp)."""
-        self._last_stamp_ns = max(self.get_clock().now().nanoseconds, self._last_stamp_ns + 1)
+        stamp (the recorder assigns messages to trials by stamp).
+
+        A trial's start follows the clock back when it went back (a restarted simulator's
+        clock starts over): kept after the old clock's last value, every later trial would
+        have an interval of a few ns, and the recorder would find none of the new clock's
+        messages in it."""
+        now_ns = self.get_clock().now().nanoseconds
+        if opens_trial and now_ns < self._last_stamp_ns:
+            self.get_logger().warning(
+                f"the cell clock went back from {self._last_stamp_ns * 1e-9:.3f} s to "
+                f"{now_ns * 1e-9:.3f} s (the simulator restarted): trial stamps follow it")
+            self._last_stamp_ns = now_ns - 1
+        self._last_stamp_ns = max(now_ns, self._last_stamp_ns + 1)
         return stamp_from_ns(self._last_stamp_ns)
 
     def start_campaign(self, logic: TrialLogic, config: CampaignConfig, *, status_topic: str,
@@ -183,7 +195,8 @@ class RosCampaignLog:
 
     def event(self, event: TrialEvent) -> None:
         self._node._events.publish(TrialEventMsg(
-            stamp=self._node.event_stamp(), cell=self._config.cell,
+            stamp=self._node.event_stamp(opens_trial=event.kind is EventKind.TRIAL_STARTED),
+            cell=self._config.cell,
             campaign=self._config.campaign, trial_id=event.trial_id, kind=int(event.kind),
             state=event.state, outcome=str(event.outcome), reason=event.reason,
             seed=event.seed, runner_id=self.runner_id, sequence=self._sequence))

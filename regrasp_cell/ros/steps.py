@@ -7,10 +7,11 @@ the node's clock (simulated seconds under use_sim_time: a physical motion takes 
 however fast the simulator runs) or, with `steady`, in wall seconds.
 
 Faults are detected while waiting, not after a deadline: a wait on the node clock that sees it
-stand still for `clock_stall_s` wall seconds (a simulator that died: no /clock), and a wait for
-an answer whose server is gone for as long (the server's process died), each raise
-`campaign.Fault` naming what is gone. Only checks that ran close together count, so an executor
-held by a long callback of another node in the process is not taken for a stopped clock.
+stand still for `clock_stall_s` wall seconds (a simulator that died: no /clock), or go back (a
+restarted simulator's clock starts over), and a wait for an answer whose server is gone for
+`clock_stall_s` (the server's process died), each raise `campaign.Fault` naming what is gone.
+Only checks that ran close together count, so an executor held by a long callback of another
+node in the process is not taken for a stopped clock.
 
 At start or resume a runner first settles its drivers (`_settle_leftover_goals`): a runner that
 was killed in the middle of a command leaves that goal running on the driver, which then answers
@@ -68,6 +69,11 @@ class _FaultWatch:
             self._still_s = self._gone_s = 0.0
             step_s = 0.0
         now_ns = self._node.get_clock().now().nanoseconds
+        if self._watch_clock and now_ns < self._last_ns:
+            # a restarted simulator's clock starts over: every deadline of this wait is void
+            self.kind = "clock"
+            return (f"{self._what}: the clock jumped back by "
+                    f"{(self._last_ns - now_ns) * 1e-9:.1f} s (the simulator restarted)")
         if self._watch_clock and now_ns == self._last_ns and now_ns > 0:
             self._still_s += step_s
         else:

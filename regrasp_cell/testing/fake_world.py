@@ -6,9 +6,12 @@ released over the platform lands flat on it, elsewhere on the table. What happen
 near the platform can be scripted (`regrasp_script`: "grasp", "drop", "fall", "tilt"), and pose
 estimates can be scripted to fail (`estimate_failures["hand" | "platform" | "queue"]`: that many
 next estimates whose crop box holds the hand / lies over the platform / elsewhere answer
-POOR_FITNESS), and the cube in play nudged (`nudge`; `FakeWorldPorts.nudges` at the next trial
-starts). Ground truth is exact; estimates add seeded noise, so tests can tell measured
-from true values. No ROS: `fake_ports` wraps it as campaign ports, `fake_cell` as ROS drivers.
+POOR_FITNESS) or to be off (`hand_estimate_errors_m`: hand-frame offsets of the next in-hand
+estimates), a held cube can slip out right after an in-hand estimate
+(`slip_after_hand_estimate`), and the cube in play nudged (`nudge`; `FakeWorldPorts.nudges` at
+the next trial starts). Ground truth is exact; estimates add seeded noise, so tests can tell
+measured from true values. No ROS: `fake_ports` wraps it as campaign ports, `fake_cell` as ROS
+drivers.
 """
 
 from __future__ import annotations
@@ -60,6 +63,8 @@ class FakeWorld:
         self.regrasp_script: deque[str] = deque()
         self.close_timeouts = 0  # the next n closes report TIMEOUT (fingers still creeping)
         self.estimate_failures: dict[str, int] = {"hand": 0, "platform": 0, "queue": 0}
+        self.hand_estimate_errors_m: deque[np.ndarray] = deque()
+        self.slip_after_hand_estimate: int | None = None  # 1-based count of in-hand estimates
         self.spawned = 0
         self.estimate_log: list[str] = []
         self.estimate_hands: list[np.ndarray] = []
@@ -220,6 +225,14 @@ class FakeWorld:
         T = np.array(min(found, key=lambda f: f[0])[1])
         T[:3, 3] += self.rng.normal(0.0, self.noise_m, 3)
         T[:3, :3] = Rotation.from_rotvec(self.rng.normal(0.0, 0.004, 3)).as_matrix() @ T[:3, :3]
+        if region == "hand":
+            if self.hand_estimate_errors_m:
+                T[:3, 3] += self.T_world_hand[:3, :3] @ self.hand_estimate_errors_m.popleft()
+            if (self.held is not None
+                    and self.estimate_log.count("hand") == self.slip_after_hand_estimate):
+                name, T_cube = self.held, self.cube_pose(self.held)
+                self.held, self.gap_m = None, 0.0
+                self._land(name, T_cube)
         return T, EstimateFailure.NONE
 
     def region(self, roi: tuple[np.ndarray, np.ndarray] | None) -> str:

@@ -91,3 +91,22 @@ def test_a_nudge_is_judged_by_the_truth_at_the_use_of_s() -> None:
     why, checked = check(moved, [RATES, fault(NUDGE, 12.0)], [])
     assert checked and why is not None and why.startswith("grasped: s ")
     assert math.isclose(float(moved.s_true[0] - moved.s[0]), 12.0)
+
+
+def test_an_out_of_plane_grasp_is_judged_by_the_truth_at_its_look() -> None:
+    tilted = record("out_of_plane")
+    tilted.s_next = None
+    assert check(tilted, [RATES], []) == (None, True)
+    # the nearest true cube lies in the queue, not in the hand
+    tilted.s_next_true = np.array([214.6, -123.8, 0.0])
+    why, checked = check(tilted, [RATES], [])
+    assert checked and why == ("out_of_plane: no true cube in the hand (the nearest 248 mm "
+                               "from the hand centre)")
+
+
+def test_a_grasp_without_truth_at_its_look_is_unchecked_not_mislabeled() -> None:
+    rec = record("grasped")
+    rec.s_next_true = None
+    assert check(rec, [RATES], []) == (None, False)
+    rec.s_next_true = np.full(3, np.nan)
+    assert check(rec, [RATES], []) == (None, False)

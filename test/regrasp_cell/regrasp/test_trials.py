@@ -251,10 +251,11 @@ def test_a_still_cube_in_hand_is_measured_again_and_its_truth_is_the_one_at_use(
     # s and s_true: the cube as it was placed (measured again), not as trial 0 measured it
     moved_mm = np.hypot(*(records[1].s_true - records[0].s_next_true)[:2])
     assert 2.5 < moved_mm < 3.5
-    assert 2.0 < np.hypot(*(records[1].s - records[0].s_next)[:2]) < 4.0
+    # moved 3 mm, measured by two estimates with 0.5 mm noise per axis each
+    assert 2.0 < np.hypot(*(records[1].s - records[0].s_next)[:2]) < 5.0
     np.testing.assert_allclose(records[1].s[:2], records[1].s_true[:2], atol=2.0)  # noise
     in_hand = [q for q in cell.world.estimate_log if q == "hand"]
-    assert len(in_hand) == 4  # s and s' of trial 0; s again and s' of trial 1
+    assert len(in_hand) == 6  # s and two looks at s' of trial 0; s again and s' of trial 1
 
 
 def test_without_the_recheck_a_moved_cube_in_hand_is_placed() -> None:
@@ -288,3 +289,66 @@ def test_a_still_cube_on_the_platform_is_grasped_from_its_first_measurement() ->
     assert records[1].condition is Condition.PLATFORM
     # trial 0's look at the empty platform and its check after the drop, trial 1's recheck
     assert cell.world.estimate_log.count("platform") == 3
+
+
+def _hand_x_m(mm: float) -> np.ndarray:
+    """A hand-frame offset of `mm` along the hand's x axis (state x)."""
+    return np.array([mm * 1e-3, 0.0, 0.0])
+
+
+def test_a_wrong_first_look_at_s_next_is_outvoted_by_two_that_agree() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["grasp"])
+    # in-hand estimates: s, then s' looks 1 (off by 9 mm along x), 2 and 3
+    cell.world.hand_estimate_errors_m.extend([np.zeros(3), _hand_x_m(9.0)])
+    cell.run(1)
+    (record,) = cell.records.records
+    assert record.outcome == Outcome.GRASPED
+    assert cell.world.estimate_log.count("hand") == 4
+    np.testing.assert_allclose(record.s_next[:2], record.s_next_true[:2], atol=2.0)
+
+
+def test_with_one_look_a_wrong_s_next_is_recorded() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["grasp"])
+    cell.world.hand_estimate_errors_m.extend([np.zeros(3), _hand_x_m(9.0)])
+    cell.run(1, s_next_looks=1)
+    (record,) = cell.records.records
+    assert record.outcome == Outcome.GRASPED and cell.world.estimate_log.count("hand") == 2
+    assert abs(abs(record.s_next[0] - record.s_next_true[0]) - 9.0) < 2.0
+
+
+def test_looks_at_s_next_that_never_agree_end_the_trial_perception_failed() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["grasp", "grasp"])
+    cell.world.hand_estimate_errors_m.extend(
+        [np.zeros(3), np.zeros(3), _hand_x_m(8.0), _hand_x_m(16.0)])
+    result = cell.run(2)
+    records = cell.records.records
+    assert records[0].outcome == Outcome.PERCEPTION_FAILED and not records[0].grasped
+    assert records[0].s_next is None
+    assert re.search(r"no 2 of 3 looks agree within 4 mm and 0\.12 rad", records[0].reason)
+    assert records[0].outcome not in USABLE_OUTCOMES
+    assert result.complete and records[1].outcome == Outcome.GRASPED
+
+
+def test_a_cube_that_slips_out_while_s_next_is_measured_is_not_grasped() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["grasp"])
+    cell.world.slip_after_hand_estimate = 2  # s, then the first look at s'
+    cell.run(1)
+    (record,) = cell.records.records
+    assert not record.grasped and record.s_next is None and record.s_next_true is None
+    assert record.outcome == Outcome.ON_PLATFORM  # it fell on the platform under the hand
+    assert cell.log.states(0)[-3:] == ["MEASURE_AFTER", "CHECK_PLATFORM", "RECORD"]
+    assert any("the cube left the hand while s' was measured" in e.reason
+               for e in cell.log.events if e.trial_id == 0)
+
+
+def test_an_out_of_plane_grasp_records_the_truth_of_its_look() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["tilt"])
+    cell.run(1)
+    (record,) = cell.records.records
+    assert record.outcome == Outcome.OUT_OF_PLANE and record.s_next is None
+    assert record.s_next_true is not None and np.all(np.isfinite(record.s_next_true))

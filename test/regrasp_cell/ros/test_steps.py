@@ -3,6 +3,7 @@ failures with outcomes."""
 
 from __future__ import annotations
 
+import re
 import time
 
 import pytest
@@ -68,6 +69,25 @@ def test_a_stopped_simulated_clock_is_a_fault_within_clock_stall_s(ros) -> None:
     # a sleep on the stopped clock ends the same way
     error = ros.run(runner._sleep(10.0), timeout_s=10.0)
     assert isinstance(error, campaign.Fault) and "the clock stopped" in str(error)
+
+
+def test_a_clock_that_jumps_back_during_a_wait_is_a_fault_at_once(ros) -> None:
+    runner = ros.add(Runner(context=ros.context,
+                            parameter_overrides=[Parameter("use_sim_time", value=True)]))
+    runner.clock_stall_s = 60.0  # never a stall here
+    sim = ros.node("sim_clock")
+    clock = sim.create_publisher(RosClock, "/clock", 10)
+    clock.publish(RosClock(clock=Time(sec=50)))
+    assert ros.spin_until(lambda: runner.get_clock().now().nanoseconds == 50 * 10**9, 5.0)
+    # the simulator restarts: its clock starts over, and ticks on
+    ticks = iter(range(1, 10**6))
+    sim.create_timer(0.05, lambda: clock.publish(RosClock(clock=Time(sec=next(ticks)))))
+    t0 = time.monotonic()
+    error = ros.run(runner._wait(Future(), 600.0, "lift"), timeout_s=10.0)
+    assert isinstance(error, campaign.Fault) and error.outcome == campaign.FAULT_OUTCOME
+    assert re.fullmatch(r"lift: the clock jumped back by 4\d\.\d s \(the simulator restarted\)",
+                        str(error))
+    assert time.monotonic() - t0 < 5.0
 
 
 def test_a_server_that_goes_away_during_a_call_is_a_fault(ros) -> None:
