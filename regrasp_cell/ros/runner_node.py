@@ -71,6 +71,7 @@ class RunnerNode(steps.RunnerSteps, CellNode):
         super().__init__(node_name, **node_kwargs)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_stamp_ns = 0
+        self._latest_clock_ns = 0  # the latest node clock reading an event stamp saw
         self._events = self.create_publisher(TrialEventMsg, EVENTS_TOPIC, EVENT_QOS)
         self.clock_port = RosClock(self)
         self.campaign: CampaignRunner | None = None
@@ -87,11 +88,12 @@ class RunnerNode(steps.RunnerSteps, CellNode):
         have an interval of a few ns, and the recorder would find none of the new clock's
         messages in it."""
         now_ns = self.get_clock().now().nanoseconds
-        if opens_trial and now_ns < self._last_stamp_ns:
+        if opens_trial and now_ns < self._latest_clock_ns:
             self.get_logger().warning(
-                f"the cell clock went back from {self._last_stamp_ns * 1e-9:.3f} s to "
+                f"the cell clock went back from {self._latest_clock_ns * 1e-9:.3f} s to "
                 f"{now_ns * 1e-9:.3f} s (the simulator restarted): trial stamps follow it")
-            self._last_stamp_ns = now_ns - 1
+            self._last_stamp_ns = self._latest_clock_ns = now_ns - 1
+        self._latest_clock_ns = max(self._latest_clock_ns, now_ns)
         self._last_stamp_ns = max(now_ns, self._last_stamp_ns + 1)
         return stamp_from_ns(self._last_stamp_ns)
 

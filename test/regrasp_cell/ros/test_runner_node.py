@@ -33,3 +33,7 @@ def test_trial_stamps_follow_a_clock_that_went_back_at_the_next_trial_start(ros)
     assert ns_from_stamp(runner.event_stamp()) == 2 * S + 1
     tick(3)
     assert ns_from_stamp(runner.event_stamp(opens_trial=True)) == 3 * S
+    # a clock that only stood still between a trial's end and the next start is not taken
+    # back: the next start stays after the end
+    assert ns_from_stamp(runner.event_stamp()) == 3 * S + 1
+    assert ns_from_stamp(runner.event_stamp(opens_trial=True)) == 3 * S + 2
