@@ -199,16 +199,21 @@ class RunnerSteps:
         `timeout_s` wall seconds: discovery runs on the wall clock, and a simulator that ticks
         only while simulated time is awaited (sim_world's tick_on_demand) holds still meanwhile.
         A server this node has seen before and that is gone now is a Fault after
-        `clock_stall_s` (its process died), one never seen after `timeout_s`."""
+        `clock_stall_s` (its process died), at once while the node clock stands where a wait
+        found it stopped (the simulator that hosts the drivers is gone: a recovery must not
+        wait out each of its servers in turn), one never seen after `timeout_s`."""
         is_ready = (client.server_is_ready if isinstance(client, ActionClient)
                     else client.service_is_ready)
         seen = getattr(self, "_servers_seen", set())
         self._servers_seen = seen
         gone = self._servers_gone()
         start_wall = time.monotonic()
+        node: Node = self
         while not is_ready():
             waited_s = time.monotonic() - start_wall
-            patience_s = 0.0 if id(client) in gone else self.clock_stall_s
+            stopped = getattr(self, "_clock_stopped_at_ns", None)
+            known_stop = stopped is not None and stopped == node.get_clock().now().nanoseconds
+            patience_s = 0.0 if id(client) in gone or known_stop else self.clock_stall_s
             if id(client) in seen and waited_s > patience_s:
                 gone.add(id(client))
                 raise campaign.Fault(f"{what}: its server is gone (for {waited_s:.1f} wall s)")

@@ -322,6 +322,17 @@ def test_a_fault_found_once_is_not_waited_out_again(ros) -> None:
     runner.clock_stall_s = 60.0
     second = ros.run(runner._sleep(100.0), timeout_s=10.0)
     assert isinstance(second, campaign.Fault) and "the clock stopped" in str(second)
+    # a driver server of the stopped simulator, seen before and gone now, is gone at once
+    driver = Node("sim_driver", context=ros.context)
+    driver.create_service(Trigger, "/sim_driver/poke", lambda _req, res: res)
+    client = runner.create_client(Trigger, "/sim_driver/poke")
+    assert ros.run(runner._ready(client, "poke", 5.0)) is None
+    driver.destroy_node()
+    assert ros.spin_until(lambda: not client.service_is_ready(), 5.0)
+    t0 = time.monotonic()
+    gone = ros.run(runner._ready(client, "poke", 5.0), timeout_s=10.0)
+    assert isinstance(gone, campaign.Fault) and "poke: its server is gone" in str(gone)
+    assert time.monotonic() - t0 < 1.0  # not clock_stall_s
     # once the clock runs again, a wait is a plain wait
     clock.publish(RosClock(clock=Time(sec=6)))
     assert ros.spin_until(lambda: runner.get_clock().now().nanoseconds > 5e9, 5.0)
