@@ -196,6 +196,8 @@ class RosCampaignLog:
             ready_timeout_s=self._config.service_timeout_s)
 
     def event(self, event: TrialEvent) -> None:
+        if event.kind is EventKind.TRIAL_STARTED:
+            self._node._new_trial_waits()
         self._node._events.publish(TrialEventMsg(
             stamp=self._node.event_stamp(opens_trial=event.kind is EventKind.TRIAL_STARTED),
             cell=self._config.cell,

@@ -173,6 +173,12 @@ class RunnerSteps:
             raise campaign.Fault(result)
         return result
 
+    def _new_trial_waits(self: Any) -> None:
+        """A trial starts: a clock found stopped in the trial before gets `clock_stall_s` again
+        to come back (a restarted simulator); within a trial, a stop found once is not waited
+        out again (its recovery fails fast)."""
+        self._clock_stopped_at_ns = None
+
     def _servers_gone(self: Any) -> set[int]:
         """The clients whose server a wait found gone (and that have not been seen back)."""
         gone = getattr(self, "_gone_servers", None)
@@ -200,8 +206,9 @@ class RunnerSteps:
         only while simulated time is awaited (sim_world's tick_on_demand) holds still meanwhile.
         A server this node has seen before and that is gone now is a Fault after
         `clock_stall_s` (its process died), at once while the node clock stands where a wait
-        found it stopped (the simulator that hosts the drivers is gone: a recovery must not
-        wait out each of its servers in turn), one never seen after `timeout_s`."""
+        of this trial found it stopped (the simulator that hosts the drivers is gone: a
+        recovery must not wait out each of its servers in turn), one never seen after
+        `timeout_s`."""
         is_ready = (client.server_is_ready if isinstance(client, ActionClient)
                     else client.service_is_ready)
         seen = getattr(self, "_servers_seen", set())

@@ -333,6 +333,15 @@ def test_a_fault_found_once_is_not_waited_out_again(ros) -> None:
     gone = ros.run(runner._ready(client, "poke", 5.0), timeout_s=10.0)
     assert isinstance(gone, campaign.Fault) and "poke: its server is gone" in str(gone)
     assert time.monotonic() - t0 < 1.0  # not clock_stall_s
+    # the next trial gives the stopped clock clock_stall_s again to come back: a server of it
+    # seen before (and not yet found gone) is waited for that long
+    other = runner.create_client(Trigger, "/sim_driver/poke")
+    runner._servers_seen.add(id(other))
+    runner._new_trial_waits()
+    runner.clock_stall_s = 1.0
+    t0 = time.monotonic()
+    again = ros.run(runner._ready(other, "poke", 5.0), timeout_s=10.0)
+    assert isinstance(again, campaign.Fault) and time.monotonic() - t0 >= 1.0
     # once the clock runs again, a wait is a plain wait
     clock.publish(RosClock(clock=Time(sec=6)))
     assert ros.spin_until(lambda: runner.get_clock().now().nanoseconds > 5e9, 5.0)
