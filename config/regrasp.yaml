@@ -65,6 +65,9 @@ regrasp_runner:
     recheck_before_use: true      # a cube measured in an earlier trial is measured again before use
     moved_tolerance_mm: 8.0       # a cube that moved farther since is a fault
     moved_tolerance_rad: 0.3
+    capture_retries: 3            # a crop capture missing a camera's view is taken again
+    platform_looks: 2             # looks at the platform that must agree
+    max_platform_looks: 3
     s_next_looks: 2               # looks at s' from different views that must agree
     max_s_next_looks: 3
     look_agreement_mm: 4.0

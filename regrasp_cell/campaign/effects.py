@@ -130,6 +130,12 @@ def capture_effect(points_m: np.ndarray) -> Effect:
     return Effect(count > 0, f"{count} points")
 
 
+def views_effect(dropped: tuple[str, ...]) -> Effect:
+    """A crop capture took effect when every camera delivered its view: a fused cloud without
+    one view is a partial capture (a pose estimate from it can fit another object)."""
+    return Effect(not dropped, f"dropped {', '.join(dropped)}" if dropped else "every view")
+
+
 def tactile_effect(request: TactileHandRequest, palm_target_m: np.ndarray | None,
                    result: TactileHandResult) -> Effect:
     """An OPEN took effect when the hand is open, a CLOSE when it grasps (the fingers stopped

@@ -116,6 +116,8 @@ class Capture:
     success: bool
     message: str
     cloud: Any = None
+    dropped: tuple[str, ...] = ()
+    """Cameras whose frame was lost: the cloud holds the other views only."""
 
 
 @dataclass(frozen=True)

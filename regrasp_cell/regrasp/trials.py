@@ -32,6 +32,7 @@ import numpy as np
 from regrasp_cell.campaign import (
     Arm,
     Cameras,
+    Capture,
     Clock,
     EstimateFailure,
     EstimateQuery,
@@ -56,6 +57,7 @@ from regrasp_cell.campaign import (
 from regrasp_cell.campaign.config import CampaignConfig
 from regrasp_cell.campaign.effects import (
     ARM_DRIVER,
+    CAMERAS,
     Effect,
     Resend,
     TrialEvents,
@@ -63,6 +65,7 @@ from regrasp_cell.campaign.effects import (
     effective_gripper,
     move_effect,
     publish_resend,
+    views_effect,
 )
 from regrasp_cell.fsm.machine import Machine, Transition
 from regrasp_cell.geometry import lifted, retreat, top_down_hand
@@ -306,6 +309,20 @@ class RegraspConfig(CampaignConfig):
     moved_tolerance_rad: float = param(
         0.3, "the same for the angle theta, up to a quarter turn (rad)"
     )
+    capture_retries: int = param(
+        3, "a crop capture with a camera's view missing is taken again this many times (each a "
+        "COMMAND_RESENT event), then the trial ends as a fault: an estimate from a partial cloud "
+        "can fit something else (soak: a platform cube 165 mm from the truth after a drop)"
+    )
+    platform_looks: int = param(
+        2, "looks at the platform (a cube's state, or that none is there) that must agree "
+        "before a first measurement or a regrasp's outcome is taken; 1: one look. A cube still "
+        "moving (tumbling, sliding off another) gives looks that disagree"
+    )
+    max_platform_looks: int = param(
+        3, "looks at the platform before the trial ends perception_failed because no "
+        "platform_looks of them agree"
+    )
     s_next_looks: int = param(
         2, "in-hand looks at s' (each from its own view pose) that must agree before s' is "
         "recorded; 1: the first look is s'. One look can be wrong by 6 to 11 mm and 0.2 to "
@@ -341,6 +358,13 @@ class RegraspConfig(CampaignConfig):
         for name in ("move_timeout_s", "gripper_timeout_s", "state_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
+        if self.capture_retries < 0:
+            raise ValueError(f"parameter 'capture_retries' must be >= 0, got "
+                             f"{self.capture_retries}")
+        if not 1 <= self.platform_looks <= self.max_platform_looks:
+            raise ValueError("parameters 'platform_looks' and 'max_platform_looks' must satisfy "
+                             f"1 <= platform_looks <= max_platform_looks, got "
+                             f"{self.platform_looks} and {self.max_platform_looks}")
         if not 1 <= self.s_next_looks <= self.max_s_next_looks:
             raise ValueError("parameters 's_next_looks' and 'max_s_next_looks' must satisfy "
                              f"1 <= s_next_looks <= max_s_next_looks, got {self.s_next_looks} "
@@ -654,7 +678,7 @@ class RegraspTrials:
             gap_m = float(latest.gap_m if latest is not None else self.cube_size_m)
         cloud, truth = None, None
         if self.config.runner_captures:
-            capture = await self.ports.cameras.capture(roi[0], roi[1], "capture clouds")
+            capture = await self._capture(roi)
             if not capture.success:
                 return None, f"capture: {capture.message}"
             cloud = capture.cloud
@@ -677,11 +701,53 @@ class RegraspTrials:
         return None, (f"{answer.message or 'failure ' + str(int(answer.failure))}"
                       f" (fitness {answer.fitness:.2f})")
 
+    async def _capture(self, roi: tuple[np.ndarray, np.ndarray]) -> Capture:
+        """A capture of every camera's view of the crop box, taken again while a view is
+        missing (`capture_retries` times, each a COMMAND_RESENT event; then a Fault)."""
+        async def attempt() -> tuple[Capture, Effect]:
+            capture = await self.ports.cameras.capture(roi[0], roi[1], "capture clouds")
+            return capture, views_effect(capture.dropped if capture.success else ())
+
+        return await effective(attempt, retries=self.config.capture_retries, driver=CAMERAS,
+                               command="capture clouds", resent=self._resent)
+
     def _perception_failed(self, what: str, reasons: list[str]) -> StepFailed:
         return StepFailed(
             f"{what}: pose estimation failed {len(reasons)} times: " + "; ".join(reasons),
             Outcome.PERCEPTION_FAILED,
         )
+
+    async def _estimate_cube_agreed(self, roi: tuple[np.ndarray, np.ndarray],
+                                    what: str) -> Estimate | None:
+        """Looks at the platform (`_estimate_cube`) until `platform_looks` of them agree (the
+        same state within the look tolerances, or no cube in each): the earliest look that
+        enough others agree with. StepFailed (perception_failed) when `max_platform_looks`
+        looks leave none."""
+        needed = self.config.platform_looks
+        looks: list[Estimate | None] = []
+        for k in range(self.config.max_platform_looks):
+            looks.append(await self._estimate_cube(
+                roi, what if needed == 1 else f"{what}, look {k + 1}"))
+            for look in looks:
+                if sum(self._same_on_platform(look, other) for other in looks) >= needed:
+                    return look
+        described = "; ".join("no cube" if k is None else self._platform_words(k) for k in looks)
+        raise StepFailed(f"{what}: no {needed} of {len(looks)} looks agree within "
+                         f"{self.config.look_agreement_mm:g} mm and "
+                         f"{self.config.look_agreement_rad:g} rad: {described}",
+                         Outcome.PERCEPTION_FAILED)
+
+    def _platform_words(self, estimate: Estimate) -> str:
+        state = platform_state(self.edge, estimate.T_world_cube)
+        return f"({state.x_mm:.1f} mm, {state.y_mm:.1f} mm, {state.theta_rad:.3f} rad)"
+
+    def _same_on_platform(self, one: Estimate | None, other: Estimate | None) -> bool:
+        if one is None or other is None:
+            return one is None and other is None
+        distance_mm, angle_rad = moved_by(platform_state(self.edge, one.T_world_cube).as_array(),
+                                          platform_state(self.edge, other.T_world_cube).as_array())
+        return (distance_mm <= self.config.look_agreement_mm
+                and angle_rad <= self.config.look_agreement_rad)
 
     async def _estimate_cube(self, roi: tuple[np.ndarray, np.ndarray],
                              what: str) -> Estimate | None:
@@ -934,7 +1000,9 @@ class RegraspTrials:
             reason = "pose measured at the end of the last trial and again now"
         if estimate is None and not looked:
             try:
-                estimate = await self._estimate_cube(roi, "cube on the platform")
+                estimate = await self._estimate_cube_agreed(roi, "cube on the platform")
+            except Fault:
+                raise  # the cell failed, not the look at this cube
             except StepFailed as error:
                 # the cameras are fixed: another trial would see the same thing (e.g. a cube
                 # hanging over the edge); without this the campaign looped on it to its end
@@ -1018,7 +1086,7 @@ class RegraspTrials:
         if settle_s > 0:
             await clock.sleep(settle_s)
         roi = platform_roi(self.edge, cube_size_m=self.cube_size_m)
-        estimate = await self._estimate_cube(roi, "cube on the platform")
+        estimate = await self._estimate_cube_agreed(roi, "cube on the platform")
         if estimate is None:
             trial.outcome = Outcome.LOST
             self.lost += 1

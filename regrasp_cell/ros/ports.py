@@ -203,7 +203,8 @@ class RosCameras:
                                                roi_min=point_from_vector(roi_min),
                                                roi_max=point_from_vector(roi_max)),
             what, self._timeout_s)
-        return Capture(bool(answer.success), answer.message, answer.fused)
+        return Capture(bool(answer.success), answer.message, answer.fused,
+                       tuple(answer.dropped))
 
     async def capture_points(self, what: str, cameras: Sequence[str] = ()) -> PointCapture:
         answer = await self._node._service_answer(

@@ -203,13 +203,17 @@ class FakeCameras:
 
     def __init__(self) -> None:
         self.failures = 0  # the next this many captures fail
+        self.drops: deque[tuple[str, ...]] = deque()  # cameras missing from the next captures
+        self.captures = 0
 
     async def capture(self, roi_min: np.ndarray, roi_max: np.ndarray, what: str) -> Capture:
         await asyncio.sleep(0)
+        self.captures += 1
         if self.failures > 0:
             self.failures -= 1
             return Capture(False, "scripted: camera frame lost")
-        return Capture(True, "", (np.array(roi_min), np.array(roi_max)))
+        dropped = self.drops.popleft() if self.drops else ()
+        return Capture(True, "", (np.array(roi_min), np.array(roi_max)), dropped)
 
 
 class FakeEstimator:

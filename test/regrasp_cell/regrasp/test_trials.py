@@ -287,8 +287,8 @@ def test_a_still_cube_on_the_platform_is_grasped_from_its_first_measurement() ->
     records = cell.records.records
     assert [r.outcome for r in records] == [Outcome.ON_PLATFORM, Outcome.GRASPED]
     assert records[1].condition is Condition.PLATFORM
-    # trial 0's look at the empty platform and its check after the drop, trial 1's recheck
-    assert cell.world.estimate_log.count("platform") == 3
+    # trial 0's two looks at the empty platform and two after the drop, trial 1's recheck
+    assert cell.world.estimate_log.count("platform") == 5
 
 
 def _hand_x_m(mm: float) -> np.ndarray:
@@ -352,3 +352,64 @@ def test_an_out_of_plane_grasp_records_the_truth_of_its_look() -> None:
     (record,) = cell.records.records
     assert record.outcome == Outcome.OUT_OF_PLANE and record.s_next is None
     assert record.s_next_true is not None and np.all(np.isfinite(record.s_next_true))
+
+
+def test_a_capture_missing_a_view_is_taken_again_before_the_estimate() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["grasp"])
+    cell.cameras.drops.extend([("cam3",), ("cam3", "cam1")])  # the first look at s
+    cell.run(1)
+    (record,) = cell.records.records
+    assert record.outcome == Outcome.GRASPED
+    resends = [e.reason for e in cell.log.events if e.kind is EventKind.COMMAND_RESENT]
+    assert len(resends) == 2 and all('"driver": "depth_camera"' in r for r in resends)
+    assert '"evidence_before": "dropped cam3"' in resends[0]
+    assert '"took_effect": true' in resends[1] and '"evidence": "every view"' in resends[1]
+    # no estimate from the partial captures
+    assert cell.cameras.captures == cell.world.estimates + 2
+
+
+def test_a_camera_that_keeps_dropping_its_view_is_a_fault() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["grasp", "grasp"])
+    cell.cameras.drops.extend([("cam0",)] * 4)
+    result = cell.run(2)
+    records = cell.records.records
+    assert records[0].outcome == FAULT_OUTCOME
+    assert records[0].reason.endswith("depth_camera: capture clouds had no effect (dropped cam0)")
+    assert result.complete and records[1].outcome == Outcome.GRASPED
+
+
+def _shifted_platform_looks(cell: Cell, shifts_mm: list[float]) -> None:
+    """Shift the estimates of the cube on the platform along the edge, one shift per look."""
+    world, estimate = cell.world, cell.world.estimate
+    shifts = iter(shifts_mm)
+
+    def shifted(roi):
+        T, failure = estimate(roi)
+        if T is not None and world.region(roi) == "platform":
+            T[:3, 3] += world.edge.T_world_edge[:3, 1] * 1e-3 * next(shifts, 0.0)
+        return T, failure
+
+    world.estimate = shifted
+
+
+def test_platform_looks_that_disagree_are_decided_by_a_third() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["drop"])
+    _shifted_platform_looks(cell, [0.0, 9.0, 0.0])  # the looks after the drop
+    cell.run(1)
+    (record,) = cell.records.records
+    assert record.outcome == Outcome.ON_PLATFORM
+    # two looks at the empty platform, three after the drop
+    assert cell.world.estimate_log.count("platform") == 5
+
+
+def test_a_moving_cube_on_the_platform_gives_no_outcome() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["drop", "grasp"])
+    _shifted_platform_looks(cell, [0.0, 6.0, 12.0])  # sliding along the edge
+    cell.run(1)
+    (record,) = cell.records.records
+    assert record.outcome == Outcome.PERCEPTION_FAILED and not record.grasped
+    assert "no 2 of 3 looks agree" in record.reason
