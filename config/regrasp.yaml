@@ -65,6 +65,9 @@ regrasp_runner:
     recheck_before_use: true      # a cube measured in an earlier trial is measured again before use
     moved_tolerance_mm: 8.0       # a cube that moved farther since is a fault
     moved_tolerance_rad: 0.3
+    # the report's sealed test set, fixed when the campaign starts: trials whose seed's SHA-256
+    # falls below this fraction (regrasp.sealed; recorded in each trial's start event)
+    sealed_test_fraction: 0.3
     shards: 1                     # set by `cell --shards N`: this runner runs every N-th trial id
     shard: 0                      # ... from this one on
     status_period_s: 1.0

@@ -11,8 +11,13 @@ import numpy as np
 from regrasp_cell.bagio import read_campaign
 
 from .records import USABLE_OUTCOMES, Condition
+from .sealed import parse_split_note
 
 TRIALS_TOPIC = "/regrasp/trials"
+EVENTS_TOPIC = "/trial_events"
+"""The runner's TrialEvents; a trial's TRIAL_STARTED reason records its sealed split."""
+TRIAL_STARTED = 0
+"""TrialEvent.TRIAL_STARTED (regrasp_cell_interfaces/msg/TrialEvent)."""
 IN_HAND = int(Condition.IN_HAND)
 PLATFORM = int(Condition.PLATFORM)
 """The conditions as the dataset's `condition` array holds them."""
@@ -34,6 +39,21 @@ class RegraspDataset:
     trial_id: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     campaign: list[str] = field(default_factory=list)
     outcome: list[str] = field(default_factory=list)
+    seed: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Each trial's recorded seed (-1: not known), which places it in the sealed split."""
+    declared_test_fraction: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """The sealed test fraction the trial's start event recorded (NaN: none recorded)."""
+    recorded_test: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    """Whether the start event recorded the trial as a test trial (False where none)."""
+
+    def __post_init__(self) -> None:
+        n = len(self.condition)
+        if n and not len(self.seed):  # built in memory without seeds or recorded splits
+            self.seed = np.full(n, -1, dtype=np.int64)
+        if n and not len(self.declared_test_fraction):
+            self.declared_test_fraction = np.full(n, np.nan)
+        if n and not len(self.recorded_test):
+            self.recorded_test = np.zeros(n, dtype=bool)
 
     def __len__(self) -> int:
         return len(self.condition)
@@ -56,11 +76,15 @@ class RegraspDataset:
         return self.condition == condition
 
 
-def dataset_from_records(records: Iterable[object], campaign: str = "") -> RegraspDataset:
-    """Arrays from RegraspTrial messages (rclpy or rosbags objects with the same fields)."""
+def dataset_from_records(records: Iterable[object], campaign: str = "",
+                         splits: dict[int, tuple[bool, float]] | None = None) -> RegraspDataset:
+    """Arrays from RegraspTrial messages (rclpy or rosbags objects with the same fields);
+    `splits`: trial id -> (recorded as test, declared test fraction) from the start events."""
     rows = list(records)
     if not rows:
         return RegraspDataset()
+    splits = splits or {}
+    recorded = [splits.get(int(r.trial_id)) for r in rows]
 
     def vec(name: str) -> np.ndarray:
         return np.array([np.asarray(getattr(r, name), dtype=float) for r in rows]).reshape(-1, 3)
@@ -78,7 +102,23 @@ def dataset_from_records(records: Iterable[object], campaign: str = "") -> Regra
         trial_id=np.array([int(r.trial_id) for r in rows]),
         campaign=[str(getattr(r, "campaign", "") or campaign) for r in rows],
         outcome=[str(r.outcome) for r in rows],
+        seed=np.array([int(r.seed) for r in rows], dtype=np.int64),
+        declared_test_fraction=np.array([np.nan if s is None else s[1] for s in recorded]),
+        recorded_test=np.array([s is not None and s[0] for s in recorded], dtype=bool),
     )
+
+
+def recorded_splits(trials: Iterable[object]) -> dict[int, tuple[bool, float]]:
+    """Trial id -> (test, declared test fraction) from each trial's TRIAL_STARTED event
+    (bagio TrialRecord objects); trials recorded before the split existed have none."""
+    out = {}
+    for trial in trials:
+        for m in trial.messages.get(EVENTS_TOPIC, []):
+            if int(m.msg.kind) == TRIAL_STARTED:
+                note = parse_split_note(str(m.msg.reason))
+                if note is not None:
+                    out[int(trial.trial_id)] = note
+    return out
 
 
 def concatenate(parts: Iterable[RegraspDataset]) -> RegraspDataset:
@@ -104,10 +144,11 @@ def read_campaigns(folders: Iterable[Path | str]) -> tuple[RegraspDataset, list[
     """
     parts, skipped = [], []
     for folder in folders:
-        read = read_campaign(folder, topics=[TRIALS_TOPIC])
+        read = read_campaign(folder, topics=[TRIALS_TOPIC, EVENTS_TOPIC])
         skipped += read.skipped
         records = [m.msg for t in read.trials for m in t.messages.get(TRIALS_TOPIC, [])]
-        parts.append(dataset_from_records(records, Path(folder).name))
+        parts.append(dataset_from_records(records, Path(folder).name,
+                                          recorded_splits(read.trials)))
     data = concatenate(parts)
     if len(data):
         usable = (

@@ -4,7 +4,9 @@ Inputs are arrays per condition ("in hand", "platform"): outcomes, each model's 
 and for grasped trials the true and each model's predicted final pose.  Deterministic models
 (geometric, simulator) give 0/1 probabilities.  Models that could not be fitted (too few
 training trials, regrasp.sufficiency) are listed per condition with their reason and counts,
-and their table cells read "not fitted".
+and their table cells read "not fitted".  Every section says which split its numbers come from:
+the sealed test trials (scored once) or cross-validation inside the training trials (the
+model choices).
 """
 
 from __future__ import annotations
@@ -20,10 +22,15 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from scipy.stats import binomtest
 
 from . import evaluation as ev
 from .kernels import RHO_MM
+from .sealed import SEALED_TEST, TRAIN_CV
 from .sufficiency import CLASSIFIER, S_NEXT
+
+INTERVAL_LEVEL = 0.95
+"""Confidence level of Table I's accuracy intervals (Wilson score, scipy.stats.binomtest)."""
 
 
 @dataclass
@@ -89,23 +96,49 @@ def _evidence(y: np.ndarray, p_grasped: dict[str, np.ndarray], seed: int) -> dic
     return out
 
 
+def with_majority(c: ConditionResult) -> dict[str, np.ndarray]:
+    """The condition's P(grasped) per model, with the majority-class predictor's (a constant
+    0/1 from the training trials' larger class) when it is known."""
+    p_grasped = dict(c.p_grasped)
+    if c.majority_grasped is not None:
+        p_grasped[MAJORITY] = np.full(np.shape(c.grasped), float(c.majority_grasped))
+    return p_grasped
+
+
+def accuracy_interval(y: np.ndarray, p: np.ndarray) -> tuple[float, float]:
+    """Wilson score interval (INTERVAL_LEVEL) of the accuracy of p on outcomes y."""
+    correct = int(np.sum((np.asarray(p) >= 0.5) == y))
+    ci = binomtest(correct, int(y.size)).proportion_ci(INTERVAL_LEVEL, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+SPLITS = {"table_i_accuracy": SEALED_TEST, "table_i_interval": SEALED_TEST,
+          "table_ii_mean_pose_error_mm": SEALED_TEST, "calibration": SEALED_TEST,
+          "precision_recall": SEALED_TEST, "pose_error_histogram": SEALED_TEST,
+          "counts": SEALED_TEST, "evidence": SEALED_TEST, "choices": TRAIN_CV}
+"""The split each summary section's numbers come from."""
+
+
 def summarize(conditions: list[ConditionResult], *, rho_mm: float = RHO_MM,
               n_bins: int = 10, seed: int = 0) -> dict:
-    """Numbers of Tables I-II and Figs. 5-8 for each condition and model, and the evidence
-    (data-driven vs the baselines, calibration test); `seed` drives the resampling."""
-    out: dict = {"table_i_accuracy": {}, "table_ii_mean_pose_error_mm": {}, "calibration": {},
+    """Numbers of Tables I-II and Figs. 5-8 for each condition and model (the majority-class
+    predictor among them), and the evidence (data-driven vs every other model, calibration
+    test); `seed` drives the resampling."""
+    out: dict = {"table_i_accuracy": {}, "table_i_interval": {},
+                 "table_ii_mean_pose_error_mm": {}, "calibration": {},
                  "precision_recall": {}, "pose_error_histogram": {}, "counts": {},
-                 "evidence": {}}
+                 "evidence": {}, "splits": dict(SPLITS)}
     for c in conditions:
         y = np.asarray(c.grasped, dtype=bool)
+        p_grasped = with_majority(c)
         out["counts"][c.name] = {"trials": int(y.size), "grasped": int(y.sum())}
-        out["evidence"][c.name] = _evidence(y, c.p_grasped, seed)
-        out["table_i_accuracy"][c.name] = {m: ev.accuracy(y, p) for m, p in c.p_grasped.items()}
-        if c.majority_grasped is not None:
-            out["table_i_accuracy"][c.name][MAJORITY] = float(np.mean(y == c.majority_grasped))
+        out["evidence"][c.name] = _evidence(y, p_grasped, seed)
+        out["table_i_accuracy"][c.name] = {m: ev.accuracy(y, p) for m, p in p_grasped.items()}
+        out["table_i_interval"][c.name] = {m: list(accuracy_interval(y, p))
+                                           for m, p in p_grasped.items()}
         out["calibration"][c.name] = {}
         out["precision_recall"][c.name] = {}
-        for m, p in c.p_grasped.items():
+        for m, p in p_grasped.items():
             cal = ev.calibration_bins(y, p, n_bins)
             out["calibration"][c.name][m] = {
                 "mean_predicted": _nan_list(cal.mean_predicted),
@@ -138,6 +171,40 @@ def _nan_list(a: np.ndarray) -> list:
     return [None if not np.isfinite(v) else float(v) for v in a]
 
 
+_ACCURACY_CELL = "{0[0]:.1%} [{0[1][0]:.1%}, {0[1][1]:.1%}]"
+
+
+def _split_lines(split: Mapping) -> list[str]:
+    """Where the test trials come from and how a reader recomputes them."""
+    if not split:
+        return []
+    return [f"Split: {split['test_trials']} {SEALED_TEST} trials and {split['train_trials']} "
+            f"training trials; a trial is a test trial when the {split['hash']} of its seed "
+            f"falls below test_fraction {split['test_fraction']:g} (regrasp.sealed; declared "
+            f"by: {split['source']}). Model choices are made by cross-validation on the "
+            f"training trials only [{TRAIN_CV}]; every other number is from the {SEALED_TEST} "
+            f"trials, scored once."]
+
+
+def _choice_lines(choices: Mapping[str, dict]) -> list[str]:
+    """The classifier variant chosen per condition, with every variant's CV scores."""
+    if not choices:
+        return []
+    md = ["", f"## Choices [{TRAIN_CV}]", "",
+          "Each condition's classifier: the variant of lowest cross-validated log-loss of "
+          "P(grasped | s, a) on the training trials (folds stratified by class, bandwidths "
+          "refitted in every fold); the accuracy threshold is 0.5 (not chosen).", "",
+          "| condition | variant | CV log-loss | CV accuracy | chosen |", "|---|---|---|---|---|"]
+    for c, ch in choices.items():
+        if "cv_log_loss" not in ch:
+            md.append(f"| {c} | {ch['options']} | - | - | configured: {ch['reason']} |")
+            continue
+        for v, loss in ch["cv_log_loss"].items():
+            md.append(f"| {c} | {v} | {loss:.3f} | {ch['cv_accuracy'][v]:.1%} | "
+                      f"{'yes' if v == ch['variant'] else ''} |")
+    return md
+
+
 def _left_out(not_fitted: Mapping[str, list[dict]], kind: str) -> dict[str, set[str]]:
     """Per condition, the report columns its not-fitted models of this kind leave out."""
     return {c: {m for n in notes if n.get("kind") == kind for m in n.get("columns", ())}
@@ -161,15 +228,21 @@ def _table(rows: dict, fmt: str, left_out: Mapping[str, set[str]] | None = None)
 def write_report(conditions: list[ConditionResult], out_dir: str | Path, *,
                  density: DensityExample | None = None, title: str = "Regrasp validation",
                  rho_mm: float = RHO_MM,
-                 not_fitted: Mapping[str, list[dict]] | None = None) -> Path:
+                 not_fitted: Mapping[str, list[dict]] | None = None,
+                 split: Mapping | None = None,
+                 choices: Mapping[str, dict] | None = None) -> Path:
     """Write fig5..fig9 PNGs, summary.json and report.md into out_dir; returns report.md.
 
     not_fitted: per condition name, the models not fitted (validation.Validation.not_fitted:
     records with "reason", "counts", "minimum" and the "columns" they leave out); listed in
-    report.md and summary.json ("not_fitted"), their table cells read "not fitted"."""
+    report.md and summary.json ("not_fitted"), their table cells read "not fitted".
+    split: the sealed split (SealedSplit.to_dict); choices: per condition the classifier
+    choice made on the training trials (validation.Validation.choices)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summ = summarize(conditions, rho_mm=rho_mm)
+    summ["split"] = dict(split or {})
+    summ["choices"] = {c: dict(v) for c, v in (choices or {}).items()}
     summ["not_fitted"] = {c: list(notes) for c, notes in (not_fitted or {}).items() if notes}
     left_out = _left_out(summ["not_fitted"], CLASSIFIER)  # Table I, calibration
     pose_left_out = _left_out(summ["not_fitted"], S_NEXT)  # Table II
@@ -237,16 +310,22 @@ def write_report(conditions: list[ConditionResult], out_dir: str | Path, *,
         figs.append(_save(fig, out / "fig9_density.png"))
 
     (out / "summary.json").write_text(json.dumps(summ, indent=2))
-    md = [f"# {title}", "", "Hold-out counts: " + (", ".join(
+    md = [f"# {title}", ""]
+    md += _split_lines(summ["split"])
+    md += ["", f"Test counts [{SEALED_TEST}]: " + (", ".join(
         f"{k}: {v['trials']} trials, {v['grasped']} grasped" for k, v in summ["counts"].items())
-        or "no held-out trials")]
+        or "no test trials")]
+    md += _choice_lines(summ["choices"])
     md += _not_fitted_lines(summ["not_fitted"])
-    md += ["", "## Table I: classification accuracy", ""]
-    md += _table(summ["table_i_accuracy"], "{:.1%}", left_out)
+    md += ["", f"## Table I: classification accuracy [{SEALED_TEST}]", "",
+           f"Each cell: accuracy [{INTERVAL_LEVEL:.0%} Wilson interval]; \"{MAJORITY}\" always "
+           "predicts the larger class of the condition's training trials.", ""]
+    md += _table({c: {m: (v, summ["table_i_interval"][c][m]) for m, v in r.items()}
+                  for c, r in summ["table_i_accuracy"].items()}, _ACCURACY_CELL, left_out)
     if summ["table_ii_mean_pose_error_mm"]:
-        md += ["", "## Table II: mean pose error sqrt(D_s) (mm)", ""]
+        md += ["", f"## Table II: mean pose error sqrt(D_s) (mm) [{SEALED_TEST}]", ""]
         md += _table(summ["table_ii_mean_pose_error_mm"], "{:.1f}", pose_left_out)
-    md += ["", "## Calibration (expected calibration error, 10 bins)", ""]
+    md += ["", f"## Calibration (expected calibration error, 10 bins) [{SEALED_TEST}]", ""]
     md += _table({c: {m: v["ece"] for m, v in r.items()}
                   for c, r in summ["calibration"].items()}, "{:.3f}", left_out)
     md += _evidence_lines(summ["evidence"])
@@ -284,8 +363,8 @@ def _evidence_lines(evidence: dict) -> list[str]:
     rows = [(c, e) for c, e in evidence.items() if e]
     if not rows:
         return []
-    md = ["", "## Evidence", "",
-          "Accuracy of the data-driven model minus each other model's on the same held-out "
+    md = ["", f"## Evidence [{SEALED_TEST}]", "",
+          "Accuracy of the data-driven model minus each other model's on the same test "
           "trials (paired bootstrap, 95 % interval); calibration of the data-driven model by "
           "consistency resampling (p-value "
           "of the observed ECE among ECEs of outcomes drawn from the predicted probabilities; "

@@ -3,12 +3,15 @@
     regrasp_report CAMPAIGN [CAMPAIGN ...] [--bag-root bags] [--out DIR] [--config FILE]
                    [--simulator] [--save-model DIR]
 
-Reads the campaigns' RegraspTrial records (corrupt bags are reported and skipped), makes a random
-hold-out (1000 trials as in the paper when there are enough, else a fraction), fits the
-data-driven models on the rest, and compares them with the geometric baseline (and, with
---simulator, the nominal-simulator baseline) on the held-out trials. Writes report.md,
-summary.json and the figures to DIR (default <bag-root>/<first campaign>/report/). With
---save-model, models fitted on all the trials are saved for regrasp_model_server.
+Reads the campaigns' RegraspTrial records (corrupt bags are reported and skipped) and their
+sealed split (regrasp.sealed: the test fraction each trial's start event recorded; the config's
+test_fraction for campaigns recorded before it), chooses each condition's classifier variant by
+cross-validation on the training trials, fits the data-driven models on them, and only then
+compares them with the majority class, the geometric baseline (and, with --simulator, the
+simulator baseline) on the sealed test trials. Every printed line says its split: [train-CV]
+or [sealed test]. Writes report.md, summary.json and the figures to DIR (default
+<bag-root>/<first campaign>/report/). With --save-model, models fitted on all the trials (with
+the variants chosen on the training trials) are saved for regrasp_model_server.
 
 A model whose condition has too few trials for it (regrasp.sufficiency: e.g. one platform
 failure among the training trials) is not fitted: the report says so with the counts and
@@ -32,6 +35,7 @@ from regrasp_cell.regrasp.dataset import IN_HAND, read_campaigns
 from regrasp_cell.regrasp.errors import FitError
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.report import write_report
+from regrasp_cell.regrasp.sealed import SEALED_TEST, TRAIN_CV
 from regrasp_cell.regrasp.validation import ValidationConfig, validate
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "regrasp_validation.yaml"
@@ -86,24 +90,34 @@ def main(argv: list[str] | None = None) -> int:
     report = write_report(
         result.conditions, out, density=result.density,
         title=f"Regrasp validation: {', '.join(names)}", not_fitted=result.not_fitted,
+        split=result.split.to_dict() if result.split else None, choices=result.choices,
     )
     summary = json.loads((out / "summary.json").read_text())
     hand = data.subset(data.condition_rows(IN_HAND))
+    split = summary["split"]
     print(f"trials: {len(data)} ({len(hand)} in hand, {len(data) - len(hand)} on the platform); "
-          f"trained on {result.n_train}, tested on {result.n_test}")
+          f"trained on {result.n_train}, tested on {result.n_test} (sealed: {split['hash']} of "
+          f"the seed below test_fraction {split['test_fraction']:g}, {split['source']})")
+    for condition, choice in summary["choices"].items():
+        scores = ", ".join(f"{v} {loss:.3f}" for v, loss in choice.get("cv_log_loss", {}).items())
+        print(f"[{TRAIN_CV}] choice {condition:9s}: {choice['variant']}"
+              + (f" (CV log-loss: {scores})" if scores else f" ({choice.get('reason', '')})"))
     for condition, row in summary["table_i_accuracy"].items():
-        cells = ", ".join(f"{m} {100 * v:.1f} %" for m, v in row.items())
-        print(f"Table I  {condition:9s}: {cells}")
+        cells = ", ".join(f"{m} {100 * v:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
+                          for m, v in row.items()
+                          for lo, hi in [summary["table_i_interval"][condition][m]])
+        print(f"[{SEALED_TEST}] Table I  {condition:9s}: {cells}")
     for condition, row in summary["table_ii_mean_pose_error_mm"].items():
         cells = ", ".join(f"{m} {v:.1f} mm" for m, v in row.items())
-        print(f"Table II {condition:9s}: {cells}")
+        print(f"[{SEALED_TEST}] Table II {condition:9s}: {cells}")
     for condition, evidence in summary["evidence"].items():
         if evidence:
             cells = ", ".join(f"vs {m} {100 * d['difference']:+.1f} % "
                               f"[{100 * d['low']:+.1f}, {100 * d['high']:+.1f}]"
                               for m, d in evidence["accuracy_difference"].items())
             t = evidence["calibration_test"]
-            print(f"Evidence {condition:9s}: data-driven {cells}; ECE {t['ece']:.3f} "
+            print(f"[{SEALED_TEST}] Evidence {condition:9s}: data-driven {cells}; "
+                  f"ECE {t['ece']:.3f} "
                   f"(calibration p = {t['p_value']:.2f})")
     for condition, notes in result.not_fitted.items():
         for note in notes:
@@ -114,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
               "regrasp_model_server")
         return 0
     try:
-        models = RegraspModels(**config.model_options()).fit(data)
+        models = RegraspModels(**(result.config or config).model_options()).fit(data)
     except FitError as error:
         print(f"error: model not saved: {error}", file=sys.stderr)
         return 1

@@ -68,6 +68,7 @@ from regrasp_cell.fsm.machine import Machine, Transition
 from regrasp_cell.geometry import lifted, retreat, top_down_hand
 from regrasp_cell.perception.state import regrasp_state
 from regrasp_cell.regrasp.records import Condition, Outcome, RegraspTrialRecord
+from regrasp_cell.regrasp.sealed import split_note
 from regrasp_cell.regrasp.task import (
     MM,
     ActionSpace,
@@ -309,6 +310,11 @@ class RegraspConfig(CampaignConfig):
         True, "start only once /regrasp/trials has a subscriber (the recorder), so no record "
         "is lost to discovery"
     )
+    sealed_test_fraction: float = param(
+        0.3, "fraction of trials sealed as the report's test set, fixed when the campaign "
+        "starts: a trial is a test trial when the SHA-256 of its seed falls below it "
+        "(regrasp.sealed); recorded in every trial's start event"
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -333,6 +339,9 @@ class RegraspConfig(CampaignConfig):
                 raise ValueError(f"parameter '{name}' must be >= 0, got {v}")
         if len(self.home_xyz_m) != 3:
             raise ValueError(f"parameter 'home_xyz_m' must have 3 values, got {self.home_xyz_m}")
+        if not 0.0 < self.sealed_test_fraction < 1.0:
+            raise ValueError(f"parameter 'sealed_test_fraction' must be in (0, 1), got "
+                             f"{self.sealed_test_fraction}")
 
     def action_space(self) -> ActionSpace:
         return ActionSpace(
@@ -470,7 +479,8 @@ class RegraspTrials:
         return self.trial
 
     def start_reason(self, trial: Trial) -> str:
-        return f"seed {trial.seed}"
+        """The seed and the trial's sealed split, recorded in its bag before it runs."""
+        return f"seed {trial.seed}; {split_note(trial.seed, self.config.sealed_test_fraction)}"
 
     async def close_trial(self, trial: Trial) -> None:
         assert isinstance(trial, RegraspTrial)

@@ -81,7 +81,7 @@ def small_campaign(n_hand: int, platform: list[bool] | tuple[bool, ...] = (), *,
         condition=np.r_[np.zeros(n_hand, dtype=int), np.ones(n_p, dtype=int)], s=s,
         a=np.vstack([syn.a, a_p]), grasped=grasped, s_next=s_next, s_next_valid=valid,
         s_true=s.copy(), s_next_true=s_next.copy(), s_next_true_valid=valid.copy(),
-        trial_id=np.arange(n), campaign=["small"] * n,
+        trial_id=np.arange(n), seed=np.arange(n), campaign=["small"] * n,
         outcome=["grasped" if g else "on_platform" for g in grasped])
 
 

@@ -40,6 +40,10 @@ def test_report_files_and_numbers(tmp_path):
     assert summ["table_i_accuracy"]["in hand"]["data-driven"] == accuracy(y, p)
     assert summ["table_i_accuracy"]["in hand"]["majority class"] == pytest.approx(1 - y.mean())
     assert "| in hand |" in md.read_text() and "majority class" in md.read_text()
+    # the majority row has its interval and its paired comparison like every other model
+    low, high = summ["table_i_interval"]["in hand"]["majority class"]
+    assert low < 1 - y.mean() < high and high - low < 0.2
+    assert "majority class" in summ["evidence"]["in hand"]["accuracy_difference"]
     assert summ["table_ii_mean_pose_error_mm"]["in hand"]["geometric"] == mean_pose_error(
         geo.predict_s_next(s[y], a[y]), d.s_next[te][y])
     assert "Table I" in md.read_text()

@@ -11,6 +11,7 @@ from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, read_campaigns
 from regrasp_cell.regrasp.evaluation import pose_errors
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.report_cli import main
+from regrasp_cell.regrasp.sealed import sealed_split
 from regrasp_cell.regrasp.validation import ValidationConfig, split, validate
 
 from .regrasp_bags import write_regrasp_campaign
@@ -33,9 +34,10 @@ def test_validation_compares_models_on_held_out_trials(tmp_path: Path) -> None:
     names = [c.name for c in result.conditions]
     assert names == ["in hand", "platform"]
     hand = result.conditions[0]
-    # the configured classifiers are extensions of III.B: the paper's own is a column too
-    assert set(hand.p_grasped) == {"data-driven", "data-driven (III.B)", "geometric"}
-    assert not np.allclose(hand.p_grasped["data-driven"], hand.p_grasped["data-driven (III.B)"])
+    # the paper's own classifier is a column whenever the chosen one is not III.B's
+    paper = result.config.is_paper_classifier(IN_HAND)
+    assert set(hand.p_grasped) == {"data-driven", "geometric"} | (
+        set() if paper else {"data-driven (III.B)"})
     accuracy = float(np.mean((hand.p_grasped["data-driven"] > 0.5) == hand.grasped))
     prior_only = max(hand.grasped.mean(), 1 - hand.grasped.mean())
     assert accuracy > prior_only  # the model learned something beyond the class prior
@@ -50,23 +52,40 @@ def test_validation_compares_models_on_held_out_trials(tmp_path: Path) -> None:
     squared = [np.mean(pose_errors(p, hand.s_true) ** 2) for p in (mean, mode)]
     assert squared[0] < squared[1]
     assert result.density is not None and result.density.density.min() >= 0
+    # the test trials are the sealed ones (the campaign recorded none: the config's fraction)
+    sealed = sealed_split(data, ValidationConfig().test_fraction)
+    assert (result.n_train, result.n_test) == (sealed.train.size, sealed.test.size)
+    assert hand.grasped.size == int(np.isin(sealed.test, np.flatnonzero(
+        data.condition_rows(IN_HAND))).sum())
     # Table I's trivial row: the larger class of each condition's training trials
-    train, _ = split(data, ValidationConfig(c_mm=20.0, g_mm=14.0))
+    train = sealed.train
     for condition, result_row in zip((IN_HAND, PLATFORM), result.conditions, strict=True):
         trained = data.subset(train)
         grasped = trained.grasped[trained.condition_rows(condition)]
         assert result_row.majority_grasped == (grasped.mean() >= 0.5)
 
 
-def test_the_paper_classifier_alone_when_configured(tmp_path: Path) -> None:
+def test_the_configured_classifier_is_the_fallback_when_cv_cannot_choose(
+        tmp_path: Path) -> None:
     write_regrasp_campaign(tmp_path, "p", 200, seed=4, n_platform=60)
     data, _ = read_campaigns([tmp_path / "p"])
     config = ValidationConfig(c_mm=20.0, g_mm=14.0, hand_criterion="likelihood",
                               hand_per_coordinate=False)
     assert config.is_paper_classifier(IN_HAND) and not config.is_paper_classifier(PLATFORM)
-    hand, platform = validate(data, config).conditions
-    assert set(hand.p_grasped) == {"data-driven", "geometric"}
+    # three platform failures: too few for 5 folds; the in-hand variant is chosen by CV
+    platform_rows = np.flatnonzero(data.condition_rows(PLATFORM))
+    failures = platform_rows[~data.grasped[platform_rows]]
+    keep = np.ones(len(data), dtype=bool)
+    keep[failures[3:]] = False
+    result = validate(data.subset(keep), config)
+    assert result.choices["platform"]["variant"] == "configured"
+    assert result.config.platform_criterion == "posterior"  # the configured one, kept
+    assert result.config.per_coordinate_min_class_trials == config.per_coordinate_min_class_trials
+    platform = result.conditions[1]
     assert set(platform.p_grasped) == {"data-driven", "data-driven (III.B)", "geometric"}
+    chosen = result.choices["in hand"]["options"]
+    assert (result.config.hand_criterion, result.config.hand_per_coordinate) == (
+        chosen["criterion"], chosen["per_coordinate"])
 
 
 def test_report_command_writes_tables_and_figures(tmp_path: Path, capsys) -> None:
@@ -83,7 +102,17 @@ def test_report_command_writes_tables_and_figures(tmp_path: Path, capsys) -> Non
     assert set(summary["table_i_accuracy"]) == {"in hand", "platform"}
     printed = capsys.readouterr()
     assert "trials: 249" in printed.out and "trial_000007" in printed.err
-    assert "Table I" in printed.out
+    # every number printed says its split
+    lines = [line for line in printed.out.splitlines()
+             if line.startswith(("[train-CV]", "[sealed test]"))]
+    assert any(line.startswith("[train-CV] choice in hand") for line in lines)
+    assert any(line.startswith("[sealed test] Table I  in hand") for line in lines)
+    assert any("majority class" in line for line in lines)
+    assert summary["splits"]["table_i_accuracy"] == "sealed test"
+    assert summary["splits"]["choices"] == "train-CV"
+    report = (out / "report.md").read_text()
+    assert "## Table I: classification accuracy [sealed test]" in report
+    assert "## Choices [train-CV]" in report
 
 
 def test_report_command_fails_clearly_without_data(tmp_path: Path, capsys) -> None:
