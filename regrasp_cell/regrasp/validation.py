@@ -225,6 +225,8 @@ def validate(
     simulator) are still scored on that condition's test trials."""
     sealed = sealed_split(data, config.test_fraction)
     train, test = sealed.train, sealed.test
+    if len(data) == 0:
+        raise ValueError("trials: no usable trials to validate")
     trained = data.subset(train)
     config, choices = chosen_config(trained, config, variants)
     models = RegraspModels(**config.model_options()).fit(trained, require_classifier=False)

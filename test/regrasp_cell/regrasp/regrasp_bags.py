@@ -11,8 +11,13 @@ from regrasp_cell.bagio import CampaignRecorder, TopicSpec
 from regrasp_cell.bagio.typestore import cell_typestore
 from regrasp_cell.regrasp.dataset import RegraspDataset
 from regrasp_cell.regrasp.synthetic import make_regrasp_data
+from regrasp_cell.regrasp.validation import VARIANTS
 
 TRIALS = TopicSpec("/regrasp/trials", "regrasp_cell_interfaces/msg/RegraspTrial")
+CHEAP_VARIANTS = {name: VARIANTS[name] for name in ("III.B (likelihood, h1 h2)",
+                                                    "posterior, h1 h2")}
+"""Two of the report's classifier variants (two bandwidths each): the same choice by
+cross-validation in a fraction of the time of the per-coordinate one."""
 
 
 def write_regrasp_campaign(

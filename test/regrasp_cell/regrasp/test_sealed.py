@@ -18,13 +18,12 @@ from regrasp_cell.regrasp.sealed import (
     seed_fraction,
     split_note,
 )
-from regrasp_cell.regrasp.validation import VARIANTS, ValidationConfig, chosen_config, validate
+from regrasp_cell.regrasp.validation import ValidationConfig, chosen_config, validate
 
-from .regrasp_bags import small_campaign
+from .regrasp_bags import CHEAP_VARIANTS, small_campaign
 
 FAST = {"n_test": 1000, "seed": 0}
-CHEAP = {name: VARIANTS[name] for name in ("III.B (likelihood, h1 h2)", "posterior, h1 h2")}
-"""Two variants of two bandwidths each: the same choice logic in a fraction of the time."""
+CHEAP = CHEAP_VARIANTS
 SEED_0_FRACTION = 0.5579362881320644
 """seed_fraction(0) when the split was introduced: a changed hash would move every trial."""
 

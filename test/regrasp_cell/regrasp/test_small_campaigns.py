@@ -16,6 +16,7 @@ from regrasp_cell.regrasp.errors import FitError, NotFittedError
 from regrasp_cell.regrasp.models import BUNDLE_FILE, RegraspModels, choose_per_coordinate
 from regrasp_cell.regrasp.report import write_report
 from regrasp_cell.regrasp.report_cli import main
+from regrasp_cell.regrasp.sealed import sealed_split
 from regrasp_cell.regrasp.sufficiency import (
     CONDITIONAL_MIN_TRIALS,
     MIN_TRIALS_PER_CLASS,
@@ -27,7 +28,6 @@ from regrasp_cell.regrasp.validation import (
     DATA_DRIVEN_MEAN,
     PAPER_DATA_DRIVEN,
     ValidationConfig,
-    split,
     validate,
 )
 
@@ -197,12 +197,15 @@ def _not_fitted_text(report: Path) -> str:
 
 def test_report_marks_the_platform_condition_not_fitted(tmp_path: Path) -> None:
     data = small_campaign(40, ONE_PLATFORM_FAILURE, seed=7)
-    # this split keeps the failure and 8 successes for training and holds out 4 successes
+    # the sealed split of seeds 0..52 keeps the failure (seed 40) and 7 successes for
+    # training and holds out 5 successes
     config = ValidationConfig(c_mm=20.0, g_mm=14.0, seed=3)
-    _, test = split(data, config)
-    assert np.sum(data.condition[test] == PLATFORM) == 4
+    sealed = sealed_split(data, config.test_fraction)
+    train_platform = sealed.train[data.condition[sealed.train] == PLATFORM]
+    assert np.sum(data.condition[sealed.test] == PLATFORM) == 5
+    assert (~data.grasped[train_platform]).sum() == 1
     result = validate(data, config)
-    counts = {"failures": 1, "successes": 8}
+    counts = {"failures": 1, "successes": 7}
     (note,) = result.not_fitted["platform"]
     assert note["name"] == "platform classifier" and note["counts"] == counts
     assert note["minimum"] == 2 and note["columns"] == ["data-driven", PAPER_DATA_DRIVEN]
@@ -214,7 +217,7 @@ def test_report_marks_the_platform_condition_not_fitted(tmp_path: Path) -> None:
                       not_fitted=result.not_fitted, title="small")
     text = _not_fitted_text(md)
     assert text.startswith("# small\n")
-    assert ("- platform: platform classifier not fitted: 1 failure and 8 successes among the "
+    assert ("- platform: platform classifier not fitted: 1 failure and 7 successes among the "
             "training trials, needs at least 2 of each (left out: data-driven, "
             "data-driven (III.B))") in text
     assert "| platform | not fitted | not fitted | " in text
@@ -225,8 +228,10 @@ def test_report_marks_the_platform_condition_not_fitted(tmp_path: Path) -> None:
     assert {"data-driven", PAPER_DATA_DRIVEN} <= set(summary["table_i_accuracy"]["in hand"])
     assert set(summary["table_i_accuracy"]["platform"]) == {"geometric", "majority class"}
     assert summary["evidence"]["in hand"] and summary["evidence"]["platform"] == {}
-    for name in ("fig5_calibration.png", "fig6_precision_recall.png", "fig9_density.png"):
+    for name in ("fig5_calibration.png", "fig6_precision_recall.png"):
         assert (tmp_path / name).stat().st_size > 0
+    # none of the 4 sealed in-hand test trials was grasped: no s' to draw Fig. 9 for
+    assert result.density is None and not (tmp_path / "fig9_density.png").exists()
 
 
 def test_report_of_an_in_hand_set_too_small(tmp_path: Path) -> None:

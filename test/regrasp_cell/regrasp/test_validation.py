@@ -14,7 +14,7 @@ from regrasp_cell.regrasp.report_cli import main
 from regrasp_cell.regrasp.sealed import sealed_split
 from regrasp_cell.regrasp.validation import ValidationConfig, split, validate
 
-from .regrasp_bags import write_regrasp_campaign
+from .regrasp_bags import CHEAP_VARIANTS, write_regrasp_campaign
 
 
 def test_holdout_uses_1000_trials_when_there_are_enough() -> None:
@@ -30,7 +30,7 @@ def test_holdout_uses_1000_trials_when_there_are_enough() -> None:
 def test_validation_compares_models_on_held_out_trials(tmp_path: Path) -> None:
     write_regrasp_campaign(tmp_path, "v", 300, seed=2, n_platform=80)
     data, _ = read_campaigns([tmp_path / "v"])
-    result = validate(data, ValidationConfig(c_mm=20.0, g_mm=14.0))
+    result = validate(data, ValidationConfig(c_mm=20.0, g_mm=14.0), variants=CHEAP_VARIANTS)
     names = [c.name for c in result.conditions]
     assert names == ["in hand", "platform"]
     hand = result.conditions[0]
@@ -72,12 +72,14 @@ def test_the_configured_classifier_is_the_fallback_when_cv_cannot_choose(
     config = ValidationConfig(c_mm=20.0, g_mm=14.0, hand_criterion="likelihood",
                               hand_per_coordinate=False)
     assert config.is_paper_classifier(IN_HAND) and not config.is_paper_classifier(PLATFORM)
-    # three platform failures: too few for 5 folds; the in-hand variant is chosen by CV
-    platform_rows = np.flatnonzero(data.condition_rows(PLATFORM))
-    failures = platform_rows[~data.grasped[platform_rows]]
+    # three platform failures among the training trials: too few for 5 folds; the in-hand
+    # variant is chosen by CV
+    train = sealed_split(data, config.test_fraction).train
+    platform_train = train[data.condition[train] == PLATFORM]
+    failures = platform_train[~data.grasped[platform_train]]
     keep = np.ones(len(data), dtype=bool)
     keep[failures[3:]] = False
-    result = validate(data.subset(keep), config)
+    result = validate(data.subset(keep), config, variants=CHEAP_VARIANTS)
     assert result.choices["platform"]["variant"] == "configured"
     assert result.config.platform_criterion == "posterior"  # the configured one, kept
     assert result.config.per_coordinate_min_class_trials == config.per_coordinate_min_class_trials
@@ -135,7 +137,8 @@ def test_a_simulator_that_drops_cubes_is_scored_on_the_trials_it_predicts(tmp_pa
         s_next = np.where(grasped[:, None] > 0, s, np.nan)  # no s' where it dropped the cube
         return grasped, s_next
 
-    result = validate(data, ValidationConfig(c_mm=20.0, g_mm=14.0), simulator)
+    result = validate(data, ValidationConfig(c_mm=20.0, g_mm=14.0), simulator,
+                      variants=CHEAP_VARIANTS)
     hand = result.conditions[0]
     assert "simulation" in hand.p_grasped and "simulation" in hand.s_pred
     table = summarize(result.conditions)["table_ii_mean_pose_error_mm"]["in hand"]
