@@ -14,6 +14,7 @@ from regrasp_cell.regrasp.synthetic import make_regrasp_data
 from regrasp_cell.regrasp.validation import VARIANTS
 
 TRIALS = TopicSpec("/regrasp/trials", "regrasp_cell_interfaces/msg/RegraspTrial")
+EVENTS = TopicSpec("/trial_events", "regrasp_cell_interfaces/msg/TrialEvent")
 CHEAP_VARIANTS = {name: VARIANTS[name] for name in ("III.B (likelihood, h1 h2)",
                                                     "posterior, h1 h2")}
 """Two of the report's classifier variants (two bandwidths each): the same choice by
@@ -90,8 +91,11 @@ def small_campaign(n_hand: int, platform: list[bool] | tuple[bool, ...] = (), *,
         outcome=["grasped" if g else "on_platform" for g in grasped])
 
 
-def write_dataset_campaign(root: Path, campaign: str, data: RegraspDataset) -> None:
-    """Every trial of `data` as a RegraspTrial message in its own bag of a new campaign."""
+def write_dataset_campaign(root: Path, campaign: str, data: RegraspDataset, *,
+                           start_reasons: list[str] | None = None) -> None:
+    """Every trial of `data` as a RegraspTrial message in its own bag of a new campaign (its
+    seed: the trial id); with start_reasons, each bag also holds a TRIAL_STARTED event with
+    that reason, as the runner records it."""
     store = cell_typestore()
     RegraspTrial = store.types[TRIALS.msgtype]
     Header = store.types["std_msgs/msg/Header"]
@@ -110,6 +114,13 @@ def write_dataset_campaign(root: Path, campaign: str, data: RegraspDataset) -> N
             hidden_params_json="{}", duration_s=1.0, wall_duration_s=0.1,
         )
         recorder.begin_trial(k, k * 10**9, seed=k)
+        if start_reasons is not None:
+            TrialEvent = store.types[EVENTS.msgtype]
+            event = TrialEvent(stamp=Time(sec=k, nanosec=0), cell="regrasp", campaign=campaign,
+                               trial_id=k, kind=0, state="", outcome="",
+                               reason=start_reasons[k], seed=k, runner_id="r", sequence=k)
+            recorder.write(k, EVENTS, k * 10**9, bytes(store.serialize_cdr(event,
+                                                                           EVENTS.msgtype)))
         cdr = bytes(store.serialize_cdr(message, TRIALS.msgtype))
         recorder.write(k, TRIALS, k * 10**9 + 1, cdr)
         recorder.end_trial(k, message.outcome, k * 10**9 + 2)

@@ -8,7 +8,7 @@ import hashlib
 import numpy as np
 import pytest
 
-from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, concatenate
+from regrasp_cell.regrasp.dataset import IN_HAND, PLATFORM, concatenate, read_campaigns
 from regrasp_cell.regrasp.sealed import (
     FROM_CONFIG,
     RECORDED,
@@ -20,7 +20,7 @@ from regrasp_cell.regrasp.sealed import (
 )
 from regrasp_cell.regrasp.validation import ValidationConfig, chosen_config, validate
 
-from .regrasp_bags import CHEAP_VARIANTS, small_campaign
+from .regrasp_bags import CHEAP_VARIANTS, small_campaign, write_dataset_campaign
 
 FAST = {"n_test": 1000, "seed": 0}
 CHEAP = CHEAP_VARIANTS
@@ -139,3 +139,25 @@ def test_choices_are_made_per_condition_by_cross_validation() -> None:
     result = validate(few, ValidationConfig(**FAST), variants=CHEAP)
     assert result.choices["platform"]["variant"] == "configured"
     assert "configured variant is kept" in result.choices["platform"]["reason"]
+
+
+def test_a_reader_recomputes_the_split_the_campaign_recorded(tmp_path) -> None:
+    data = small_campaign(40, [True, False] * 5, seed=2)
+    reasons = [f"seed {k}; {split_note(k, 0.4)}" for k in range(len(data))]
+    write_dataset_campaign(tmp_path, "recorded", data, start_reasons=reasons)
+    read, _ = read_campaigns([tmp_path / "recorded"])
+    np.testing.assert_array_equal(read.seed, np.arange(len(data)))
+    assert np.all(read.declared_test_fraction == 0.4)
+    split = sealed_split(read, 0.3)  # the recorded 0.4, not the report's 0.3
+    assert split.source == RECORDED and split.test_fraction == 0.4
+    assert set(split.test) == {k for k in range(len(data)) if is_test(k, 0.4)}
+    # a bag whose recorded side was tampered with is refused
+    reasons[int(split.test[0])] = reasons[int(split.test[0])].replace(": test", ": train")
+    write_dataset_campaign(tmp_path, "tampered", data, start_reasons=reasons)
+    tampered, _ = read_campaigns([tmp_path / "tampered"])
+    with pytest.raises(ValueError, match="recorded a side"):
+        sealed_split(tampered, 0.3)
+    # an older campaign without start events: the report's fraction, and the report says so
+    write_dataset_campaign(tmp_path, "old", data)
+    old, _ = read_campaigns([tmp_path / "old"])
+    assert sealed_split(old, 0.3).source == FROM_CONFIG

@@ -11,6 +11,7 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
+import pytest
 
 from regrasp_cell.campaign import (
     FAULT_OUTCOME,
@@ -22,6 +23,7 @@ from regrasp_cell.campaign import (
     MoveCode,
 )
 from regrasp_cell.regrasp.records import USABLE_OUTCOMES, Condition, Outcome
+from regrasp_cell.regrasp.sealed import is_test, parse_split_note
 from regrasp_cell.regrasp.trials import RegraspConfig, RegraspPorts, RegraspTrials
 from regrasp_cell.sim.scene import SceneConfig
 from regrasp_cell.testing.fake_ports import (
@@ -288,3 +290,18 @@ def test_a_still_cube_on_the_platform_is_grasped_from_its_first_measurement() ->
     assert records[1].condition is Condition.PLATFORM
     # trial 0's look at the empty platform and its check after the drop, trial 1's recheck
     assert cell.world.estimate_log.count("platform") == 3
+
+
+def test_each_trial_records_its_sealed_split_when_it_starts() -> None:
+    cell = fake_cell()
+    cell.world.regrasp_script.extend(["grasp"] * 6)
+    cell.run(6, sealed_test_fraction=0.5)
+    started = {e.trial_id: e.reason for e in cell.log.events
+               if e.kind is EventKind.TRIAL_STARTED}
+    assert sorted(started) == list(range(6))
+    for trial_id, reason in started.items():
+        seed = 100 + trial_id
+        assert reason.startswith(f"seed {seed}; ")
+        assert parse_split_note(reason) == (is_test(seed, 0.5), 0.5)
+    with pytest.raises(ValueError, match="sealed_test_fraction"):
+        RegraspConfig(sealed_test_fraction=1.0)
