@@ -197,7 +197,8 @@ def _choice_lines(choices: Mapping[str, dict]) -> list[str]:
           "| condition | variant | CV log-loss | CV accuracy | chosen |", "|---|---|---|---|---|"]
     for c, ch in choices.items():
         if "cv_log_loss" not in ch:
-            md.append(f"| {c} | {ch['options']} | - | - | configured: {ch['reason']} |")
+            md.append(f"| {c} | {ch.get('configured', ch['options'])} | - | - | "
+                      f"configured: {ch['reason']} |")
             continue
         for v, loss in ch["cv_log_loss"].items():
             md.append(f"| {c} | {v} | {loss:.3f} | {ch['cv_accuracy'][v]:.1%} | "

@@ -100,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
           f"the seed below test_fraction {split['test_fraction']:g}, {split['source']})")
     for condition, choice in summary["choices"].items():
         scores = ", ".join(f"{v} {loss:.3f}" for v, loss in choice.get("cv_log_loss", {}).items())
-        print(f"[{TRAIN_CV}] choice {condition:9s}: {choice['variant']}"
+        print(f"[{TRAIN_CV}] choice {condition:9s}: "
+              f"{choice['variant']} {choice.get('configured', '')}".rstrip()
               + (f" (CV log-loss: {scores})" if scores else f" ({choice.get('reason', '')})"))
     for condition, row in summary["table_i_accuracy"].items():
         cells = ", ".join(f"{m} {100 * v:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"

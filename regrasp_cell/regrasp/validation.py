@@ -196,10 +196,12 @@ def chosen_config(trained: RegraspDataset, config: ValidationConfig,
                                   seed=config.seed, variants=variants)
         if found is None:
             every_chosen = False
+            options = {"criterion": getattr(config, f"{prefix}_criterion"),
+                       "per_coordinate": getattr(config, f"{prefix}_per_coordinate")}
+            named = [v for v, o in VARIANTS.items() if o == options]
             choices[name] = {
-                "variant": "configured", "split": TRAIN_CV,
-                "options": {"criterion": getattr(config, f"{prefix}_criterion"),
-                            "per_coordinate": getattr(config, f"{prefix}_per_coordinate")},
+                "variant": "configured", "split": TRAIN_CV, "options": options,
+                "configured": named[0] if named else str(options),
                 "reason": f"fewer than {PER_COORDINATE_CV_FOLDS} training trials of a class "
                           f"(or a fold too small to fit): the configured variant is kept"}
             continue
