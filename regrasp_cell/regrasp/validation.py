@@ -158,8 +158,7 @@ def choose_classifier(condition: int, rows: RegraspDataset, *, folds: int, seed:
     splits = list(splitter.split(rows.s, y))
     if not all(class_counts_enough((~y[tr]).sum(), y[tr].sum()) for tr, _ in splits):
         return None
-    choice = Choice(variant="", folds=folds, trials=int(y.size),
-                    options_=dict(variants[min(variants)]))
+    choice = Choice(variant="", folds=folds, trials=int(y.size))
     for name, variant in variants.items():
         held_out = np.empty(y.size)
         for tr, te in splits:
@@ -225,10 +224,10 @@ def validate(
     A model whose condition has too few training trials (sufficiency) is not fitted: its
     columns are left out, `Validation.not_fitted` says why, and the baselines (geometric,
     simulator) are still scored on that condition's test trials."""
-    sealed = sealed_split(data, config.test_fraction)
-    train, test = sealed.train, sealed.test
     if len(data) == 0:
         raise ValueError("trials: no usable trials to validate")
+    sealed = sealed_split(data, config.test_fraction)
+    train, test = sealed.train, sealed.test
     trained = data.subset(train)
     config, choices = chosen_config(trained, config, variants)
     models = RegraspModels(**config.model_options()).fit(trained, require_classifier=False)
