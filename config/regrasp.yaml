@@ -72,6 +72,9 @@ regrasp_runner:
     max_s_next_looks: 3
     look_agreement_mm: 4.0
     look_agreement_rad: 0.12
+    # the report's sealed test set, fixed when the campaign starts: trials whose seed's SHA-256
+    # falls below this fraction (regrasp.sealed; recorded in each trial's start event)
+    sealed_test_fraction: 0.3
     shards: 1                     # set by `cell --shards N`: this runner runs every N-th trial id
     shard: 0                      # ... from this one on
     status_period_s: 1.0
