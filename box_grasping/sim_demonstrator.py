@@ -22,8 +22,9 @@ handheld hand does not have, and cost time) plays the hand, and this module play
    is retried with fresh noise up to `max_attempts` times, and every attempt is logged.
 
 The simulator's ground truth decides the outcome: the demonstrator is the human who watches the
-box, not a trial runner.  Boxes whose jaw span exceeds the 80 mm opening cannot be grasped and
-produce no demonstration (the SoftHand's bound was 90 mm).
+box, not a trial runner.  Boxes whose jaw span exceeds the hand's opening (80 mm for the Panda
+hand, 140 mm for `hand="panda_wide"`) cannot be grasped and produce no demonstration (the
+SoftHand's bound was 90 mm).
 """
 
 from __future__ import annotations
@@ -41,12 +42,13 @@ from scipy.spatial.transform import Rotation
 from box_grasping.candidates import face_frame, pose_from_vector, tree_input
 from box_grasping.demonstrations import Demonstration, DemoSpec
 from regrasp_cell import geometry
+from regrasp_cell.sim.hands import hand_spec
 
-__all__ = ["AttemptLog", "DemonstratorConfig", "SimDemonstrator", "aimed_face_pose"]
+__all__ = ["AttemptLog", "DemonstratorConfig", "Execution", "SimDemonstrator",
+           "aimed_face_pose"]
 
 TCP_OFFSET_M = 0.105  # panda_grasptarget below the hand link (franka_panda/panda.urdf)
 FINGER_ORIGIN_M = 0.0584
-MAX_FINGER_M = 0.04
 
 
 @dataclass(frozen=True)
@@ -74,8 +76,15 @@ class DemonstratorConfig:
     max_attempts: int = 3
     time_step_hz: int = 240
     seed: int = 0
+    hand: str = "panda"  # regrasp_cell.sim.hands.HandKind: the floating hand's stroke
+
+    @property
+    def finger_travel_m(self) -> float:
+        """Travel of each finger of the configured hand (half its stroke)."""
+        return hand_spec(self.hand).finger_travel_m
 
     def validate(self) -> None:
+        hand_spec(self.hand)
         positive = ("depth_fraction", "depth_cap_mm", "approach_m", "approach_speed_m_s",
                     "grip_force_N", "close_s", "lift_m", "lift_s", "box_density_kg_m3",
                     "hand_max_force_N")
@@ -96,6 +105,21 @@ class DemonstratorConfig:
 
 
 @dataclass(frozen=True)
+class Execution:
+    """What one executed grasp did: lifted or why not, the box's rise, the jaw gap after the
+    lift, the largest approach contact, the box's slip in the hand during the lift and the
+    tracked TCP pose in the box frame after closing."""
+
+    ok: bool
+    reason: str
+    rise_m: float
+    gap_m: float
+    bump_N: float
+    slip_mm: float
+    T_box_hand: np.ndarray
+
+
+@dataclass(frozen=True)
 class AttemptLog:
     """One executed attempt (kept or not), for the report."""
 
@@ -113,8 +137,9 @@ def aimed_face_pose(x_mm: np.ndarray, cfg: DemonstratorConfig) -> np.ndarray:
     return np.array([0.0, 0.0, depth, 0.0, 0.0, 0.0])
 
 
-def _hand_urdf() -> str:
-    """The Panda hand of panda.urdf as a free body (hand link as base, inertia at its origin)."""
+def _hand_urdf(finger_travel_m: float) -> str:
+    """The Panda hand of panda.urdf as a free body (hand link as base, inertia at its origin),
+    each finger travelling `finger_travel_m` (the stock 0.04 or the wide hand's)."""
     mesh = Path(pybullet_data.getDataPath()) / "franka_panda" / "meshes" / "collision"
     contact = ("<contact><friction_anchor/><stiffness value=\"30000.0\"/>"
                "<damping value=\"1000.0\"/><spinning_friction value=\"0.1\"/>"
@@ -130,7 +155,7 @@ def _hand_urdf() -> str:
     def joint(name: str, child: str, axis: str) -> str:
         return (f'<joint name="{name}" type="prismatic"><parent link="hand"/>'
                 f'<child link="{child}"/><origin xyz="0 0 {FINGER_ORIGIN_M}"/>'
-                f'<axis xyz="{axis}"/><limit effort="70" lower="0" upper="{MAX_FINGER_M}" '
+                f'<axis xyz="{axis}"/><limit effort="70" lower="0" upper="{finger_travel_m}" '
                 'velocity="0.2"/></joint>')
 
     return (
@@ -158,7 +183,7 @@ class SimDemonstrator:
                                     numSolverIterations=50, physicsClientId=self.cid)
         with tempfile.TemporaryDirectory() as folder:
             path = Path(folder) / "hand.urdf"
-            path.write_text(_hand_urdf())
+            path.write_text(_hand_urdf(self.config.finger_travel_m))
             self.hand = p.loadURDF(str(path), [0, 0, 1.0], physicsClientId=self.cid)
         self.hold = p.createConstraint(self.hand, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0],
                                        [0, 0, 0], [0, 0, 1.0], physicsClientId=self.cid)
@@ -203,12 +228,12 @@ class SimDemonstrator:
         T[:3, 3] = T[:3, 3] - TCP_OFFSET_M * T[:3, 2]
         return T[:3, 3].tolist(), Rotation.from_matrix(T[:3, :3]).as_quat().tolist()
 
-    def _teleport(self, T_world_tcp: np.ndarray) -> None:
+    def _teleport(self, T_world_tcp: np.ndarray, finger_m: float) -> None:
         pos, q = self._hand_from_tcp(T_world_tcp)
         p.resetBasePositionAndOrientation(self.hand, pos, q, physicsClientId=self.cid)
         p.resetBaseVelocity(self.hand, [0, 0, 0], [0, 0, 0], physicsClientId=self.cid)
         for j in (0, 1):
-            p.resetJointState(self.hand, j, MAX_FINGER_M, physicsClientId=self.cid)
+            p.resetJointState(self.hand, j, finger_m, physicsClientId=self.cid)
         p.changeConstraint(self.hold, pos, jointChildFrameOrientation=q,
                            maxForce=self.config.hand_max_force_N, physicsClientId=self.cid)
 
@@ -268,42 +293,44 @@ class SimDemonstrator:
         return T
 
     # ------------------------------------------------------------------ the protocol
-    def attempt(self, spec: DemoSpec, attempt: int = 0) -> tuple[Demonstration, AttemptLog]:
-        """Execute one demonstration of `spec`; the record says whether the box was lifted."""
+    def execute(self, dims_m: np.ndarray, face: str, side: str, T_face_hand: np.ndarray, *,
+                T_box_error: np.ndarray | None = None, aperture_m: float | None = None,
+                lift_m: float | None = None, lift_s: float | None = None) -> Execution:
+        """One grasp of the box `dims_m` aimed at `T_face_hand` (face frame): approach along
+        the face normal with the jaws at `aperture_m` (None = fully open), close, release the
+        box and lift (`lift_m` in `lift_s`, default the config's). `T_box_error` moves the box
+        away from where the operator believes it is (the pose the grasp was aimed at)."""
         cfg = self.config
-        dims = np.asarray(spec.box_dims_mm, dtype=float) / 1000.0
-        x = tree_input(dims, spec.face, spec.side)
-        y = aimed_face_pose(x, cfg)
-        y[:3] += self.rng.normal(0.0, cfg.noise_mm, 3)
-        y[3:] += self.rng.normal(0.0, cfg.noise_rad, 3)
-        T_face_hand = pose_from_vector(y)
-        if self.rng.random() < 0.5:
-            flip = np.diag([-1.0, -1.0, 1.0, 1.0])
-            T_face_hand = flip @ T_face_hand
-        T_box_aim = face_frame(dims, spec.face, spec.side) @ T_face_hand
+        lift_m = cfg.lift_m if lift_m is None else lift_m
+        lift_s = cfg.lift_s if lift_s is None else lift_s
+        travel = cfg.finger_travel_m
+        opening = 2 * travel if aperture_m is None else min(2 * travel, aperture_m)
+        T_box_aim = face_frame(dims_m, face, side) @ T_face_hand
         # the box stands where the hand can reach every face; its grasped face looks sideways or
         # up, so the lift is vertical in the world whatever face is demonstrated
-        T_world_box = np.eye(4)
-        T_world_box[:3, 3] = (0.0, 0.0, 0.5)
-        self._place_box(dims, T_world_box)
-        T_world_aim = T_world_box @ T_box_aim
+        T_world_believed = np.eye(4)
+        T_world_believed[:3, 3] = (0.0, 0.0, 0.5)
+        T_world_box = T_world_believed if T_box_error is None else T_world_believed @ T_box_error
+        self._place_box(dims_m, T_world_box)
+        T_world_aim = T_world_believed @ T_box_aim
         T_pre = geometry.retreat(T_world_aim, cfg.approach_m)
-        self._teleport(T_pre)
-        self._fingers(2 * MAX_FINGER_M, cfg.grip_force_N)
+        self._teleport(T_pre, opening / 2)
+        self._fingers(opening, cfg.grip_force_N)
         self._step(0.05)
         bump_N = self._move_tcp(T_pre, T_world_aim, cfg.approach_m / cfg.approach_speed_m_s)
         self._fingers(0.0, cfg.grip_force_N)
         self._step(cfg.close_s)
-        forced = self._gap_m() > 2 * MAX_FINGER_M + cfg.open_margin_m
+        forced = self._gap_m() > opening + cfg.open_margin_m
         T_box_hand = np.linalg.inv(self._box_pose()) @ self._tcp_pose()
         z0 = self._box_pose()[2, 3]
         self._release_box()
         T_start = self._tcp_pose()
-        T_lift = geometry.lifted(T_start, cfg.lift_m)
-        self._move_tcp(T_start, T_lift, cfg.lift_s)
+        self._move_tcp(T_start, geometry.lifted(T_start, lift_m), lift_s)
         rise = float(self._box_pose()[2, 3] - z0)
+        T_after = np.linalg.inv(self._box_pose()) @ self._tcp_pose()
+        slip_mm = 1000.0 * float(np.linalg.norm(T_after[:3, 3] - T_box_hand[:3, 3]))
         gap = self._gap_m()
-        lifted = rise >= cfg.success_lift_fraction * cfg.lift_m
+        lifted = rise >= cfg.success_lift_fraction * lift_m
         apart = gap > cfg.min_gap_m
         blocked = bump_N > cfg.approach_contact_N
         ok = lifted and apart and not blocked and not forced
@@ -311,17 +338,34 @@ class SimDemonstrator:
                                         (forced, "jaws forced open"),
                                         (not lifted, "box not lifted"),
                                         (not apart, "jaws closed")) if bad]
-        reason = "; ".join(reasons) or "lifted"
-        R = T_box_hand[:3, :3]
-        u, _, vt = np.linalg.svd(R)
+        u, _, vt = np.linalg.svd(T_box_hand[:3, :3])
         T_box_hand[:3, :3] = u @ vt
+        return Execution(bool(ok), "; ".join(reasons) or "lifted", rise, gap, bump_N, slip_mm,
+                         T_box_hand)
+
+    def attempt(self, spec: DemoSpec, attempt: int = 0, aim: np.ndarray | None = None,
+                aperture_m: float | None = None) -> tuple[Demonstration, AttemptLog]:
+        """Execute one demonstration of `spec`, aimed at the 6-D face pose `aim` (default the
+        scripted `aimed_face_pose`) with the operator's noise and the 180 deg turn half the
+        time; the record says whether the box was lifted."""
+        cfg = self.config
+        dims = np.asarray(spec.box_dims_mm, dtype=float) / 1000.0
+        x = tree_input(dims, spec.face, spec.side)
+        y = aimed_face_pose(x, cfg) if aim is None else np.array(aim, dtype=float)
+        y[:3] += self.rng.normal(0.0, cfg.noise_mm, 3)
+        y[3:] += self.rng.normal(0.0, cfg.noise_rad, 3)
+        T_face_hand = pose_from_vector(y)
+        if self.rng.random() < 0.5:
+            flip = np.diag([-1.0, -1.0, 1.0, 1.0])
+            T_face_hand = flip @ T_face_hand
+        done = self.execute(dims, spec.face, spec.side, T_face_hand, aperture_m=aperture_m)
         demo = Demonstration(
-            tuple(dims), spec.face, spec.side, T_box_hand, bool(ok), "synthetic_sim",
+            tuple(dims), spec.face, spec.side, done.T_box_hand, done.ok, "synthetic_sim",
             spec.repetition,
-            {"attempt": attempt, "rise_m": rise, "gap_m": gap, "seed": cfg.seed,
-             "approach_contact_N": bump_N, "aimed_y": [float(v) for v in y]},
+            {"attempt": attempt, "rise_m": done.rise_m, "gap_m": done.gap_m, "seed": cfg.seed,
+             "approach_contact_N": done.bump_N, "aimed_y": [float(v) for v in y]},
         )
-        return demo, AttemptLog(spec, attempt, bool(ok), rise, gap, reason)
+        return demo, AttemptLog(spec, attempt, done.ok, done.rise_m, done.gap_m, done.reason)
 
     def run(self, specs: list[DemoSpec]) -> tuple[list[Demonstration], list[AttemptLog]]:
         """Every protocol item, retried up to `max_attempts`; only lifting demos are returned."""

@@ -45,7 +45,7 @@ from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
 from regrasp_cell.ros.params import declare_config, param
 from regrasp_cell.ros.qos import SENSOR_QOS
-from regrasp_cell.sim.gripper import MAX_FORCE_N, MAX_WIDTH_M, GripperHandle, GripperResult
+from regrasp_cell.sim.gripper import MAX_FORCE_N, GripperHandle, GripperResult
 
 check_result_codes(GripperCommand.Result, GripperResult)
 
@@ -118,11 +118,12 @@ class GripperDriver(CellNode):
         """Validate a goal (ValueError naming the field) and hand it to the sim gripper."""
         cfg = self.config
         width = float(goal.width_m)
-        if not math.isfinite(width) or not 0.0 <= width <= MAX_WIDTH_M:
-            raise ValueError(f"width_m must be in [0, {MAX_WIDTH_M}] m, got {goal.width_m!r}")
+        top = self.gripper.max_width_m
+        if not math.isfinite(width) or not 0.0 <= width <= top:
+            raise ValueError(f"width_m must be in [0, {top}] m, got {goal.width_m!r}")
         speed = positive_or_default(goal.speed_m_s, cfg.default_speed_m_s, "speed_m_s")
         if goal.command == GripperCommand.Goal.OPEN:
-            return self.gripper.open(width or MAX_WIDTH_M, speed=speed)
+            return self.gripper.open(width or None, speed=speed)
         if goal.command == GripperCommand.Goal.CLOSE:
             force = positive_or_default(goal.force, cfg.default_force_N, "force")
             if force > MAX_FORCE_N:
@@ -169,7 +170,7 @@ class GripperDriver(CellNode):
         """Stop the fingers of a canceled command at the gap they have reached: a command of
         the same kind to that gap preempts it (a close keeps its force limit, so a grasp
         stays a grasp)."""
-        gap = min(self.gripper.gap_m(), MAX_WIDTH_M)
+        gap = min(self.gripper.gap_m(), self.gripper.max_width_m)
         speed = self.config.default_speed_m_s
         if handle.command == "close":
             self.gripper.close(gap, force_N=handle.force_N, speed=speed)

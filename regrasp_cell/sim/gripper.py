@@ -18,11 +18,13 @@ from typing import Protocol
 import numpy as np
 import pybullet as p
 
+from regrasp_cell.sim.hands import hand_spec
 from regrasp_cell.sim.physics import Physics
 from regrasp_cell.sim.randomization import HiddenParams
 from regrasp_cell.sim.robot import FINGER_JOINTS, PandaArm
+from regrasp_cell.sim.scene import SceneConfig
 
-MAX_WIDTH_M = 0.08
+MAX_WIDTH_M = 0.08  # the stock Panda hand's stroke; `PandaGripper.max_width_m` is the cell's
 MAX_FORCE_N = 70.0  # the Panda hand's continuous force
 
 
@@ -57,6 +59,7 @@ class GripperScene(Protocol):
     """What the gripper reads of the scene: this trial's parameters and the armed faults."""
 
     hidden: HiddenParams
+    config: SceneConfig
 
     def take_gripper_ignore(self) -> bool: ...
 
@@ -71,6 +74,7 @@ class PandaGripper:
         self.physics = physics
         self.world = world
         self.arm = arm
+        self.max_width_m = hand_spec(world.config.hand).max_width_m
         self._active: GripperHandle | None = None
         self.load()
         self._hook = physics.add_step_hook(self._on_step, "panda_gripper")
@@ -83,7 +87,7 @@ class PandaGripper:
         if old is not None:
             old._finish(GripperResult.PREEMPTED, "world reset", w.time_ns)
         for j in FINGER_JOINTS:
-            p.resetJointState(b, j, MAX_WIDTH_M / 2, 0.0, physicsClientId=cid)
+            p.resetJointState(b, j, self.max_width_m / 2, 0.0, physicsClientId=cid)
         self.gear = p.createConstraint(
             b, FINGER_JOINTS[0], b, FINGER_JOINTS[1], p.JOINT_GEAR, [1, 0, 0], [0, 0, 0],
             [0, 0, 0], physicsClientId=cid,
@@ -91,10 +95,10 @@ class PandaGripper:
         p.changeConstraint(self.gear, gearRatio=-1, erp=0.1, maxForce=50, physicsClientId=cid)
         self._active = None
         self._last_command = "open"
-        self._target_width = MAX_WIDTH_M
+        self._target_width = self.max_width_m
         self._still_steps = 0
         self._start_step = w.step_count
-        self.drive(MAX_WIDTH_M, self.open_force_N, 0.1)
+        self.drive(self.max_width_m, self.open_force_N, 0.1)
 
     def drive(self, width: float, force: float, speed: float) -> None:
         """Set the finger motors: target gap ``width`` (m), force limit (N), gap speed (m/s);
@@ -135,14 +139,14 @@ class PandaGripper:
         if self._last_command != "close" or self._active is not None:
             return False
         g = self.gap_m()
-        return min_gap_m < g < MAX_WIDTH_M - open_margin_m
+        return min_gap_m < g < self.max_width_m - open_margin_m
 
     # ----------------------------------------------------------------- commands
     def _command(self, kind: str, width: float, force: float, speed: float) -> GripperHandle:
         w = self.physics
         h = GripperHandle(kind, float(width) if np.isscalar(width) else math.nan,
                           float(force) if np.isscalar(force) else math.nan)
-        for nm, v, lo, hi in (("width_m", width, 0.0, MAX_WIDTH_M),
+        for nm, v, lo, hi in (("width_m", width, 0.0, self.max_width_m),
                               ("force_N", force, 1e-6, MAX_FORCE_N),
                               ("speed", speed, 1e-6, 1.0)):
             if not (isinstance(v, int | float) and math.isfinite(v) and lo <= v <= hi):
@@ -163,9 +167,10 @@ class PandaGripper:
                    float(speed))
         return h
 
-    def open(self, width_m: float = MAX_WIDTH_M, *, speed: float = 0.1) -> GripperHandle:
-        """Open to ``width_m`` (m) at ``speed`` (m/s of gap change)."""
-        return self._command("open", width_m, self.open_force_N, speed)
+    def open(self, width_m: float | None = None, *, speed: float = 0.1) -> GripperHandle:
+        """Open to ``width_m`` (m; None = fully) at ``speed`` (m/s of gap change)."""
+        width = self.max_width_m if width_m is None else width_m
+        return self._command("open", width, self.open_force_N, speed)
 
     def close(
         self, width_m: float = 0.0, *, force_N: float = 20.0, speed: float = 0.05

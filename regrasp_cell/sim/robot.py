@@ -15,20 +15,18 @@ from __future__ import annotations
 import bisect
 import enum
 import math
-import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 import pybullet as p
-import pybullet_data
 
+from regrasp_cell.sim.hands import hand_spec, hand_urdf_path
 from regrasp_cell.sim.physics import Physics
 from regrasp_cell.sim.randomization import HiddenParams
 from regrasp_cell.sim.scene import SceneConfig
 
-PANDA_URDF = os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf")
 ARM_JOINTS = tuple(range(7))
 ARM_JOINT_LIST = list(ARM_JOINTS)
 FINGER_JOINTS = (9, 10)
@@ -187,8 +185,10 @@ class PandaArm:
         self.physics = physics
         self.world = world
         self._twin = p.connect(p.DIRECT)
+        self.urdf_path = hand_urdf_path(world.config.hand)
+        travel = hand_spec(world.config.hand).finger_travel_m
         self._twin_body = p.loadURDF(
-            PANDA_URDF, basePosition=list(world.config.robot_base_xyz), useFixedBase=True,
+            self.urdf_path, basePosition=list(world.config.robot_base_xyz), useFixedBase=True,
             flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=self._twin,
         )
         info = [p.getJointInfo(self._twin_body, j, physicsClientId=self._twin) for j in range(9)]
@@ -200,7 +200,7 @@ class PandaArm:
         self.rest_q = np.array(REST_Q)
         # null-space IK bounds of the 9 movable joints (arm, then the two fingers)
         self._ik_lower = [*self.lower, 0.0, 0.0]
-        self._ik_upper = [*self.upper, 0.04, 0.04]
+        self._ik_upper = [*self.upper, travel, travel]
         self._ik_ranges = [u - lo for u, lo in zip(self._ik_upper, self._ik_lower, strict=True)]
         self._ik_rest = [*self.rest_q, 0.02, 0.02]
         self._fk_cache: tuple[bytes, tuple[np.ndarray, np.ndarray]] | None = None
@@ -216,7 +216,7 @@ class PandaArm:
             old.handle._finish(MoveResult.CANCELED, "world reset", self.physics.time_ns)
         base = w.config.robot_base_xyz
         self.body_id = p.loadURDF(
-            PANDA_URDF, basePosition=list(base), useFixedBase=True,
+            self.urdf_path, basePosition=list(base), useFixedBase=True,
             flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid,
         )
         for j, q in zip(ARM_JOINTS, self.rest_q, strict=True):

@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from regrasp_cell.sim.hands import hand_spec
+
 Vec3 = tuple[float, float, float]
 
 
@@ -254,8 +256,10 @@ class SceneConfig:
     camera_noise: CameraNoiseConfig = field(default_factory=CameraNoiseConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     with_robot: bool = True
+    hand: str = "panda"  # regrasp_cell.sim.hands.HandKind: the gripper on the arm
 
     def validate(self) -> None:
+        hand_spec(self.hand)
         if not (isinstance(self.time_step_hz, int) and self.time_step_hz > 0):
             raise ValueError(f"time_step_hz must be a positive int, got {self.time_step_hz!r}")
         if not (isinstance(self.solver_iterations, int) and self.solver_iterations > 0):

@@ -58,3 +58,20 @@ def test_cli_trains_the_tree_from_a_demonstrations_file(tmp_path, run):
     assert demo_cli(["--demos", str(tmp_path / "demos.json"), "--out", str(tmp_path)]) == 0
     assert (tmp_path / "expert_tree.npz").exists()
     assert len(load_demonstrations(tmp_path / "demos.json")) == 16
+
+
+def test_the_wide_hand_spans_a_box_the_panda_hand_cannot():
+    # jaws across 110 mm: beyond the Panda's 80 mm, within the wide hand's 140 mm stroke
+    spec = DemoSpec((110, 60, 40), "+z", "short")
+    outcomes = {}
+    for hand in ("panda", "panda_wide"):
+        cfg = DemonstratorConfig(seed=1, max_attempts=1, hand=hand)
+        with SimDemonstrator(cfg) as sim:
+            demo, entry = sim.attempt(spec)
+            outcomes[hand] = (demo.success, entry.gap_m, entry.reason)
+    assert outcomes["panda_wide"][0], outcomes["panda_wide"]
+    # the closed jaws rest on the 110 mm box, so their gap is the box's width
+    assert outcomes["panda_wide"][1] == pytest.approx(0.110, abs=3e-3)
+    assert not outcomes["panda"][0]
+    with pytest.raises(ValueError, match="hand must be one of"):
+        DemonstratorConfig(hand="softhand").validate()
