@@ -15,11 +15,16 @@ on one grasp at a time and removes rejected ones; we pass all remaining grasps o
 selection order in one call and take the first accepted one - the same choice with one
 reachability request per box.
 
+`PlannerConfig.candidates` = BOX_CENTER swaps the 48 predicted grasps for the geometric
+baseline's 8 centre grasps (`baseline_center_grasps`, in their own order) and keeps everything
+else: the fair baseline, checked like Algorithm 3.
+
 Clouds are (n, 3) in metres in one frame with `up` its vertical (world z).
 """
 
 from __future__ import annotations
 
+import enum
 import time
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, field, replace
@@ -33,6 +38,9 @@ from box_grasping.sorting import sort_boxes
 from regrasp_cell.geometry import HandCollisionChecker, HandModel
 
 __all__ = [
+    "CENTER_FACE",
+    "CENTER_SIDE",
+    "CandidateRule",
     "PlanResult",
     "PlannerConfig",
     "RankedGrasp",
@@ -43,6 +51,14 @@ __all__ = [
 ]
 
 FeasibilityFn = Callable[[np.ndarray], np.ndarray]
+CENTER_FACE, CENTER_SIDE = "center", "shortest"  # face and side names of a centre grasp
+
+
+class CandidateRule(enum.StrEnum):
+    """Where a box's grasps come from."""
+
+    PREDICTED = "predicted"  # footnote 1's 48 grasps from the predictor (tree or centred)
+    BOX_CENTER = "box_center"  # the geometric baseline's 8 centre grasps (fair baseline)
 
 
 @dataclass(frozen=True)
@@ -60,9 +76,11 @@ class PlannerConfig:
     max_boxes: int = 16
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
     seed: int = 0
+    candidates: CandidateRule = CandidateRule.PREDICTED
 
     def validate(self) -> None:
         self.rule.validate()
+        CandidateRule(self.candidates)
         for t in self.t_recovery:
             replace(self.rule, t=t).validate()
         for name in ("max_object_hits", "max_env_hits"):
@@ -129,8 +147,14 @@ def _select_box_grasps(
     box: Box, rank: int, obj: HandCollisionChecker, env: HandCollisionChecker,
     predictor: PosePredictor | None, cfg: PlannerConfig,
 ) -> tuple[list[RankedGrasp], np.ndarray, dict]:
-    cands = candidate_grasps(box, predictor)
-    T = cands.T_world_hand
+    if cfg.candidates == CandidateRule.BOX_CENTER:
+        T = baseline_center_grasps(box, cfg.up)
+        face_of = np.full(len(T), -1)
+        side_of = np.full(len(T), -1)
+        image_of = np.arange(len(T))
+    else:
+        cands = candidate_grasps(box, predictor)
+        T, face_of, side_of, image_of = cands.T_world_hand, cands.face, cands.side, cands.image
     obj_hits = obj.count(T, cap=cfg.max_object_hits)
     env_hits = env.count(T, cap=cfg.max_env_hits)
     # jaw span: the box's extent along the closing axis y_h must fit the opening
@@ -140,13 +164,18 @@ def _select_box_grasps(
     align = np.abs(T[:, :3, 0] @ box.R[:, 0])
     down = -(T[:, :3, 2] @ (np.asarray(cfg.up, float) / np.linalg.norm(cfg.up)))
     idx = np.flatnonzero(free)
-    order = idx[np.lexsort((-down[idx], (obj_hits + env_hits)[idx], -np.round(align[idx], 9)))]
+    if cfg.candidates == CandidateRule.BOX_CENTER:
+        order = idx  # the baseline's own order: closest to straight down first
+    else:
+        order = idx[np.lexsort((-down[idx], (obj_hits + env_hits)[idx],
+                                -np.round(align[idx], 9)))]
     ranked = [
-        RankedGrasp(T[i], rank, FACES[cands.face[i]], SIDES[cands.side[i]], int(cands.image[i]),
+        RankedGrasp(T[i], rank, FACES[face_of[i]] if face_of[i] >= 0 else CENTER_FACE,
+                    SIDES[side_of[i]] if side_of[i] >= 0 else CENTER_SIDE, int(image_of[i]),
                     float(align[i]), int(obj_hits[i]), int(env_hits[i]), None)
         for i in order
     ]
-    stats = {"n_candidates": len(cands), "n_too_wide": int((~fits).sum()),
+    stats = {"n_candidates": len(T), "n_too_wide": int((~fits).sum()),
              "n_object_collision": int((obj_hits > cfg.max_object_hits).sum()),
              "n_env_collision": int((env_hits > cfg.max_env_hits).sum()),
              "n_collision_free": len(ranked)}

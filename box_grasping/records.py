@@ -16,7 +16,16 @@ class Method(enum.StrEnum):
     """The grasp planners compared on the same placements."""
 
     EXPERT = "expert"  # box_grasp_planner: MVBB, Alg. 2, the tree's 48 candidates, Alg. 3
-    BASELINE = "baseline"  # the top-ranked box, TCP at its centre, across its shortest side
+    CENTERED = "centered"  # the same Algorithms 1-3 with CenteredPredictor instead of the tree
+    GEOMETRIC = "geometric"  # the top-ranked box, TCP at its centre, across its shortest side
+    # the geometric centre grasps of every box in Alg. 2 order with Alg. 3's collision, jaw-span
+    # and kinematic checks and the recovery values of t: the fair baseline
+    GEOMETRIC_CHECKED = "geometric_checked"
+
+    @property
+    def planner_chooses(self) -> bool:
+        """The grasp is the planner's choice (Alg. 3), not a pose the runner derives."""
+        return self is not Method.GEOMETRIC
 
 
 class Outcome(enum.StrEnum):

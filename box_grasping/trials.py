@@ -13,9 +13,14 @@ from a rebuilt world.
 Methods, on the same placements (trials alternate methods placement by placement):
 - `expert`: the box planner (MVBB, Alg. 2, the expert tree's 48 candidates, Alg. 3 with the
   arm's reachability) and its chosen grasp;
-- `baseline`: the top-ranked box of the same planner's decomposition, TCP at its centre,
+- `centered`: the same Algorithms 1-3 with `CenteredPredictor` instead of the tree (a second
+  planner node, `centered_planner_service`): what the learning adds;
+- `geometric`: the top-ranked box of the expert planner's decomposition, TCP at its centre,
   closing across its shortest side (`box_grasping.evaluation.baseline_grasps`), the first pose
-  the arm can reach.
+  the arm can reach (no collision check, as in the paper's [20]);
+- `geometric_checked`: the same centre grasps on every box in Alg. 2 order with Alg. 3's
+  collision, jaw-span and kinematic checks and the recovery (a planner node with
+  `candidate_rule: box_center`, `geometric_planner_service`): the fair baseline.
 
 `ExpertTrials` is the cell's `TrialLogic` for `regrasp_cell.campaign.CampaignRunner`; it awaits
 only its ports (`ExpertPorts`), so it runs the same over ROS (the expert_grasp_runner node) and
@@ -43,6 +48,7 @@ from box_grasping.evaluation import (
     split_object_environment,
     trial_schedule,
 )
+from box_grasping.planner import CENTER_FACE, CENTER_SIDE
 from box_grasping.records import ExpertTrialRecord, Method, Outcome
 from regrasp_cell.campaign import (
     Arm,
@@ -83,12 +89,10 @@ from regrasp_cell.campaign.effects import (
 from regrasp_cell.fsm.machine import Machine, Transition
 from regrasp_cell.sim.objects import object_names
 
-OPEN_WIDTH_M = 0.08  # the Panda jaw's full opening
 SPAWN_SCALE = 1.0  # objects at their catalog size
 SPAWNED_NAME = "target"  # the world's name of the trial's object
 QUINTIC_TIME_PER_SPEED = 1.875  # MoveArm's quintic profile takes 1.875 d / v for a distance d
 RECORD_LEAD_S = 0.05  # cell clock s between a trial's record and its TRIAL_ENDED event
-BASELINE_FACE, BASELINE_SIDE = "center", "shortest"
 
 
 class State(enum.Enum):
@@ -147,7 +151,8 @@ class ExpertConfig(CampaignConfig):
         30.0, "longest service answer (sim s; a stopped clock is a fault)")
     objects: list[str] = param([], "catalog objects to grasp; empty = the 21 'expert' objects")
     placements_per_object: int = param(5, "random placements per object (paper: 5)")
-    methods: list[str] = param([str(m) for m in Method], "methods compared on the same placements")
+    methods: list[str] = param([str(m) for m in Method],
+                               "methods compared on the same placements (records.Method)")
     max_trials: int = param(0, "stop after this many trials in total; 0 = all placements")
     randomize_world: bool = param(True, "randomized hidden parameters per placement")
     x_range_m: list[float] = param([0.42, 0.58], "placement x range on the table (m)")
@@ -164,7 +169,12 @@ class ExpertConfig(CampaignConfig):
     cluster_eps_m: float = param(0.012, "DBSCAN neighbourhood of the object cluster (m)")
     cluster_min_points: int = param(10, "DBSCAN core points")
     touch_m: float = param(0.02, "the object's cluster reaches this close to the table (m)")
-    planner_service: str = param("/box_grasp_planner/plan", "BoxGraspPlan service")
+    planner_service: str = param("/box_grasp_planner/plan", "BoxGraspPlan service (expert tree)")
+    centered_planner_service: str = param(
+        "/box_grasp_planner_centered/plan", "BoxGraspPlan service of method 'centered'")
+    geometric_planner_service: str = param(
+        "/box_grasp_planner_geometric/plan", "BoxGraspPlan service of 'geometric_checked'")
+    open_width_m: float = param(0.08, "gripper opening before a grasp (m): the hand's stroke")
     approach_m: float = param(0.08, "pre-grasp distance behind the grasp along approach (m)")
     min_grasp_z_m: float = param(0.004, "lowest TCP height above the table (m)")
     grip_force_N: float = param(40.0, "gripper force limit when closing (N)")
@@ -180,7 +190,7 @@ class ExpertConfig(CampaignConfig):
         for name in ("settle_s", "approach_m", "grip_force_N", "lift_m", "lift_s", "speed_m_s",
                      "move_timeout_s", "gripper_timeout_s", "service_timeout_s",
                      "state_timeout_s", "recorder_timeout_s", "leftover_timeout_s",
-                     "plane_distance_m", "plane_min_extent_m", "cluster_eps_m"):
+                     "plane_distance_m", "plane_min_extent_m", "cluster_eps_m", "open_width_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"parameter {name!r} must be > 0, got {v!r}")
@@ -258,13 +268,24 @@ class ExpertPorts:
     arm: Arm
     gripper: Gripper
     cameras: PointCameras
-    planner: BoxPlanner
+    planner: BoxPlanner  # the expert tree's (methods expert and geometric)
     reachability: Reachability
     world: World  # ground truth, for audit only
     setup: WorldSetup
     outputs: ExpertOutputs
     log: ErrorLog
     events: TrialEvents  # the campaign's event stream (COMMAND_RESENT)
+    # the planners of the other methods that plan with their own node (centered, ...)
+    method_planners: Mapping[Method, BoxPlanner] = field(default_factory=dict)
+
+    def planner_of(self, method: Method) -> BoxPlanner:
+        """The planner a method asks: its own node, else the expert tree's."""
+        if method in (Method.EXPERT, Method.GEOMETRIC):
+            return self.planner
+        try:
+            return self.method_planners[method]
+        except KeyError:
+            raise ValueError(f"methods: {method} needs a planner port, none given") from None
 
 
 @dataclass(kw_only=True)
@@ -312,6 +333,8 @@ class ExpertTrials:
         self.placements = placements(names, cfg.placements_per_object, cfg.seed,
                                      tuple(cfg.x_range_m), tuple(cfg.y_range_m))
         self.methods = [Method(m) for m in cfg.methods]
+        for method in self.methods:
+            ports.planner_of(method)
         total = len(self.placements) * len(self.methods)
         self.total_trials = min(total, cfg.max_trials) if cfg.max_trials else total
         self.trial: ExpertTrial | None = None
@@ -432,7 +455,7 @@ class ExpertTrials:
 
     async def _gripper(self, action: GripperAction, what: str) -> GripperResult:
         closing = action is GripperAction.CLOSE
-        request = GripperRequest(action, width_m=0.0 if closing else OPEN_WIDTH_M,
+        request = GripperRequest(action, width_m=0.0 if closing else self.config.open_width_m,
                                  force_N=self.config.grip_force_N if closing else 0.0)
 
         def judge(result: GripperResult) -> None:
@@ -444,7 +467,8 @@ class ExpertTrials:
 
         return await effective_gripper(self.ports.gripper, request, what,
                                        retries=self.config.command_retries,
-                                       open_width_m=OPEN_WIDTH_M, judge=judge, resent=self._resent)
+                                       open_width_m=self.config.open_width_m, judge=judge,
+                                       resent=self._resent)
 
     async def _true_pose(self, name: str) -> np.ndarray | None:
         """Ground truth of the object, for the audit fields only."""
@@ -501,9 +525,10 @@ class ExpertTrials:
     async def _plan_grasp(self) -> tuple[Trigger, str]:
         trial = self._need()
         trial.method_ran = True
-        plan = await self.ports.planner.plan(trial.object_cloud, trial.env_cloud, "plan")
+        planner = self.ports.planner_of(trial.method)
+        plan = await planner.plan(trial.object_cloud, trial.env_cloud, f"plan ({trial.method})")
         trial.plan_ms, trial.n_boxes = plan.plan_ms, plan.n_boxes
-        if trial.method is Method.EXPERT:
+        if trial.method.planner_chooses:
             if not plan.success:
                 raise StepFailed(f"planner: {plan.message}", Outcome.PLAN_FAILED)
             if plan.grasp is None:
@@ -519,12 +544,12 @@ class ExpertTrials:
         poses = baseline_grasps(top[:3, 3], top[:3, :3], plan.top_box_extent_m)
         ok = await self.ports.reachability.reachable(list(poses), "reachability")
         if not any(ok):
-            raise StepFailed("baseline: no reachable centre grasp on the top box",
+            raise StepFailed("geometric: no reachable centre grasp on the top box",
                              Outcome.PLAN_FAILED)
         first = ok.index(True)
         trial.T_grasp = poses[first]
-        trial.face, trial.side, trial.box_rank = BASELINE_FACE, BASELINE_SIDE, 0
-        return Trigger.OK, f"baseline grasp {first} of {len(poses)}"
+        trial.face, trial.side, trial.box_rank = CENTER_FACE, CENTER_SIDE, 0
+        return Trigger.OK, f"geometric grasp {first} of {len(poses)}"
 
     def _grasp_pose(self, trial: ExpertTrial) -> np.ndarray:
         """The planned TCP pose, no lower than `min_grasp_z_m` above the table."""

@@ -6,6 +6,7 @@ box_grasp_planner:
     use_sim_time: true
     frame_id: world
     expert_tree_path: ""          # ExpertTree npz; "" = geometric CenteredPredictor
+    candidate_rule: predicted     # predicted (48 from the predictor) | box_center (fair baseline)
     centered_depth_mm: 20.0
     check_reachability: true
     reachability_service: /robot_driver/check_reachability

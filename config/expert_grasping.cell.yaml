@@ -13,6 +13,10 @@ nodes:
   - executable: depth_camera
     group: sim
   - executable: box_grasp_planner
+  - executable: box_grasp_planner
+    name: box_grasp_planner_centered
+  - executable: box_grasp_planner
+    name: box_grasp_planner_geometric
   - executable: bag_recorder
   - executable: expert_grasp_runner
     required: true

@@ -16,6 +16,14 @@ box_grasp_planner:
   ros__parameters:
     expert_tree_path: bags/models/expert/expert_tree.npz   # written by expert_demonstrate
 
+# the ablation's planners: named instances of box_grasp_planner (they read its section first)
+box_grasp_planner_centered:      # method 'centered': Algorithms 1-3 without the tree
+  ros__parameters:
+    expert_tree_path: ""
+box_grasp_planner_geometric:     # method 'geometric_checked': centre grasps, Alg. 3's checks
+  ros__parameters:
+    candidate_rule: box_center
+
 bag_recorder:
   ros__parameters:
     bag_root: bags
@@ -40,8 +48,8 @@ expert_grasp_runner:
     campaign: expert_grasping
     objects: []                   # [] = the 21 "expert" objects of regrasp_cell.sim.objects
     placements_per_object: 5      # paper: 5 per object, 105 grasps per method
-    methods: [expert, baseline]
-    max_trials: 0                 # 0 = every placement with every method (210 trials)
+    methods: [expert, centered, geometric, geometric_checked]
+    max_trials: 0                 # 0 = every placement with every method (420 trials)
     seed: 0
     randomize_world: true
     x_range_m: [0.42, 0.58]
@@ -58,8 +66,11 @@ expert_grasp_runner:
     cluster_eps_m: 0.012
     cluster_min_points: 10
     touch_m: 0.02
-    planner_service: /box_grasp_planner/plan
+    planner_service: /box_grasp_planner/plan                        # expert and geometric
+    centered_planner_service: /box_grasp_planner_centered/plan      # centered
+    geometric_planner_service: /box_grasp_planner_geometric/plan    # geometric_checked
     approach_m: 0.08
+    open_width_m: 0.08            # the Panda hand's stroke (expert_grasping_wide.yaml: 0.14)
     min_grasp_z_m: 0.004
     grip_force_N: 40.0
     lift_m: 0.15                  # paper: 150 mm in 5.5 s

@@ -38,6 +38,7 @@ from box_grasping.candidates import CenteredPredictor, PosePredictor
 from box_grasping.expert_tree import ExpertTree
 from box_grasping.mvbb import MIN_EXTENT_M, Box, SplitRule
 from box_grasping.planner import (
+    CandidateRule,
     PlannerConfig,
     PlanResult,
     plan_grasp_steps,
@@ -62,6 +63,10 @@ class BoxGraspPlannerConfig:
     frame_id: str = param("world", "frame of the clouds, the grasps and the box markers")
     expert_tree_path: str = param(
         "", "ExpertTree npz (box_grasping.expert_tree); empty = geometric CenteredPredictor"
+    )
+    candidate_rule: str = param(
+        str(CandidateRule.PREDICTED), "grasps of a box: 'predicted' (footnote 1's 48 from the "
+        "tree or CenteredPredictor) or 'box_center' (the geometric baseline's 8, Alg. 3-checked)"
     )
     centered_depth_mm: float = param(
         20.0, "CenteredPredictor: TCP depth into the box behind the face (mm, capped at half)"
@@ -115,6 +120,9 @@ class BoxGraspPlannerConfig:
             raise ValueError("centered_depth_mm must be >= 0")
         if self.position_tolerance_m < 0 or self.orientation_tolerance_rad < 0:
             raise ValueError("position_tolerance_m and orientation_tolerance_rad must be >= 0")
+        rules = tuple(str(r) for r in CandidateRule)
+        if self.candidate_rule not in rules:
+            raise ValueError(f"candidate_rule must be one of {rules}, got {self.candidate_rule!r}")
         if self.split_t_meaning not in _T_MEANINGS:
             raise ValueError(f"split_t_meaning must be one of {_T_MEANINGS}, "
                              f"got {self.split_t_meaning!r}")
@@ -163,6 +171,7 @@ class BoxGraspPlannerConfig:
             max_boxes=self.max_boxes,
             up=tuple(self.up),
             seed=self.seed,
+            candidates=CandidateRule(self.candidate_rule),
         )
 
 

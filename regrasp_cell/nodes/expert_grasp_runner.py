@@ -11,9 +11,10 @@ TRIAL_ENDED), `/expert/object_cloud` and `/expert/environment_cloud` (PointCloud
 split), `/expert/status` (CellStatus, latched, every `status_period_s`).
 Uses: `/sim_world/reset` (ResetWorld), `/sim_world/spawn` (SpawnObject),
 `/sim_world/get_object_poses` (GetObjectPoses), `/depth_camera/capture` (CaptureClouds),
-`<planner_service>` (BoxGraspPlan), `/robot_driver/check_reachability` (CheckReachability),
-`/robot_driver/move` (MoveArm), `/gripper_driver/command` (GripperCommand), `/gripper/state`,
-`/bag_recorder/get_index` (GetCampaignIndex).
+`<planner_service>`, `<centered_planner_service>` and `<geometric_planner_service>` for the
+methods that plan on their own node (BoxGraspPlan), `/robot_driver/check_reachability`
+(CheckReachability), `/robot_driver/move` (MoveArm), `/gripper_driver/command`
+(GripperCommand), `/gripper/state`, `/bag_recorder/get_index` (GetCampaignIndex).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from regrasp_cell_interfaces.srv import BoxGraspPlan
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 
-from box_grasping.records import ExpertTrialRecord
+from box_grasping.records import ExpertTrialRecord, Method
 from box_grasping.trials import BoxPlan, ExpertConfig, ExpertPorts, ExpertTrials, PlannedGrasp
 from regrasp_cell.ros.conversions import cloud_from_points, matrix_from_pose, pose_from_matrix
 from regrasp_cell.ros.main import run_node
@@ -104,13 +105,18 @@ class ExpertGraspRunner(RunnerNode):
                              result_timeout_s=cfg.gripper_timeout_s,
                              state_timeout_s=cfg.state_timeout_s)
         world = RosWorldSetup(self, timeout_s=cfg.service_timeout_s)
+        own_planners = {Method.CENTERED: cfg.centered_planner_service,
+                        Method.GEOMETRIC_CHECKED: cfg.geometric_planner_service}
+        method_planners = {
+            method: RosBoxPlanner(self, service, timeout_s=cfg.service_timeout_s)
+            for method, service in own_planners.items() if str(method) in cfg.methods}
         ports = ExpertPorts(
             clock=self.clock_port, arm=arm, gripper=gripper,
             cameras=RosCameras(self, timeout_s=cfg.service_timeout_s),
             planner=RosBoxPlanner(self, cfg.planner_service, timeout_s=cfg.service_timeout_s),
             reachability=RosReachability(self, timeout_s=cfg.service_timeout_s),
             world=world, setup=world, outputs=self, log=self.get_logger(),
-            events=RosTrialEvents(self))
+            events=RosTrialEvents(self), method_planners=method_planners)
         self.trials = ExpertTrials(cfg, ports)
         self.start_campaign(
             self.trials, cfg, status_topic="/expert/status", record_publishers=[self._records],

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -13,7 +15,13 @@ from box_grasping.evaluation import (
     split_object_environment,
     trial_schedule,
 )
-from box_grasping.report import TrialRow, summarize, wilson_interval
+from box_grasping.report import (
+    BEYOND_STROKE,
+    TrialRow,
+    paired_comparison,
+    summarize,
+    wilson_interval,
+)
 from regrasp_cell.sim.objects import object_names
 
 
@@ -92,7 +100,8 @@ def test_report_rates_intervals_and_audit():
     s = summarize(rows)
     e, b = s["methods"]["expert"], s["methods"]["baseline"]
     assert (e["successes"], e["n"]) == (2, 3) and e["rate"] == pytest.approx(2 / 3)
-    assert e["per_object"]["mug"] == {"successes": 1, "n": 2, "rate": 0.5}
+    assert e["per_object"]["mug"] == {"successes": 1, "n": 2, "rate": 0.5,
+                                      "wilson95": wilson_interval(1, 2)}
     assert e["audit_agreement"] == pytest.approx(2 / 3) and e["n_audited"] == 3
     assert b["plan_failures"] == {"planner: no collision-free grasp on any box": 1}
     assert b["n_audited"] == 1 and b["audit_agreement"] == 1.0
@@ -110,3 +119,43 @@ def test_trials_a_fault_ended_are_counted_apart_not_as_failures_of_a_method():
     assert s["faults"] == 1
     assert (s["methods"]["expert"]["successes"], s["methods"]["expert"]["n"]) == (1, 2)
     assert "fault" not in s["methods"]["expert"]["outcomes"]
+
+
+def _paired_rows(a_wins: int, b_wins: int, both: int, neither: int) -> list[TrialRow]:
+    """Placements of 'tape' and 'cup' (index = placement) with the given concordance."""
+    rows, k = [], 0
+    for ok_a, ok_b, n in ((True, False, a_wins), (False, True, b_wins), (True, True, both),
+                          (False, False, neither)):
+        for _ in range(n):
+            obj = "tape" if k % 2 else "cup"
+            rows += [replace(_row(2 * k, "expert", obj, ok_a), placement=k),
+                     replace(_row(2 * k + 1, "centered", obj, ok_b), placement=k)]
+            k += 1
+    return rows
+
+
+def test_paired_comparison_counts_discordant_placements_and_tests_them_exactly():
+    rows = _paired_rows(a_wins=9, b_wins=1, both=20, neither=10)
+    c = paired_comparison(rows, "expert", "centered")
+    assert (c["n_pairs"], c["a_only"], c["b_only"]) == (40, 9, 1)
+    assert c["difference"] == pytest.approx(8 / 40)
+    # McNemar exact: two-sided binomial of 9 of 10 discordant pairs, 22/1024
+    assert c["mcnemar_p"] == pytest.approx(22 / 1024)
+    lo, hi = c["bootstrap95"]
+    assert 0.0 < lo < 8 / 40 < hi < 0.45
+    # no discordant pair: p = 1, and no placement in common: no comparison
+    same = paired_comparison(_paired_rows(0, 0, 5, 5), "expert", "centered")
+    assert same["mcnemar_p"] == 1.0 and same["bootstrap95"] == (0.0, 0.0)
+    assert paired_comparison(rows, "expert", "geometric") is None
+
+
+def test_summary_pairs_every_method_with_the_expert_and_rates_the_spannable_objects():
+    rows = _paired_rows(a_wins=3, b_wins=0, both=2, neither=1)
+    s = summarize(rows)
+    assert [(c["a"], c["b"]) for c in s["paired"]] == [("expert", "centered")]
+    panda = s["methods"]["expert"]["spannable"]["panda"]
+    # the tape roll (89 mm) is beyond the Panda's stroke: only the cup placements count
+    cups = [r for r in rows if r.method == "expert" and r.object_name == "cup"]
+    assert panda["n"] == len(cups) and panda["successes"] == sum(r.success for r in cups)
+    assert "tape" in BEYOND_STROKE["panda"] and "tape" not in BEYOND_STROKE["panda_wide"]
+    assert s["methods"]["expert"]["spannable"]["panda_wide"]["n"] == 6

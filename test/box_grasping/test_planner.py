@@ -5,6 +5,7 @@ import pytest
 
 from box_grasping.mvbb import MIN_EXTENT_M, SplitRule, fit_box
 from box_grasping.planner import (
+    CandidateRule,
     PlannerConfig,
     baseline_center_grasps,
     plan_grasp,
@@ -177,3 +178,28 @@ def test_pose7_and_box_quaternion():
     box = fit_box(np.random.default_rng(6).uniform(-1, 1, (200, 3)) * [0.05, 0.03, 0.01])
     np.testing.assert_allclose(Rotation.from_quat(box.quaternion_xyzw).as_matrix(), box.R,
                                atol=1e-12)
+
+
+def test_box_center_rule_checks_the_baseline_grasps_like_algorithm_3():
+    rng = np.random.default_rng(6)
+    cfg = PlannerConfig(candidates=CandidateRule.BOX_CENTER)
+    # a standing stick: from above the palm would sit in its top, from the side it is free
+    obj, table = box_on_table(rng, ext=(0.03, 0.02, 0.2), yaw=0.3)
+    r = plan_grasp(obj, table, config=cfg)
+    assert r.ok and (r.chosen.face, r.chosen.side) == ("center", "shortest")
+    centre = baseline_center_grasps(r.boxes[r.chosen.box_rank])
+    assert min(np.abs(T - r.chosen.T_world_hand).max() for T in centre) < 1e-9
+    assert abs(r.chosen.T_world_hand[2, 2]) < 1e-6  # approached from the side ...
+    assert r.attempts[0]["n_candidates"] == 8
+    assert r.attempts[0]["n_object_collision"] >= 2  # ... as the two from above collide
+    hand = cfg.hand
+    assert count_points_in_hand(obj, r.chosen.T_world_hand, hand)[0] <= cfg.max_object_hits
+    # the unchecked baseline's first pose (straight down) is the one the check rejected
+    assert centre[0][2, 2] < -0.99
+    assert count_points_in_hand(obj, centre[0], hand)[0] > cfg.max_object_hits
+    # a box wider than the jaw in every direction has no centre grasp either
+    wide, table = box_on_table(rng, ext=(0.2, 0.15, 0.12))
+    r = plan_grasp(wide, table, config=cfg)
+    assert not r.ok and r.reason.startswith("no collision-free grasp")
+    with pytest.raises(ValueError):
+        PlannerConfig(candidates="nearest").validate()

@@ -59,17 +59,19 @@ class Cell:
     outputs: FakeOutputs
     log: FakeCampaignLog
     logic: ExpertTrials | None = None
+    own_planners: dict = dataclasses.field(default_factory=dict)
 
     def run(self, *, next_trial_id: int = 0, **config: object) -> CampaignResult:
         values = dict(campaign="c", objects=["cup", "juice_box"], placements_per_object=2,
-                      seed=3, show_progress=False)
+                      seed=3, show_progress=False, methods=["expert", "geometric"])
         values.update(config)
         cfg = ExpertConfig(**values)
         self.log.next_trial_id = next_trial_id
         ports = ExpertPorts(clock=self.clock, arm=self.arm, gripper=self.gripper,
                             cameras=self.cameras, planner=self.planner,
                             reachability=self.reachability, world=self.table, setup=self.table,
-                            outputs=self.outputs, log=self.outputs, events=self.log)
+                            outputs=self.outputs, log=self.outputs, events=self.log,
+                            method_planners=self.own_planners)
         self.logic = ExpertTrials(cfg, ports)
         runner = CampaignRunner(self.logic, self.log, self.clock, cfg.campaign_settings())
         return asyncio.run(runner.run())
@@ -92,7 +94,7 @@ def test_both_methods_grasp_every_placement_and_the_records_say_what_happened() 
     assert result.complete and result.outcomes == {"success": 8}
     records = cell.records()
     assert [r.trial_id for r in records] == list(range(8))
-    assert [r.method for r in records] == [Method.EXPERT, Method.BASELINE] * 4
+    assert [r.method for r in records] == [Method.EXPERT, Method.GEOMETRIC] * 4
     expected = placements(["cup", "juice_box"], 2, 3, (0.42, 0.58), (-0.12, 0.12))
     for r in records:
         pl = expected[r.trial_id // 2]
@@ -114,7 +116,33 @@ def test_both_methods_grasp_every_placement_and_the_records_say_what_happened() 
     assert {kind for kind, *_ in cell.table.placed} == {"cup", "juice_box"}
     assert cell.cameras.requests == [["cam0", "cam1"]] * 8
     assert cell.log.states(5) == HAPPY_STATES
-    assert cell.logic.status_message() == "expert: 4/4 success, baseline: 4/4 success"
+    assert cell.logic.status_message() == "expert: 4/4 success, geometric: 4/4 success"
+
+
+def test_the_ablation_methods_ask_their_own_planners_and_execute_the_chosen_grasp() -> None:
+    cell = fake_cell()
+    centered, checked = FakeBoxPlanner(), FakeBoxPlanner()
+    checked.grasp_offset_m = np.array([0.0, 0.0, 0.01])
+    cell.own_planners = {Method.CENTERED: centered, Method.GEOMETRIC_CHECKED: checked}
+    result = cell.run(objects=["cup"], placements_per_object=1, methods=[str(m) for m in Method])
+    assert result.complete and result.outcomes == {"success": 4}
+    records = cell.records()
+    assert [r.method for r in records] == list(Method)
+    # the tree's planner serves expert and geometric, each other method its own node
+    assert (len(cell.planner.calls), len(centered.calls), len(checked.calls)) == (2, 1, 1)
+    by = {r.method: r for r in records}
+    # methods whose planner chooses execute its grasp (the offset one of geometric_checked)
+    assert by[Method.GEOMETRIC_CHECKED].T_world_grasp[2, 3] == pytest.approx(
+        by[Method.CENTERED].T_world_grasp[2, 3] + 0.01)
+    assert (by[Method.CENTERED].face, by[Method.GEOMETRIC].face) == ("+z", "center")
+    # all four methods ran on the same placement and world seed
+    assert len({(r.object_name, r.placement, r.seed) for r in records}) == 1
+
+
+def test_a_method_without_its_planner_port_is_a_config_error() -> None:
+    cell = fake_cell()
+    with pytest.raises(ValueError, match="centered needs a planner port"):
+        cell.run(methods=["expert", "centered"])
 
 
 def test_the_commands_of_a_trial_in_order() -> None:
@@ -160,22 +188,22 @@ def test_a_refused_plan_fails_the_expert_and_never_aborts_the_campaign() -> None
 def test_the_baseline_takes_the_first_reachable_centre_grasp() -> None:
     cell = fake_cell()
     cell.reachability.unreachable = 3
-    cell.run(methods=["baseline"], max_trials=1)
+    cell.run(methods=["geometric"], max_trials=1)
     (r,) = cell.records()
     assert r.success and cell.reachability.calls == [8]
     entered = {e.state: e.reason for e in cell.log.events if e.kind is EventKind.STATE_ENTERED}
-    assert entered["GRASP"] == "baseline grasp 3 of 8"
+    assert entered["GRASP"] == "geometric grasp 3 of 8"
 
 
 @pytest.mark.parametrize(("script", "reason"), [
     ("no_boxes", "planner gave no boxes: fake plan"),
-    ("unreachable", "baseline: no reachable centre grasp on the top box"),
+    ("unreachable", "geometric: no reachable centre grasp on the top box"),
 ])
 def test_a_baseline_without_a_grasp_is_plan_failed(script: str, reason: str) -> None:
     cell = fake_cell()
     cell.planner.no_boxes = script == "no_boxes"
     cell.reachability.unreachable = 8 if script == "unreachable" else 0
-    cell.run(methods=["baseline"], max_trials=1)
+    cell.run(methods=["geometric"], max_trials=1)
     (r,) = cell.records()
     assert (r.outcome, r.reason) == (Outcome.PLAN_FAILED, reason)
 
@@ -254,12 +282,12 @@ def test_a_resumed_campaign_runs_the_schedule_from_the_index() -> None:
     cell = fake_cell()
     result = cell.run(next_trial_id=5)
     assert [r.trial_id for r in cell.records()] == [5, 6, 7]
-    assert [r.method for r in cell.records()] == [Method.BASELINE, Method.EXPERT,
-                                                  Method.BASELINE]
+    assert [r.method for r in cell.records()] == [Method.GEOMETRIC, Method.EXPERT,
+                                                  Method.GEOMETRIC]
     assert [(r.object_name, r.placement) for r in cell.records()] == [
         ("juice_box", 0), ("juice_box", 1), ("juice_box", 1)]
     assert result.trials_done == 3 and cell.log.settled == 1
-    assert cell.log.events[0].reason == "baseline on juice_box #0"
+    assert cell.log.events[0].reason == "geometric on juice_box #0"
 
 
 def test_max_trials_cuts_the_campaign_and_a_complete_one_does_nothing() -> None:

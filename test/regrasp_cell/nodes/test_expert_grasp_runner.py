@@ -1,7 +1,9 @@
 """expert_grasp_runner end to end in the simulated cell (subprocess), killed and resumed.
 
 Two runs of `cell expert_grasping` on one object: the first stops after the expert's trial,
-the second resumes at the recorder's next trial id and runs the baseline on the same placement.
+the second resumes at the recorder's next trial id and runs the fair baseline
+(`geometric_checked`, its own planner node with `candidate_rule: box_center`) on the same
+placement.
 The records are checked against the bags' physics: a success is a gripper holding the object
 and the object rising with the hand in the recorded ground truth.
 """
@@ -47,6 +49,7 @@ def _cell(tmp_path: Path, venv_bin: Path, tree: Path, max_trials: int) -> str:
     sets = [f"bag_recorder.bag_root={tmp_path}", f"box_grasp_planner.expert_tree_path={tree}",
             "expert_grasp_runner.objects=['cup']",
             "expert_grasp_runner.placements_per_object=1",
+            "expert_grasp_runner.methods=[expert, geometric_checked]",
             f"expert_grasp_runner.max_trials={max_trials}",
             "expert_grasp_runner.show_progress=false"]
     done = subprocess.run([str(venv_bin / "cell"), "expert_grasping",
@@ -67,7 +70,9 @@ def test_runner_records_both_methods_on_one_placement_and_resumes(tmp_path: Path
     read = read_campaign(tmp_path / "expert_grasping")
     assert read.skipped == [] and [t.trial_id for t in read.trials] == [0, 1]
     records = [t.first("/expert/trials") for t in read.trials]
-    assert [r.method for r in records] == ["expert", "baseline"]
+    assert [r.method for r in records] == ["expert", "geometric_checked"]
+    if records[1].outcome != "plan_failed":  # a chosen grasp is one of the centre grasps
+        assert (records[1].face, records[1].side) == ("center", "shortest")
     assert all(r.object_name == "cup" and r.placement == 0 for r in records)
     np.testing.assert_allclose(records[0].placement_xy_yaw, records[1].placement_xy_yaw)
     for trial, r in zip(read.trials, records, strict=True):
