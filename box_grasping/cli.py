@@ -1,7 +1,9 @@
 """`expert_demonstrate`: the Sec. III protocol in simulation, then the Sec. II-B tree and its MSE.
 
-Runs the scripted demonstrator (`box_grasping.sim_demonstrator`) over the protocol (56 boxes,
-216 grasps x repetitions), writes the kept demonstrations (`demonstrations.json`, the format of
+Runs the scripted demonstrator (`box_grasping.sim_demonstrator`) or, with `--demonstrator
+skilled`, the searching one (`box_grasping.skilled_demonstrator`, its budget and robustness
+test in the `skilled` section of `--config`) over the protocol (56 boxes, 216 grasps x
+repetitions), writes the kept demonstrations (`demonstrations.json`, the format of
 real ones, source "synthetic_sim"), every attempt (`attempts.jsonl`), the tree fitted on them
 (`expert_tree.npz`, what box_grasp_planner loads) and `summary.json` with the counts and the
 hold-out MSE (whole boxes held out).  With `--demos FILE` it skips the simulation and trains on
@@ -11,17 +13,43 @@ demonstrations from any source (e.g. the ones `expert_demos_from_bags` converted
 from __future__ import annotations
 
 import argparse
+import enum
 import json
 import time
 from collections import Counter
 from dataclasses import asdict
 from pathlib import Path
 
+import yaml
 from tqdm import tqdm
 
 from box_grasping.demonstrations import load_demonstrations, protocol, save_demonstrations
 from box_grasping.expert_tree import ExpertTree, holdout_mse
 from box_grasping.sim_demonstrator import DemonstratorConfig, SimDemonstrator
+from box_grasping.skilled_demonstrator import SkilledConfig, SkilledDemonstrator
+from regrasp_cell.sim.hands import HandKind
+
+
+class DemonstratorKind(enum.StrEnum):
+    """Which operator plays the protocol."""
+
+    SCRIPTED = "scripted"
+    SKILLED = "skilled"
+
+
+def _skilled_config(path: Path, seed: int) -> SkilledConfig:
+    """The `skilled` section of the yaml at `path`, with the run's seed."""
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except OSError as error:
+        raise SystemExit(f"--config: cannot read {path}: {error}") from error
+    section = data.get("skilled")
+    if not isinstance(section, dict):
+        raise SystemExit(f"--config: {path} has no 'skilled' mapping")
+    try:
+        return SkilledConfig.from_dict({**section, "seed": seed})
+    except (TypeError, ValueError) as error:
+        raise SystemExit(f"--config {path}: {error}") from error
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -36,6 +64,13 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--max-attempts", type=int, default=DemonstratorConfig.max_attempts,
                     help="attempts per protocol item before it is given up")
     ap.add_argument("--seed", type=int, default=0, help="seed of the operator's noise")
+    ap.add_argument("--demonstrator", default=str(DemonstratorKind.SCRIPTED),
+                    choices=[str(k) for k in DemonstratorKind],
+                    help="scripted (aim at the face centre) or skilled (search, then the best)")
+    ap.add_argument("--config", type=Path, default=Path("config/expert_demonstrator.yaml"),
+                    help="the skilled demonstrator's search budget and robustness test")
+    ap.add_argument("--hand", default=DemonstratorConfig.hand, choices=[str(k) for k in HandKind],
+                    help="the demonstrated hand (regrasp_cell.sim.hands; default panda)")
     ap.add_argument("--holdout-fraction", type=float, default=0.25,
                     help="fraction of boxes held out for the MSE (0.25)")
     ap.add_argument("--max-depth", type=int, default=8, help="tree depth (paper: 8)")
@@ -53,20 +88,33 @@ def main(argv: list[str] | None = None) -> int:
     else:
         if args.every < 1:
             raise SystemExit("--every must be >= 1")
-        cfg = DemonstratorConfig(max_attempts=args.max_attempts, seed=args.seed)
-        specs = protocol(args.repetitions)[::args.every]
+        cfg = DemonstratorConfig(max_attempts=args.max_attempts, seed=args.seed, hand=args.hand)
+        # the skilled operator searches each distinct grasp once and repeats it as configured
+        skilled_run = args.demonstrator == DemonstratorKind.SKILLED
+        specs = protocol(1 if skilled_run else args.repetitions)[::args.every]
         demos, log = [], []
         with SimDemonstrator(cfg) as sim:
-            for spec in tqdm(specs, desc="demonstrations", unit="item"):
-                kept, entries = sim.run([spec])
-                demos += kept
-                log += entries
+            if skilled_run:
+                skilled = SkilledDemonstrator(sim, _skilled_config(args.config, args.seed))
+                n_keys = len({(s.box_dims_mm, s.face, s.side) for s in specs})
+                with tqdm(total=n_keys, desc="searched grasps", unit="grasp") as bar:
+                    demos, log = skilled.run(specs, bar.update)
+                summary["skilled"] = skilled.summary()
+                with (args.out / "searches.jsonl").open("w") as handle:
+                    for record in skilled.searches:
+                        handle.write(json.dumps(asdict(record)) + "\n")
+            else:
+                for spec in tqdm(specs, desc="demonstrations", unit="item"):
+                    kept, entries = sim.run([spec])
+                    demos += kept
+                    log += entries
         with (args.out / "attempts.jsonl").open("w") as handle:
             for entry in log:
                 handle.write(json.dumps(asdict(entry)) + "\n")
         kept_specs = {(d.box_dims_m, d.face, d.side, d.repetition) for d in demos}
         summary.update(
-            source="synthetic_sim", config=asdict(cfg), n_protocol_items=len(specs),
+            source="synthetic_sim", demonstrator=args.demonstrator, config=asdict(cfg),
+            n_protocol_items=len(specs),
             n_attempts=len(log), n_kept=len(demos),
             n_items_given_up=len(specs) - len(kept_specs),
             failure_reasons=dict(Counter(e.reason.split(" (")[0] for e in log if not e.success)),
