@@ -23,7 +23,12 @@ from pathlib import Path
 import yaml
 from tqdm import tqdm
 
-from box_grasping.demonstrations import load_demonstrations, protocol, save_demonstrations
+from box_grasping.demonstrations import (
+    Demonstration,
+    load_demonstrations,
+    protocol,
+    save_demonstrations,
+)
 from box_grasping.expert_tree import ExpertTree, holdout_mse
 from box_grasping.sim_demonstrator import DemonstratorConfig, SimDemonstrator
 from box_grasping.skilled_demonstrator import SkilledConfig, SkilledDemonstrator
@@ -52,6 +57,14 @@ def _skilled_config(path: Path, seed: int) -> SkilledConfig:
         raise SystemExit(f"--config {path}: {error}") from error
 
 
+def every_kth_grasp(demos: list[Demonstration], every: int) -> list[Demonstration]:
+    """The demonstrations of the grasps `protocol(1)[::every]` names (box, face, side), so a
+    tree on another demonstrator's file sees the same grasps as a run with that `--every`."""
+    keys = {(tuple(s.box_dims_mm), s.face, s.side) for s in protocol(1)[::every]}
+    return [d for d in demos
+            if (tuple(round(1000 * v) for v in d.box_dims_m), d.face, d.side) in keys]
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="expert_demonstrate", description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("bags/models/expert"),
@@ -60,7 +73,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="train on this demonstrations JSON instead of simulating")
     ap.add_argument("--repetitions", type=int, default=3, help="repetitions per grasp (3)")
     ap.add_argument("--every", type=int, default=1,
-                    help="simulate every k-th protocol item only (quick runs; default 1 = all)")
+                    help="simulate every k-th protocol item only (quick runs; default 1 = all); "
+                    "with --demos: keep the demonstrations of every k-th protocol grasp, the "
+                    "grasps a skilled run with the same --every searched")
     ap.add_argument("--max-attempts", type=int, default=DemonstratorConfig.max_attempts,
                     help="attempts per protocol item before it is given up")
     ap.add_argument("--seed", type=int, default=0, help="seed of the operator's noise")
@@ -82,12 +97,15 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     summary: dict = {}
     t0 = time.perf_counter()
+    if args.every < 1:
+        raise SystemExit("--every must be >= 1")
     if args.demos is not None:
         demos = load_demonstrations(args.demos)
         summary["demonstrations_from"] = str(args.demos)
+        if args.every > 1:
+            demos = every_kth_grasp(demos, args.every)
+            summary["every"] = args.every
     else:
-        if args.every < 1:
-            raise SystemExit("--every must be >= 1")
         cfg = DemonstratorConfig(max_attempts=args.max_attempts, seed=args.seed, hand=args.hand)
         # the skilled operator searches each distinct grasp once and repeats it as configured
         skilled_run = args.demonstrator == DemonstratorKind.SKILLED

@@ -6,8 +6,15 @@ import numpy as np
 import pytest
 
 from box_grasping.candidates import face_frame
+from box_grasping.cli import every_kth_grasp
 from box_grasping.cli import main as demo_cli
-from box_grasping.demonstrations import DemoSpec, load_demonstrations, save_demonstrations
+from box_grasping.demonstrations import (
+    Demonstration,
+    DemoSpec,
+    load_demonstrations,
+    protocol,
+    save_demonstrations,
+)
 from box_grasping.sim_demonstrator import DemonstratorConfig, SimDemonstrator
 
 FITS = DemoSpec((60, 45, 30), "+z", "other")      # jaws close across 45 mm
@@ -75,3 +82,14 @@ def test_the_wide_hand_spans_a_box_the_panda_hand_cannot():
     assert not outcomes["panda"][0]
     with pytest.raises(ValueError, match="hand must be one of"):
         DemonstratorConfig(hand="softhand").validate()
+
+
+def test_every_kth_grasp_keeps_the_grasps_a_run_with_that_every_simulates():
+    specs = protocol(1)
+    T = np.eye(4)
+    demos = [Demonstration(tuple(np.asarray(s.box_dims_mm) / 1000.0), s.face, s.side, T, True,
+                           "synthetic_sim", k) for s in specs for k in range(2)]
+    kept = every_kth_grasp(demos, 2)
+    assert len(kept) == 2 * len(specs[::2])
+    assert {(d.face, d.side, round(1000 * d.box_dims_m[0])) for d in kept} == {
+        (s.face, s.side, s.box_dims_mm[0]) for s in specs[::2]}
