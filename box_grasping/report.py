@@ -222,7 +222,8 @@ def _markdown(summary: dict, campaign: str, skipped: list[str]) -> str:
                          f"({100 * lo:.0f}-{100 * hi:.0f}%)")
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     if summary.get("paired"):
-        lines += ["", "Paired on the same placements and seeds (expert against each):", "",
+        ref = summary["paired"][0]["a"]
+        lines += ["", f"Paired on the same placements and seeds ({ref} against each):", "",
                   "| a | b | pairs | a only | b only | a - b | bootstrap 95% | McNemar exact p |",
                   "|---|---|---|---|---|---|---|---|"]
         for c in summary["paired"]:

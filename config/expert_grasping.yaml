@@ -16,12 +16,16 @@ box_grasp_planner:
   ros__parameters:
     expert_tree_path: bags/models/expert/expert_tree.npz   # written by expert_demonstrate
 
-# the ablation's planners: named instances of box_grasp_planner (they read its section first)
+# the ablation's planners: named instances of box_grasp_planner. ROS gives a renamed node only
+# its own section (and /**), never box_grasp_planner's: every value that differs from the
+# declared defaults is repeated here (and the hand's opening in expert_grasping_wide.yaml)
 box_grasp_planner_centered:      # method 'centered': Algorithms 1-3 without the tree
   ros__parameters:
+    use_sim_time: true
     expert_tree_path: ""
 box_grasp_planner_geometric:     # method 'geometric_checked': centre grasps, Alg. 3's checks
   ros__parameters:
+    use_sim_time: true
     candidate_rule: box_center
 
 bag_recorder:

@@ -17,6 +17,12 @@ box_grasp_planner:
   ros__parameters:
     gripper_opening_m: 0.14
     expert_tree_path: bags/models/expert_wide/expert_tree.npz   # expert_demonstrate --hand panda_wide
+box_grasp_planner_centered:     # renamed nodes read only their own section (expert_grasping.yaml)
+  ros__parameters:
+    gripper_opening_m: 0.14
+box_grasp_planner_geometric:
+  ros__parameters:
+    gripper_opening_m: 0.14
 
 expert_grasp_runner:
   ros__parameters:

@@ -32,6 +32,7 @@ from regrasp_cell.campaign import (
     GripperRequest,
     MoveCode,
 )
+from regrasp_cell.sim.hands import HAND_SPECS, HandKind
 from regrasp_cell.testing.fake_expert import (
     FakeBoxPlanner,
     FakeOutputs,
@@ -318,6 +319,27 @@ def test_the_docs_show_the_machine_and_the_parameter_file_sets_every_field() -> 
     assert set(values) == {f.name for f in dataclasses.fields(ExpertConfig)} | {"use_sim_time"}
     values.pop("use_sim_time")
     assert ExpertConfig(**values) == ExpertConfig()
+
+
+def test_the_ablation_planners_get_their_parameters_from_their_own_sections() -> None:
+    # ROS reads a renamed node's own section only: the named planners must carry every value
+    # their method needs, and the wide cell's opening, themselves
+    def own(file: str, node: str) -> dict:
+        data = yaml.safe_load((REPO / "config" / file).read_text())
+        return data.get(node, {}).get("ros__parameters", {})
+
+    cell = yaml.safe_load((REPO / "config" / "expert_grasping.cell.yaml").read_text())
+    named = {n.get("name") for n in cell["nodes"] if isinstance(n, dict)}
+    assert {"box_grasp_planner_centered", "box_grasp_planner_geometric"} <= named
+    assert own("expert_grasping.yaml", "box_grasp_planner_centered")["expert_tree_path"] == ""
+    assert own("expert_grasping.yaml", "box_grasp_planner_geometric")["candidate_rule"] == (
+        "box_center")
+    wide = own("expert_grasping_wide.yaml", "box_grasp_planner")["gripper_opening_m"]
+    scene = yaml.safe_load(own("expert_grasping_wide.yaml", "sim_world")["scene"])
+    assert wide == 0.14 == HAND_SPECS[HandKind(scene["hand"])].max_width_m
+    assert own("expert_grasping_wide.yaml", "expert_grasp_runner")["open_width_m"] == wide
+    for node in ("box_grasp_planner_centered", "box_grasp_planner_geometric"):
+        assert own("expert_grasping_wide.yaml", node)["gripper_opening_m"] == wide
 
 
 def _empty_hand_close(world: FakeWorld, request: GripperRequest) -> bool:
