@@ -79,7 +79,7 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     den = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / den
     half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (float(centre - half), float(centre + half))
+    return (max(0.0, float(centre - half)), min(1.0, float(centre + half)))  # no -0.0
 
 
 def paired_comparison(rows: list[TrialRow], a: str, b: str, seed: int = 0) -> dict | None:
