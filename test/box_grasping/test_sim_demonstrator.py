@@ -6,8 +6,15 @@ import numpy as np
 import pytest
 
 from box_grasping.candidates import face_frame
+from box_grasping.cli import every_kth_grasp
 from box_grasping.cli import main as demo_cli
-from box_grasping.demonstrations import DemoSpec, load_demonstrations, save_demonstrations
+from box_grasping.demonstrations import (
+    Demonstration,
+    DemoSpec,
+    load_demonstrations,
+    protocol,
+    save_demonstrations,
+)
 from box_grasping.sim_demonstrator import DemonstratorConfig, SimDemonstrator
 
 FITS = DemoSpec((60, 45, 30), "+z", "other")      # jaws close across 45 mm
@@ -58,3 +65,31 @@ def test_cli_trains_the_tree_from_a_demonstrations_file(tmp_path, run):
     assert demo_cli(["--demos", str(tmp_path / "demos.json"), "--out", str(tmp_path)]) == 0
     assert (tmp_path / "expert_tree.npz").exists()
     assert len(load_demonstrations(tmp_path / "demos.json")) == 16
+
+
+def test_the_wide_hand_spans_a_box_the_panda_hand_cannot():
+    # jaws across 110 mm: beyond the Panda's 80 mm, within the wide hand's 140 mm stroke
+    spec = DemoSpec((110, 60, 40), "+z", "short")
+    outcomes = {}
+    for hand in ("panda", "panda_wide"):
+        cfg = DemonstratorConfig(seed=1, max_attempts=1, hand=hand)
+        with SimDemonstrator(cfg) as sim:
+            demo, entry = sim.attempt(spec)
+            outcomes[hand] = (demo.success, entry.gap_m, entry.reason)
+    assert outcomes["panda_wide"][0], outcomes["panda_wide"]
+    # the closed jaws rest on the 110 mm box, so their gap is the box's width
+    assert outcomes["panda_wide"][1] == pytest.approx(0.110, abs=3e-3)
+    assert not outcomes["panda"][0]
+    with pytest.raises(ValueError, match="hand must be one of"):
+        DemonstratorConfig(hand="softhand").validate()
+
+
+def test_every_kth_grasp_keeps_the_grasps_a_run_with_that_every_simulates():
+    specs = protocol(1)
+    T = np.eye(4)
+    demos = [Demonstration(tuple(np.asarray(s.box_dims_mm) / 1000.0), s.face, s.side, T, True,
+                           "synthetic_sim", k) for s in specs for k in range(2)]
+    kept = every_kth_grasp(demos, 2)
+    assert len(kept) == 2 * len(specs[::2])
+    assert {(d.face, d.side, round(1000 * d.box_dims_m[0])) for d in kept} == {
+        (s.face, s.side, s.box_dims_mm[0]) for s in specs[::2]}
