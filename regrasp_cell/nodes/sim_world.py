@@ -93,6 +93,7 @@ from regrasp_cell.ros.qos import COMMAND_QOS, LATCHED_QOS
 from regrasp_cell.ros.services import guarded
 from regrasp_cell.sim.cell import build_cell
 from regrasp_cell.sim.errors import SimError
+from regrasp_cell.sim.reality_gap import load_reality_gap
 from regrasp_cell.sim.scene import load_scene
 from regrasp_cell.sim.world import FaultConfig, FaultEvent
 
@@ -119,6 +120,14 @@ class SimWorldConfig:
         "scene_config_from_dict; empty = SceneConfig defaults",
     )
     seed: int = param(0, "seed of the hidden 'real world' parameters at start")
+    reality_gap: str = param(
+        "", "declared reality gap (regrasp_cell.sim.reality_gap): a YAML file's path (e.g. "
+        "reality_gap.yaml) or a YAML mapping; empty = none, the world as the scene config says"
+    )
+    reality_gap_seed: int = param(
+        0, "the campaign's seed of the reality gap's fixed errors (calibration, per-cube centre "
+        "of mass): one draw per campaign, kept through resets and randomizations"
+    )
     randomize: bool = param(True, "draw hidden parameters from the seed (false: nominal world)")
     tick_period_s: float = param(
         0.0, "steady-clock period of the physics timer with step_when_idle false (wall s); "
@@ -208,6 +217,9 @@ class SimWorldConfig:
             raise ValueError("parameter 'world_name' must be non-empty")
         if self.seed < 0:
             raise ValueError(f"parameter 'seed' must be >= 0, got {self.seed}")
+        if self.reality_gap_seed < 0:
+            raise ValueError(
+                f"parameter 'reality_gap_seed' must be >= 0, got {self.reality_gap_seed}")
         if not (math.isfinite(self.tick_period_s) and self.tick_period_s >= 0):
             raise ValueError(f"parameter 'tick_period_s' must be >= 0, got {self.tick_period_s}")
         if self.step_when_idle and self.tick_period_s > 0:
@@ -247,8 +259,12 @@ class SimWorldNode(CellNode):
         self._seed = int(cfg.seed)
         self._randomized = bool(cfg.randomize)
         hand_pose = cfg.tactile_hand_pose if cfg.tactile_hand and cfg.tactile_hand_pose else None
+        gap_config = load_reality_gap(cfg.reality_gap, config_dirs())
+        gap = (None if gap_config is None else
+               gap_config.draw(cfg.reality_gap_seed, [c.name for c in scene.cameras]))
         self.cell = build_cell(scene, seed=self._seed, nominal=not self._randomized,
-                               sleep_threshold=cfg.sleep_threshold, hand_pose=hand_pose)
+                               sleep_threshold=cfg.sleep_threshold, hand_pose=hand_pose,
+                               reality_gap=gap)
         self.world = self.cell.world
         self.physics = self.cell.physics
         self.world.configure_faults(cfg.fault_config())
@@ -290,6 +306,7 @@ class SimWorldNode(CellNode):
         self.get_logger().info(
             f"world {cfg.world_name!r}: seed {self._seed}, "
             f"{'randomized' if self._randomized else 'nominal'}, objects {self.world.object_names}"
+            + ("" if gap is None else f", reality gap drawn from seed {cfg.reality_gap_seed}")
         )
 
     # ------------------------------------------------------------------------- stepping
@@ -387,7 +404,12 @@ class SimWorldNode(CellNode):
             hardware_id=self.config.world_name, values=_key_values(values)))
 
     def hidden_params_json(self) -> str:
-        return json.dumps(self.world.hidden.to_dict(), sort_keys=True)
+        """The trial's hidden parameters; with a reality gap also its draw (key
+        `reality_gap`), so every trial's record holds the campaign's calibration errors."""
+        hidden = self.world.hidden.to_dict()
+        if self.world.reality_gap is not None:
+            hidden["reality_gap"] = self.world.reality_gap.to_dict()
+        return json.dumps(hidden, sort_keys=True)
 
     def _publish_world_info(self) -> None:
         self._info_pub.publish(

@@ -28,6 +28,7 @@ from scipy.spatial import ConvexHull, QhullError
 from regrasp_cell.sim.errors import UnknownObjectError
 from regrasp_cell.sim.physics import Physics
 from regrasp_cell.sim.randomization import HiddenParams
+from regrasp_cell.sim.reality_gap import GAP_STREAM, RealityGap, edge_pixels
 from regrasp_cell.sim.scene import CameraConfig, CameraNoiseConfig
 
 Mesh = tuple[np.ndarray, np.ndarray]  # vertices (n, 3) float, triangles (m, 3) int
@@ -186,17 +187,28 @@ class CameraRig:
 
     ``nthreads`` is Embree's thread count for ray casting (0: all cores); 1 keeps a campaign's
     cost on one core.
+
+    With a reality ``gap`` each camera sees the scene from its true pose (the calibrated one
+    times its drawn error) while its points are put in the world through the calibrated pose,
+    as a real cell's are; its depth gets the camera's offset and flying pixels at depth edges.
     """
 
     nthreads: int = 1
 
     def __init__(self, physics: Physics, world: CameraScene,
-                 configs: tuple[CameraConfig, ...]) -> None:
+                 configs: tuple[CameraConfig, ...], gap: RealityGap | None = None) -> None:
         self.physics = physics
         self.world = world
+        self.gap = gap
         self.configs = {c.name: c for c in configs}
-        self._rays = {c.name: self._pixel_rays(c) for c in configs}
+        self._true_poses = {c.name: self._true_pose(c) for c in configs}
+        self._rays = {c.name: self._pixel_rays(c, self._true_poses[c.name]) for c in configs}
         self.reset()
+
+    def _true_pose(self, c: CameraConfig) -> np.ndarray:
+        """Where the camera really is: its calibrated pose, times the gap's error if any."""
+        T = c.T_world_camera()
+        return T if self.gap is None else T @ self.gap.camera(c.name).delta()
 
     @property
     def names(self) -> list[str]:
@@ -213,18 +225,28 @@ class CameraRig:
         self._rngs = {
             n: np.random.default_rng([noise_seed, k]) for k, n in enumerate(self.configs)
         }
+        # the gap's draws come from their own streams: the scene noise stays as without a gap
+        self._gap_rngs = {
+            n: np.random.default_rng([noise_seed, k, GAP_STREAM])
+            for k, n in enumerate(self.configs)
+        } if self.gap is not None else {}
 
     @staticmethod
-    def _pixel_rays(c: CameraConfig) -> tuple[np.ndarray, np.ndarray, o3d.core.Tensor, np.ndarray]:
-        """Per-pixel ray directions in the world with unit optical-axis component (t = depth)."""
+    def _pixel_rays(c: CameraConfig, T_true: np.ndarray) -> tuple[
+            np.ndarray, np.ndarray, o3d.core.Tensor, np.ndarray]:
+        """Per-pixel ray directions in the world with unit optical-axis component (t = depth):
+        the calibrated camera's eye and directions (where the cell puts a pixel's point), the
+        rays cast from the true pose ``T_true`` and their unit directions."""
         K = c.K
         u, v = np.meshgrid(np.arange(c.width, dtype=float), np.arange(c.height, dtype=float))
         d_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
         T = c.T_world_camera()
         d_world = d_cam.reshape(-1, 3) @ T[:3, :3].T
         eye = T[:3, 3].copy()
-        rays = np.hstack([np.broadcast_to(eye, d_world.shape), d_world]).astype(np.float32)
-        unit = d_world / np.linalg.norm(d_world, axis=1, keepdims=True)
+        d_true = d_cam.reshape(-1, 3) @ T_true[:3, :3].T
+        eye_true = T_true[:3, 3].copy()
+        rays = np.hstack([np.broadcast_to(eye_true, d_true.shape), d_true]).astype(np.float32)
+        unit = d_true / np.linalg.norm(d_true, axis=1, keepdims=True)
         return eye, d_world, o3d.core.Tensor(rays), unit
 
     def noise(self) -> CameraNoiseConfig:
@@ -297,19 +319,19 @@ class CameraRig:
                 continue
             if scene is None:
                 scene, table = self._build_scene()
-            window = (self._window(self.configs[n], roi) if roi is not None
+            window = (self._window(self.configs[n], roi, self._true_poses[n]) if roi is not None
                       else (0, self.configs[n].height, 0, self.configs[n].width))
             out[n] = self._render(n, scene, table, window)
         return out
 
     @staticmethod
-    def _window(c: CameraConfig, roi: tuple[np.ndarray, np.ndarray]) -> tuple[int, int, int, int]:
-        """Rows v0:v1 and columns u0:u1 of the pixels that can see the box (possibly empty);
-        the whole image when the box reaches behind the camera."""
+    def _window(c: CameraConfig, roi: tuple[np.ndarray, np.ndarray],
+                T: np.ndarray) -> tuple[int, int, int, int]:
+        """Rows v0:v1 and columns u0:u1 of the pixels of the camera at pose ``T`` that can see
+        the box (possibly empty); the whole image when the box reaches behind the camera."""
         lo, hi = (np.asarray(b, float).reshape(3) for b in roi)
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
                             for z in (lo[2], hi[2])])
-        T = c.T_world_camera()
         cam = (corners - T[:3, 3]) @ T[:3, :3]
         if np.any(cam[:, 2] <= 1e-6):
             return 0, c.height, 0, c.width
@@ -384,5 +406,24 @@ class CameraRig:
             cosang = np.abs(np.einsum("ij,ij->i", unit, normals)).reshape(H, W)
             drop |= finite & (cosang < np.cos(np.radians(nz.grazing_dropout_deg)))
         zz[drop] = np.nan
+        if self.gap is not None:
+            zz = self._apply_gap(name, z, zz)
         zz[(zz < c.near_m) | (zz > c.far_m)] = np.nan
         return zz.astype(np.float32)
+
+    def _apply_gap(self, name: str, z: np.ndarray, zz: np.ndarray) -> np.ndarray:
+        """The gap's depth effects on noisy depth ``zz`` of true depth ``z``: the camera's
+        constant offset, then its depth-edge pixels dropped or made flying pixels."""
+        assert self.gap is not None
+        d = self.gap.config.depth
+        rng = self._gap_rngs[name]
+        zz = zz + np.float32(self.gap.camera(name).depth_bias_m)
+        edge, far = edge_pixels(z, d.edge_jump_m)
+        u = rng.random(z.shape)
+        drop = edge & (u < d.edge_drop_probability)
+        if d.edge_flying:
+            flying = edge & ~drop & np.isfinite(far) & np.isfinite(zz)
+            mix = rng.random(z.shape)
+            zz = np.where(flying, zz + mix * (far - z), zz)
+        zz[drop] = np.nan
+        return zz

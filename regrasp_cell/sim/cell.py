@@ -18,6 +18,7 @@ from regrasp_cell.sim.camera import CameraRig
 from regrasp_cell.sim.gripper import PandaGripper
 from regrasp_cell.sim.physics import Physics
 from regrasp_cell.sim.randomization import HiddenParams
+from regrasp_cell.sim.reality_gap import RealityGap
 from regrasp_cell.sim.robot import FINGER_JOINTS, PandaArm
 from regrasp_cell.sim.scene import SceneConfig
 from regrasp_cell.sim.tactile_hand import TactileHand
@@ -42,12 +43,28 @@ class SimCell:
         self.arm = PandaArm(physics, world) if cfg.with_robot else None
         self.gripper = PandaGripper(physics, world, self.arm) if self.arm is not None else None
         self._attach_arm()
-        self.cameras = CameraRig(physics, world, cfg.cameras) if cfg.cameras else None
+        self.cameras = (CameraRig(physics, world, cfg.cameras, world.reality_gap)
+                        if cfg.cameras else None)
         self.hand = self._build_hand()
 
     def _attach_arm(self) -> None:
         if self.arm is not None:
             self.world.robot_body_id = self.arm.body_id
+            gap = self.world.reality_gap
+            if gap is not None and gap.pad_torsion_m > 0:
+                self._set_pad_torsion(gap.pad_torsion_m)
+
+    def _set_pad_torsion(self, torsion_m: float) -> None:
+        """Give the finger pads the spinning friction whose combination with the nominal cube
+        is ``torsion_m``: Bullet combines s_pad mu_cube + s_cube mu_pad
+        (btManifoldResult::calculateCombinedSpinningFriction)."""
+        assert self.arm is not None
+        cubes, cid = self.world.config.cubes, self.physics.client_id
+        for link in FINGER_JOINTS:
+            mu_pad = p.getDynamicsInfo(self.arm.body_id, link, physicsClientId=cid)[1]
+            pad = max(0.0, (torsion_m - cubes.spinning_friction * mu_pad)
+                      / cubes.lateral_friction)
+            p.changeDynamics(self.arm.body_id, link, spinningFriction=pad, physicsClientId=cid)
 
     def _build_hand(self) -> TactileHand | None:
         if self.hand_pose is None:
@@ -123,10 +140,12 @@ def build_cell(
     hidden: HiddenParams | None = None,
     sleep_threshold: float = 0.0,
     hand_pose: Sequence[float] | None = None,
+    reality_gap: RealityGap | None = None,
 ) -> SimCell:
     """A simulated cell of ``config`` (default: SceneConfig()); ``seed``, ``nominal``,
-    ``hidden`` and ``sleep_threshold`` as :class:`SimWorld` takes them, the tactile hand at
-    ``hand_pose`` (x y z qx qy qz qw, world; None: no hand)."""
+    ``hidden``, ``sleep_threshold`` and ``reality_gap`` as :class:`SimWorld` takes them (the
+    cameras see through the gap too), the tactile hand at ``hand_pose`` (x y z qx qy qz qw,
+    world; None: no hand)."""
     config = config if config is not None else SceneConfig()
     if hand_pose is not None:
         pose = np.asarray(hand_pose, float).reshape(-1)
@@ -138,7 +157,7 @@ def build_cell(
                       gravity_m_s2=config.gravity)
     try:
         world = SimWorld(physics, config, seed=seed, nominal=nominal, hidden=hidden,
-                         sleep_threshold=sleep_threshold)
+                         sleep_threshold=sleep_threshold, reality_gap=reality_gap)
         return SimCell(physics, world, hand_pose)
     except Exception:
         physics.close()

@@ -32,6 +32,7 @@ from regrasp_cell.sim.randomization import (
     nominal_hidden_params,
     sample_hidden_params,
 )
+from regrasp_cell.sim.reality_gap import RealityGap
 from regrasp_cell.sim.scene import SceneConfig
 
 WOOD_RGBA = (0.80, 0.62, 0.40, 1.0)
@@ -151,13 +152,17 @@ def build_box(
     lateral_friction: float = 0.6,
     spinning_friction: float = 0.0,
     rgba: Iterable[float] = (0.6, 0.6, 0.6, 1.0),
+    com_offset_m: Iterable[float] | None = None,
 ) -> int:
-    """A single-link box body (static when ``mass_kg`` is 0)."""
+    """A single-link box body (static when ``mass_kg`` is 0); ``com_offset_m`` moves its centre
+    of mass from the box's centre (box frame; the body's frame stays the box's centre)."""
     he = [float(v) for v in half_extents]
     col = p.createCollisionShape(p.GEOM_BOX, halfExtents=he, physicsClientId=client_id)
     vis = p.createVisualShape(
         p.GEOM_BOX, halfExtents=he, rgbaColor=list(rgba), physicsClientId=client_id
     )
+    inertial = ({} if com_offset_m is None
+                else {"baseInertialFramePosition": [float(v) for v in com_offset_m]})
     body = p.createMultiBody(
         baseMass=float(mass_kg),
         baseCollisionShapeIndex=col,
@@ -165,6 +170,7 @@ def build_box(
         basePosition=[float(v) for v in position],
         baseOrientation=[float(v) for v in orientation_xyzw],
         physicsClientId=client_id,
+        **inertial,
     )
     p.changeDynamics(
         body,
@@ -183,7 +189,10 @@ class SimWorld:
 
     ``seed`` draws the hidden "real world" parameters (:mod:`regrasp_cell.sim.randomization`);
     ``nominal=True`` builds the same scene with the config's nominal values (simulator
-    baseline); ``hidden`` rebuilds a recorded world exactly.
+    baseline); ``hidden`` rebuilds a recorded world exactly. ``reality_gap`` (None: none)
+    puts the platform at its true pose, off the scene config's calibrated one by the campaign's
+    drawn error, and gives each cube its drawn offset centre of mass
+    (:mod:`regrasp_cell.sim.reality_gap`); it stays through resets and re-randomizations.
 
     ``sleep_threshold`` > 0 lets free objects that have rested for 2 s sleep (Bullet stops
     integrating them until a contact with a moving body wakes them): each physics step of a
@@ -206,7 +215,9 @@ class SimWorld:
         nominal: bool = False,
         hidden: HiddenParams | None = None,
         sleep_threshold: float = 0.0,
+        reality_gap: RealityGap | None = None,
     ) -> None:
+        self.reality_gap = reality_gap
         if not (isinstance(sleep_threshold, int | float) and math.isfinite(sleep_threshold)
                 and sleep_threshold >= 0):
             raise ValueError(f"sleep_threshold must be >= 0, got {sleep_threshold!r}")
@@ -273,10 +284,17 @@ class SimWorld:
         if cfg.platform is not None:
             pl = cfg.platform
             he = tuple(0.5 * s for s in pl.size)
+            position = (pl.center_xy[0], pl.center_xy[1], he[2])
+            orientation = (0.0, 0.0, 0.0, 1.0)
+            if self.reality_gap is not None:
+                dx, dy, dz, dyaw = self.reality_gap.platform_offset
+                position = (position[0] + dx, position[1] + dy, position[2] + dz)
+                orientation = (0.0, 0.0, math.sin(dyaw / 2), math.cos(dyaw / 2))
             body = build_box(
                 cid,
                 he,
-                (pl.center_xy[0], pl.center_xy[1], he[2]),
+                position,
+                orientation,
                 lateral_friction=self.hidden.platform_lateral_friction,
                 rgba=(0.7, 0.72, 0.75, 1.0),
             )
@@ -444,6 +462,8 @@ class SimWorld:
                 lateral_friction=mu,
                 spinning_friction=h.object_spinning_friction,
                 rgba=WOOD_RGBA,
+                com_offset_m=(None if self.reality_gap is None
+                              else self.reality_gap.cube_com_offset(name)),
             )
             static = False
         else:

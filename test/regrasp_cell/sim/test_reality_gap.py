@@ -1,0 +1,225 @@
+"""The declared reality gap: drawn per campaign, applied to platform, cameras, cubes and pads."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+import pytest
+from scipy.spatial.transform import Rotation
+
+from regrasp_cell.regrasp.task import platform_edge
+from regrasp_cell.sim.cell import build_cell
+from regrasp_cell.sim.reality_gap import (
+    CalibrationGap,
+    CameraError,
+    ContactGap,
+    DepthGap,
+    RealityGap,
+    RealityGapConfig,
+    edge_pixels,
+    load_reality_gap,
+)
+from regrasp_cell.sim.robot import FINGER_JOINTS
+from regrasp_cell.sim.scene import CameraNoiseConfig, SceneConfig, ring_of_cameras
+
+CONFIG = Path(__file__).resolve().parents[3] / "config"
+CLEAN = CameraNoiseConfig(sigma_a_m=0.0, sigma_b_per_m=0.0, dropout=0.0,
+                          grazing_dropout_deg=None, quantization_m=0.0)
+DECLARED = load_reality_gap("reality_gap.yaml", [CONFIG])
+
+
+def _gap_with_camera(error: CameraError, depth: DepthGap | None = None) -> RealityGap:
+    config = RealityGapConfig(depth=depth or DepthGap())
+    return RealityGap(config=config, seed=0, platform_offset=(0.0, 0.0, 0.0, 0.0),
+                      cameras={"cam0": error})
+
+
+def test_the_declared_gap_has_every_element() -> None:
+    assert DECLARED is not None and DECLARED.scale == 1.0
+    c, d, k = DECLARED.calibration, DECLARED.depth, DECLARED.contact
+    assert 0.001 <= c.platform_xy_sigma_m <= 0.005 and 0.1 <= c.platform_yaw_sigma_deg <= 1.0
+    assert 0.001 <= c.camera_translation_sigma_m <= 0.005
+    assert 0.1 <= c.camera_rotation_sigma_deg <= 1.0
+    assert d.bias_sigma_m > 0 and d.edge_flying and 0 < d.edge_drop_probability < 1
+    assert k.cube_com_offset_sigma_m > 0 and k.pad_torsion_m > 0
+
+
+def test_a_draw_is_a_function_of_the_seed_and_is_recorded() -> None:
+    names = ["cam0", "cam1"]
+    a, b, c = DECLARED.draw(3, names), DECLARED.draw(3, names), DECLARED.draw(4, names)
+    assert a.to_dict() == b.to_dict() and a.to_dict() != c.to_dict()
+    record = a.to_dict()
+    assert record["seed"] == 3 and set(record["cameras"]) == set(names)
+    assert record["config"]["calibration"]["camera_rotation_sigma_deg"] == 0.3
+    assert a.cube_com_offset("cube_1") == b.cube_com_offset("cube_1")
+    assert a.cube_com_offset("cube_1") != a.cube_com_offset("cube_2")
+    zero = dataclasses.replace(DECLARED, scale=0.0).draw(3, names)
+    assert zero.platform_offset == (0.0, 0.0, 0.0, 0.0)
+    assert zero.camera("cam1").translation_m == (0.0, 0.0, 0.0)
+    assert zero.cube_com_offset("cube_0") == (0.0, 0.0, 0.0) and zero.pad_torsion_m == 0.0
+
+
+def test_drawn_errors_are_of_the_declared_size() -> None:
+    names = [f"cam{k}" for k in range(4)]
+    draws = [DECLARED.draw(seed, names) for seed in range(200)]
+    xy = np.array([d.platform_offset[:2] for d in draws]).ravel()
+    rot = np.array([d.camera(n).rotvec_rad for d in draws for n in names]).ravel()
+    assert np.std(xy) == pytest.approx(DECLARED.calibration.platform_xy_sigma_m, rel=0.15)
+    assert np.degrees(np.std(rot)) == pytest.approx(
+        DECLARED.calibration.camera_rotation_sigma_deg, rel=0.15)
+
+
+@pytest.mark.parametrize(("text", "field"), [
+    ("calibration: {platform_xy_sigma_m: -0.001}", "calibration.platform_xy_sigma_m"),
+    ("depth: {edge_drop_probability: 1.5}", "edge_drop_probability"),
+    ("contact: {pad_radius: 0.01}", "pad_radius"),
+    ("lens: {}", "lens"),
+    ("depth: {edge_flying: 1}", "edge_flying"),
+])
+def test_bad_gap_files_name_the_field(text: str, field: str) -> None:
+    with pytest.raises(ValueError, match=field):
+        load_reality_gap(text)
+    assert load_reality_gap("") is None
+    with pytest.raises(ValueError, match="not found"):
+        load_reality_gap("no_such_gap.yaml")
+
+
+def test_edge_pixels_are_the_near_side_of_a_jump() -> None:
+    z = np.full((4, 6), 1.0)
+    z[:, 3:] = 1.05
+    z[0, 0] = np.nan
+    edge, far = edge_pixels(z, 0.02)
+    expected = np.zeros((4, 6), bool)
+    expected[:, 2] = True
+    expected[1, 0] = expected[0, 1] = True  # next to the miss
+    np.testing.assert_array_equal(edge, expected)
+    assert far[2, 2] == pytest.approx(1.05)
+
+
+def _one_camera_cell(gap: RealityGap | None):
+    cam = ring_of_cameras(1)
+    cfg = SceneConfig(cameras=cam, camera_noise=CLEAN)
+    cell = build_cell(cfg, nominal=True, reality_gap=gap)
+    cell.physics.step(30)
+    return cell
+
+
+def test_a_camera_offset_moves_the_points_by_the_error_not_the_belief() -> None:
+    # rays leave from the true eye (calibrated eye + R t), points are put on the calibrated
+    # one: every point is off the surface by exactly -R t
+    t = (0.01, -0.005, 0.004)
+    cell = _one_camera_cell(_gap_with_camera(CameraError(t, (0.0, 0.0, 0.0), 0.0)))
+    try:
+        frame = cell.cameras.capture("cam0")
+        T = cell.world.config.cameras[0].T_world_camera()
+        np.testing.assert_allclose(frame.T_world_camera, T)
+        cube = cell.world.body_id("cube_0")
+        mask = frame.body_ids == cube
+        assert mask.sum() > 100
+        center, q = cell.world.pose("cube_0")
+        local = (frame.points_world[mask] + T[:3, :3] @ np.array(t) - center) @ \
+            Rotation.from_quat(q).as_matrix()
+        half = cell.world.hidden.object_size_m / 2
+        # on the surface: the largest coordinate is the half size
+        np.testing.assert_allclose(np.abs(local).max(axis=1), half, atol=2e-4)
+        raw = (frame.points_world[mask] - center) @ Rotation.from_quat(q).as_matrix()
+        assert np.abs(np.abs(raw).max(axis=1) - half).max() > 3e-3  # without the correction
+    finally:
+        cell.close()
+
+
+def test_a_camera_rotation_shifts_far_points_more() -> None:
+    clean, tilted = _one_camera_cell(None), _one_camera_cell(
+        _gap_with_camera(CameraError((0.0, 0.0, 0.0), (math.radians(0.3), 0.0, 0.0), 0.0)))
+    try:
+        a, b = clean.cameras.capture("cam0"), tilted.cameras.capture("cam0")
+        both = a.valid & b.valid & (a.body_ids == b.body_ids)
+        # a 0.3 deg tilt: the same pixel sees another point, shifted by ~depth * 0.3 deg
+        shift = np.linalg.norm(a.points_world[both] - b.points_world[both], axis=1)
+        assert np.median(shift) == pytest.approx(np.median(a.depth_m[both]) *
+                                                 math.radians(0.3), rel=0.5)
+    finally:
+        clean.close()
+        tilted.close()
+
+
+def test_depth_bias_and_flying_pixels() -> None:
+    depth = DepthGap(edge_jump_m=0.02, edge_drop_probability=0.5, edge_flying=True)
+    cell = _one_camera_cell(_gap_with_camera(CameraError((0.0,) * 3, (0.0,) * 3, 0.003), depth))
+    try:
+        f = cell.cameras.capture("cam0")
+        edge, far = edge_pixels(f.true_depth_m, 0.02)
+        inner = np.isfinite(f.true_depth_m) & ~edge & f.valid
+        np.testing.assert_allclose((f.depth_m - f.true_depth_m)[inner], 0.003, atol=1e-6)
+        dropped = edge & ~f.valid
+        assert 0.35 < dropped.sum() / edge.sum() < 0.65
+        kept = edge & f.valid & np.isfinite(far)
+        offset = f.depth_m[kept] - 0.003 - f.true_depth_m[kept]
+        assert np.all(offset >= -1e-5) and np.all(offset <= (far - f.true_depth_m)[kept] + 1e-5)
+        assert np.median(offset) > 0.01  # mixed between near and far sides
+    finally:
+        cell.close()
+
+
+def test_platform_cubes_and_pads_follow_the_gap() -> None:
+    cfg = SceneConfig(cameras=())
+    gap = DECLARED.draw(5, [])
+    cell = build_cell(cfg, seed=2, reality_gap=gap)
+    try:
+        w = cell.world
+        pos, q = w.pose("platform")
+        pl = cfg.platform
+        dx, dy, dz, dyaw = gap.platform_offset
+        np.testing.assert_allclose(pos, [pl.center_xy[0] + dx, pl.center_xy[1] + dy,
+                                         0.5 * pl.size[2] + dz], atol=1e-9)
+        assert Rotation.from_quat(q).as_euler("xyz")[2] == pytest.approx(dyaw, abs=1e-9)
+        # the cell's calibration (what the runner uses) stays the scene config's
+        assert platform_edge(cfg).T_world_edge[0, 3] == pytest.approx(pl.center_xy[0])
+        for name in ("cube_0", "cube_2"):
+            body = w.body_id(name)
+            com = p.getDynamicsInfo(body, -1, physicsClientId=w.client_id)[3]
+            np.testing.assert_allclose(com, gap.cube_com_offset(name), atol=1e-9)
+            x, y = cfg.cubes.positions()[int(name[-1])]
+            np.testing.assert_allclose(w.pose(name)[0][:2], [x, y], atol=1e-9)
+        w.rerandomize(9)
+        com = p.getDynamicsInfo(w.body_id("cube_0"), -1, physicsClientId=w.client_id)[3]
+        np.testing.assert_allclose(com, gap.cube_com_offset("cube_0"), atol=1e-9)
+        mu_pad = p.getDynamicsInfo(cell.arm.body_id, FINGER_JOINTS[0],
+                                   physicsClientId=w.client_id)[1]
+        spin_pad = p.getDynamicsInfo(cell.arm.body_id, FINGER_JOINTS[0],
+                                     physicsClientId=w.client_id)[7]
+        combined = spin_pad * cfg.cubes.lateral_friction + cfg.cubes.spinning_friction * mu_pad
+        assert combined == pytest.approx(DECLARED.contact.pad_torsion_m)
+        cell.reset(4)
+        spin_after = p.getDynamicsInfo(cell.arm.body_id, FINGER_JOINTS[0],
+                                       physicsClientId=w.client_id)[7]
+        assert spin_after == pytest.approx(spin_pad)
+    finally:
+        cell.close()
+
+
+def test_a_zero_gap_is_the_default_world() -> None:
+    # the gap's code path with every error 0 renders and steps exactly as no gap
+    zero = RealityGapConfig(CalibrationGap(), DepthGap(), ContactGap())
+    cfg = SceneConfig()
+    cells = [build_cell(cfg, seed=3), build_cell(cfg, seed=3,
+                                                   reality_gap=zero.draw(1, ["cam0"]))]
+    try:
+        out = []
+        for cell in cells:
+            cell.physics.step_for(0.3)
+            frames = cell.cameras.capture_all()
+            out.append(([cell.world.pose(n) for n in cell.world.object_names],
+                        {n: f.depth_m for n, f in frames.items()}))
+        for (pa, qa), (pb, qb) in zip(out[0][0], out[1][0], strict=True):
+            np.testing.assert_array_equal(pa, pb)
+            np.testing.assert_array_equal(qa, qb)
+        for name, depth in out[0][1].items():
+            np.testing.assert_array_equal(depth, out[1][1][name])
+    finally:
+        for cell in cells:
+            cell.close()
