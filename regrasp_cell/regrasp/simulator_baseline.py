@@ -27,7 +27,7 @@ from scipy.spatial.transform import Rotation
 
 from regrasp_cell.geometry import lifted, retreat
 from regrasp_cell.perception.state import regrasp_state
-from regrasp_cell.sim.cell import build_cell
+from regrasp_cell.sim.cell import SimCell, build_cell
 from regrasp_cell.sim.robot import FINGER_JOINTS
 from regrasp_cell.sim.scene import (
     CubeQueueConfig,
@@ -153,6 +153,22 @@ class SimulatorBaseline:
     move_timeout_s: float = 10.0
 
     def __post_init__(self) -> None:
+        self.grip_force_N = self.catalog.grip_force_N
+        self.cell = self._build_cell()
+        self.world = self.cell.world
+        self.edge = platform_edge(self.scene)
+        self.cube = "cube_0"
+        for name in list(self.world.object_names):
+            if name.startswith("cube_") and name != self.cube:
+                self.world.remove(name)
+        # every replay starts from this physics state; what restoreState does not hold still
+        # lets a replay depend slightly on the one before it (s' up to ~0.5 mm in 3 of 60
+        # trials, grasped rarely), so a report's replays are reproducible in its own order
+        self._initial_state = p.saveState(physicsClientId=self.world.client_id)
+
+    def _build_cell(self) -> SimCell:
+        """The catalog world: the URDF pads' friction is read from a bare arm first, so the
+        cube's coefficient makes the catalog's cube-finger pair."""
         probe = build_cell(SceneConfig(cameras=(), platform=None, cubes=CubeQueueConfig(count=0)),
                            nominal=True, seed=0)
         assert probe.arm is not None
@@ -160,15 +176,7 @@ class SimulatorBaseline:
                                             physicsClientId=probe.physics.client_id)[1]
         probe.close()
         self.world_scene = self.catalog.scene(self.scene, finger_friction)
-        self.grip_force_N = self.catalog.grip_force_N
-        self.cell = build_cell(self.world_scene, nominal=True, seed=0)
-        self.world = self.cell.world
-        self.edge = platform_edge(self.scene)
-        self.cube = "cube_0"
-        # every replay starts from this physics state; what restoreState does not hold still
-        # lets a replay depend slightly on the one before it (s' up to ~0.5 mm in 3 of 60
-        # trials, grasped rarely), so a report's replays are reproducible in its own order
-        self._initial_state = p.saveState(physicsClientId=self.world.client_id)
+        return build_cell(self.world_scene, nominal=True, seed=0)
 
     def _move(self, T: np.ndarray) -> bool:
         robot = self.cell.arm

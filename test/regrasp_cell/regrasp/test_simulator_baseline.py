@@ -3,13 +3,23 @@
 from __future__ import annotations
 
 import numpy as np
+import pybullet as p
 import pytest
+import yaml
 from scipy.spatial.transform import Rotation
 
 from regrasp_cell.perception.state import regrasp_state
 from regrasp_cell.regrasp.dataset import PLATFORM
 from regrasp_cell.regrasp.geometric import GeometricModel
-from regrasp_cell.regrasp.simulator_baseline import SimulatorBaseline, hand_cube_pose
+from regrasp_cell.regrasp.simulator_baseline import (
+    CATALOG_DIRS,
+    CATALOG_FILE,
+    SimulatorBaseline,
+    SimulatorCatalog,
+    hand_cube_pose,
+)
+from regrasp_cell.sim.robot import FINGER_JOINTS
+from regrasp_cell.sim.scene import CubeQueueConfig, RandomizationConfig, SceneConfig
 
 
 @pytest.mark.parametrize("s", [(0.0, 0.0, 0.0), (3.0, -2.0, 0.4), (-5.0, 4.0, -0.7)])
@@ -66,3 +76,63 @@ def test_a_platform_pick_beside_the_cube_misses(baseline) -> None:
     grasped, s_next = baseline.predict(PLATFORM, np.array([[30.0, 0.0, 0.0]]),
                                        np.array([[95.0, 25.0, 0.0]]))
     assert grasped[0] == 0.0 and np.all(np.isnan(s_next))
+
+
+def test_the_baseline_module_does_not_touch_the_world_generator() -> None:
+    # the baseline knows the cell as a catalog does: no import of the randomization, no use of
+    # the hidden parameters or their nominal values
+    import ast
+    import inspect
+
+    import regrasp_cell.regrasp.simulator_baseline as module
+
+    tree = ast.parse(inspect.getsource(module))
+    imported = {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
+    imported |= {a.name for node in ast.walk(tree) if isinstance(node, ast.Import)
+                 for a in node.names}
+    assert not any("randomization" in name for name in imported)
+    names = {node.id for node in ast.walk(tree) if isinstance(node, ast.Name)}
+    names |= {node.attr for node in ast.walk(tree) if isinstance(node, ast.Attribute)}
+    forbidden = {"randomization", "hidden", "nominal_hidden_params", "sample_hidden_params",
+                 "HiddenParams", "RandomizationConfig", "reality_gap"}
+    assert not names & forbidden
+
+
+def test_the_baseline_world_is_the_catalog(baseline) -> None:
+    catalog = SimulatorCatalog.load()
+    cid = baseline.world.client_id
+    cube = p.getDynamicsInfo(baseline.world.body_id("cube_0"), -1, physicsClientId=cid)
+    pad = p.getDynamicsInfo(baseline.cell.arm.body_id, FINGER_JOINTS[0], physicsClientId=cid)
+    platform = p.getDynamicsInfo(baseline.world.body_id("platform"), -1, physicsClientId=cid)
+    assert cube[0] == pytest.approx(catalog.cube_density_kg_m3 * catalog.cube_size_m**3)
+    assert cube[1] * pad[1] == pytest.approx(catalog.cube_finger_friction)
+    assert cube[1] * platform[1] == pytest.approx(catalog.cube_platform_friction)
+    assert baseline.grip_force_N == catalog.grip_force_N
+
+
+def test_the_scene_gives_the_baseline_geometry_only() -> None:
+    # a scene whose cube, frictions and randomization are far off builds the same physics
+    odd = SceneConfig(cameras=(), cubes=CubeQueueConfig(size_m=0.06, density_kg_m3=900.0,
+                                                        lateral_friction=0.95),
+                      randomization=RandomizationConfig(object_friction_scale=(2.0, 3.0)))
+    sim = SimulatorBaseline(scene=odd)
+    try:
+        cid = sim.world.client_id
+        cube = p.getDynamicsInfo(sim.world.body_id("cube_0"), -1, physicsClientId=cid)
+        catalog = SimulatorCatalog.load()
+        assert cube[0] == pytest.approx(catalog.cube_density_kg_m3 * catalog.cube_size_m**3)
+        assert cube[1] == pytest.approx(sim.world_scene.cubes.lateral_friction)
+        assert sim.world_scene.cubes.size_m == catalog.cube_size_m
+    finally:
+        sim.close()
+
+
+def test_a_bad_catalog_names_the_field(tmp_path) -> None:
+    good = yaml.safe_load((CATALOG_DIRS[0] / CATALOG_FILE).read_text())["simulator_catalog"]
+    path = tmp_path / "catalog.yaml"
+    path.write_text(yaml.safe_dump({"simulator_catalog": {**good, "cube_size_m": -1.0}}))
+    with pytest.raises(ValueError, match="cube_size_m"):
+        SimulatorCatalog.load(path)
+    path.write_text(yaml.safe_dump({k: v for k, v in good.items() if k != "grip_force_N"}))
+    with pytest.raises(ValueError, match="grip_force_N"):
+        SimulatorCatalog.load(path)
