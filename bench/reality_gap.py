@@ -1,0 +1,249 @@
+"""The reality gap measured: the catalog simulator baseline against the world on the same (s, a).
+
+Reads the in-hand trials of recorded campaigns (the gap world: config/regrasp_evidence.cell.yaml;
+or the default world, for comparison) and replays each (s, a):
+
+- perception: the measured s and s' against the simulator's ground truth (distance in x, y, mm),
+  against paper 000's "accuracies on the order of 5mm" (IV);
+- baseline: regrasp_cell.regrasp.simulator_baseline (catalog only) replays (measured s, a), as
+  the report does, and (true s, a), which leaves out the perception part of the gap: agreement
+  of its grasped with the recorded outcome; its s' against the recorded measured s' (from the
+  measured s) and against the true s' (from the true s), on trials both call grasped;
+- noise ceiling (the anchor): the world itself, another draw of the trial's hidden parameters
+  (trial seed + DRAW_OFFSET) with the campaign's recorded gap, replays (true s, a): how well
+  anything that knows the world's distribution can predict one trial.
+
+With --scales the sensitivity: the baseline's agreement as a function of a scale k on the
+declared gap, (a) with its perception errors scaled (input s_true + k (s - s_true), against the
+recorded outcomes), (b) against replays of (true s, a) in gap worlds whose physical gap
+(platform offset, centre of mass, pad torsion) is scaled by k.
+
+  .venv/bin/python bench/reality_gap.py bags/gap_on_40 [--scales 0,0.5,1,2]
+  .venv/bin/python bench/reality_gap.py bags/gap_on_40 --quick       # 8 trials, under a minute
+
+Ends with one JSON line per figure: {"figure","ours","anchor","unit","ratio"}; ratio = ours /
+anchor (agreement: < 1 means the baseline predicts worse than the noise ceiling; errors: > 1
+means the baseline is that many times farther off than the ceiling or the paper's figure).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from regrasp_cell.bagio import read_campaign  # noqa: E402
+from regrasp_cell.regrasp.dataset import IN_HAND, TRIALS_TOPIC  # noqa: E402
+from regrasp_cell.regrasp.records import USABLE_OUTCOMES  # noqa: E402
+from regrasp_cell.regrasp.simulator_baseline import SimulatorBaseline  # noqa: E402
+from regrasp_cell.sim.cell import SimCell, build_cell  # noqa: E402
+from regrasp_cell.sim.reality_gap import (  # noqa: E402
+    CameraError,
+    RealityGap,
+    reality_gap_from_dict,
+)
+from regrasp_cell.sim.scene import SceneConfig  # noqa: E402
+
+DRAW_OFFSET = 1_000_003
+"""The noise ceiling's world draw for trial seed t is t + DRAW_OFFSET (another trial's world)."""
+PAPER_PERCEPTION_MM = 5.0
+"""Paper 000, IV: "In practice, we were able to achieve accuracies on the order of 5mm"."""
+QUICK_TRIALS = 8
+
+
+@dataclasses.dataclass
+class Trial:
+    """One recorded in-hand trial: seed, measured and true s, a, grasped, s' (NaN: none)."""
+
+    seed: int
+    s: np.ndarray
+    s_true: np.ndarray
+    a: np.ndarray
+    grasped: bool
+    s_next: np.ndarray
+    s_next_true: np.ndarray
+    gap: dict | None
+
+
+def read_trials(folders: list[str]) -> list[Trial]:
+    """The usable in-hand trials with finite measured and true s."""
+    out = []
+    for folder in folders:
+        read = read_campaign(folder, topics=[TRIALS_TOPIC])
+        for t in read.trials:
+            for m in t.messages.get(TRIALS_TOPIC, []):
+                r = m.msg
+                s, s_true = np.asarray(r.s, float), np.asarray(r.s_true, float)
+                if (int(r.condition) != IN_HAND or str(r.outcome) not in USABLE_OUTCOMES
+                        or not (np.all(np.isfinite(s)) and np.all(np.isfinite(s_true)))):
+                    continue
+                hidden = json.loads(r.hidden_params_json or "{}")
+                nan = np.full(3, np.nan)
+                out.append(Trial(
+                    seed=int(r.seed), s=s, s_true=s_true, a=np.asarray(r.a, float),
+                    grasped=bool(r.grasped),
+                    s_next=np.asarray(r.s_next, float) if r.s_next_valid else nan,
+                    s_next_true=(np.asarray(r.s_next_true, float) if r.s_next_true_valid
+                                 else nan),
+                    gap=hidden.get("reality_gap")))
+    return out
+
+
+def recorded_gap(record: dict | None, scale: float = 1.0) -> RealityGap | None:
+    """The campaign's gap as its bags recorded it, its errors scaled by ``scale``."""
+    if record is None:
+        return None
+    config = dataclasses.replace(reality_gap_from_dict(record["config"]), scale=1.0)
+    cameras = {n: CameraError(tuple(scale * v for v in e["translation_m"]),
+                              tuple(scale * v for v in e["rotvec_rad"]),
+                              scale * e["depth_bias_m"])
+               for n, e in record["cameras"].items()}
+    return RealityGap(config=dataclasses.replace(config, scale=scale), seed=int(record["seed"]),
+                      platform_offset=tuple(scale * v for v in record["platform_offset_m_rad"]),
+                      cameras=cameras)
+
+
+class WorldReplay(SimulatorBaseline):
+    """The same replay in the simulated world itself: randomized hidden parameters (one draw
+    per call of `draw`) and the campaign's reality gap; the cell still believes the scene
+    config's calibration. For the noise ceiling only: it knows the world's distribution."""
+
+    def __init__(self, gap: RealityGap | None) -> None:
+        self.gap = gap
+        super().__init__()
+
+    def _build_cell(self) -> SimCell:
+        return build_cell(SceneConfig(cameras=()), seed=0, reality_gap=self.gap)
+
+    def draw(self, seed: int) -> None:
+        self.cell.rerandomize(seed)
+
+
+def xy_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    both = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
+    return np.linalg.norm(a[both, :2] - b[both, :2], axis=1)
+
+
+def replay_all(replay, states: np.ndarray, trials: list[Trial],
+               world: WorldReplay | None = None) -> tuple[np.ndarray, np.ndarray]:
+    grasped, s_next = np.zeros(len(trials), bool), np.full((len(trials), 3), np.nan)
+    for k, (s, t) in enumerate(zip(states, trials, strict=True)):
+        if world is not None:
+            world.draw(t.seed + DRAW_OFFSET)
+        grasped[k], s_next[k] = replay(s, t.a)
+    return grasped, s_next
+
+
+def stats(errors: np.ndarray) -> tuple[float, float]:
+    if len(errors) == 0:
+        return float("nan"), float("nan")
+    return float(np.median(errors)), float(np.percentile(errors, 95))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("campaigns", nargs="+", help="campaign folders (bags/<campaign>)")
+    parser.add_argument("--quick", action="store_true", help=f"first {QUICK_TRIALS} trials")
+    parser.add_argument("--scales", default="", help="sensitivity: comma-separated gap scales")
+    args = parser.parse_args(argv)
+    t0 = time.perf_counter()
+    trials = read_trials(args.campaigns)
+    if args.quick:
+        trials = trials[:QUICK_TRIALS]
+    if not trials:
+        raise SystemExit(f"no usable in-hand trials in {args.campaigns}")
+    n = len(trials)
+    s = np.array([t.s for t in trials])
+    s_true = np.array([t.s_true for t in trials])
+    recorded = np.array([t.grasped for t in trials])
+    s_next = np.array([t.s_next for t in trials])
+    s_next_true = np.array([t.s_next_true for t in trials])
+    gap_record = trials[0].gap
+    print(f"{n} in-hand trials of {args.campaigns}; reality gap "
+          f"{'recorded, seed ' + str(gap_record['seed']) if gap_record else 'none'}; "
+          f"load average {os.getloadavg()[0]:.1f}; {time.strftime('%Y-%m-%d %H:%M')}")
+
+    perception_s = xy_error(s, s_true)
+    perception_s_next = xy_error(s_next, s_next_true)
+    theta_err = np.degrees(np.abs(s[:, 2] - s_true[:, 2]))
+
+    baseline = SimulatorBaseline()
+    b_meas, b_meas_next = replay_all(baseline.replay, s, trials)
+    b_true, b_true_next = replay_all(baseline.replay, s_true, trials)
+    world = WorldReplay(recorded_gap(gap_record))
+    w_true, w_true_next = replay_all(world.replay, s_true, trials, world)
+    world.close()
+
+    rows = {
+        "baseline (measured s) vs measured s'": (np.mean(b_meas == recorded),
+                                                 stats(xy_error(b_meas_next, s_next))),
+        "baseline (true s) vs true s'": (np.mean(b_true == recorded),
+                                         stats(xy_error(b_true_next, s_next_true))),
+        "world, another draw (true s) vs true s' [ceiling]": (
+            np.mean(w_true == recorded), stats(xy_error(w_true_next, s_next_true))),
+    }
+    print(f"recorded grasped {recorded.mean():.3f} (majority class "
+          f"{max(recorded.mean(), 1 - recorded.mean()):.3f})")
+    print(f"perception s error (x, y) mm: median {stats(perception_s)[0]:.2f}, p95 "
+          f"{stats(perception_s)[1]:.2f} (n {len(perception_s)}); theta deg median "
+          f"{np.median(theta_err):.2f}; s' error median {stats(perception_s_next)[0]:.2f}, p95 "
+          f"{stats(perception_s_next)[1]:.2f} (n {len(perception_s_next)})")
+    for name, (agree, (med, p95)) in rows.items():
+        print(f"{name}: outcome agreement {agree:.3f}, s' error median {med:.2f} mm, "
+              f"p95 {p95:.2f} mm")
+
+    sensitivity = []
+    for text in filter(None, args.scales.split(",")):
+        k = float(text)
+        g_k, _ = replay_all(baseline.replay, s_true + k * (s - s_true), trials)
+        scaled = WorldReplay(recorded_gap(gap_record, k))
+        w_k, _ = replay_all(scaled.replay, s_true, trials, scaled)
+        scaled.close()
+        sensitivity.append((k, float(np.mean(g_k == recorded)), float(np.mean(b_true == w_k))))
+        print(f"scale {k:g}: baseline agreement with perception errors x{k:g} "
+              f"{sensitivity[-1][1]:.3f}; baseline (true s) against the world with its physical "
+              f"gap x{k:g} {sensitivity[-1][2]:.3f}")
+    baseline.close()
+    print(f"wall {time.perf_counter() - t0:.0f} s")
+
+    ceiling_agree, (ceiling_med, ceiling_p95) = rows[
+        "world, another draw (true s) vs true s' [ceiling]"]
+    meas_agree, (meas_med, meas_p95) = rows["baseline (measured s) vs measured s'"]
+    true_agree, (true_med, true_p95) = rows["baseline (true s) vs true s'"]
+
+    def figure(name: str, ours: float, anchor: float, unit: str) -> None:
+        print(json.dumps({"figure": name, "ours": round(float(ours), 4),
+                          "anchor": round(float(anchor), 4), "unit": unit,
+                          "ratio": round(float(ours) / float(anchor), 4) if anchor else None}))
+
+    figure("perception_s_error_median_vs_paper", stats(perception_s)[0], PAPER_PERCEPTION_MM,
+           "mm")
+    figure("perception_s_error_p95_vs_paper", stats(perception_s)[1], PAPER_PERCEPTION_MM, "mm")
+    figure("baseline_outcome_agreement_vs_noise_ceiling", meas_agree, ceiling_agree, "fraction")
+    figure("baseline_true_s_outcome_agreement_vs_noise_ceiling", true_agree, ceiling_agree,
+           "fraction")
+    figure("baseline_s_next_error_median_vs_noise_ceiling", meas_med, ceiling_med, "mm")
+    figure("baseline_s_next_error_p95_vs_noise_ceiling", meas_p95, ceiling_p95, "mm")
+    figure("baseline_true_s_s_next_error_median_vs_noise_ceiling", true_med, ceiling_med, "mm")
+    for k, agree_perception, agree_world in sensitivity:
+        figure(f"sensitivity_perception_x{k:g}_agreement_vs_noise_ceiling", agree_perception,
+               ceiling_agree, "fraction")
+        figure(f"sensitivity_physical_x{k:g}_agreement_vs_noise_ceiling", agree_world,
+               ceiling_agree, "fraction")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
