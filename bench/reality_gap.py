@@ -44,17 +44,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from regrasp_cell.bagio import read_campaign  # noqa: E402
-from regrasp_cell.regrasp.dataset import IN_HAND, TRIALS_TOPIC  # noqa: E402
-from regrasp_cell.regrasp.records import USABLE_OUTCOMES  # noqa: E402
-from regrasp_cell.regrasp.simulator_baseline import SimulatorBaseline  # noqa: E402
-from regrasp_cell.sim.cell import SimCell, build_cell  # noqa: E402
-from regrasp_cell.sim.reality_gap import (  # noqa: E402
+from regrasp_cell.bagio import read_campaign
+from regrasp_cell.regrasp.dataset import IN_HAND, TRIALS_TOPIC
+from regrasp_cell.regrasp.records import USABLE_OUTCOMES
+from regrasp_cell.regrasp.simulator_baseline import SimulatorBaseline
+from regrasp_cell.sim.cell import SimCell, build_cell
+from regrasp_cell.sim.reality_gap import (
     CameraError,
     RealityGap,
     reality_gap_from_dict,
 )
-from regrasp_cell.sim.scene import SceneConfig  # noqa: E402
+from regrasp_cell.sim.scene import SceneConfig
 
 DRAW_OFFSET = 1_000_003
 """The noise ceiling's world draw for trial seed t is t + DRAW_OFFSET (another trial's world)."""
@@ -99,6 +99,25 @@ def read_trials(folders: list[str]) -> list[Trial]:
                                  else nan),
                     gap=hidden.get("reality_gap")))
     return out
+
+
+def outcome_counts(folders: list[str]) -> dict[str, int]:
+    """Every recorded trial's outcome (both conditions, failed ones included), counted."""
+    counts: dict[str, int] = {}
+    for folder in folders:
+        for t in read_campaign(folder, topics=[TRIALS_TOPIC]).trials:
+            for m in t.messages.get(TRIALS_TOPIC, []):
+                key = f"{'in_hand' if int(m.msg.condition) == IN_HAND else 'platform'}/" \
+                      f"{m.msg.outcome}"
+                counts[key] = counts.get(key, 0) + 1
+    return dict(sorted(counts.items()))
+
+
+def failed_fraction(counts: dict[str, int]) -> float:
+    """The fraction of trials that measured nothing (outcome outside USABLE_OUTCOMES)."""
+    total = sum(counts.values())
+    failed = sum(v for k, v in counts.items() if k.split("/", 1)[1] not in USABLE_OUTCOMES)
+    return failed / total if total else float("nan")
 
 
 def recorded_gap(record: dict | None, scale: float = 1.0) -> RealityGap | None:
@@ -157,6 +176,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("campaigns", nargs="+", help="campaign folders (bags/<campaign>)")
     parser.add_argument("--quick", action="store_true", help=f"first {QUICK_TRIALS} trials")
     parser.add_argument("--scales", default="", help="sensitivity: comma-separated gap scales")
+    parser.add_argument("--gap-off", nargs="*", default=[],
+                        help="campaign folders of the same cell without the gap: their share of "
+                             "failed trials (queue picks, perception, motion) is the anchor of "
+                             "the gap world's")
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
     trials = read_trials(args.campaigns)
@@ -174,6 +197,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{n} in-hand trials of {args.campaigns}; reality gap "
           f"{'recorded, seed ' + str(gap_record['seed']) if gap_record else 'none'}; "
           f"load average {os.getloadavg()[0]:.1f}; {time.strftime('%Y-%m-%d %H:%M')}")
+
+    counts = outcome_counts(args.campaigns)
+    print(f"outcomes: {counts}; failed fraction {failed_fraction(counts):.3f}")
+    counts_off = outcome_counts(args.gap_off) if args.gap_off else {}
+    if counts_off:
+        print(f"outcomes without the gap ({args.gap_off}): {counts_off}; failed fraction "
+              f"{failed_fraction(counts_off):.3f}")
 
     perception_s = xy_error(s, s_true)
     perception_s_next = xy_error(s_next, s_next_true)
@@ -228,6 +258,9 @@ def main(argv: list[str] | None = None) -> int:
                           "anchor": round(float(anchor), 4), "unit": unit,
                           "ratio": round(float(ours) / float(anchor), 4) if anchor else None}))
 
+    if counts_off:
+        figure("failed_trial_fraction_vs_gap_off", failed_fraction(counts),
+               failed_fraction(counts_off), "fraction")
     figure("perception_s_error_median_vs_paper", stats(perception_s)[0], PAPER_PERCEPTION_MM,
            "mm")
     figure("perception_s_error_p95_vs_paper", stats(perception_s)[1], PAPER_PERCEPTION_MM, "mm")
@@ -237,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     figure("baseline_s_next_error_median_vs_noise_ceiling", meas_med, ceiling_med, "mm")
     figure("baseline_s_next_error_p95_vs_noise_ceiling", meas_p95, ceiling_p95, "mm")
     figure("baseline_true_s_s_next_error_median_vs_noise_ceiling", true_med, ceiling_med, "mm")
+    figure("baseline_true_s_s_next_error_p95_vs_noise_ceiling", true_p95, ceiling_p95, "mm")
     for k, agree_perception, agree_world in sensitivity:
         figure(f"sensitivity_perception_x{k:g}_agreement_vs_noise_ceiling", agree_perception,
                ceiling_agree, "fraction")
