@@ -11,7 +11,11 @@ or the default world, for comparison) and replays each (s, a):
   measured s) and against the true s' (from the true s), on trials both call grasped;
 - noise ceiling (the anchor): the world itself, another draw of the trial's hidden parameters
   (trial seed + DRAW_OFFSET) with the campaign's recorded gap, replays (true s, a): how well
-  anything that knows the world's distribution can predict one trial.
+  anything that knows the world's distribution can predict one trial. The replay puts the cube
+  in the hand at s instead of carrying it there, so this ceiling also holds what the replay
+  procedure itself misses; a second world draw (trial seed + 2 DRAW_OFFSET) replayed the same
+  way gives the replay-against-replay ceiling, which holds only the world's own spread, and the
+  baseline's (true s) agreement with the first draw is the physical gap alone.
 
 With --scales the sensitivity: the baseline's agreement as a function of a scale k on the
 declared gap, (a) with its perception errors scaled (input s_true + k (s - s_true), against the
@@ -19,7 +23,7 @@ recorded outcomes), (b) against replays of (true s, a) in gap worlds whose physi
 (platform offset, centre of mass, pad torsion) is scaled by k.
 
   .venv/bin/python bench/reality_gap.py bags/gap_on_40 [--scales 0,0.5,1,2]
-  .venv/bin/python bench/reality_gap.py bags/gap_on_40 --quick       # 8 trials, under a minute
+  .venv/bin/python bench/reality_gap.py bags/gap_on_40 --quick       # 5 trials, about a minute
 
 Ends with one JSON line per figure: {"figure","ours","anchor","unit","ratio"}; ratio = ours /
 anchor (agreement: < 1 means the baseline predicts worse than the noise ceiling; errors: > 1
@@ -60,7 +64,7 @@ DRAW_OFFSET = 1_000_003
 """The noise ceiling's world draw for trial seed t is t + DRAW_OFFSET (another trial's world)."""
 PAPER_PERCEPTION_MM = 5.0
 """Paper 000, IV: "In practice, we were able to achieve accuracies on the order of 5mm"."""
-QUICK_TRIALS = 8
+QUICK_TRIALS = 5
 
 
 @dataclasses.dataclass
@@ -156,11 +160,14 @@ def xy_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def replay_all(replay, states: np.ndarray, trials: list[Trial],
-               world: WorldReplay | None = None) -> tuple[np.ndarray, np.ndarray]:
+               world: WorldReplay | None = None,
+               extra_offset: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Replay every trial's (state, a); in ``world``, each in a draw of its own (the trial's
+    seed + DRAW_OFFSET + ``extra_offset``)."""
     grasped, s_next = np.zeros(len(trials), bool), np.full((len(trials), 3), np.nan)
     for k, (s, t) in enumerate(zip(states, trials, strict=True)):
         if world is not None:
-            world.draw(t.seed + DRAW_OFFSET)
+            world.draw(t.seed + DRAW_OFFSET + extra_offset)
         grasped[k], s_next[k] = replay(s, t.a)
     return grasped, s_next
 
@@ -198,6 +205,14 @@ def main(argv: list[str] | None = None) -> int:
           f"{'recorded, seed ' + str(gap_record['seed']) if gap_record else 'none'}; "
           f"load average {os.getloadavg()[0]:.1f}; {time.strftime('%Y-%m-%d %H:%M')}")
 
+    if gap_record:
+        dx, dy, dz, dyaw = gap_record["platform_offset_m_rad"]
+        print(f"drawn platform error: {1e3 * dx:+.2f} {1e3 * dy:+.2f} {1e3 * dz:+.2f} mm, "
+              f"yaw {np.degrees(dyaw):+.3f} deg")
+        for name, e in gap_record["cameras"].items():
+            print(f"drawn {name} error: {1e3 * np.linalg.norm(e['translation_m']):.2f} mm, "
+                  f"{np.degrees(np.linalg.norm(e['rotvec_rad'])):.3f} deg, depth offset "
+                  f"{1e3 * e['depth_bias_m']:+.2f} mm")
     counts = outcome_counts(args.campaigns)
     print(f"outcomes: {counts}; failed fraction {failed_fraction(counts):.3f}")
     counts_off = outcome_counts(args.gap_off) if args.gap_off else {}
@@ -214,6 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     b_true, b_true_next = replay_all(baseline.replay, s_true, trials)
     world = WorldReplay(recorded_gap(gap_record))
     w_true, w_true_next = replay_all(world.replay, s_true, trials, world)
+    w_other, w_other_next = replay_all(world.replay, s_true, trials, world, DRAW_OFFSET)
     world.close()
 
     rows = {
@@ -223,6 +239,10 @@ def main(argv: list[str] | None = None) -> int:
                                          stats(xy_error(b_true_next, s_next_true))),
         "world, another draw (true s) vs true s' [ceiling]": (
             np.mean(w_true == recorded), stats(xy_error(w_true_next, s_next_true))),
+        "baseline (true s) vs world replay": (
+            np.mean(b_true == w_true), stats(xy_error(b_true_next, w_true_next))),
+        "world replay vs world replay, another draw [replay ceiling]": (
+            np.mean(w_other == w_true), stats(xy_error(w_other_next, w_true_next))),
     }
     print(f"recorded grasped {recorded.mean():.3f} (majority class "
           f"{max(recorded.mean(), 1 - recorded.mean()):.3f})")
@@ -252,6 +272,9 @@ def main(argv: list[str] | None = None) -> int:
         "world, another draw (true s) vs true s' [ceiling]"]
     meas_agree, (meas_med, meas_p95) = rows["baseline (measured s) vs measured s'"]
     true_agree, (true_med, true_p95) = rows["baseline (true s) vs true s'"]
+    phys_agree, (phys_med, phys_p95) = rows["baseline (true s) vs world replay"]
+    rep_agree, (rep_med, rep_p95) = rows[
+        "world replay vs world replay, another draw [replay ceiling]"]
 
     def figure(name: str, ours: float, anchor: float, unit: str) -> None:
         print(json.dumps({"figure": name, "ours": round(float(ours), 4),
@@ -271,11 +294,17 @@ def main(argv: list[str] | None = None) -> int:
     figure("baseline_s_next_error_p95_vs_noise_ceiling", meas_p95, ceiling_p95, "mm")
     figure("baseline_true_s_s_next_error_median_vs_noise_ceiling", true_med, ceiling_med, "mm")
     figure("baseline_true_s_s_next_error_p95_vs_noise_ceiling", true_p95, ceiling_p95, "mm")
+    figure("baseline_vs_world_replay_agreement_vs_replay_ceiling", phys_agree, rep_agree,
+           "fraction")
+    figure("baseline_vs_world_replay_s_next_error_median_vs_replay_ceiling", phys_med, rep_med,
+           "mm")
+    figure("baseline_vs_world_replay_s_next_error_p95_vs_replay_ceiling", phys_p95, rep_p95,
+           "mm")
     for k, agree_perception, agree_world in sensitivity:
         figure(f"sensitivity_perception_x{k:g}_agreement_vs_noise_ceiling", agree_perception,
                ceiling_agree, "fraction")
-        figure(f"sensitivity_physical_x{k:g}_agreement_vs_noise_ceiling", agree_world,
-               ceiling_agree, "fraction")
+        figure(f"sensitivity_physical_x{k:g}_agreement_vs_replay_ceiling", agree_world,
+               rep_agree, "fraction")
     return 0
 
 
