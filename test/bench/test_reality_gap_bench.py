@@ -1,0 +1,51 @@
+"""The reality-gap bench's pieces that need no physics (bench/reality_gap.py): the recorded
+gap read back, scaled, and the error and outcome statistics."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from regrasp_cell.sim.reality_gap import load_reality_gap
+
+ROOT = Path(__file__).resolve().parents[2]
+_SPEC = importlib.util.spec_from_file_location("reality_gap_bench",
+                                               ROOT / "bench" / "reality_gap.py")
+bench = importlib.util.module_from_spec(_SPEC)
+sys.modules["reality_gap_bench"] = bench
+_SPEC.loader.exec_module(bench)
+
+
+def test_the_recorded_gap_is_read_back_and_scaled() -> None:
+    gap = load_reality_gap("reality_gap.yaml", [ROOT / "config"]).draw(7, ["cam0", "cam1"])
+    record = json.loads(json.dumps(gap.to_dict()))  # as a bag holds it
+    again = bench.recorded_gap(record)
+    assert again.to_dict() == gap.to_dict()
+    assert again.cube_com_offset("cube_3") == gap.cube_com_offset("cube_3")
+    half = bench.recorded_gap(record, 0.5)
+    np.testing.assert_allclose(half.platform_offset, 0.5 * np.array(gap.platform_offset))
+    np.testing.assert_allclose(half.camera("cam1").rotvec_rad,
+                               0.5 * np.array(gap.camera("cam1").rotvec_rad))
+    np.testing.assert_allclose(half.cube_com_offset("cube_3"),
+                               0.5 * np.array(gap.cube_com_offset("cube_3")))
+    assert half.pad_torsion_m == pytest.approx(0.5 * gap.pad_torsion_m)
+    assert bench.recorded_gap(None) is None
+
+
+def test_errors_count_only_rows_with_both_states() -> None:
+    a = np.array([[0.0, 0.0, 0.0], [3.0, 4.0, 1.0], [np.nan] * 3])
+    b = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    np.testing.assert_allclose(bench.xy_error(a, b), [1.0, 5.0])
+    assert bench.stats(np.array([1.0, 5.0]))[0] == 3.0
+    assert np.isnan(bench.stats(np.zeros(0))[0])
+
+
+def test_the_failed_fraction_counts_unusable_outcomes() -> None:
+    counts = {"in_hand/grasped": 6, "in_hand/perception_failed": 1, "platform/lost": 2,
+              "platform/pick_failed": 1}
+    assert bench.failed_fraction(counts) == pytest.approx(0.2)
