@@ -223,3 +223,36 @@ def test_a_zero_gap_is_the_default_world() -> None:
     finally:
         for cell in cells:
             cell.close()
+
+
+BASE_FINGERPRINT = "6153051413390cbde777ca0284c5445fcde13080310c1fe65008b5545945f688"
+"""`_default_world_fingerprint()` computed on the code before the gap existed (commit b9bb49a,
+pybullet 3.2.7, open3d 0.20.0): the default world must stay bit for bit what it was."""
+
+
+def _default_world_fingerprint() -> str:
+    import hashlib
+    import json
+
+    cell = build_cell(SceneConfig(), seed=7)
+    try:
+        h = hashlib.sha256()
+        cell.physics.step_for(0.5)
+        for pos, q in cell.world.ground_truth_poses().values():
+            h.update(np.asarray(pos).tobytes())
+            h.update(np.asarray(q).tobytes())
+        for frame in cell.cameras.capture_all().values():
+            h.update(np.nan_to_num(frame.depth_m, nan=-1).tobytes())
+        cell.rerandomize(11)
+        cell.physics.step_for(0.2)
+        roi = (np.array([0.3, -0.3, 0.0]), np.array([0.6, 0.0, 0.2]))
+        for frame in cell.cameras.capture_all(roi=roi).values():
+            h.update(np.nan_to_num(frame.depth_m, nan=-1).tobytes())
+        h.update(json.dumps(cell.world.hidden.to_dict(), sort_keys=True).encode())
+        return h.hexdigest()
+    finally:
+        cell.close()
+
+
+def test_the_default_world_is_bit_for_bit_as_before_the_gap() -> None:
+    assert _default_world_fingerprint() == BASE_FINGERPRINT
