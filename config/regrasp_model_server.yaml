@@ -13,3 +13,4 @@ regrasp_model_server:
     max_sample_draws: 1000000     # rows x n_samples of one predict
     inline_rows: 8                # up to this many rows, no grid or samples: in the callback
     rows_per_step: 256            # rows computed at once in the worker (rows x trials x 8 bytes)
+    ray_address: ""               # fit's CV sums: "" in process, local, or a Ray cluster address

@@ -7,6 +7,8 @@ bandwidths, CV scores, counts, the hold-out log-loss, what was saved where; eval
 without saving or serving) and `~/status` (std_srvs/srv/Trigger: the serving model's summary as
 JSON). A fit runs in a worker thread: queries keep being answered by the previous model, and a
 failed fit keeps it. The fit service reads only campaign folders directly under `bag_root`.
+With `ray_address` set the fit's CV sums run as Ray tasks there (regrasp.rowblocks; same
+answers), and the fit's answer says where it ran.
 A predict's cost is bounded before it is computed (rows, and rows jointly with grid cells and
 samples); any but a small one is computed in a worker thread too, while further predicts are
 answered.
@@ -37,6 +39,7 @@ from regrasp_cell.regrasp.errors import FitError, NotFittedError, RegraspModelEr
 from regrasp_cell.regrasp.evaluation import holdout_split
 from regrasp_cell.regrasp.kernels import RHO_MM
 from regrasp_cell.regrasp.models import RegraspModels, classifier_options
+from regrasp_cell.regrasp.rowblocks import IN_PROCESS, check_ray_address, fit_on
 from regrasp_cell.ros.futures import in_worker, wait_until
 from regrasp_cell.ros.main import run_node
 from regrasp_cell.ros.node import CellNode
@@ -79,6 +82,10 @@ class ModelServerConfig:
     per_coordinate_min_class_trials: int = param(
         100, "a condition whose smaller class has fewer training trials gets one bandwidth per "
         "coordinate only where 5-fold cross-validation prefers it to h1, h2")
+    ray_address: str = param(
+        IN_PROCESS, "where a fit's cross-validation sums run: '' in this process, 'local' a Ray "
+        "started for the fit, or a Ray cluster (auto, HOST:PORT, ray://HOST:PORT; the sharded "
+        "campaigns' --ray-address); the fitted bandwidths are the same")
 
     def __post_init__(self) -> None:
         for name in ("rho_mm", "max_batch", "grid_half_width_mm", "max_grid_cells",
@@ -86,6 +93,7 @@ class ModelServerConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         RegraspModels(**classifier_options(self))  # its own checks, naming the bad option
+        check_ray_address(self.ray_address)
 
 
 def s_next_fields(request: PredictRegrasp.Request) -> list[str]:
@@ -277,9 +285,11 @@ class RegraspModelServer(CellNode):
                         rng=np.random.default_rng(request.seed),
                     )
                     data, test = data.subset(train), data.subset(held_out)
-                models = RegraspModels(
-                    rho_mm=self.config.rho_mm, seed=self.config.seed,
-                    **classifier_options(self.config)).fit(data)
+                with fit_on(self.config.ray_address) as executor:
+                    models = RegraspModels(
+                        rho_mm=self.config.rho_mm, seed=self.config.seed,
+                        **classifier_options(self.config)).fit(data)
+                outcome["ran"] = executor.record.describe()
                 outcome["holdout_log_loss"] = holdout_log_loss(models, test)
                 if not request.evaluate_only:
                     folder = models.save(self.config.model_path)
@@ -318,7 +328,8 @@ class RegraspModelServer(CellNode):
             "; evaluate only: nothing saved, the served model is unchanged"
             if request.evaluate_only else
             f"; saved {', '.join(models.fitted())} to {self.config.model_path} "
-            f"({len(saved)} files) and serving it")
+            f"({len(saved)} files) and serving it") + f"; the fit ran {outcome['ran']}"
+        self.get_logger().info(f"fit ran {outcome['ran']}")
         for note in outcome["skipped"]:
             self.get_logger().warning(f"fit skipped {note}")
         response.trials_used = summary.trials_used

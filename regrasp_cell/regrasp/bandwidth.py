@@ -12,7 +12,9 @@ hence hand-written).  Each has two engines (issue 21): DENSE reuses pair-distanc
 computed once per data set (N x N per kernel group: the reference), PAIRS streams the pairs
 (pairsum; O(N) memory) and is the default.  The leave-one-out objectives can average over a
 seeded subset of query_rows rows, every sample staying a kernel centre, which makes one
-evaluation cost O(query_rows x N) (KDEBayesClassifier's large fits).
+evaluation cost O(query_rows x N) (KDEBayesClassifier's large fits).  The PAIRS engine's sums
+over query rows run on an executor (rowblocks: in process, or as Ray tasks when a fit runs
+under rowblocks.executing), added block by block in a fixed order, so both give one answer.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from .kernels import (
     total_dim,
 )
 from .pairsum import PairSums, query_subset
+from .rowblocks import SUM_BLOCK_ROWS, Executor, add_blocks, block_sums, current_executor
 
 DENSE = "dense"
 PAIRS = "pairs"
@@ -65,6 +68,29 @@ def _pair_matrices(groups: Sequence[KernelGroup], X: np.ndarray) -> list[np.ndar
                                                             strict=True)]
 
 
+@dataclass
+class _LooRows:
+    """LooLikelihood's sums over query rows (rowblocks.RowWork): per block, the sum of the
+    rows' log kernel sums and of their weighted mean distances."""
+
+    pairs: PairSums
+    block_rows: int = SUM_BLOCK_ROWS
+
+    @property
+    def n_rows(self) -> int:
+        return self.pairs.n_rows
+
+    @property
+    def n_pairs(self) -> int:
+        return self.pairs.n_pairs
+
+    def terms(self, h: np.ndarray, start: int, stop: int, with_grad: bool,
+              serial: bool) -> np.ndarray:
+        log_sum, mean_d = self.pairs.log_sums(h, with_grad, start, stop, serial=serial)
+        rows = np.column_stack([log_sum, mean_d]) if with_grad else log_sum
+        return block_sums(rows, self.block_rows)
+
+
 class LooLikelihood:
     """Mean negative log of the leave-one-out KDE density at each sample.
 
@@ -72,11 +98,13 @@ class LooLikelihood:
     statsmodels' KDEMultivariate.loo_likelihood(bw, np.log) equals N * NLL - N log(N - 1).
     engine: DENSE or PAIRS (ENGINES).  query_rows (PAIRS only): above this many samples the
     mean runs over a seeded subset of that many rows j, every sample staying a kernel centre
-    (exact at or below it).
+    (exact at or below it).  executor (PAIRS only): where the row sums run (rowblocks; by
+    default rowblocks.current_executor()).
     """
 
     def __init__(self, groups: Sequence[KernelGroup], X: np.ndarray, *, block_rows: int = 512,
-                 engine: str = PAIRS, query_rows: int | None = None, seed: int = 0):
+                 engine: str = PAIRS, query_rows: int | None = None, seed: int = 0,
+                 executor: Executor | None = None):
         self.groups = tuple(groups)
         self.n = X.shape[0]
         if self.n < 2:
@@ -87,6 +115,7 @@ class LooLikelihood:
         self.rows = query_subset(self.n, check_query_rows(query_rows), seed)
         if self.engine == PAIRS:
             self.pairs = PairSums(self.groups, X[self.rows], X, exclude=self.rows)
+            self._sums = (executor or current_executor()).bind(_LooRows(self.pairs))
         else:
             _dense_scores_all(self.rows, self.n)
             self.D = _pair_matrices(self.groups, X)
@@ -97,11 +126,11 @@ class LooLikelihood:
         if self.engine == DENSE:
             return self._dense(h, with_grad)
         norms = [log_norm(g, hg) for g, hg in zip(self.groups, h, strict=True)]
-        log_sum, mean_d = self.pairs.log_sums(h, with_grad)
-        nll = -(float(np.mean(log_sum)) - math.log(self.n - 1) - sum(v for v, _ in norms))
+        total = self._sums(h, with_grad) / self.rows.size
+        nll = -(float(total[0]) - math.log(self.n - 1) - sum(v for v, _ in norms))
         if not with_grad:
             return nll
-        return nll, -mean_d.mean(axis=0) / (h * h) + np.array([d for _, d in norms])
+        return nll, -total[1:] / (h * h) + np.array([d for _, d in norms])
 
     def _dense(self, h: np.ndarray, with_grad: bool):
         inv = 1.0 / (2.0 * h * h)
@@ -132,16 +161,45 @@ class LooLikelihood:
         return nll, grad
 
 
+@dataclass
+class _ConditionalLooRows:
+    """ConditionalLooLikelihood's sums over query rows (rowblocks.RowWork): per block, the
+    log conditional densities, then the weighted mean distances of the joint and of the
+    conditioning kernel sums."""
+
+    pairs_x: PairSums
+    pairs_yx: PairSums
+    n_y: int
+    block_rows: int = SUM_BLOCK_ROWS
+
+    @property
+    def n_rows(self) -> int:
+        return self.pairs_x.n_rows
+
+    @property
+    def n_pairs(self) -> int:
+        return self.pairs_yx.n_pairs
+
+    def terms(self, h: np.ndarray, start: int, stop: int, with_grad: bool,
+              serial: bool) -> np.ndarray:
+        lx, mx = self.pairs_x.log_sums(h[self.n_y:], with_grad, start, stop, serial=serial)
+        lyx, myx = self.pairs_yx.log_sums(h, with_grad, start, stop, serial=serial)
+        rows = np.column_stack([lyx - lx, myx, mx]) if with_grad else lyx - lx
+        return block_sums(rows, self.block_rows)
+
+
 class ConditionalLooLikelihood:
     """Mean negative log leave-one-out conditional density of Y given X (cv_ml objective).
 
     statsmodels' KDEMultivariateConditional.loo_likelihood(bw, np.log) equals N * value.
-    u = log h for y_groups then x_groups.  engine and query_rows as in LooLikelihood.
+    u = log h for y_groups then x_groups.  engine, query_rows and executor as in
+    LooLikelihood.
     """
 
     def __init__(self, y_groups: Sequence[KernelGroup], x_groups: Sequence[KernelGroup],
                  Y: np.ndarray, X: np.ndarray, *, block_rows: int = 512, engine: str = PAIRS,
-                 query_rows: int | None = None, seed: int = 0):
+                 query_rows: int | None = None, seed: int = 0,
+                 executor: Executor | None = None):
         self.y_groups, self.x_groups = tuple(y_groups), tuple(x_groups)
         self.n = X.shape[0]
         if self.n < 2:
@@ -150,10 +208,13 @@ class ConditionalLooLikelihood:
         self.block_rows = int(block_rows)
         self.nfev = 0
         rows = query_subset(self.n, check_query_rows(query_rows), seed)
+        self.n_rows = rows.size
         if self.engine == PAIRS:
             YX = np.hstack([Y, X])
-            self.pairs_x = PairSums(self.x_groups, X[rows], X, exclude=rows)
-            self.pairs_yx = PairSums(self.y_groups + self.x_groups, YX[rows], YX, exclude=rows)
+            self._sums = (executor or current_executor()).bind(_ConditionalLooRows(
+                PairSums(self.x_groups, X[rows], X, exclude=rows),
+                PairSums(self.y_groups + self.x_groups, YX[rows], YX, exclude=rows),
+                len(self.y_groups)))
         else:
             _dense_scores_all(rows, self.n)
             self.Dy = _pair_matrices(self.y_groups, Y)
@@ -166,13 +227,12 @@ class ConditionalLooLikelihood:
         ynorm = [log_norm(g, hg) for g, hg in zip(self.y_groups, h[:ny], strict=True)]
         if self.engine == DENSE:
             return self._dense(h, ynorm, with_grad)
-        lx, mx = self.pairs_x.log_sums(h[ny:], with_grad)
-        lyx, myx = self.pairs_yx.log_sums(h, with_grad)
-        val = -(float(np.mean(lyx - lx)) - sum(v for v, _ in ynorm))
+        total = self._sums(h, with_grad) / self.n_rows
+        val = -(float(total[0]) - sum(v for v, _ in ynorm))
         if not with_grad:
             return val
-        md = myx.mean(axis=0)
-        md[ny:] -= mx.mean(axis=0)
+        md = total[1:1 + h.size].copy()
+        md[ny:] -= total[1 + h.size:]
         grad = -md / (h * h)
         grad[:ny] += np.array([d for _, d in ynorm])
         return val, grad
@@ -231,6 +291,83 @@ def _x_gradient_block(Wb: np.ndarray, PW: np.ndarray, K: np.ndarray,
     return np.array(out)
 
 
+@dataclass
+class _LSCVRows:
+    """ConditionalLSCV's blocked sums (rowblocks.RowWork): per block of block_rows rows l,
+    its quadratic term sum_l w_l^T C w_l, its sum_l sum_i w_li K_y(Y_l, Y_i) and both
+    terms' gradient (C in column blocks: memory O(block_rows x N))."""
+
+    y_groups: tuple[KernelGroup, ...]
+    x_groups: tuple[KernelGroup, ...]
+    Y: np.ndarray
+    X: np.ndarray
+    block_rows: int
+
+    @property
+    def n_rows(self) -> int:
+        return self.X.shape[0]
+
+    @property
+    def n_pairs(self) -> int:
+        return self.n_rows * self.n_rows
+
+    def terms(self, h: np.ndarray, start: int, stop: int, with_grad: bool,
+              serial: bool) -> np.ndarray:
+        """serial: unused (numpy's BLAS threads follow the process's settings; a Ray task of
+        one CPU gets one)."""
+        return np.vstack([self._block(h, np.arange(b, min(b + self.block_rows, stop)),
+                                      with_grad)
+                          for b in range(start, stop, self.block_rows)])
+
+    def _block(self, h: np.ndarray, rows: np.ndarray, with_grad: bool) -> np.ndarray:
+        ny = len(self.y_groups)
+        hy, hx = h[:ny], h[ny:]
+        n, Y, X = self.n_rows, self.Y, self.X
+        ysl, xsl = column_slices(self.y_groups), column_slices(self.x_groups)
+        ynorm = [log_norm(g, hg) for g, hg in zip(self.y_groups, hy, strict=True)]
+        lnorm = sum(v for v, _ in ynorm)
+        grad = np.zeros(len(h))
+        Gx = [sqdist(g, X[rows, sl], X[:, sl]) / (hg * hg)
+              for g, sl, hg in zip(self.x_groups, xsl, hx, strict=True)]
+        E = -0.5 * sum(Gx)
+        E[np.arange(rows.size), rows] = -np.inf
+        E -= E.max(axis=1, keepdims=True)
+        Wb = np.exp(E)
+        Wb /= Wb.sum(axis=1, keepdims=True)
+        WC = np.empty_like(Wb)
+        for cstart in range(0, n, self.block_rows):
+            cols = slice(cstart, min(cstart + self.block_rows, n))
+            logc = np.zeros((n, cols.stop - cstart))
+            dlogc = []
+            for g, sl, hg in zip(self.y_groups, ysl, hy, strict=True):
+                lc, dlc = log_conv_from_parts(g, conv_parts(g, Y[:, sl], Y[cols, sl]), hg,
+                                              with_grad=with_grad)
+                logc += lc
+                dlogc.append(dlc)
+            Cb = np.exp(logc)
+            WC[:, cols] = Wb @ Cb
+            if with_grad:
+                for gi, dlc in enumerate(dlogc):
+                    dlc *= Cb
+                    grad[gi] += float(np.sum((Wb @ dlc) * Wb[:, cols]))
+        PW = WC
+        PW *= Wb
+        quad = float(PW.sum())
+        Dy = [sqdist(g, Y[rows, sl], Y[:, sl]) for g, sl in zip(self.y_groups, ysl, strict=True)]
+        K = np.full((rows.size, n), -lnorm)
+        for Dg, hg in zip(Dy, hy, strict=True):
+            K -= Dg / (2.0 * hg * hg)
+        np.exp(K, out=K)
+        K *= Wb
+        k_total = float(K.sum())
+        if not with_grad:
+            return np.array([quad, k_total])
+        for gi, (Dg, hg) in enumerate(zip(Dy, hy, strict=True)):
+            grad[gi] -= 2.0 * (float(np.sum(K * Dg)) / (hg * hg) - ynorm[gi][1] * k_total)
+        grad[ny:] += _x_gradient_block(Wb, PW, K, Gx)
+        return np.concatenate([[quad, k_total], grad])
+
+
 class ConditionalLSCV:
     """Hall-Racine-Li least-squares CV of the conditional density f(y|x) (III.C, ISE).
 
@@ -243,12 +380,14 @@ class ConditionalLSCV:
     W^T W (and dC/dlog h with gradients); everything else is row-blocked.
     engine PAIRS holds no N x N array: per block of block_rows rows l it computes W_l and
     W_l C from the coordinates, C in column blocks (memory O(block_rows x N), time O(N^3 /
-    block_rows) special-function evaluations: exact, for the subsample a large fit searches on).
+    block_rows) special-function evaluations: exact, for the subsample a large fit searches on);
+    its blocks run on executor as in LooLikelihood.
     u = log h for y_groups then x_groups.
     """
 
     def __init__(self, y_groups: Sequence[KernelGroup], x_groups: Sequence[KernelGroup],
-                 Y: np.ndarray, X: np.ndarray, *, block_rows: int = 512, engine: str = PAIRS):
+                 Y: np.ndarray, X: np.ndarray, *, block_rows: int = 512, engine: str = PAIRS,
+                 executor: Executor | None = None):
         self.y_groups, self.x_groups = tuple(y_groups), tuple(x_groups)
         self.n = X.shape[0]
         if self.n < 3:
@@ -257,7 +396,9 @@ class ConditionalLSCV:
         self.block_rows = int(block_rows)
         self.nfev = 0
         if self.engine == PAIRS:
-            self.Y, self.X = np.asarray(Y, dtype=np.float64), np.asarray(X, dtype=np.float64)
+            self._sums = (executor or current_executor()).bind(_LSCVRows(
+                self.y_groups, self.x_groups, np.asarray(Y, dtype=np.float64),
+                np.asarray(X, dtype=np.float64), self.block_rows))
             return
         self.Dy = _pair_matrices(self.y_groups, Y)
         self.Dx = _pair_matrices(self.x_groups, X)
@@ -344,60 +485,11 @@ class ConditionalLSCV:
         return val, grad / n
 
     def _blocked(self, h: np.ndarray, with_grad: bool):
-        ny = len(self.y_groups)
-        hy, hx = h[:ny], h[ny:]
-        n, Y, X = self.n, self.Y, self.X
-        ysl, xsl = column_slices(self.y_groups), column_slices(self.x_groups)
-        ynorm = [log_norm(g, hg) for g, hg in zip(self.y_groups, hy, strict=True)]
-        lnorm = sum(v for v, _ in ynorm)
-        quad = bsum = 0.0
-        grad = np.zeros(len(h))
-        for start in range(0, n, self.block_rows):
-            rows = np.arange(start, min(start + self.block_rows, n))
-            Gx = [sqdist(g, X[rows, sl], X[:, sl]) / (hg * hg)
-                  for g, sl, hg in zip(self.x_groups, xsl, hx, strict=True)]
-            E = -0.5 * sum(Gx)
-            E[np.arange(rows.size), rows] = -np.inf
-            E -= E.max(axis=1, keepdims=True)
-            Wb = np.exp(E)
-            Wb /= Wb.sum(axis=1, keepdims=True)
-            WC = np.empty_like(Wb)
-            for cstart in range(0, n, self.block_rows):
-                cols = slice(cstart, min(cstart + self.block_rows, n))
-                logc = np.zeros((n, cols.stop - cstart))
-                dlogc = []
-                for g, sl, hg in zip(self.y_groups, ysl, hy, strict=True):
-                    lc, dlc = log_conv_from_parts(g, conv_parts(g, Y[:, sl], Y[cols, sl]), hg,
-                                                  with_grad=with_grad)
-                    logc += lc
-                    dlogc.append(dlc)
-                Cb = np.exp(logc)
-                WC[:, cols] = Wb @ Cb
-                if with_grad:
-                    for gi, dlc in enumerate(dlogc):
-                        dlc *= Cb
-                        grad[gi] += float(np.sum((Wb @ dlc) * Wb[:, cols]))
-            PW = WC
-            PW *= Wb
-            quad += float(PW.sum())
-            Dy = [sqdist(g, Y[rows, sl], Y[:, sl]) for g, sl in zip(self.y_groups, ysl,
-                                                                    strict=True)]
-            K = np.full((rows.size, n), -lnorm)
-            for Dg, hg in zip(Dy, hy, strict=True):
-                K -= Dg / (2.0 * hg * hg)
-            np.exp(K, out=K)
-            K *= Wb
-            k_total = float(K.sum())
-            bsum += k_total
-            if not with_grad:
-                continue
-            for gi, (Dg, hg) in enumerate(zip(Dy, hy, strict=True)):
-                grad[gi] -= 2.0 * (float(np.sum(K * Dg)) / (hg * hg) - ynorm[gi][1] * k_total)
-            grad[ny:] += _x_gradient_block(Wb, PW, K, Gx)
-        val = (quad - 2.0 * bsum) / n
+        total = self._sums(h, with_grad) / self.n
+        val = float(total[0] - 2.0 * total[1])
         if not with_grad:
             return val
-        return val, grad / n
+        return val, total[2:]
 
 
 @dataclass
@@ -438,6 +530,61 @@ def start_bandwidths(groups: Sequence[KernelGroup], X: np.ndarray,
                      for g, sl in zip(groups, column_slices(groups), strict=True)])
 
 
+def _class_split(h: np.ndarray, n_groups: int, shared: bool) -> list[np.ndarray]:
+    """LooPosteriorLogLoss's bandwidths of each class from its u (shared or per class)."""
+    return [h, h] if shared else [h[:n_groups], h[n_groups:]]
+
+
+def _posterior_row_terms(f: np.ndarray, y: np.ndarray, d0: np.ndarray | None,
+                         d1: np.ndarray | None) -> np.ndarray:
+    """Per scored row: its log-loss from the log-odds f and label y, then (with the class
+    log densities' gradients d0, d1) its gradient terms for class 1's and class 0's
+    bandwidths."""
+    loss = np.logaddexp(0.0, -np.where(y, 1.0, -1.0) * f)
+    if d0 is None:
+        return loss
+    r = (expit(f) - y)[:, None]          # d loss_j / d f_j
+    return np.column_stack([loss, r * d1, -r * d0])
+
+
+@dataclass
+class _PosteriorRows:
+    """LooPosteriorLogLoss's sums over its scored rows (rowblocks.RowWork): per block, the
+    rows' log-loss and its gradient terms (class 1's bandwidths, then class 0's)."""
+
+    groups: tuple[KernelGroup, ...]
+    pairs: tuple[PairSums, PairSums]
+    y: np.ndarray
+    """labels of the scored rows"""
+    counts: np.ndarray
+    shared: bool
+    block_rows: int = SUM_BLOCK_ROWS
+
+    @property
+    def n_rows(self) -> int:
+        return self.y.size
+
+    @property
+    def n_pairs(self) -> int:
+        return self.pairs[0].n_pairs + self.pairs[1].n_pairs
+
+    def terms(self, h: np.ndarray, start: int, stop: int, with_grad: bool,
+              serial: bool) -> np.ndarray:
+        hk = _class_split(h, len(self.groups), self.shared)
+        lp = np.log(self.counts / self.counts.sum())
+        y = self.y[start:stop]
+        L, dL = [], []
+        for k in range(2):
+            norms = [log_norm(g, hg) for g, hg in zip(self.groups, hk[k], strict=True)]
+            log_sum, mean_d = self.pairs[k].log_sums(hk[k], with_grad, start, stop,
+                                                     serial=serial)
+            L.append(log_sum - np.log(self.counts[k] - (y == bool(k)))
+                     - sum(v for v, _ in norms) + lp[k])
+            dL.append(mean_d / (hk[k] * hk[k]) - np.array([d for _, d in norms])
+                      if with_grad else None)
+        return block_sums(_posterior_row_terms(L[1] - L[0], y, dL[0], dL[1]), self.block_rows)
+
+
 class LooPosteriorLogLoss:
     """Mean leave-one-out log-loss of the KDE Bayes posterior P(pi_1 | x) (a discriminative
     bandwidth criterion; not in paper 000, which fits each class density by its likelihood).
@@ -456,13 +603,15 @@ class LooPosteriorLogLoss:
     probabilities themselves.
 
     u = log h: shared=True one bandwidth per group for both classes (len G), else the
-    not-grasped class's G then the grasped class's G (len 2 G).  engine and query_rows as in
-    LooLikelihood (the subset's rows j are scored against every trial of both classes).
+    not-grasped class's G then the grasped class's G (len 2 G).  engine, query_rows and
+    executor as in LooLikelihood (the subset's rows j are scored against every trial of both
+    classes).
     """
 
     def __init__(self, groups: Sequence[KernelGroup], X: np.ndarray, y: np.ndarray, *,
                  shared: bool = False, block_rows: int = 512, engine: str = PAIRS,
-                 query_rows: int | None = None, seed: int = 0):
+                 query_rows: int | None = None, seed: int = 0,
+                 executor: Executor | None = None):
         self.groups = tuple(groups)
         y = np.asarray(y, dtype=bool)
         self.n = X.shape[0]
@@ -480,12 +629,15 @@ class LooPosteriorLogLoss:
         self.nfev = 0
         self.rows = query_subset(self.n, check_query_rows(query_rows), seed)
         if self.engine == PAIRS:
-            self.pairs = []
+            pairs = []
             for k, cols in enumerate(self.cols):
                 own = self.y[self.rows] == bool(k)
                 exclude = np.full(self.rows.size, -1)
                 exclude[own] = np.searchsorted(cols, self.rows[own])
-                self.pairs.append(PairSums(self.groups, X[self.rows], X[cols], exclude))
+                pairs.append(PairSums(self.groups, X[self.rows], X[cols], exclude))
+            self._sums = (executor or current_executor()).bind(_PosteriorRows(
+                self.groups, (pairs[0], pairs[1]), self.y[self.rows], self.counts,
+                self.shared))
             return
         _dense_scores_all(self.rows, self.n)
         # per class: its columns of every group's pair matrix, (G, N, N_k) contiguous, so an
@@ -493,16 +645,6 @@ class LooPosteriorLogLoss:
         self.D = [np.stack([sqdist(g, X[:, sl], X[cols][:, sl]) for g, sl in
                             zip(self.groups, column_slices(self.groups), strict=True)])
                   for cols in self.cols]
-
-    def _pair_log_density(self, k: int, h: np.ndarray, with_grad: bool):
-        """LOO log P(X_j | pi_k) for the scored rows, and d/d log h_kg (rows x G)."""
-        own = self.y[self.rows] == bool(k)
-        norms = [log_norm(g, hg) for g, hg in zip(self.groups, h, strict=True)]
-        log_sum, mean_d = self.pairs[k].log_sums(h, with_grad)
-        L = log_sum - np.log(self.counts[k] - own) - sum(v for v, _ in norms)
-        if not with_grad:
-            return L, None
-        return L, mean_d / (h * h) - np.array([d for _, d in norms])
 
     def _dense_block(self, hk: list[np.ndarray], start: int, with_grad: bool):
         stop = min(start + self.block_rows, self.n)
@@ -539,26 +681,19 @@ class LooPosteriorLogLoss:
         self.nfev += 1
         h = np.exp(np.asarray(u, dtype=np.float64))
         G = len(self.groups)
-        hk = [h, h] if self.shared else [h[:G], h[G:]]
-        lp = np.log(self.counts / self.counts.sum())
-        total = 0.0
-        g0, g1 = np.zeros(G), np.zeros(G)
-        if self.engine == PAIRS:
-            blocks = [(self.rows, self._pair_log_density(0, hk[0], with_grad),
-                       self._pair_log_density(1, hk[1], with_grad))]
-        else:
-            blocks = (self._dense_block(hk, start, with_grad)
-                      for start in range(0, self.n, self.block_rows))
-        for rows, (L0, d0), (L1, d1) in blocks:
-            f = (L1 + lp[1]) - (L0 + lp[0])
-            sign = np.where(self.y[rows], 1.0, -1.0)
-            total += float(np.sum(np.logaddexp(0.0, -sign * f)))
-            if with_grad:
-                r = expit(f) - self.y[rows]          # d loss_j / d f_j
-                g1 += r @ d1
-                g0 -= r @ d0
-        val = total / self.rows.size
+        sums = self._sums if self.engine == PAIRS else self._dense_sums
+        total = sums(h, with_grad) / self.rows.size
         if not with_grad:
-            return val
-        grad = (g0 + g1) if self.shared else np.concatenate([g0, g1])
-        return val, grad / self.rows.size
+            return float(total[0])
+        g1, g0 = total[1:1 + G], total[1 + G:]
+        return float(total[0]), (g0 + g1) if self.shared else np.concatenate([g0, g1])
+
+    def _dense_sums(self, h: np.ndarray, with_grad: bool) -> np.ndarray:
+        hk = _class_split(h, len(self.groups), self.shared)
+        lp = np.log(self.counts / self.counts.sum())
+        parts = []
+        for start in range(0, self.n, self.block_rows):
+            rows, (L0, d0), (L1, d1) = self._dense_block(hk, start, with_grad)
+            terms = _posterior_row_terms((L1 + lp[1]) - (L0 + lp[0]), self.y[rows], d0, d1)
+            parts.append(block_sums(terms, terms.shape[0]))
+        return add_blocks(np.vstack(parts))

@@ -160,12 +160,27 @@ class PairSums:
         if self.exclude.shape != (m,):
             raise ValueError(f"exclude: expected {m} indices, got shape {self.exclude.shape}")
 
-    def log_sums(self, h: np.ndarray, with_mean: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    @property
+    def n_rows(self) -> int:
+        return self.FqT.shape[1]
+
+    @property
+    def n_pairs(self) -> int:
+        return self.FqT.shape[1] * self.FcT.shape[1]
+
+    def log_sums(self, h: np.ndarray, with_mean: bool = True, start: int = 0,
+                 stop: int | None = None, *, serial: bool = False
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """The query rows start:stop (all by default); serial=True keeps to one thread (a Ray
+        task holds one CPU), else a large sum runs on numba's threads."""
         weight = 1.0 / (2.0 * np.asarray(h, dtype=np.float64)[self.owner] ** 2)
-        small = self.FqT.shape[1] * self.FcT.shape[1] < PARALLEL_MIN_PAIRS
+        stop = self.n_rows if stop is None else stop
+        whole = start == 0 and stop == self.n_rows
+        FqT = self.FqT if whole else np.ascontiguousarray(self.FqT[:, start:stop])
+        small = serial or FqT.shape[1] * self.FcT.shape[1] < PARALLEL_MIN_PAIRS
         rows = _rows_serial if small else _rows_parallel
-        return rows(self.FqT, self.FcT, self.owner, weight, self.exclude, len(self.groups),
-                    with_mean)
+        return rows(FqT, self.FcT, self.owner, weight, self.exclude[start:stop],
+                    len(self.groups), with_mean)
 
 
 def weighted_means(groups: Sequence[KernelGroup], queries: np.ndarray, centres: np.ndarray,

@@ -1,14 +1,17 @@
 """`regrasp_report`: paper 000's validation (Tables I-II, Figs. 5-9) of recorded campaigns.
 
     regrasp_report CAMPAIGN [CAMPAIGN ...] [--bag-root bags] [--out DIR] [--config FILE]
-                   [--simulator] [--save-model DIR]
+                   [--simulator] [--save-model DIR] [--ray-address ADDRESS|local]
 
 Reads the campaigns' RegraspTrial records (corrupt bags are reported and skipped), makes a random
 hold-out (1000 trials as in the paper when there are enough, else a fraction), fits the
 data-driven models on the rest, and compares them with the geometric baseline (and, with
 --simulator, the nominal-simulator baseline) on the held-out trials. Writes report.md,
 summary.json and the figures to DIR (default <bag-root>/<first campaign>/report/). With
---save-model, models fitted on all the trials are saved for regrasp_model_server.
+--save-model, models fitted on all the trials are saved for regrasp_model_server. With
+--ray-address the fits' cross-validation sums run as Ray tasks (regrasp.rowblocks): on the
+cluster at ADDRESS (as the sharded campaigns' --ray-address), or on a Ray started for the
+report with `local`; the answers are those of the in-process fit.
 
 A model whose condition has too few trials for it (regrasp.sufficiency: e.g. one platform
 failure among the training trials) is not fitted: the report says so with the counts and
@@ -20,6 +23,7 @@ after the report).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -32,6 +36,7 @@ from regrasp_cell.regrasp.dataset import IN_HAND, read_campaigns
 from regrasp_cell.regrasp.errors import FitError
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.report import write_report
+from regrasp_cell.regrasp.rowblocks import IN_PROCESS, Executor, check_ray_address, fit_on
 from regrasp_cell.regrasp.validation import ValidationConfig, validate
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "regrasp_validation.yaml"
@@ -57,14 +62,33 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--save-model", type=Path, default=None, help="save models fitted on all trials here"
     )
+    parser.add_argument(
+        "--ray-address", default=IN_PROCESS, metavar="ADDRESS|local",
+        help="run the fits' CV sums as Ray tasks: a cluster's address (HOST:PORT, "
+        "ray://HOST:PORT, auto) or local (a Ray started here); default: in this process",
+    )
     args = parser.parse_args(argv)
     try:
         folders = [campaign_folder(args.bag_root, c) for c in args.campaigns]
         names = [folder.name for folder in folders]
         config = load_config(args.config)
+        check_ray_address(args.ray_address, "--ray-address")
     except (ValueError, TypeError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    with contextlib.ExitStack() as stack:
+        try:
+            executor = stack.enter_context(fit_on(args.ray_address, field_name="--ray-address"))
+        except ValueError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
+        return _report(args, folders, names, config, executor)
+
+
+def _report(args: argparse.Namespace, folders: list[Path], names: list[str],
+            config: ValidationConfig, executor: Executor) -> int:
+    """Read, validate, write the report and (with --save-model) save the models; the fits'
+    sums run on executor (fit_on)."""
     try:
         data, skipped = read_campaigns(folders)
     except BagReadError as error:
@@ -109,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         for note in notes:
             print(f"Not fitted {condition:9s}: {note['reason']}")
     print(f"report: {report} (summary.json and the figures beside it)")
+    print(f"fits ran {executor.record.describe()}")
     if args.save_model is None:
         print("next: add --save-model bags/models/regrasp to save models for "
               "regrasp_model_server")
@@ -119,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: model not saved: {error}", file=sys.stderr)
         return 1
     models.save(args.save_model)
-    print(f"model (all {len(data)} trials): {args.save_model}")
+    print(f"model (all {len(data)} trials): {args.save_model}; fits ran "
+          f"{executor.record.describe()}")
     for reason in models.not_fitted.values():
         print(f"  {reason}")
     print(NEXT.format(model=args.save_model, condition=0 if models.in_hand else 1))

@@ -9,10 +9,12 @@ bag root: a local Ray it starts itself, or `--ray-address` / $RAY_ADDRESS for a 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import os
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +40,27 @@ LOCAL_RAY_SYSTEM_CONFIG = {"worker_niceness": 0}
 shard's cell is the campaign's work and gets the user's priority, as a plain cell does (under
 load a niced shard ran at half the speed of a plain cell). A cluster started by hand sets it
 with RAY_worker_niceness=0 (docs/scaling.md)."""
+
+
+def start_ray(address: str | None) -> None:
+    """Join the Ray cluster at address, or start a local Ray with LOCAL_RAY_SYSTEM_CONFIG when
+    it is None or "local" (the sharded campaigns' and the fits' one start-up)."""
+    import ray
+
+    local = {} if address not in (None, "local") else {"_system_config": LOCAL_RAY_SYSTEM_CONFIG}
+    ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING, **local)
+
+
+@contextlib.contextmanager
+def ray_session(address: str | None) -> Iterator[None]:
+    """start_ray(address) for the duration of a with block, then ray.shutdown()."""
+    import ray
+
+    start_ray(address)
+    try:
+        yield
+    finally:
+        ray.shutdown()
 
 
 class _RayIntake:
@@ -135,9 +158,7 @@ class ShardedCampaign:
         import ray
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-        local = {} if self.ray_address else {"_system_config": LOCAL_RAY_SYSTEM_CONFIG}
-        ray.init(address=self.ray_address, log_to_driver=False, logging_level=logging.WARNING,
-                 **local)
+        start_ray(self.ray_address)
         try:
             count = self._shard_count(ray)
             try:

@@ -1,0 +1,223 @@
+"""Where the CV objectives' sums over query rows run: in this process or as Ray tasks (issue 21).
+
+An objective (bandwidth.py, engine "pairs") hands its data to an executor once, as a RowWork:
+for a range of query rows it returns one row of partial sums (value terms, then gradient
+terms) per block of `block_rows` rows.  The objective adds the blocks in their order
+(`add_blocks`), whoever computed them.  So the answer does not depend on the number of tasks
+or the order they finish in: InProcess computes every block in one call; RayBlocks puts the
+RowWork in the object store once per objective (once per fit) and each evaluation runs
+contiguous runs of blocks as Ray tasks of one CPU each, gathered in submission order.
+
+Starting or joining Ray is the caller's (regrasp_cell.shards.campaign.ray_session, the same
+start-up as the sharded campaigns); RayBlocks uses the Ray this process is connected to.
+Hand-written because Ray maps tasks but does not fix the order of a floating-point reduction.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import contextvars
+import re
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+SUM_BLOCK_ROWS = 64
+"""Query rows whose terms are summed together before the blocks are added in order: the unit of
+the fixed order of addition (a task computes whole blocks)."""
+
+TASKS_PER_WORKER = 2
+"""Ray tasks per CPU of the cluster for one evaluation (blocks allowing): a second task per
+CPU evens out tasks that take unequal times."""
+
+RAY_MIN_PAIRS = 4_000_000
+"""Objectives with fewer pairs per evaluation run in process even under Ray: their evaluation
+takes well under the ~ms a round of tasks costs (pairsum.PARALLEL_MIN_PAIRS is the same
+limit for numba's threads)."""
+
+IN_PROCESS = ""
+LOCAL = "local"
+AUTO = "auto"
+_HOST_PORT = re.compile(r"^(ray://)?[A-Za-z0-9._-]+:(\d{1,5})$")
+
+
+def check_ray_address(value: str, field_name: str = "ray_address") -> str:
+    """A Ray address as the sharded campaigns take it: "" (in process, no Ray), "local" (a Ray
+    started for the fit), "auto" (the running cluster of $RAY_ADDRESS or this machine),
+    HOST:PORT or ray://HOST:PORT.  ValueError naming field_name otherwise."""
+    if not isinstance(value, str):
+        raise ValueError(f"{field_name}: expected a string, got {value!r}")
+    match = _HOST_PORT.match(value)
+    if value in (IN_PROCESS, LOCAL, AUTO) or (match and 0 < int(match.group(2)) < 65536):
+        return value
+    raise ValueError(f"{field_name}: expected '' (in process), '{LOCAL}', '{AUTO}', HOST:PORT "
+                     f"or ray://HOST:PORT, got {value!r}")
+
+
+class RowWork(Protocol):
+    """An objective's data, and its partial sums for a range of query rows."""
+
+    n_rows: int
+    n_pairs: int
+    """Pairs of one evaluation (its cost)."""
+    block_rows: int
+
+    def terms(self, h: np.ndarray, start: int, stop: int, with_grad: bool,
+              serial: bool) -> np.ndarray:
+        """(blocks, k) partial sums of the rows start:stop (start a multiple of block_rows);
+        serial: one thread."""
+        ...
+
+
+def block_sums(terms: np.ndarray, block_rows: int = SUM_BLOCK_ROWS) -> np.ndarray:
+    """Per-row terms (rows, k) -> per-block sums (blocks, k), blocks of block_rows rows."""
+    terms = np.asarray(terms, dtype=np.float64)
+    if terms.ndim == 1:
+        terms = terms[:, None]
+    return np.add.reduceat(terms, np.arange(0, terms.shape[0], block_rows), axis=0)
+
+
+def add_blocks(parts: np.ndarray) -> np.ndarray:
+    """The blocks' partial sums added one after the other, first to last (the fixed order)."""
+    total = parts[0].copy()
+    for row in parts[1:]:
+        total += row
+    return total
+
+
+Evaluate = Callable[[np.ndarray, bool], np.ndarray]
+"""A bound RowWork: (h, with_grad) -> the sum of its blocks in order."""
+
+
+@dataclass
+class ExecutionRecord:
+    """What ran where during a fit (for its log and answer)."""
+
+    where: str
+    workers: int = 0
+    nodes: int = 0
+    on_ray: int = 0
+    """objectives whose evaluations ran as Ray tasks"""
+    in_process: int = 0
+    """objectives run in process (below min_pairs, or no Ray)"""
+    tasks: int = 0
+    evaluations: int = 0
+
+    def describe(self) -> str:
+        if not self.workers:
+            return f"in process ({self.in_process} objectives)"
+        return (f"on Ray at {self.where} ({self.workers} workers on {self.nodes} node(s)): "
+                f"{self.on_ray} objectives, {self.evaluations} evaluations as {self.tasks} "
+                f"tasks; {self.in_process} small objectives in process")
+
+
+class InProcess:
+    """Every block in this process, in one call (numba's threads for large sums)."""
+
+    def __init__(self) -> None:
+        self.record = ExecutionRecord(where="in process")
+
+    def bind(self, work: RowWork) -> Evaluate:
+        self.record.in_process += 1
+
+        def evaluate(h: np.ndarray, with_grad: bool) -> np.ndarray:
+            return add_blocks(work.terms(h, 0, work.n_rows, with_grad, False))
+
+        return evaluate
+
+
+def _run_terms(work: RowWork, h: np.ndarray, start: int, stop: int,
+               with_grad: bool) -> np.ndarray:
+    return work.terms(h, start, stop, with_grad, True)
+
+
+@dataclass
+class RayBlocks:
+    """Evaluations as Ray tasks on the Ray this process is connected to (ray.init first).
+
+    address: how it was reached (for the record); min_pairs: smaller objectives run in
+    process (RAY_MIN_PAIRS; 0 sends every one to Ray)."""
+
+    address: str
+    min_pairs: int = RAY_MIN_PAIRS
+    record: ExecutionRecord = field(init=False)
+
+    def __post_init__(self) -> None:
+        import ray
+
+        if not ray.is_initialized():
+            raise RuntimeError("RayBlocks: connect to Ray first (shards.campaign.ray_session)")
+        self._task = ray.remote(num_cpus=1)(_run_terms)
+        workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        nodes = sum(1 for node in ray.nodes() if node.get("Alive"))
+        self.record = ExecutionRecord(where=self.address, workers=workers, nodes=nodes)
+        self._in_process = InProcess()
+
+    def bind(self, work: RowWork) -> Evaluate:
+        if work.n_pairs < self.min_pairs:
+            self.record.in_process += 1
+            return self._in_process.bind(work)
+        import ray
+
+        ref = ray.put(work)
+        self.record.on_ray += 1
+        n_blocks = -(-work.n_rows // work.block_rows)
+        tasks = min(n_blocks, self.record.workers * TASKS_PER_WORKER)
+        edges = [work.block_rows * (n_blocks * t // tasks) for t in range(tasks)]
+        ranges = list(zip(edges, [*edges[1:], work.n_rows], strict=True))
+
+        def evaluate(h: np.ndarray, with_grad: bool) -> np.ndarray:
+            pending = [self._task.remote(ref, h, a, b, with_grad) for a, b in ranges]
+            self.record.evaluations += 1
+            self.record.tasks += len(pending)
+            return add_blocks(np.vstack(ray.get(pending)))
+
+        return evaluate
+
+
+Executor = InProcess | RayBlocks
+
+_ACTIVE: contextvars.ContextVar[Executor | None] = contextvars.ContextVar(
+    "regrasp_row_executor", default=None)
+
+
+def current_executor() -> Executor:
+    """The executor objectives built now use: the one `executing` set, else in process."""
+    return _ACTIVE.get() or InProcess()
+
+
+@contextlib.contextmanager
+def executing(executor: Executor) -> Iterator[Executor]:
+    """Objectives built inside (e.g. by RegraspModels.fit) run their sums on executor."""
+    token = _ACTIVE.set(executor)
+    try:
+        yield executor
+    finally:
+        _ACTIVE.reset(token)
+
+
+@contextlib.contextmanager
+def fit_on(address: str, *, min_pairs: int = RAY_MIN_PAIRS,
+           field_name: str = "ray_address") -> Iterator[Executor]:
+    """Objectives built inside the with block run their sums where address says
+    (check_ray_address: "" in process; otherwise Ray, joined or started with the sharded
+    campaigns' start-up and shut down at the end).  ValueError naming ray_address when the
+    address is malformed or no Ray answers there (field_name: what the caller calls it)."""
+    check_ray_address(address, field_name)
+    if address == IN_PROCESS:
+        with executing(InProcess()) as executor:
+            yield executor
+        return
+    # the campaigns' Ray start-up, imported only here: its module brings in the cell tools
+    from regrasp_cell.shards.campaign import ray_session
+
+    with contextlib.ExitStack() as stack:
+        try:
+            stack.enter_context(ray_session(address))
+        except ConnectionError as error:
+            raise ValueError(f"{field_name}: no Ray cluster answers at {address!r}: "
+                             f"{error}") from None
+        with executing(RayBlocks(address, min_pairs=min_pairs)) as executor:
+            yield executor
