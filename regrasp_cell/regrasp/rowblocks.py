@@ -1,23 +1,26 @@
-"""Where the CV objectives' sums over query rows run: in this process or as Ray tasks (issue 21).
+"""Where the CV objectives' sums over query rows run: in this process or on Ray (issue 21).
 
 An objective (bandwidth.py, engine "pairs") hands its data to an executor once, as a RowWork:
 for a range of query rows it returns one row of partial sums (value terms, then gradient
 terms) per block of `block_rows` rows.  The objective adds the blocks in their order
-(`add_blocks`), whoever computed them.  So the answer does not depend on the number of tasks
-or the order they finish in: InProcess computes every block in one call; RayBlocks puts the
-RowWork in the object store once per objective (once per fit) and each evaluation runs
-contiguous runs of blocks as Ray tasks of one CPU each, gathered in submission order.
+(`add_blocks`), whoever computed them, so the answer does not depend on the number of Ray
+workers or the order their answers arrive in.  InProcess computes every block in one call;
+RayBlocks puts the RowWork in the object store once per objective (once per fit), a pool of
+Ray actors of one CPU each keeps it, and each evaluation runs contiguous runs of blocks on
+them, gathered in the order they were sent.
 
 Starting or joining Ray is the caller's (regrasp_cell.shards.campaign.ray_session, the same
 start-up as the sharded campaigns); RayBlocks uses the Ray this process is connected to.
-Hand-written because Ray maps tasks but does not fix the order of a floating-point reduction.
+Hand-written because Ray maps calls but does not fix the order of a floating-point reduction.
 """
 
 from __future__ import annotations
 
 import contextlib
 import contextvars
+import itertools
 import re
+import weakref
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -29,13 +32,13 @@ SUM_BLOCK_ROWS = 64
 the fixed order of addition (a task computes whole blocks)."""
 
 TASKS_PER_WORKER = 2
-"""Ray tasks per CPU of the cluster for one evaluation (blocks allowing): a second task per
-CPU evens out tasks that take unequal times."""
+"""Calls per actor (one per CPU of the cluster) for one evaluation (blocks allowing): a second
+call per actor evens out calls that take unequal times."""
 
 RAY_MIN_PAIRS = 4_000_000
 """Objectives with fewer pairs per evaluation run in process even under Ray: their evaluation
-takes well under the ~ms a round of tasks costs (pairsum.PARALLEL_MIN_PAIRS is the same
-limit for numba's threads)."""
+takes less than the 20 ms a round of actor calls cost (measured at load 16;
+pairsum.PARALLEL_MIN_PAIRS is the same limit for numba's threads)."""
 
 IN_PROCESS = ""
 LOCAL = "local"
@@ -99,18 +102,18 @@ class ExecutionRecord:
     workers: int = 0
     nodes: int = 0
     on_ray: int = 0
-    """objectives whose evaluations ran as Ray tasks"""
+    """objectives whose evaluations ran on Ray"""
     in_process: int = 0
     """objectives run in process (below min_pairs, or no Ray)"""
-    tasks: int = 0
+    calls: int = 0
     evaluations: int = 0
 
     def describe(self) -> str:
         if not self.workers:
             return f"in process ({self.in_process} objectives)"
         return (f"on Ray at {self.where} ({self.workers} workers on {self.nodes} node(s)): "
-                f"{self.on_ray} objectives, {self.evaluations} evaluations as {self.tasks} "
-                f"tasks; {self.in_process} small objectives in process")
+                f"{self.on_ray} objectives, {self.evaluations} evaluations in {self.calls} "
+                f"calls; {self.in_process} small objectives in process")
 
 
 class InProcess:
@@ -128,14 +131,31 @@ class InProcess:
         return evaluate
 
 
-def _run_terms(work: RowWork, h: np.ndarray, start: int, stop: int,
-               with_grad: bool) -> np.ndarray:
-    return work.terms(h, start, stop, with_grad, True)
+class _BlockWorker:
+    """A Ray actor of one CPU that keeps the RowWorks of a fit (each sent to it once) and
+    computes ranges of their blocks on one thread."""
+
+    def __init__(self) -> None:
+        self._works: dict[int, RowWork] = {}
+
+    def hold(self, key: int, work: RowWork) -> None:
+        self._works[key] = work
+
+    def drop(self, key: int) -> None:
+        self._works.pop(key, None)
+
+    def terms(self, key: int, h: np.ndarray, start: int, stop: int,
+              with_grad: bool) -> np.ndarray:
+        return self._works[key].terms(h, start, stop, with_grad, True)
 
 
 @dataclass
 class RayBlocks:
-    """Evaluations as Ray tasks on the Ray this process is connected to (ray.init first).
+    """Evaluations on a pool of Ray actors, one per CPU of the Ray this process is connected
+    to (ray.init first), spread over its nodes.  Each objective's RowWork goes to the object
+    store once and every actor keeps it; an evaluation sends only the bandwidths.  (Measured
+    at N = 300: 20 ms per evaluation on actors against 95 ms as plain tasks, which fetch the
+    work each time; docs/benchmarks.md.)  The actors hold their CPUs until close().
 
     address: how it was reached (for the record); min_pairs: smaller objectives run in
     process (RAY_MIN_PAIRS; 0 sends every one to Ray)."""
@@ -149,11 +169,20 @@ class RayBlocks:
 
         if not ray.is_initialized():
             raise RuntimeError("RayBlocks: connect to Ray first (shards.campaign.ray_session)")
-        self._task = ray.remote(num_cpus=1)(_run_terms)
         workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
         nodes = sum(1 for node in ray.nodes() if node.get("Alive"))
         self.record = ExecutionRecord(where=self.address, workers=workers, nodes=nodes)
         self._in_process = InProcess()
+        self._actors: list = []
+        self._keys = itertools.count()
+
+    def _pool(self) -> list:
+        if not self._actors:
+            import ray
+
+            worker = ray.remote(num_cpus=1, scheduling_strategy="SPREAD")(_BlockWorker)
+            self._actors = [worker.remote() for _ in range(self.record.workers)]
+        return self._actors
 
     def bind(self, work: RowWork) -> Evaluate:
         if work.n_pairs < self.min_pairs:
@@ -161,20 +190,38 @@ class RayBlocks:
             return self._in_process.bind(work)
         import ray
 
+        actors, key = self._pool(), next(self._keys)
         ref = ray.put(work)
+        ray.get([actor.hold.remote(key, ref) for actor in actors])
         self.record.on_ray += 1
         n_blocks = -(-work.n_rows // work.block_rows)
-        tasks = min(n_blocks, self.record.workers * TASKS_PER_WORKER)
-        edges = [work.block_rows * (n_blocks * t // tasks) for t in range(tasks)]
+        calls = min(n_blocks, len(actors) * TASKS_PER_WORKER)
+        edges = [work.block_rows * (n_blocks * t // calls) for t in range(calls)]
         ranges = list(zip(edges, [*edges[1:], work.n_rows], strict=True))
 
         def evaluate(h: np.ndarray, with_grad: bool) -> np.ndarray:
-            pending = [self._task.remote(ref, h, a, b, with_grad) for a, b in ranges]
+            pending = [actors[t % len(actors)].terms.remote(key, h, a, b, with_grad)
+                       for t, (a, b) in enumerate(ranges)]
             self.record.evaluations += 1
-            self.record.tasks += len(pending)
+            self.record.calls += len(pending)
             return add_blocks(np.vstack(ray.get(pending)))
 
+        # the actors forget the work with the objective that uses it
+        weakref.finalize(evaluate, _drop, actors, key)
         return evaluate
+
+    def close(self) -> None:
+        """End the actors (their CPUs go back to the cluster)."""
+        import ray
+
+        for actor in self._actors:
+            ray.kill(actor)
+        self._actors = []
+
+
+def _drop(actors: list, key: int) -> None:
+    for actor in actors:
+        actor.drop.remote(key)
 
 
 Executor = InProcess | RayBlocks
@@ -219,5 +266,7 @@ def fit_on(address: str, *, min_pairs: int = RAY_MIN_PAIRS,
         except ConnectionError as error:
             raise ValueError(f"{field_name}: no Ray cluster answers at {address!r}: "
                              f"{error}") from None
-        with executing(RayBlocks(address, min_pairs=min_pairs)) as executor:
+        executor = RayBlocks(address, min_pairs=min_pairs)
+        stack.callback(executor.close)
+        with executing(executor):
             yield executor

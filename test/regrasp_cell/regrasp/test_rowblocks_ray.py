@@ -1,9 +1,9 @@
-"""The CV objectives' row-block sums as Ray tasks equal the in-process ones (issue 21).
+"""The CV objectives' row-block sums on Ray equal the in-process ones (issue 21).
 
 Each objective is evaluated in process and on Ray, a local Ray of two CPUs and a two-node
-cluster on this machine (ray.cluster_utils); small N, so every evaluation is a few tasks of a
-few blocks each.  Both add the same per-block partial sums in the same order, so the answers
-agree to far below the 1e-12 relative the issue allows (REL).
+cluster on this machine (ray.cluster_utils), on a pool of two actors; small N, so every
+evaluation is a few calls of a few blocks each.  Both add the same per-block partial sums in
+the same order, so the answers agree to far below the 1e-12 relative the issue allows (REL).
 """
 
 from __future__ import annotations
@@ -50,9 +50,11 @@ def ray_blocks(request: pytest.FixtureRequest) -> Iterator[RayBlocks]:
         cluster.wait_for_nodes()
         ray.init(address=cluster.address, log_to_driver=False)
         address = cluster.address
+    blocks = RayBlocks(address, min_pairs=0)
     try:
-        yield RayBlocks(address, min_pairs=0)
+        yield blocks
     finally:
+        blocks.close()
         ray.shutdown()
         if cluster is not None:
             cluster.shutdown()
@@ -65,14 +67,14 @@ def _data(n: int, seed: int = 3):
 
 def _same(make, u: np.ndarray, ray_blocks: RayBlocks) -> None:
     """make(executor) -> objective; in process and on Ray: value, gradient, value alone."""
-    tasks = ray_blocks.record.tasks
+    calls = ray_blocks.record.calls
     local, remote = make(InProcess()), make(ray_blocks)
     v0, g0 = local(u)
     v1, g1 = remote(u)
     assert v1 == pytest.approx(v0, rel=REL, abs=0.0)
     np.testing.assert_allclose(g1, g0, rtol=REL, atol=REL * np.max(np.abs(g0)))
     assert remote(u, False) == pytest.approx(local(u, False), rel=REL, abs=0.0)
-    assert ray_blocks.record.tasks - tasks >= 2 * 2  # two evaluations, each split in tasks
+    assert ray_blocks.record.calls - calls >= 2 * 2  # two evaluations, each split in calls
 
 
 def test_the_ray_record_says_where(ray_blocks: RayBlocks) -> None:
@@ -122,7 +124,7 @@ def test_conditional_lscv_on_ray_equals_in_process(ray_blocks) -> None:
 def test_a_seeded_fit_on_ray_gives_the_same_bandwidths(ray_blocks) -> None:
     """The classifier's posterior criterion on per-coordinate bandwidths, as the cell fits it;
     objectives built inside `executing` run on Ray."""
-    d = make_regrasp_data(240, seed=11)
+    d = make_regrasp_data(160, seed=11)
 
     def fit() -> KDEBayesClassifier:
         return KDEBayesClassifier(criterion="posterior", per_coordinate=True, seed=0).fit(
