@@ -20,6 +20,7 @@ import contextlib
 import contextvars
 import itertools
 import re
+import socket
 import weakref
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -43,7 +44,10 @@ pairsum.PARALLEL_MIN_PAIRS is the same limit for numba's threads)."""
 IN_PROCESS = ""
 LOCAL = "local"
 AUTO = "auto"
-_HOST_PORT = re.compile(r"^(ray://)?[A-Za-z0-9._-]+:(\d{1,5})$")
+_HOST_PORT = re.compile(r"^(ray://)?([A-Za-z0-9._-]+):(\d{1,5})$")
+PROBE_TIMEOUT_S = 5.0
+"""How long fit_on waits for a TCP answer at HOST:PORT before it gives up (ray.init itself
+retries an address where nothing listens for minutes)."""
 
 
 def check_ray_address(value: str, field_name: str = "ray_address") -> str:
@@ -53,7 +57,7 @@ def check_ray_address(value: str, field_name: str = "ray_address") -> str:
     if not isinstance(value, str):
         raise ValueError(f"{field_name}: expected a string, got {value!r}")
     match = _HOST_PORT.match(value)
-    if value in (IN_PROCESS, LOCAL, AUTO) or (match and 0 < int(match.group(2)) < 65536):
+    if value in (IN_PROCESS, LOCAL, AUTO) or (match and 0 < int(match.group(3)) < 65536):
         return value
     raise ValueError(f"{field_name}: expected '' (in process), '{LOCAL}', '{AUTO}', HOST:PORT "
                      f"or ray://HOST:PORT, got {value!r}")
@@ -246,17 +250,26 @@ def executing(executor: Executor) -> Iterator[Executor]:
 
 
 @contextlib.contextmanager
-def fit_on(address: str, *, min_pairs: int = RAY_MIN_PAIRS,
+def fit_on(address: str, *, min_pairs: int | None = None,
            field_name: str = "ray_address") -> Iterator[Executor]:
     """Objectives built inside the with block run their sums where address says
     (check_ray_address: "" in process; otherwise Ray, joined or started with the sharded
-    campaigns' start-up and shut down at the end).  ValueError naming ray_address when the
+    campaigns' start-up and shut down at the end; min_pairs: RayBlocks', RAY_MIN_PAIRS by
+    default).  ValueError naming ray_address when the
     address is malformed or no Ray answers there (field_name: what the caller calls it)."""
     check_ray_address(address, field_name)
     if address == IN_PROCESS:
         with executing(InProcess()) as executor:
             yield executor
         return
+    match = _HOST_PORT.match(address)
+    if match:
+        try:
+            socket.create_connection((match.group(2), int(match.group(3))),
+                                     timeout=PROBE_TIMEOUT_S).close()
+        except OSError as error:
+            raise ValueError(f"{field_name}: no Ray cluster answers at {address!r}: "
+                             f"{error}") from None
     # the campaigns' Ray start-up, imported only here: its module brings in the cell tools
     from regrasp_cell.shards.campaign import ray_session
 
@@ -266,7 +279,7 @@ def fit_on(address: str, *, min_pairs: int = RAY_MIN_PAIRS,
         except ConnectionError as error:
             raise ValueError(f"{field_name}: no Ray cluster answers at {address!r}: "
                              f"{error}") from None
-        executor = RayBlocks(address, min_pairs=min_pairs)
+        executor = RayBlocks(address, RAY_MIN_PAIRS if min_pairs is None else min_pairs)
         stack.callback(executor.close)
         with executing(executor):
             yield executor

@@ -3,11 +3,15 @@ checks of a Ray address (issue 21; test_rowblocks_ray runs them on Ray)."""
 
 from __future__ import annotations
 
+import socket
+
 import numpy as np
 import pytest
 
+from regrasp_cell.regrasp import rowblocks
 from regrasp_cell.regrasp.bandwidth import LooLikelihood, _LooRows
 from regrasp_cell.regrasp.kernels import action_group, state_group
+from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.pairsum import PairSums
 from regrasp_cell.regrasp.report_cli import main as report_main
 from regrasp_cell.regrasp.rowblocks import (
@@ -20,6 +24,8 @@ from regrasp_cell.regrasp.rowblocks import (
     fit_on,
 )
 from regrasp_cell.regrasp.synthetic import make_regrasp_data
+
+from .regrasp_bags import write_regrasp_campaign
 
 PAPER = (state_group(), action_group())
 
@@ -37,6 +43,15 @@ def test_malformed_ray_addresses_are_refused_by_name(address: str) -> None:
         check_ray_address(address)
     with pytest.raises(ValueError, match=r"^--ray-address: "), fit_on(
             address, field_name="--ray-address"):
+        pass
+
+
+def test_an_address_where_nothing_listens_is_refused_by_name() -> None:
+    with socket.socket() as sock:  # a port of this machine that was free a moment ago
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    with pytest.raises(ValueError, match=rf"^ray_address: no Ray cluster answers at "
+                                         rf"'127.0.0.1:{port}'"), fit_on(f"127.0.0.1:{port}"):
         pass
 
 
@@ -93,3 +108,22 @@ def test_the_model_server_refuses_a_malformed_ray_address() -> None:
     assert ModelServerConfig().ray_address == ""
     with pytest.raises(ValueError, match=r"^ray_address: expected"):
         ModelServerConfig(ray_address="head")
+
+
+def test_regrasp_report_on_a_local_ray_saves_the_models_of_the_in_process_fit(
+        tmp_path, capsys, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The command's whole path: a Ray started for the report, every streamed objective on it
+    (RAY_MIN_PAIRS 0), the same bundle as without --ray-address, and it says where."""
+    write_regrasp_campaign(tmp_path, "r", 160, seed=3, n_platform=40)
+    assert report_main(["r", "--bag-root", str(tmp_path), "--save-model",
+                        str(tmp_path / "local")]) == 0
+    assert "fits ran in process" in capsys.readouterr().out
+    monkeypatch.setattr(rowblocks, "RAY_MIN_PAIRS", 0)
+    assert report_main(["r", "--bag-root", str(tmp_path), "--save-model", str(tmp_path / "ray"),
+                        "--ray-address", "local"]) == 0
+    printed = capsys.readouterr().out
+    assert "fits ran on Ray at local (" in printed and " 0 objectives" not in printed
+    local, ray = (RegraspModels.load(tmp_path / k).summary for k in ("local", "ray"))
+    assert ray.classifier_bandwidths_mm == local.classifier_bandwidths_mm
+    assert ray.conditional_bandwidths_mm == local.conditional_bandwidths_mm
+    assert ray.cv_scores == local.cv_scores
