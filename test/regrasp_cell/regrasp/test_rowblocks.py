@@ -12,7 +12,7 @@ from regrasp_cell.regrasp import rowblocks
 from regrasp_cell.regrasp.bandwidth import LooLikelihood, _LooRows
 from regrasp_cell.regrasp.kernels import action_group, state_group
 from regrasp_cell.regrasp.models import RegraspModels
-from regrasp_cell.regrasp.pairsum import PairSums
+from regrasp_cell.regrasp.pairsum import PARALLEL_MIN_PAIRS, PairSums
 from regrasp_cell.regrasp.report_cli import main as report_main
 from regrasp_cell.regrasp.rowblocks import (
     InProcess,
@@ -80,6 +80,18 @@ def test_in_process_evaluation_does_not_depend_on_how_rows_are_split() -> None:
     whole = rows.terms(h, 0, 300, True, False)
     split = np.vstack([rows.terms(h, 0, 128, True, True), rows.terms(h, 128, 300, True, True)])
     np.testing.assert_array_equal(split, whole)
+
+
+def test_one_thread_and_numba_threads_give_the_same_rows() -> None:
+    """A Ray call sums on one thread, a large in-process sum on numba's threads (above
+    PARALLEL_MIN_PAIRS): every row is the same number either way."""
+    d = make_regrasp_data(2100, seed=4)
+    X = np.hstack([d.s, d.a])
+    pairs = PairSums(PAPER, X, X, exclude=np.arange(2100))
+    assert pairs.n_pairs >= PARALLEL_MIN_PAIRS
+    h = np.array([2.5, 6.0])
+    for a, b in zip(pairs.log_sums(h), pairs.log_sums(h, serial=True), strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_objectives_take_the_executor_of_their_context() -> None:
