@@ -12,8 +12,15 @@ same seed, same run. Ray itself is started (or joined) once for the run; its sta
 own figure, not in the fits. Wall seconds; the 1-minute load average before and after each fit
 is printed beside it (the machine is shared), and whether both fits gave identical bandwidths.
 
+Before the fits, one evaluation (value and gradient) of the classifier's posterior criterion
+over all N trials (per-coordinate bandwidths, the objective a large fit spends its time in),
+best of EVAL_REPEATS: on the actor pool, as plain Ray tasks that fetch the objective's data
+from the object store at each call (the design rowblocks did not choose), and in process.
+
 Figures (one JSON line each, last): fit_time_s_ray_<N> (ours: the fit on Ray; anchor: the fit
-in process; ratio ours / anchor), ray_start_s (anchor: none).
+in process; ratio ours / anchor), eval_ms_ray_<N> (ours: one evaluation on the actors;
+anchor: in process), eval_ms_actors_vs_tasks_<N> (ours: actors; anchor: plain tasks),
+ray_start_s (anchor: none).
 """
 
 from __future__ import annotations
@@ -29,11 +36,16 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from regrasp_cell.regrasp.bandwidth import LooPosteriorLogLoss
 from regrasp_cell.regrasp.dataset import RegraspDataset
+from regrasp_cell.regrasp.kernels import action_group, per_coordinate, state_group
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.rowblocks import (
     LOCAL,
+    TASKS_PER_WORKER,
+    InProcess,
     RayBlocks,
+    add_blocks,
     check_ray_address,
     executing,
 )
@@ -42,6 +54,9 @@ from regrasp_cell.regrasp.synthetic import make_regrasp_data
 SIZES = {True: (2000,), False: (2000, 4000, 16_000)}
 WARM_UP_TRIALS = 300
 """A first small fit in process compiles numba's kernels, so that neither timed fit pays it."""
+EVAL_REPEATS = 5
+H_EVAL = np.tile([1487.0, 1.9, 2.1, 2.6, 16.0, 737.0], 2)
+"""Per-coordinate bandwidths of an in-hand fit, both classes (test_pairsum's)."""
 
 
 def dataset(n: int, seed: int) -> RegraspDataset:
@@ -63,6 +78,47 @@ def timed_fit(data: RegraspDataset, seed: int) -> tuple[float, np.ndarray, float
     bandwidths = np.concatenate([np.ravel(models.in_hand.bandwidth_),
                                  np.ravel(models.conditional.bandwidth_)])
     return wall, bandwidths, load_before, os.getloadavg()[0]
+
+
+def best_ms(evaluate) -> float:
+    evaluate()  # the first call starts the actors or workers
+    times = []
+    for _ in range(EVAL_REPEATS):
+        started = time.perf_counter()
+        evaluate()
+        times.append(time.perf_counter() - started)
+    return 1000.0 * min(times)
+
+
+def _task_terms(work, h: np.ndarray, start: int, stop: int) -> np.ndarray:
+    return work.terms(h, start, stop, True, True)
+
+
+def evaluation_ms(data: RegraspDataset, executor: RayBlocks) -> dict[str, float]:
+    """One evaluation of the posterior criterion: on the actors, as plain tasks, in process."""
+    import ray
+
+    groups = per_coordinate((state_group(), action_group()))
+    X = np.hstack([data.s, data.a])
+    u = np.log(H_EVAL)
+    on_actors = LooPosteriorLogLoss(groups, X, data.grasped, executor=executor)
+    in_process = LooPosteriorLogLoss(groups, X, data.grasped, executor=InProcess())
+    work = in_process.work
+    ref = ray.put(work)
+    task = ray.remote(num_cpus=1)(_task_terms)
+    n_blocks = -(-work.n_rows // work.block_rows)
+    calls = min(n_blocks, executor.record.workers * TASKS_PER_WORKER)
+    edges = [work.block_rows * (n_blocks * t // calls) for t in range(calls)]
+    ranges = list(zip(edges, [*edges[1:], work.n_rows], strict=True))
+
+    def as_tasks() -> np.ndarray:
+        return add_blocks(np.vstack(ray.get([task.remote(ref, np.exp(u), a, b)
+                                             for a, b in ranges])))
+
+    actors_ms = best_ms(lambda: on_actors(u))
+    executor.close()  # the actors' CPUs, for the tasks
+    return {"actors": actors_ms, "tasks": best_ms(as_tasks),
+            "in_process": best_ms(lambda: in_process(u))}
 
 
 def line(figure: str, ours: float, anchor: float | None, unit: str, **extra: object) -> None:
@@ -93,6 +149,14 @@ def main() -> None:
     try:
         for n in sizes:
             data = dataset(n, args.seed)
+            evals = evaluation_ms(data, RayBlocks(address, min_pairs=0))
+            print(f"N = {n}: one evaluation {evals['actors']:.0f} ms on the actors, "
+                  f"{evals['tasks']:.0f} ms as tasks, {evals['in_process']:.0f} ms in process "
+                  f"(load {os.getloadavg()[0]:.1f})", flush=True)
+            figures.append((f"eval_ms_ray_{n}", evals["actors"], evals["in_process"],
+                            {"n": n}))
+            figures.append((f"eval_ms_actors_vs_tasks_{n}", evals["actors"], evals["tasks"],
+                            {"n": n}))
             local_s, local_bw, load0, load1 = timed_fit(data, args.seed)
             executor = RayBlocks(address)
             try:
@@ -113,7 +177,7 @@ def main() -> None:
     finally:
         ray.shutdown()
     for figure, ours, anchor, extra in figures:
-        line(figure, ours, anchor, "s", **extra)
+        line(figure, ours, anchor, "ms" if figure.startswith("eval_ms") else "s", **extra)
     line("ray_start_s", ray_start_s, None, "s", address=address)
 
 

@@ -99,7 +99,7 @@ class LooLikelihood:
     engine: DENSE or PAIRS (ENGINES).  query_rows (PAIRS only): above this many samples the
     mean runs over a seeded subset of that many rows j, every sample staying a kernel centre
     (exact at or below it).  executor (PAIRS only): where the row sums run (rowblocks; by
-    default rowblocks.current_executor()).
+    default rowblocks.current_executor()); `work` is the data it was given (a RowWork).
     """
 
     def __init__(self, groups: Sequence[KernelGroup], X: np.ndarray, *, block_rows: int = 512,
@@ -115,7 +115,8 @@ class LooLikelihood:
         self.rows = query_subset(self.n, check_query_rows(query_rows), seed)
         if self.engine == PAIRS:
             self.pairs = PairSums(self.groups, X[self.rows], X, exclude=self.rows)
-            self._sums = (executor or current_executor()).bind(_LooRows(self.pairs))
+            self.work = _LooRows(self.pairs)
+            self._sums = (executor or current_executor()).bind(self.work)
         else:
             _dense_scores_all(self.rows, self.n)
             self.D = _pair_matrices(self.groups, X)
@@ -211,10 +212,11 @@ class ConditionalLooLikelihood:
         self.n_rows = rows.size
         if self.engine == PAIRS:
             YX = np.hstack([Y, X])
-            self._sums = (executor or current_executor()).bind(_ConditionalLooRows(
+            self.work = _ConditionalLooRows(
                 PairSums(self.x_groups, X[rows], X, exclude=rows),
                 PairSums(self.y_groups + self.x_groups, YX[rows], YX, exclude=rows),
-                len(self.y_groups)))
+                len(self.y_groups))
+            self._sums = (executor or current_executor()).bind(self.work)
         else:
             _dense_scores_all(rows, self.n)
             self.Dy = _pair_matrices(self.y_groups, Y)
@@ -396,9 +398,9 @@ class ConditionalLSCV:
         self.block_rows = int(block_rows)
         self.nfev = 0
         if self.engine == PAIRS:
-            self._sums = (executor or current_executor()).bind(_LSCVRows(
-                self.y_groups, self.x_groups, np.asarray(Y, dtype=np.float64),
-                np.asarray(X, dtype=np.float64), self.block_rows))
+            self.work = _LSCVRows(self.y_groups, self.x_groups, np.asarray(Y, dtype=np.float64),
+                                  np.asarray(X, dtype=np.float64), self.block_rows)
+            self._sums = (executor or current_executor()).bind(self.work)
             return
         self.Dy = _pair_matrices(self.y_groups, Y)
         self.Dx = _pair_matrices(self.x_groups, X)
@@ -635,9 +637,9 @@ class LooPosteriorLogLoss:
                 exclude = np.full(self.rows.size, -1)
                 exclude[own] = np.searchsorted(cols, self.rows[own])
                 pairs.append(PairSums(self.groups, X[self.rows], X[cols], exclude))
-            self._sums = (executor or current_executor()).bind(_PosteriorRows(
-                self.groups, (pairs[0], pairs[1]), self.y[self.rows], self.counts,
-                self.shared))
+            self.work = _PosteriorRows(self.groups, (pairs[0], pairs[1]), self.y[self.rows],
+                                       self.counts, self.shared)
+            self._sums = (executor or current_executor()).bind(self.work)
             return
         _dense_scores_all(self.rows, self.n)
         # per class: its columns of every group's pair matrix, (G, N, N_k) contiguous, so an

@@ -3,16 +3,18 @@ checks of a Ray address (issue 21; test_rowblocks_ray runs them on Ray)."""
 
 from __future__ import annotations
 
+import re
 import socket
 
 import numpy as np
 import pytest
 
-from regrasp_cell.regrasp import rowblocks
 from regrasp_cell.regrasp.bandwidth import LooLikelihood, _LooRows
+from regrasp_cell.regrasp.dataset import read_campaigns
 from regrasp_cell.regrasp.kernels import action_group, state_group
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.pairsum import PARALLEL_MIN_PAIRS, PairSums
+from regrasp_cell.regrasp.report_cli import load_config
 from regrasp_cell.regrasp.report_cli import main as report_main
 from regrasp_cell.regrasp.rowblocks import (
     InProcess,
@@ -123,19 +125,22 @@ def test_the_model_server_refuses_a_malformed_ray_address() -> None:
 
 
 def test_regrasp_report_on_a_local_ray_saves_the_models_of_the_in_process_fit(
-        tmp_path, capsys, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The command's whole path: a Ray started for the report, every streamed objective on it
-    (RAY_MIN_PAIRS 0), the same bundle as without --ray-address, and it says where."""
-    write_regrasp_campaign(tmp_path, "r", 160, seed=3, n_platform=40)
-    assert report_main(["r", "--bag-root", str(tmp_path), "--save-model",
-                        str(tmp_path / "local")]) == 0
-    assert "fits ran in process" in capsys.readouterr().out
-    monkeypatch.setattr(rowblocks, "RAY_MIN_PAIRS", 0)
-    assert report_main(["r", "--bag-root", str(tmp_path), "--save-model", str(tmp_path / "ray"),
+        tmp_path, capsys) -> None:
+    """The command's whole path: a Ray started for the report and stopped after it, the
+    bundle of the same fit in process, and the report says where the fits ran.  (At this
+    size every objective is below RAY_MIN_PAIRS and stays in process; test_rowblocks_ray
+    sends objectives and a seeded fit to Ray.)"""
+    import ray
+
+    write_regrasp_campaign(tmp_path, "r", 120, seed=3, n_platform=30)
+    assert report_main(["r", "--bag-root", str(tmp_path), "--save-model", str(tmp_path / "m"),
                         "--ray-address", "local"]) == 0
-    printed = capsys.readouterr().out
-    assert "fits ran on Ray at local (" in printed and " 0 objectives" not in printed
-    local, ray = (RegraspModels.load(tmp_path / k).summary for k in ("local", "ray"))
-    assert ray.classifier_bandwidths_mm == local.classifier_bandwidths_mm
-    assert ray.conditional_bandwidths_mm == local.conditional_bandwidths_mm
-    assert ray.cv_scores == local.cv_scores
+    assert re.search(r"fits ran on Ray at local \(\d+ workers on 1 node\(s\)\)",
+                     capsys.readouterr().out)
+    assert not ray.is_initialized()
+    data, _ = read_campaigns([tmp_path / "r"])
+    local = RegraspModels(**load_config(None).model_options()).fit(data).summary
+    on_ray = RegraspModels.load(tmp_path / "m").summary
+    assert on_ray.classifier_bandwidths_mm == local.classifier_bandwidths_mm
+    assert on_ray.conditional_bandwidths_mm == local.conditional_bandwidths_mm
+    assert on_ray.cv_scores == local.cv_scores
