@@ -37,9 +37,10 @@ TASKS_PER_WORKER = 2
 call per actor evens out calls that take unequal times."""
 
 RAY_MIN_PAIRS = 4_000_000
-"""Objectives with fewer pairs per evaluation run in process even under Ray: their evaluation
-takes less than the 20 ms a round of actor calls cost (measured at load 16;
-pairsum.PARALLEL_MIN_PAIRS is the same limit for numba's threads)."""
+"""Objectives with fewer pairs per evaluation run in process even under Ray: a round of actor
+calls costs more than their evaluation (at 600 trials, 360 000 pairs: 85 ms on the actors
+against 47 ms in process, eval_ms_ray_600 in docs/benchmarks.md; pairsum.PARALLEL_MIN_PAIRS
+is the same limit for numba's threads)."""
 
 IN_PROCESS = ""
 LOCAL = "local"
@@ -157,9 +158,9 @@ class _BlockWorker:
 class RayBlocks:
     """Evaluations on a pool of Ray actors, one per CPU of the Ray this process is connected
     to (ray.init first), spread over its nodes.  Each objective's RowWork goes to the object
-    store once and every actor keeps it; an evaluation sends only the bandwidths.  (Measured
-    at N = 300: 20 ms per evaluation on actors against 95 ms as plain tasks, which fetch the
-    work each time; docs/benchmarks.md.)  The actors hold their CPUs until close().
+    store once and every actor keeps it; an evaluation sends only the bandwidths.  (Plain
+    tasks, which fetch the data at every call, took three times as long per evaluation:
+    eval_ms_actors_vs_tasks in docs/benchmarks.md.)  The actors hold their CPUs until close().
 
     address: how it was reached (for the record); min_pairs: smaller objectives run in
     process (RAY_MIN_PAIRS; 0 sends every one to Ray)."""
