@@ -7,7 +7,7 @@ bandwidths, CV scores, counts, the hold-out log-loss, what was saved where; eval
 without saving or serving) and `~/status` (std_srvs/srv/Trigger: the serving model's summary as
 JSON). A fit runs in a worker thread: queries keep being answered by the previous model, and a
 failed fit keeps it. The fit service reads only campaign folders directly under `bag_root`.
-With `ray_address` set the fit's CV sums run as Ray tasks there (regrasp.rowblocks; same
+With `ray_address` set the fit's CV sums run on Ray there (regrasp.rowblocks; same
 answers), and the fit's answer says where it ran.
 A predict's cost is bounded before it is computed (rows, and rows jointly with grid cells and
 samples); any but a small one is computed in a worker thread too, while further predicts are
