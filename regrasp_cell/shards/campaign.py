@@ -47,7 +47,10 @@ def start_ray(address: str | None) -> None:
     it is None or "local" (the sharded campaigns' and the fits' one start-up)."""
     import ray
 
-    local = {} if address not in (None, "local") else {"_system_config": LOCAL_RAY_SYSTEM_CONFIG}
+    # a copy: ray.init adds this session's spilling settings to the dict it is given, and a
+    # second local Ray of the process (the model server's next fit) must not inherit them
+    local = ({} if address not in (None, "local")
+             else {"_system_config": dict(LOCAL_RAY_SYSTEM_CONFIG)})
     ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING, **local)
 
 

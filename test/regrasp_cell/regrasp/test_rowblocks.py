@@ -26,6 +26,7 @@ from regrasp_cell.regrasp.rowblocks import (
     fit_on,
 )
 from regrasp_cell.regrasp.synthetic import make_regrasp_data
+from regrasp_cell.shards.campaign import LOCAL_RAY_SYSTEM_CONFIG
 
 from .regrasp_bags import write_regrasp_campaign
 
@@ -138,6 +139,9 @@ def test_regrasp_report_on_a_local_ray_saves_the_models_of_the_in_process_fit(
     assert re.search(r"fits ran on Ray at local \(\d+ workers on 1 node\(s\)\)",
                      capsys.readouterr().out)
     assert not ray.is_initialized()
+    # ray.init adds its session's settings to the _system_config it is given: the campaigns'
+    # constant must come out as it went in, for the process's next local Ray
+    assert LOCAL_RAY_SYSTEM_CONFIG == {"worker_niceness": 0}
     data, _ = read_campaigns([tmp_path / "r"])
     local = RegraspModels(**load_config(None).model_options()).fit(data).summary
     on_ray = RegraspModels.load(tmp_path / "m").summary
