@@ -42,7 +42,7 @@ from regrasp_cell.regrasp.kernels import action_group, per_coordinate, state_gro
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.rowblocks import (
     LOCAL,
-    TASKS_PER_WORKER,
+    CALLS_PER_ACTOR,
     InProcess,
     RayBlocks,
     add_blocks,
@@ -107,7 +107,7 @@ def evaluation_ms(data: RegraspDataset, executor: RayBlocks) -> dict[str, float]
     ref = ray.put(work)
     task = ray.remote(num_cpus=1)(_task_terms)
     n_blocks = -(-work.n_rows // work.block_rows)
-    calls = min(n_blocks, executor.record.workers * TASKS_PER_WORKER)
+    calls = min(n_blocks, executor.record.workers * CALLS_PER_ACTOR)
     edges = [work.block_rows * (n_blocks * t // calls) for t in range(calls)]
     ranges = list(zip(edges, [*edges[1:], work.n_rows], strict=True))
 

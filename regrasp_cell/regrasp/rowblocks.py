@@ -30,9 +30,9 @@ import numpy as np
 
 SUM_BLOCK_ROWS = 64
 """Query rows whose terms are summed together before the blocks are added in order: the unit of
-the fixed order of addition (a task computes whole blocks)."""
+the fixed order of addition (a Ray call computes whole blocks)."""
 
-TASKS_PER_WORKER = 2
+CALLS_PER_ACTOR = 2
 """Calls per actor (one per CPU of the cluster) for one evaluation (blocks allowing): a second
 call per actor evens out calls that take unequal times."""
 
@@ -200,7 +200,7 @@ class RayBlocks:
         ray.get([actor.hold.remote(key, ref) for actor in actors])
         self.record.on_ray += 1
         n_blocks = -(-work.n_rows // work.block_rows)
-        calls = min(n_blocks, len(actors) * TASKS_PER_WORKER)
+        calls = min(n_blocks, len(actors) * CALLS_PER_ACTOR)
         edges = [work.block_rows * (n_blocks * t // calls) for t in range(calls)]
         ranges = list(zip(edges, [*edges[1:], work.n_rows], strict=True))
 
