@@ -41,8 +41,8 @@ from regrasp_cell.regrasp.dataset import RegraspDataset
 from regrasp_cell.regrasp.kernels import action_group, per_coordinate, state_group
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.rowblocks import (
-    LOCAL,
     CALLS_PER_ACTOR,
+    LOCAL,
     InProcess,
     RayBlocks,
     add_blocks,
