@@ -40,7 +40,8 @@ def ray_blocks(request: pytest.FixtureRequest) -> Iterator[RayBlocks]:
 
     cluster = None
     if request.param == "local":
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        # address "local": a new Ray, never one another test left running on this machine
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
         address = "local"
     else:
         from ray.cluster_utils import Cluster
