@@ -27,7 +27,7 @@ from scipy.stats import qmc
 from regrasp_cell.perception.state import fold_theta
 
 from .errors import as_matrix
-from .task import ActionSpace
+from .task import ActionSpace, PlatformEdge, rotation_edge_hand
 from .transition import ACTION_DIM, STATE_DIM, THETA, TransitionModel, fold_states
 
 THETA_PERIOD_RAD = math.pi / 2
@@ -78,6 +78,160 @@ class GoalRegion:
         """Whether each state row lies in the region."""
         return np.all(np.abs(self.offsets(s)) <= self.tolerance, axis=1)
 
+    def scaled_distance_sq(self, s: np.ndarray) -> np.ndarray:
+        """Squared distance to the centre in tolerances (sum over x, y, theta), per row."""
+        return np.sum((self.offsets(s) / self.tolerance) ** 2, axis=1)
+
+
+@dataclass(frozen=True)
+class CostGoal:
+    """The goal as a cost over s: cost(s) = sum_i weights_i (s_i - centre_i)^2 (theta's
+    offset folded by the cube's quarter turn), success when cost(s) <= threshold.  Units:
+    weights per mm^2 (x, y) and per rad^2 (theta); a zero weight ignores that coordinate."""
+
+    centre: np.ndarray
+    weights: np.ndarray
+    threshold: float
+
+    def __post_init__(self) -> None:
+        for name in ("centre", "weights"):
+            value = np.asarray(getattr(self, name), dtype=np.float64)
+            if value.shape != (STATE_DIM,) or not np.all(np.isfinite(value)):
+                raise ValueError(f"goal.{name}: expected 3 finite numbers (x, y, theta), got "
+                                 f"{getattr(self, name)!r}")
+            object.__setattr__(self, name, value)
+        if np.any(self.weights < 0.0) or not np.any(self.weights > 0.0):
+            raise ValueError(f"goal.weights: expected values >= 0, one of them > 0, got "
+                             f"{self.weights.tolist()}")
+        if not _finite("goal.threshold", self.threshold) > 0.0:
+            raise ValueError(f"goal.threshold: expected > 0, got {self.threshold!r}")
+
+    def offsets(self, s: np.ndarray) -> np.ndarray:
+        """s - centre per row, theta's offset folded into [-pi/4, pi/4)."""
+        out = np.asarray(s, dtype=np.float64) - self.centre
+        out[:, THETA] = fold_theta(out[:, THETA])
+        return out
+
+    def cost(self, s: np.ndarray) -> np.ndarray:
+        """The cost of each state row."""
+        return self.offsets(s) ** 2 @ self.weights
+
+    def contains(self, s: np.ndarray) -> np.ndarray:
+        """Whether each state row meets the threshold."""
+        return self.cost(s) <= self.threshold
+
+    def scaled_distance_sq(self, s: np.ndarray) -> np.ndarray:
+        """The cost in thresholds (1 on the goal's boundary, as a box's tolerances)."""
+        return self.cost(s) / self.threshold
+
+
+Goal = GoalRegion | CostGoal
+"""What the planner plans into: a box region or a cost with a success threshold."""
+
+
+def _span(name: str, value: tuple[float, float]) -> tuple[float, float]:
+    lo, hi = (_finite(name, v) for v in value)
+    if not lo < hi:
+        raise ValueError(f"{name}: expected (low, high) with low < high, got {value!r}")
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class HandOutline:
+    """The hand's cross-section in the plane the action moves it in (hand x, hand z; mm, the
+    TCP at the origin, hand z towards the fingertips): a finger box and a palm box.  Their
+    extents along hand y (the closing axis, along the edge) do not matter: the platform's top
+    edge is straight along E y."""
+
+    finger_half_width_mm: float
+    finger_z_mm: tuple[float, float]
+    palm_half_width_mm: float
+    palm_z_mm: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        for name in ("finger_half_width_mm", "palm_half_width_mm"):
+            if not _finite(name, getattr(self, name)) > 0.0:
+                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)!r}")
+        for name in ("finger_z_mm", "palm_z_mm"):
+            object.__setattr__(self, name, _span(name, getattr(self, name)))
+
+    def boxes(self) -> list[np.ndarray]:
+        """The corners (4, 2) of each box as (hand x, hand z) rows."""
+        out = []
+        for half, (lo, hi) in ((self.finger_half_width_mm, self.finger_z_mm),
+                               (self.palm_half_width_mm, self.palm_z_mm)):
+            out.append(np.array([[-half, lo], [half, lo], [half, hi], [-half, hi]]))
+        return out
+
+
+@dataclass(frozen=True)
+class FeasibilityGuard:
+    """Refuses regrasp actions whose hand would touch the platform on the regrasp's motion:
+    the approach (approach_mm along hand z onto the grasp pose), the grasp pose and the
+    vertical lift (lift_mm).  The platform is the strip 0 <= E x <= its depth below the top
+    (E z = 0, regrasp/task.py's edge frame); a box of the hand that comes lower than
+    clearance_mm above the top while over that strip refuses the action.
+
+    The hand is placed relative to the edge, not to the cube, and its fingers straddle the cube
+    along the edge, so the test does not depend on the cube's (predicted) pose: it is a
+    region of the action space, the same for every model and every state."""
+
+    hand: HandOutline
+    platform_depth_mm: float
+    clearance_mm: float
+    approach_mm: float
+    lift_mm: float
+
+    def __post_init__(self) -> None:
+        for name in ("platform_depth_mm", "approach_mm", "lift_mm"):
+            if not _finite(name, getattr(self, name)) > 0.0:
+                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)!r}")
+        _finite("clearance_mm", self.clearance_mm)
+
+    @classmethod
+    def for_edge(cls, edge: PlatformEdge, hand: HandOutline, *, clearance_mm: float,
+                 approach_mm: float, lift_mm: float) -> FeasibilityGuard:
+        """The guard for a cell's platform (its depth from the edge frame's top size)."""
+        return cls(hand, edge.top_size_m[0] * 1e3, clearance_mm, approach_mm, lift_mm)
+
+    def lowest_over_platform(self, a: object) -> np.ndarray:
+        """Per action row (d_mm, z_mm, alpha_rad): the lowest E z (mm) any hand box reaches
+        over the platform strip on the motion (+inf when it never is over the strip)."""
+        A = as_matrix("a", a, ACTION_DIM)
+        R = np.array([rotation_edge_hand(float(alpha)) for alpha in A[:, 2]]).reshape(-1, 3, 3)
+        axes = R[:, [0, 2]][:, :, [0, 2]]  # (m, 2, 2): (E x, E z) of hand x and hand z
+        tcp = A[:, :2]
+        back = -self.approach_mm * axes[:, :, 1]
+        up = np.broadcast_to([0.0, self.lift_mm], tcp.shape)
+        sweeps = []
+        for box in self.hand.boxes():
+            at = tcp[:, None, :] + np.einsum("kj,mij->mki", box, axes)
+            sweeps.append(np.concatenate([at + back[:, None, :], at], axis=1))
+            sweeps.append(np.concatenate([at, at + up[:, None, :]], axis=1))
+        return np.min([self._lowest_in_strip(points) for points in sweeps], axis=0)
+
+    def _lowest_in_strip(self, points: np.ndarray) -> np.ndarray:
+        """Per set of points (m, n, 2), the lowest z of their convex hull (a box swept by a
+        straight move) within 0 <= x <= depth: at one of the points in the strip or where the
+        segment between two points crosses a side of the strip (a hull's lowest point on a
+        vertical line lies on such a segment).  No library clips a batch of hulls, so by
+        hand."""
+        x, z = points[..., 0], points[..., 1]
+        depth = self.platform_depth_mm
+        lows = [np.where((x >= 0.0) & (x <= depth), z, math.inf).min(axis=1)]
+        xi, xj = x[:, :, None], x[:, None, :]
+        zi, zj = z[:, :, None], z[:, None, :]
+        for side in (0.0, depth):
+            straddle = (xi < side) & (xj > side)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                at = zi + (side - xi) / (xj - xi) * (zj - zi)
+            lows.append(np.where(straddle, at, math.inf).min(axis=(1, 2)))
+        return np.min(lows, axis=0)
+
+    def feasible(self, a: object) -> np.ndarray:
+        """Whether each action row keeps the hand clearance_mm above the platform top."""
+        return self.lowest_over_platform(a) >= self.clearance_mm
+
 
 @dataclass(frozen=True)
 class PlannerConfig:
@@ -91,9 +245,11 @@ class PlannerConfig:
     lookahead_spread: float = 3.0
     min_step_gain: float = 0.01
     seed: int = 0
+    candidate_rounds: int = 8
 
     def __post_init__(self) -> None:
-        for name in ("n_actions", "beam_width", "n_particles", "n_eval_particles"):
+        for name in ("n_actions", "beam_width", "n_particles", "n_eval_particles",
+                     "candidate_rounds"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {v!r}")
@@ -174,7 +330,7 @@ class Plan:
 
 
 def initial_belief(s: object, n_particles: int, rng: np.random.Generator,
-                   goal: GoalRegion) -> Belief:
+                   goal: Goal) -> Belief:
     """n_particles particles from state samples s (one row: a point; more: resampled)."""
     S = fold_states(as_matrix("s", s, STATE_DIM))
     rows = (np.zeros(n_particles, dtype=np.int64) if S.shape[0] == 1
@@ -183,11 +339,35 @@ def initial_belief(s: object, n_particles: int, rng: np.random.Generator,
     return Belief(particles, np.ones(n_particles), goal.contains(particles))
 
 
-def candidate_actions(space: ActionSpace, n: int, seed: int) -> np.ndarray:
+def candidate_actions(space: ActionSpace, n: int, seed: int | np.random.Generator,
+                      guard: FeasibilityGuard | None = None, rounds: int = 1) -> np.ndarray:
     """n quasi-random actions spread over the action limits (scrambled Sobol, seeded); a
-    coordinate whose limits are equal is held there."""
-    unit = qmc.Sobol(d=ACTION_DIM, scramble=True, seed=seed).random(n)
-    return space.low + unit * (space.high - space.low)
+    coordinate whose limits are equal is held there.  With a guard, the first n feasible
+    points of the Sobol sequence, drawn n at a time for at most `rounds` draws (so fewer than
+    n, or none, when the feasible part of the limits is small)."""
+    sampler = qmc.Sobol(d=ACTION_DIM, scramble=True, seed=seed)
+    drawn, kept = [], 0
+    for _ in range(rounds if guard is not None else 1):
+        a = space.low + sampler.random(n) * (space.high - space.low)
+        if guard is not None:
+            a = a[guard.feasible(a)]
+        drawn.append(a)
+        kept += a.shape[0]
+        if kept >= n:
+            break
+    return np.vstack(drawn)[:n]
+
+
+def uniform_action(space: ActionSpace, rng: np.random.Generator,
+                   guard: FeasibilityGuard | None = None, tries: int = 1) -> np.ndarray | None:
+    """One action uniform over the limits (the data-collecting cell's draw); with a guard,
+    uniform over its feasible part (the first feasible of at most `tries` draws; None when
+    none is)."""
+    for _ in range(tries if guard is not None else 1):
+        a = space.sample(rng)
+        if guard is None or guard.feasible(a[None, :])[0]:
+            return a
+    return None
 
 
 def _live(belief: Belief) -> np.ndarray:
@@ -206,12 +386,12 @@ class _Children:
     def reached(self) -> np.ndarray:
         return np.mean(self.held * self.done, axis=1)
 
-    def lookahead(self, goal: GoalRegion, config: PlannerConfig) -> np.ndarray:
-        """Held mass of the particles not yet in the goal, weighted by their closeness to it:
-        ranks the intermediate steps of plans that need more than one regrasp."""
-        z = goal.offsets(self.s.reshape(-1, STATE_DIM)).reshape(self.s.shape) / (
-            goal.tolerance * config.lookahead_spread)
-        closeness = np.exp(-0.5 * np.sum(z * z, axis=2))
+    def lookahead(self, goal: Goal, config: PlannerConfig) -> np.ndarray:
+        """Held mass of the particles not yet in the goal, weighted by their closeness to it
+        (a Gaussian in the goal's scaled distance, lookahead_spread wide): ranks the
+        intermediate steps of plans that need more than one regrasp."""
+        d2 = goal.scaled_distance_sq(self.s.reshape(-1, STATE_DIM)).reshape(self.s.shape[:2])
+        closeness = np.exp(-0.5 * d2 / config.lookahead_spread**2)
         return np.mean(self.held * closeness * ~self.done, axis=1)
 
     def belief(self, j: int) -> Belief:
@@ -219,7 +399,7 @@ class _Children:
 
 
 def _propagate(model: TransitionModel, beliefs: list[Belief], actions: np.ndarray,
-               goal: GoalRegion, rng: np.random.Generator) -> list[_Children]:
+               goal: Goal, rng: np.random.Generator) -> list[_Children]:
     """Every belief after every action, in one model call."""
     lives = [_live(b) for b in beliefs]
     S = np.vstack([b.s[live] for b, live in zip(beliefs, lives, strict=True)])
@@ -264,7 +444,7 @@ def _evaluation(actions: list[np.ndarray], beliefs: list[Belief]) -> PlanEvaluat
         start_reached=beliefs[0].reached)
 
 
-def evaluate_plan(model: TransitionModel, s: object, goal: GoalRegion, actions: object, *,
+def evaluate_plan(model: TransitionModel, s: object, goal: Goal, actions: object, *,
                   n_particles: int, rng: np.random.Generator) -> PlanEvaluation:
     """The prediction of a given plan (actions (k, 3)) from states s with n_particles: the
     probability of reaching the goal held within its regrasps, and after each step."""
@@ -276,25 +456,50 @@ def evaluate_plan(model: TransitionModel, s: object, goal: GoalRegion, actions: 
     return _evaluation(list(A), beliefs)
 
 
-def plan_regrasps(model: TransitionModel, s: object, goal: GoalRegion, *, max_regrasps: int,
+def plan_regrasps(model: TransitionModel, s: object, goal: Goal, *, max_regrasps: int,
                   success_threshold: float, space: ActionSpace,
                   config: PlannerConfig = PlannerConfig(),
-                  rng: np.random.Generator | None = None) -> Plan:
+                  rng: np.random.Generator | None = None,
+                  guard: FeasibilityGuard | None = None,
+                  candidate_seed: int | None = None) -> Plan:
     """The action sequence of at most max_regrasps regrasps with the highest probability of
     ending in the goal with the cube held (the shortest one within min_step_gain of the best;
     when none reaches the goal, the one whose held mass ends nearest to it, so that a
     closed loop that replans after every regrasp can still move towards the goal).
 
     The search's own estimates favour plans whose few particles were lucky, so the chosen
-    plan is evaluated again with n_eval_particles fresh particles; that is its prediction."""
+    plan is evaluated again with n_eval_particles fresh particles; that is its prediction.
+
+    The candidate actions are the Sobol set of config.seed, or, with candidate_seed, a set
+    drawn from the stream (config.seed, candidate_seed), the particles too: a closed loop
+    passes a new seed per replan so that a replan after an unexpected s' does not search the
+    same candidates again.  With a guard only its feasible actions are candidates."""
     if isinstance(max_regrasps, bool) or not isinstance(max_regrasps, int | np.integer) \
             or max_regrasps < 0:
         raise ValueError(f"max_regrasps: expected an integer >= 0, got {max_regrasps!r}")
     if not 0.0 <= _finite("success_threshold", success_threshold) <= 1.0:
         raise ValueError(f"success_threshold: expected a number in [0, 1], got "
                          f"{success_threshold!r}")
-    rng = np.random.default_rng(config.seed) if rng is None else rng
-    candidates = candidate_actions(space, config.n_actions, config.seed)
+    if candidate_seed is None:
+        sobol_seed: int | np.random.Generator = config.seed
+        rng = np.random.default_rng(config.seed) if rng is None else rng
+    else:
+        if isinstance(candidate_seed, bool) or not isinstance(
+                candidate_seed, int | np.integer) or candidate_seed < 0:
+            raise ValueError(f"candidate_seed: expected an integer >= 0, got "
+                             f"{candidate_seed!r}")
+        streams = np.random.SeedSequence([config.seed, int(candidate_seed)]).spawn(2)
+        sobol_seed = np.random.default_rng(streams[0])
+        rng = np.random.default_rng(streams[1]) if rng is None else rng
+    candidates = candidate_actions(space, config.n_actions, sobol_seed, guard,
+                                   config.candidate_rounds)
+    if candidates.shape[0] == 0:
+        evaluation = evaluate_plan(model, s, goal, (), n_particles=config.n_eval_particles,
+                                   rng=rng)
+        meets = evaluation.success_probability >= success_threshold
+        return Plan(evaluation, meets, "" if meets else (
+            f"no candidate action is feasible: the guard refused all "
+            f"{config.candidate_rounds * config.n_actions} drawn within the limits"))
     root = _Node([], [initial_belief(s, config.n_particles, rng, goal)])
     visited, beam, evaluated = [root], [root], 0
     for _ in range(int(max_regrasps)):

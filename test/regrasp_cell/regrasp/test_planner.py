@@ -12,14 +12,19 @@ import pytest
 
 from regrasp_cell.regrasp import GeometricModel
 from regrasp_cell.regrasp.planner import (
+    CostGoal,
+    FeasibilityGuard,
     GoalRegion,
+    HandOutline,
     PlannerConfig,
     candidate_actions,
     evaluate_plan,
     plan_regrasps,
+    uniform_action,
 )
-from regrasp_cell.regrasp.task import ActionSpace
+from regrasp_cell.regrasp.task import ActionSpace, platform_edge
 from regrasp_cell.regrasp.transition import GeometricTransition
+from regrasp_cell.sim.scene import SceneConfig
 
 REPO = Path(__file__).resolve().parents[3]
 SPACE = ActionSpace(d_mm=(0.0, 100.0), z_mm=(15.0, 60.0), alpha_rad=(0.0, math.pi / 2))
@@ -232,3 +237,138 @@ def test_a_state_outside_the_goal_always_gets_a_regrasp():
     plan = plan_regrasps(Unlikely(), [0, 0, 0], GOAL, max_regrasps=2, success_threshold=0.5,
                          space=SPACE, config=PlannerConfig(min_step_gain=0.01))
     assert plan.actions.shape[0] >= 1 and 0.0 < plan.success_probability < 0.01
+
+
+PANDA = HandOutline(10.5, (-46.6, 7.2), 31.6, (-130.9, -39.0))
+"""config/regrasp_planner.yaml's hand (the panda's collision meshes)."""
+
+
+def _guard(hand=PANDA, *, approach_mm=60.0, lift_mm=80.0, clearance_mm=0.0):
+    return FeasibilityGuard.for_edge(platform_edge(SceneConfig()), hand,
+                                     clearance_mm=clearance_mm, approach_mm=approach_mm,
+                                     lift_mm=lift_mm)
+
+
+def test_the_guard_measures_the_hand_against_the_platform_top():
+    guard = _guard()
+    low = guard.lowest_over_platform([[30.0, 15.0, 0.0], [30.0, 15.0, math.pi / 2],
+                                      [30.0, 40.0, math.pi / 2]])
+    # top-down: the fingertips, 7.2 mm below the TCP; horizontal: the hand body's side,
+    # 31.6 mm below it (over the platform: the body lies towards +E x)
+    np.testing.assert_allclose(low, [15.0 - 7.2, 15.0 - 31.6, 40.0 - 31.6], atol=1e-9)
+    np.testing.assert_array_equal(guard.feasible([[30.0, 15.0, 0.0], [30.0, 15.0, math.pi / 2],
+                                                  [30.0, 40.0, math.pi / 2]]),
+                                  [True, False, True])
+    assert not _guard(clearance_mm=10.0).feasible([[30.0, 15.0, 0.0]])[0]
+
+
+def test_the_guard_refuses_an_approach_that_sweeps_over_the_platform():
+    # a small hand beyond the edge, below the top: clear where it grasps, but its horizontal
+    # approach (alpha = pi/2: hand z points out of the platform) comes from over the platform
+    hand = HandOutline(5.0, (-10.0, 5.0), 5.0, (-20.0, -11.0))
+    a = [[-30.0, -3.0, math.pi / 2]]
+    assert math.isinf(_guard(hand, approach_mm=1.0).lowest_over_platform(a)[0])
+    assert _guard(hand, approach_mm=5.0).feasible(a)[0]
+    assert _guard(hand, approach_mm=60.0).lowest_over_platform(a)[0] == pytest.approx(-8.0)
+
+
+def test_guarded_candidates_are_feasible_and_as_many_as_asked():
+    guard = _guard()
+    space = ActionSpace()
+    unguarded = candidate_actions(space, 32, 0)
+    assert not guard.feasible(unguarded).all()  # the default limits hold infeasible actions
+    a = candidate_actions(space, 32, 0, guard, rounds=8)
+    assert a.shape == (32, 3) and guard.feasible(a).all()
+    # only infeasible actions within the limits: no candidates, and the plan says why
+    low = ActionSpace(d_mm=(20.0, 40.0), z_mm=(15.0, 16.0), alpha_rad=(1.5, 1.57))
+    assert candidate_actions(low, 32, 0, guard, rounds=2).shape == (0, 3)
+    plan = plan_regrasps(ReachModel(15.0), [0, 0, 0], GOAL, max_regrasps=2,
+                         success_threshold=0.5, space=low, guard=guard,
+                         config=PlannerConfig(candidate_rounds=2))
+    assert plan.actions.shape == (0, 3) and "no candidate action is feasible" in plan.reason
+    rng = np.random.default_rng(0)
+    assert uniform_action(low, rng, guard, tries=50) is None
+    draws = np.array([uniform_action(space, rng, guard, tries=50) for _ in range(200)])
+    assert guard.feasible(draws).all()
+
+
+def test_the_guard_keeps_plans_feasible_on_every_model():
+    guard = _guard()
+    geo = GeometricTransition(GeometricModel(c_mm=30.0, g_mm=15.0))
+    goal = GoalRegion(-15.0, -20.0, -0.3, 8.0, 6.0, 0.2)
+    for s in ([0.0, 0.0, 0.0], [5.0, -3.0, 0.2], [-4.0, 6.0, -0.3]):
+        plan = plan_regrasps(geo, s, goal, max_regrasps=3, success_threshold=0.0,
+                             space=ActionSpace(), guard=guard)
+        assert plan.actions.shape[0] >= 1 and guard.feasible(plan.actions).all()
+
+
+@pytest.mark.parametrize(("call", "field"), [
+    (lambda: HandOutline(0.0, (-1.0, 1.0), 1.0, (-2.0, -1.0)), "finger_half_width_mm"),
+    (lambda: HandOutline(1.0, (1.0, -1.0), 1.0, (-2.0, -1.0)), "finger_z_mm"),
+    (lambda: HandOutline(1.0, (-1.0, 1.0), 1.0, (-2.0, math.nan)), "palm_z_mm"),
+    (lambda: _guard(approach_mm=0.0), "approach_mm"),
+    (lambda: _guard(clearance_mm=math.inf), "clearance_mm"),
+    (lambda: PlannerConfig(candidate_rounds=0), "candidate_rounds"),
+])
+def test_bad_guard_settings_name_the_field(call, field):
+    with pytest.raises(ValueError, match=f"^{field}:"):
+        call()
+
+
+def test_a_cost_goal_is_planned_into_like_a_box_of_its_threshold():
+    # weights 1 / tol^2 on y only, threshold 1: the states with |y - 40| <= 3 (any x, theta)
+    cost = CostGoal([0.0, 40.0, 0.0], [0.0, 1.0 / 9.0, 0.0], 1.0)
+    assert cost.contains(np.array([[50.0, 42.9, 0.7], [0.0, 37.1, 0.0]])).all()
+    assert not cost.contains(np.array([[0.0, 43.1, 0.0]]))[0]
+    np.testing.assert_allclose(cost.cost(np.array([[0.0, 46.0, 0.0]])), [4.0])
+    plan = plan_regrasps(ReachModel(15.0), [0, 0, 0], cost, max_regrasps=3,
+                         success_threshold=0.5, space=SPACE, config=PlannerConfig(n_actions=64))
+    assert plan.meets_threshold and plan.success_probability == 1.0
+    assert plan.actions.shape == (3, 3)
+    assert cost.contains(plan.evaluation.expected_states[-1:])[0]
+
+
+def test_a_cost_goal_folds_theta_by_the_quarter_turn():
+    cost = CostGoal([0.0, 0.0, math.pi / 4 - 0.01], [0.0, 0.0, 100.0], 0.25)
+    assert cost.contains(np.array([[0.0, 0.0, -math.pi / 4 + 0.02]]))[0]
+    assert not cost.contains(np.array([[0.0, 0.0, 0.0]]))[0]
+
+
+@pytest.mark.parametrize(("call", "field"), [
+    (lambda: CostGoal([0.0, 0.0], [1.0, 1.0, 1.0], 1.0), "goal.centre"),
+    (lambda: CostGoal([0.0, 0.0, 0.0], [1.0, -1.0, 1.0], 1.0), "goal.weights"),
+    (lambda: CostGoal([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], 1.0), "goal.weights"),
+    (lambda: CostGoal([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], 0.0), "goal.threshold"),
+    (lambda: CostGoal([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], math.nan), "goal.threshold"),
+])
+def test_bad_cost_goals_name_the_field(call, field):
+    with pytest.raises(ValueError, match=f"^{field}:"):
+        call()
+
+
+def test_a_replan_with_a_new_candidate_seed_searches_new_candidates():
+    class Recording(ReachModel):
+        def __init__(self):
+            super().__init__(15.0)
+            self.actions = []
+
+        def transition(self, s, a, rng):
+            self.actions.append(a.copy())
+            return super().transition(s, a, rng)
+
+    def searched(candidate_seed):
+        model = Recording()
+        plan_regrasps(model, [0, 0, 0], GOAL, max_regrasps=1, success_threshold=0.5,
+                      space=SPACE, candidate_seed=candidate_seed)
+        return model.actions[0]  # the first call expands the root by every candidate
+
+    fixed = searched(None)
+    np.testing.assert_array_equal(fixed, candidate_actions(SPACE, 32, PlannerConfig().seed))
+    first, again, other = searched(5), searched(5), searched(6)
+    np.testing.assert_array_equal(first, again)  # the same seed: the same candidates
+    for a, b in itertools.combinations([fixed, first, other], 2):
+        assert not np.isin(a, b).any()  # fresh candidates: no action of one set in another
+    # still a Sobol set over the limits: every eighth of the d range holds 4 of the 32
+    np.testing.assert_array_equal(np.histogram(other[:, 0], bins=8, range=SPACE.d_mm)[0], 4)
+    with pytest.raises(ValueError, match=r"^candidate_seed:"):
+        searched(-1)
