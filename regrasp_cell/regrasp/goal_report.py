@@ -34,9 +34,15 @@ from statsmodels.stats.proportion import proportion_confint
 from regrasp_cell.bagio import campaign_folder, read_campaign
 from regrasp_cell.bagio.errors import BagReadError
 
-from .goal_trials import EpisodeOutcome
+from .goal_trials import REGRASP_MOVE, EpisodeOutcome
+from .planner import FeasibilityGuard, HandOutline
+from .records import USABLE_OUTCOMES, Condition, Outcome
+from .task import platform_edge
 
 EPISODES_TOPIC = "/regrasp_goal/episodes"
+TRIALS_TOPIC = "/regrasp/trials"
+PLANNER_CONFIG = Path("config/regrasp_planner.yaml")
+"""Where --guard-trials reads the guard's settings (the planner node's parameter file)."""
 CONFIDENCE = 0.95
 CALIBRATION_EDGES = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 """Bins of the first plan's predicted probability (the last bin includes 1)."""
@@ -338,6 +344,65 @@ def write_figures(rows: Sequence[EpisodeRow], out: Path) -> list[Path]:
     return paths
 
 
+def guard_from_parameters(params: dict) -> FeasibilityGuard:
+    """The planner node's feasibility guard from its parameters (config/regrasp_planner.yaml's
+    regrasp_planner section), on the scene's platform."""
+    from regrasp_cell.sim.scene import load_scene  # the scene's YAML reader, only for this
+
+    hand = HandOutline(float(params["finger_half_width_mm"]), tuple(params["finger_z_mm"]),
+                       float(params["palm_half_width_mm"]), tuple(params["palm_z_mm"]))
+    return FeasibilityGuard.for_edge(
+        platform_edge(load_scene(str(params.get("scene", "")))), hand,
+        clearance_mm=float(params["clearance_mm"]), approach_mm=float(params["approach_mm"]),
+        lift_mm=float(params["lift_mm"]))
+
+
+@dataclass(frozen=True)
+class GuardCheck:
+    """The guard against the regrasp moves of recorded in-hand trials: how many moves failed
+    (approach, grasp or lift stopped by a collision) and how many of each kind it refuses."""
+
+    moves: int
+    failed: int
+    refused_failed: int
+    refused_ok: int
+
+
+def guard_check(actions: np.ndarray, failed: np.ndarray,
+                guard: FeasibilityGuard) -> GuardCheck:
+    """Refusals of the guard for executed regrasp actions (n, 3) whose move failed or not."""
+    failed = np.asarray(failed, dtype=bool)
+    refused = ~guard.feasible(actions) if len(failed) else np.zeros(0, dtype=bool)
+    return GuardCheck(len(failed), int(failed.sum()), int((refused & failed).sum()),
+                      int((refused & ~failed).sum()))
+
+
+def regrasp_moves(messages: Iterable[object]) -> tuple[np.ndarray, np.ndarray]:
+    """The in-hand trials whose regrasp move was executed: their actions and whether the move
+    failed (a usable outcome: it did not)."""
+    actions, failed = [], []
+    for m in messages:
+        if int(m.condition) != int(Condition.IN_HAND):
+            continue
+        move_failed = m.outcome == Outcome.MOVE_FAILED and m.reason.startswith(REGRASP_MOVE)
+        if move_failed or m.outcome in USABLE_OUTCOMES:
+            actions.append(np.asarray(m.a, dtype=float))
+            failed.append(move_failed)
+    return np.reshape(actions, (-1, 3)), np.asarray(failed, dtype=bool)
+
+
+def _percent(part: int, whole: int) -> str:
+    return f"{part} ({_cell(100 * part / whole if whole else math.nan, '.1f', ' %')})"
+
+
+def guard_markdown(check: GuardCheck) -> str:
+    """The guard check as a Markdown table."""
+    return ("| regrasp moves | failed (collision) | refused of the failed | refused of the "
+            "others |\n|---:|---:|---:|---:|\n"
+            f"| {check.moves} | {check.failed} | {_percent(check.refused_failed, check.failed)} "
+            f"| {_percent(check.refused_ok, check.moves - check.failed)} |\n")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="regrasp_goal_report",
                                      description=__doc__.splitlines()[0])
@@ -346,7 +411,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="also write the tables here")
     parser.add_argument("--png", type=Path, default=None, metavar="DIR",
                         help=f"also draw {SUCCESS_PNG} and {CALIBRATION_PNG} into DIR")
+    parser.add_argument("--guard-trials", action="store_true",
+                        help="instead: the planner's feasibility guard (its settings from "
+                        f"{PLANNER_CONFIG}) against the regrasp moves the campaigns' in-hand "
+                        "trials recorded")
     args = parser.parse_args(argv)
+    if args.guard_trials:
+        return _guard_main(args)
     messages = []
     for name in args.campaigns:
         try:
@@ -366,4 +437,25 @@ def main(argv: list[str] | None = None) -> int:
     if args.png is not None:
         for path in write_figures(rows, args.png):
             print(f"wrote {path}")
+    return 0
+
+
+def _guard_main(args: argparse.Namespace) -> int:
+    import yaml  # the parameter file's reader, only for this
+
+    guard = guard_from_parameters(yaml.safe_load(PLANNER_CONFIG.read_text())[
+        "regrasp_planner"]["ros__parameters"])
+    messages = []
+    for name in args.campaigns:
+        try:
+            read = read_campaign(campaign_folder(args.bag_root, name), topics=[TRIALS_TOPIC])
+        except (BagReadError, ValueError) as error:
+            print(f"error: campaigns: {error}", file=sys.stderr)
+            return 2
+        for trial in read.trials:
+            messages.extend(m.msg for m in trial.messages.get(TRIALS_TOPIC, []))
+    table = guard_markdown(guard_check(*regrasp_moves(messages), guard))
+    print(table, end="")
+    if args.out is not None:
+        args.out.write_text(table)
     return 0

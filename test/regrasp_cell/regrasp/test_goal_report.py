@@ -1,11 +1,13 @@
 """regrasp_goal_report's numbers: success within K with Wilson intervals, and calibration."""
 
 import math
+from pathlib import Path
 from types import SimpleNamespace
 
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+import yaml
 from matplotlib.container import BarContainer, ErrorbarContainer
 from statsmodels.stats.proportion import proportion_confint
 
@@ -15,16 +17,24 @@ from regrasp_cell.regrasp.goal_report import (
     EPISODES_TOPIC,
     SUCCESS_PNG,
     EpisodeRow,
+    GuardCheck,
     calibration_bins,
     calibration_figure,
+    guard_check,
+    guard_from_parameters,
+    guard_markdown,
     markdown,
     outcome_counts,
+    regrasp_moves,
     report_markdown,
     success_figure,
     summarize,
     summarize_per_goal,
     write_figures,
 )
+from regrasp_cell.regrasp.records import Condition, Outcome
+
+REPO = Path(__file__).resolve().parents[3]
 
 
 def _rows(planner, outcomes, predicted):
@@ -170,3 +180,33 @@ def test_main_writes_tables_and_pngs_from_bags(tmp_path, monkeypatch, capsys):
     assert (tmp_path / "figs" / SUCCESS_PNG).is_file()
     assert (tmp_path / "figs" / CALIBRATION_PNG).is_file()
     assert "wrote" in capsys.readouterr().out
+
+
+def _trial(condition, a, outcome, reason=""):
+    return SimpleNamespace(condition=int(condition), a=list(a), outcome=str(outcome),
+                           reason=reason)
+
+
+def test_the_guard_check_counts_refusals_of_failed_and_executed_moves():
+    params = yaml.safe_load((REPO / "config" / "regrasp_planner.yaml").read_text())[
+        "regrasp_planner"]["ros__parameters"]
+    guard = guard_from_parameters(params)
+    low_side = [30.0, 15.0, math.pi / 2]  # the hand body's side 16.6 mm below the top
+    clear = [30.0, 40.0, 0.3]
+    messages = [
+        _trial(Condition.IN_HAND, low_side, Outcome.MOVE_FAILED,
+               "move to regrasp: COLLISION 80 N contact with platform"),
+        _trial(Condition.IN_HAND, clear, Outcome.MOVE_FAILED,
+               "move to regrasp lift: COLLISION 60 N contact with platform"),
+        _trial(Condition.IN_HAND, low_side, Outcome.GRASPED),
+        _trial(Condition.IN_HAND, clear, Outcome.ON_PLATFORM),
+        _trial(Condition.IN_HAND, clear, Outcome.PERCEPTION_FAILED, "no cube"),  # no move
+        _trial(Condition.IN_HAND, low_side, Outcome.MOVE_FAILED, "move to place pose: ..."),
+        _trial(Condition.PLATFORM, low_side, Outcome.GRASPED),  # not a planned regrasp
+    ]
+    actions, failed = regrasp_moves(messages)
+    np.testing.assert_array_equal(failed, [True, True, False, False])
+    check = guard_check(actions, failed, guard)
+    assert check == GuardCheck(moves=4, failed=2, refused_failed=1, refused_ok=1)
+    table = guard_markdown(check)
+    assert "| 4 | 2 | 1 (50.0 %) | 1 (50.0 %) |" in table
