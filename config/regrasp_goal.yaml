@@ -11,7 +11,7 @@ regrasp_goal_runner:
     campaign: regrasp_goal
     trials: 2000                  # a cap on regrasp trials; the episodes decide
     episodes: 20
-    planner: data_driven          # data_driven, geometric or random
+    planner: data_driven          # data_driven, geometric, simulator or random
     max_regrasps: 3               # K
     success_threshold: 0.0        # the best plan is executed either way
     # goal centres x_mm, y_mm, theta_rad, one triplet each: centred, and offsets that need more

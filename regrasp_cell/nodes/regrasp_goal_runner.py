@@ -37,7 +37,9 @@ from regrasp_cell.sim.scene import SceneConfig
 EPISODES_TOPIC = "/regrasp_goal/episodes"
 PLAN_SERVICE = "/regrasp_planner/plan"
 MODEL_OF_VARIANT = {PlannerVariant.DATA_DRIVEN: PlanRegrasp.Request.DATA_DRIVEN,
-                    PlannerVariant.GEOMETRIC: PlanRegrasp.Request.GEOMETRIC}
+                    PlannerVariant.GEOMETRIC: PlanRegrasp.Request.GEOMETRIC,
+                    PlannerVariant.SIMULATOR: PlanRegrasp.Request.SIMULATOR,
+                    PlannerVariant.RANDOM: PlanRegrasp.Request.RANDOM}
 
 
 class RosGoalPlanner:
@@ -53,7 +55,7 @@ class RosGoalPlanner:
             states=[float(v) for v in query.s], goal=query.goal.centre.tolist(),
             goal_tolerance=query.goal.tolerance.tolist(), max_regrasps=int(query.max_regrasps),
             success_threshold=float(query.success_threshold),
-            model=MODEL_OF_VARIANT[query.variant])
+            model=MODEL_OF_VARIANT[query.variant], candidate_seed=int(query.candidate_seed))
         answer = await self._node._service_answer(self.client, request, what, self._timeout_s,
                                                   steady=True)
         if not answer.success:

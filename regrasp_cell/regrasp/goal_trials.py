@@ -10,7 +10,8 @@ trials can also be fitted); only the action comes from the planner instead of th
 draw, and every episode ends with a `GoalEpisodeRecord`.  Between episodes the cube in play is
 taken out of the simulated world (a technician's job on a real cell) so that the next episode
 starts from a queue cube.  The `random` planner variant draws the actions uniformly (the
-baseline of the evaluation).
+baseline of the evaluation); it asks the planner too, whose feasibility guard every variant's
+actions pass.
 
 A cube already in the goal when its episode starts ends the episode at once (reached, no
 regrasp); that trial's regrasp is then an ordinary uniform one and belongs to no episode.
@@ -48,7 +49,8 @@ class PlannerVariant(enum.StrEnum):
 
     DATA_DRIVEN = "data_driven"  # the planner on the fitted models (III.B, III.C)
     GEOMETRIC = "geometric"  # the planner on the geometric model (V.A)
-    RANDOM = "random"  # uniform actions, as the data-collecting cell draws them
+    SIMULATOR = "simulator"  # the planner on the models fitted to the nominal simulated world
+    RANDOM = "random"  # uniform (feasible) actions, as the data-collecting cell draws them
 
 
 class EpisodeOutcome(enum.StrEnum):
@@ -76,6 +78,7 @@ class PlanQuery:
     max_regrasps: int
     success_threshold: float
     variant: PlannerVariant
+    candidate_seed: int
 
 
 @dataclass(frozen=True)
@@ -139,8 +142,10 @@ class GoalConfig(RegraspConfig):
     campaign: str = param("regrasp_goal", "campaign name: folder under the recorder's bag root")
     trials: int = param(2000, "most regrasp trials of the campaign (a cap; episodes decide)")
     episodes: int = param(20, "episodes of the campaign")
-    planner: str = param("data_driven", "who chooses the regrasps: data_driven, geometric "
-                         "(the planner on that model) or random (uniform actions)")
+    planner: str = param("data_driven", "who chooses the regrasps: data_driven, geometric, "
+                         "simulator (the planner on that model: the fitted models, V.A's rule, "
+                         "the models fitted to the nominal simulated world) or random (uniform "
+                         "feasible actions)")
     max_regrasps: int = param(3, "K: regrasps an episode may use")
     success_threshold: float = param(
         0.0, "threshold sent with every plan; the cell executes the best plan found either way "
@@ -276,17 +281,18 @@ class GoalTrials(RegraspTrials):
         return await super()._begin_trial()
 
     async def _planned_action(self, trial: RegraspTrial, episode: _Episode) -> np.ndarray:
-        if self.variant is PlannerVariant.RANDOM:
-            episode.predicted.append(math.nan)
-            return self.space.sample(trial.rng)
+        """The first action of a plan from the planner (for every variant, so that its
+        feasibility guard applies to all).  Each replan draws its candidates from the
+        trial's seed (recorded with the trial): new candidates after an unexpected s'."""
         left = self.config.max_regrasps - len(episode.trial_ids)
         answer = await self.ports.planner.plan(PlanQuery(
             s=np.array(self.s_in_hand, dtype=float), goal=episode.goal, max_regrasps=left,
-            success_threshold=self.config.success_threshold, variant=self.variant),
-            "plan the regrasps")
+            success_threshold=self.config.success_threshold, variant=self.variant,
+            candidate_seed=trial.seed), "plan the regrasps")
         if answer.actions.shape[0] == 0:
             raise StepFailed(f"plan the regrasps: no action ({answer.reason or 'no reason'})")
-        episode.predicted.append(float(answer.success_probability))
+        episode.predicted.append(math.nan if self.variant is PlannerVariant.RANDOM
+                                 else float(answer.success_probability))
         return np.array(answer.actions[0], dtype=float)
 
     async def _place(self) -> tuple[Trigger, str]:

@@ -11,10 +11,14 @@ from rclpy.parameter import Parameter
 
 from regrasp_cell.bagio import read_campaign
 from regrasp_cell.nodes.bag_recorder import BagRecorder
-from regrasp_cell.nodes.regrasp_goal_runner import EPISODES_TOPIC, RegraspGoalRunner
+from regrasp_cell.nodes.regrasp_goal_runner import (
+    EPISODES_TOPIC,
+    MODEL_OF_VARIANT,
+    RegraspGoalRunner,
+)
 from regrasp_cell.nodes.regrasp_planner import RegraspPlanner
 from regrasp_cell.nodes.regrasp_runner import TRIALS_TOPIC
-from regrasp_cell.regrasp.goal_trials import GoalConfig
+from regrasp_cell.regrasp.goal_trials import GoalConfig, PlannerVariant
 from regrasp_cell.testing.fake_cell import FakeCell
 from regrasp_cell.testing.fake_world import FakeWorld
 
@@ -64,3 +68,4 @@ def test_the_parameter_file_is_the_runners_config() -> None:
     params.pop("use_sim_time")
     config = GoalConfig(**params)
     assert len(config.goal_regions()) == 3 and config.planner == "data_driven"
+    assert set(MODEL_OF_VARIANT) == set(PlannerVariant)  # every variant asks the planner

@@ -19,6 +19,7 @@ from regrasp_cell.regrasp.goal_trials import (
     GoalPorts,
     GoalTrials,
     PlanAnswer,
+    PlannerVariant,
     PlanQuery,
 )
 from regrasp_cell.regrasp.records import Condition
@@ -123,6 +124,9 @@ def test_an_unreachable_goal_spends_k_and_replans_with_fewer_left() -> None:
     assert [q.max_regrasps for q in planner.queries] == [3, 2, 1]
     for before, query in zip(trials, planner.queries, strict=True):
         np.testing.assert_array_equal(query.s, before.s)
+    # every replan asks for fresh candidates, from the seed recorded with its trial
+    assert [q.candidate_seed for q in planner.queries] == [t.seed for t in trials]
+    assert len({q.candidate_seed for q in planner.queries}) == 3
 
 
 def test_a_drop_ends_the_episode_and_the_next_starts_from_the_queue() -> None:
@@ -136,17 +140,18 @@ def test_a_drop_ends_the_episode_and_the_next_starts_from_the_queue() -> None:
     assert all(t.condition is Condition.IN_HAND for t in trials)
 
 
-def test_random_actions_need_no_planner() -> None:
+def test_random_actions_come_from_the_planner_and_predict_nothing() -> None:
+    # the random variant asks the planner too (its feasibility guard applies to every variant)
     world = FakeWorld(seed=4)
     world.regrasp_script.extend(["grasp"])
-    planner = ScriptedPlanner(refuse=True)
+    planner = ScriptedPlanner()
     result, trials, episodes, _ = run(world, planner, episodes=1, planner="random",
                                       max_regrasps=1, goals=[500.0, 0.0, 0.0])
     assert result.complete and episodes[0].regrasps == 1 and not episodes[0].reached
     assert episodes[0].outcome in (EpisodeOutcome.K_SPENT, EpisodeOutcome.DROPPED)
     assert math.isnan(episodes[0].predicted_success) and episodes[0].planner == "random"
-    space = GoalConfig().action_space()
-    assert space.contains(trials[0].a)
+    assert [q.variant for q in planner.queries] == [PlannerVariant.RANDOM]
+    np.testing.assert_array_equal(trials[0].a, ACTION)
 
 
 def test_a_planner_failure_ends_the_episode_as_failed() -> None:
