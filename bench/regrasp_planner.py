@@ -1,7 +1,9 @@
 """Latency of the regrasp planner (issue 24) on the data-driven models, one core.
 
 Figures: plan_latency_ms_k1, _k2, _k3 (median over start states of the CPU time of
-`plan_regrasps` on one thread with the default PlannerConfig, K = 1, 2, 3 regrasps), each
+`plan_regrasps` on one thread with the default PlannerConfig, K = 1, 2, 3 regrasps, as the
+node serves it: with config/regrasp_planner.yaml's feasibility guard and a fresh candidate
+seed per plan, as the closed-loop cell asks), each
 against the anchor of the same search over the models' own queries
 (KDEBayesClassifier.predict_proba over every (particle, action) row, ConditionalKDE.sample
 once per row); plan_latency_ms_k3_vs_target against issue 24's 100 ms.
@@ -25,10 +27,12 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
+import yaml
 from threadpoolctl import threadpool_limits
 
 from regrasp_cell.regrasp import ConditionalKDE, KDEBayesClassifier
 from regrasp_cell.regrasp.dataset import IN_HAND
+from regrasp_cell.regrasp.goal_report import guard_from_parameters
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.planner import GoalRegion, PlannerConfig, plan_regrasps
 from regrasp_cell.regrasp.synthetic import make_regrasp_data
@@ -43,6 +47,9 @@ CLASSIFIER_BANDWIDTHS_MM = np.array([[60.0, 4.0, 2.4, 6.0, 20.0, 30.0],
 """Per class x, y, theta, d, z, alpha (mm): the evidence run's in-hand fit in round numbers."""
 CONDITIONAL_BANDWIDTHS_MM = [4.0, 5.0, 8.0]
 GOAL = GoalRegion(0.0, -10.0, 0.0, 8.0, 6.0, 0.2)
+GUARD = guard_from_parameters(yaml.safe_load(
+    (Path(__file__).resolve().parents[1] / "config" / "regrasp_planner.yaml").read_text())[
+    "regrasp_planner"]["ros__parameters"])
 
 
 def paper_sized_models() -> RegraspModels:
@@ -77,10 +84,11 @@ def latencies_ms(model, starts: np.ndarray, k: int) -> tuple[np.ndarray, np.ndar
     """Per start state: CPU ms of one plan (one thread, so one core's time whatever else
     shares the machine) and its predicted success probability."""
     ms, p = [], []
-    for s in starts:
+    for i, s in enumerate(starts):
         started = time.process_time()
         plan = plan_regrasps(model, s, GOAL, max_regrasps=k, success_threshold=0.5,
-                             space=ActionSpace(), config=PlannerConfig())
+                             space=ActionSpace(), config=PlannerConfig(), guard=GUARD,
+                             candidate_seed=i)
         ms.append((time.process_time() - started) * 1000.0)
         p.append(plan.success_probability)
     return np.array(ms), np.array(p)
