@@ -418,17 +418,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.guard_trials:
         return _guard_main(args)
-    messages = []
-    for name in args.campaigns:
-        try:
-            read = read_campaign(campaign_folder(args.bag_root, name), topics=[EPISODES_TOPIC])
-        except (BagReadError, ValueError) as error:
-            print(f"error: campaigns: {error}", file=sys.stderr)
-            return 2
-        for note in read.skipped:
-            print(f"skipped {note}", file=sys.stderr)
-        for trial in read.trials:
-            messages.extend(m.msg for m in trial.messages.get(EPISODES_TOPIC, []))
+    messages = _campaign_messages(args, EPISODES_TOPIC)
+    if messages is None:
+        return 2
     rows = rows_from_messages(messages)
     table = report_markdown(rows)
     print(table, end="")
@@ -440,20 +432,31 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _campaign_messages(args: argparse.Namespace, topic: str) -> list | None:
+    """The messages on `topic` of every trial of the named campaigns (skipped bags named on
+    stderr); None after printing the error when a campaign cannot be read."""
+    messages = []
+    for name in args.campaigns:
+        try:
+            read = read_campaign(campaign_folder(args.bag_root, name), topics=[topic])
+        except (BagReadError, ValueError) as error:
+            print(f"error: campaigns: {error}", file=sys.stderr)
+            return None
+        for note in read.skipped:
+            print(f"skipped {note}", file=sys.stderr)
+        for trial in read.trials:
+            messages.extend(m.msg for m in trial.messages.get(topic, []))
+    return messages
+
+
 def _guard_main(args: argparse.Namespace) -> int:
     import yaml  # the parameter file's reader, only for this
 
     guard = guard_from_parameters(yaml.safe_load(PLANNER_CONFIG.read_text())[
         "regrasp_planner"]["ros__parameters"])
-    messages = []
-    for name in args.campaigns:
-        try:
-            read = read_campaign(campaign_folder(args.bag_root, name), topics=[TRIALS_TOPIC])
-        except (BagReadError, ValueError) as error:
-            print(f"error: campaigns: {error}", file=sys.stderr)
-            return 2
-        for trial in read.trials:
-            messages.extend(m.msg for m in trial.messages.get(TRIALS_TOPIC, []))
+    messages = _campaign_messages(args, TRIALS_TOPIC)
+    if messages is None:
+        return 2
     table = guard_markdown(guard_check(*regrasp_moves(messages), guard))
     print(table, end="")
     if args.out is not None:
