@@ -10,11 +10,9 @@ import numpy as np
 import pytest
 
 from regrasp_cell.regrasp.bandwidth import LooLikelihood, _LooRows
-from regrasp_cell.regrasp.dataset import read_campaigns
 from regrasp_cell.regrasp.kernels import action_group, state_group
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.pairsum import PARALLEL_MIN_PAIRS, PairSums
-from regrasp_cell.regrasp.report_cli import load_config
 from regrasp_cell.regrasp.report_cli import main as report_main
 from regrasp_cell.regrasp.rowblocks import (
     InProcess,
@@ -142,8 +140,10 @@ def test_regrasp_report_on_a_local_ray_saves_the_models_of_the_in_process_fit(
     # ray.init adds its session's settings to the _system_config it is given: the campaigns'
     # constant must come out as it went in, for the process's next local Ray
     assert LOCAL_RAY_SYSTEM_CONFIG == {"worker_niceness": 0}
-    data, _ = read_campaigns([tmp_path / "r"])
-    local = RegraspModels(**load_config(None).model_options()).fit(data).summary
+    # the same command in process: the same variants chosen on the training trials, the same fit
+    assert report_main(["r", "--bag-root", str(tmp_path), "--save-model",
+                        str(tmp_path / "m_local")]) == 0
+    local = RegraspModels.load(tmp_path / "m_local").summary
     on_ray = RegraspModels.load(tmp_path / "m").summary
     assert on_ray.classifier_bandwidths_mm == local.classifier_bandwidths_mm
     assert on_ray.conditional_bandwidths_mm == local.conditional_bandwidths_mm
