@@ -122,7 +122,7 @@ def bare_rays_s(cell: SimCell, captures: int) -> float:
     roi = hand_roi(T_world_hand)
     rays = []
     for name, config in rig.configs.items():
-        v0, v1, u0, u1 = rig._window(config, roi)
+        v0, v1, u0, u1 = rig._window(config, roi, rig._true_poses[name])
         pixels = (np.arange(v0, v1)[:, None] * config.width + np.arange(u0, u1)[None, :])
         rays.append(o3d.core.Tensor(rig._rays[name][2].numpy()[pixels.reshape(-1)]))
     meshes = posed_meshes(cell)
