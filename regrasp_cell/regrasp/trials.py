@@ -23,7 +23,7 @@ from __future__ import annotations
 import enum
 import math
 import time
-from collections.abc import Awaitable, Mapping
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Protocol, TypeVar
 
@@ -459,6 +459,7 @@ class RegraspPorts:
 
 
 R = TypeVar("R")
+L = TypeVar("L")  # one look: an in-hand look, or a platform estimate (None: no cube)
 
 
 async def _refused_as(outcome: Outcome, call: Awaitable[R]) -> R:
@@ -560,7 +561,6 @@ class RegraspTrials:
     def record(self, trial: RegraspTrial) -> RegraspTrialRecord:
         """The trial's frozen record, as it ends now."""
         measured = trial.s_next is not None
-        s_next_true = trial.s_next_true
         return RegraspTrialRecord(
             campaign=self.config.campaign, trial_id=trial.trial_id, seed=trial.seed,
             condition=trial.condition, s=np.array(trial.s, dtype=float),
@@ -570,7 +570,8 @@ class RegraspTrials:
             fitness_before=float(trial.fitness_before),
             fitness_after=float(trial.fitness_after),
             s_true=np.array(trial.s_true, dtype=float),
-            s_next_true=None if s_next_true is None else np.array(s_next_true, dtype=float),
+            s_next_true=(None if trial.s_next_true is None
+                         else np.array(trial.s_next_true, dtype=float)),
             hidden_params_json=trial.hidden_params or self.ports.world.hidden_params(),
             duration_s=(self.ports.clock.now_ns() - trial.started_ns) * 1e-9,
             wall_duration_s=time.monotonic() - trial.started_wall_s,
@@ -730,34 +731,49 @@ class RegraspTrials:
     async def _estimate_cube_agreed(self, roi: tuple[np.ndarray, np.ndarray],
                                     what: str) -> Estimate | None:
         """Looks at the platform (`_estimate_cube`) until `platform_looks` of them agree (the
-        same state within the look tolerances, or no cube in each): the earliest look that
-        enough others agree with. StepFailed (perception_failed) when `max_platform_looks`
-        looks leave none."""
-        needed = self.config.platform_looks
-        looks: list[Estimate | None] = []
-        for k in range(self.config.max_platform_looks):
-            looks.append(await self._estimate_cube(
-                roi, what if needed == 1 else f"{what}, look {k + 1}"))
-            for look in looks:
-                if sum(self._same_on_platform(look, other) for other in looks) >= needed:
-                    return look
-        described = "; ".join("no cube" if k is None else self._platform_words(k) for k in looks)
-        raise StepFailed(f"{what}: no {needed} of {len(looks)} looks agree within "
-                         f"{self.config.look_agreement_mm:g} mm and "
-                         f"{self.config.look_agreement_rad:g} rad: {described}",
-                         Outcome.PERCEPTION_FAILED)
+        same state within the look tolerances, or no cube in each)."""
+        async def look_at(k: int, label: str) -> Estimate | None:
+            return await self._estimate_cube(roi, label)
 
-    def _platform_words(self, estimate: Estimate) -> str:
-        state = platform_state(self.edge, estimate.T_world_cube)
-        return f"({state.x_mm:.1f} mm, {state.y_mm:.1f} mm, {state.theta_rad:.3f} rad)"
+        def words(look: Estimate | None) -> str:
+            if look is None:
+                return "no cube"
+            state = platform_state(self.edge, look.T_world_cube)
+            return f"({state.x_mm:.1f} mm, {state.y_mm:.1f} mm, {state.theta_rad:.3f} rad)"
+
+        return await self._agreed_looks(what, look_at, self._same_on_platform, words,
+                                        self.config.platform_looks,
+                                        self.config.max_platform_looks)
 
     def _same_on_platform(self, one: Estimate | None, other: Estimate | None) -> bool:
         if one is None or other is None:
             return one is None and other is None
-        distance_mm, angle_rad = moved_by(platform_state(self.edge, one.T_world_cube).as_array(),
-                                          platform_state(self.edge, other.T_world_cube).as_array())
+        return self._within_look_tolerances(
+            platform_state(self.edge, one.T_world_cube).as_array(),
+            platform_state(self.edge, other.T_world_cube).as_array())
+
+    def _within_look_tolerances(self, s_one: np.ndarray, s_other: np.ndarray) -> bool:
+        distance_mm, angle_rad = moved_by(s_one, s_other)
         return (distance_mm <= self.config.look_agreement_mm
                 and angle_rad <= self.config.look_agreement_rad)
+
+    async def _agreed_looks(self, what: str, look_at: Callable[[int, str], Awaitable[L]],
+                            agree: Callable[[L, L], bool], words: Callable[[L], str],
+                            needed: int, max_looks: int) -> L:
+        """Looks (`look_at(k, label)`, k = 0, 1, ...) until `needed` of them agree: the earliest
+        look that enough others agree with (one pose estimate can be far off with a good
+        fitness; two rarely are the same way). StepFailed (perception_failed) when `max_looks`
+        looks leave no such look."""
+        looks: list[L] = []
+        for k in range(max_looks):
+            looks.append(await look_at(k, what if needed == 1 else f"{what}, look {k + 1}"))
+            for look in looks:
+                if sum(agree(look, other) for other in looks) >= needed:
+                    return look
+        raise StepFailed(f"{what}: no {needed} of {len(looks)} looks agree within "
+                         f"{self.config.look_agreement_mm:g} mm and "
+                         f"{self.config.look_agreement_rad:g} rad: "
+                         + "; ".join(words(k) for k in looks), Outcome.PERCEPTION_FAILED)
 
     async def _estimate_cube(self, roi: tuple[np.ndarray, np.ndarray],
                              what: str) -> Estimate | None:
@@ -838,32 +854,20 @@ class RegraspTrials:
         within the look agreement tolerances."""
         if one.in_plane != other.in_plane:
             return False
-        if not one.in_plane:
-            return True
-        distance_mm, angle_rad = moved_by(one.s, other.s)
-        return (distance_mm <= self.config.look_agreement_mm
-                and angle_rad <= self.config.look_agreement_rad)
+        return not one.in_plane or self._within_look_tolerances(one.s, other.s)
 
     async def _measure_in_hand_agreed(self, what: str) -> InHandLook:
-        """Looks at the held cube from the view poses in turn until `s_next_looks` of them
-        agree: the earliest look that enough others agree with (one pose estimate can be far
-        off with a good fitness; two from different views rarely are the same way).
-        StepFailed (perception_failed) when `max_s_next_looks` looks leave no such look."""
-        needed = self.config.s_next_looks
-        looks: list[InHandLook] = []
-        for view in range(self.config.max_s_next_looks):
-            label = what if needed == 1 else f"{what}, look {view + 1}"
-            looks.append(await self._measure_in_hand(label, first_view=view))
-            for look in looks:
-                if sum(self._agree(look, other) for other in looks) >= needed:
-                    return look
-        described = "; ".join(
-            f"({k.s[0]:.1f} mm, {k.s[1]:.1f} mm, {k.s[2]:.3f} rad)" if k.in_plane
-            else "out of plane" for k in looks)
-        raise StepFailed(f"{what}: no {needed} of {len(looks)} looks agree within "
-                         f"{self.config.look_agreement_mm:g} mm and "
-                         f"{self.config.look_agreement_rad:g} rad: {described}",
-                         Outcome.PERCEPTION_FAILED)
+        """Looks at the held cube from the view poses in turn (look k from view k) until
+        `s_next_looks` of them agree (`_agreed_looks`)."""
+        async def look_at(k: int, label: str) -> InHandLook:
+            return await self._measure_in_hand(label, first_view=k)
+
+        def words(look: InHandLook) -> str:
+            return (f"({look.s[0]:.1f} mm, {look.s[1]:.1f} mm, {look.s[2]:.3f} rad)"
+                    if look.in_plane else "out of plane")
+
+        return await self._agreed_looks(what, look_at, self._agree, words,
+                                        self.config.s_next_looks, self.config.max_s_next_looks)
 
     # ------------------------------------------------------------------ state handlers
     def _need_trial(self) -> RegraspTrial:
