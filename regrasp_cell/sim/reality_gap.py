@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
+
+from regrasp_cell.sim.scene import yaml_parameter
 
 GAP_STREAM = 0x6A9
 """Second word of the gap's seeds, so no draw equals another stream of the same seed."""
@@ -199,24 +200,11 @@ def reality_gap_from_dict(d: object) -> RealityGapConfig:
 
 def load_reality_gap(text: str, search_dirs: list[Path] | tuple[Path, ...] = ()) -> (
         RealityGapConfig | None):
-    """The declared gap from a YAML file's path or a YAML mapping; '' = no gap (None). A
-    document whose only key is `reality_gap` is unwrapped. ValueError names the parameter."""
-    candidate = text.strip()
-    if not candidate:
+    """The declared gap from a YAML file's path or a YAML mapping (`scene.yaml_parameter`'s
+    rules); '' = no gap (None). ValueError names the parameter."""
+    if not text.strip():
         return None
-    if "\n" not in candidate and candidate.endswith((".yaml", ".yml")):
-        path = Path(candidate)
-        if not path.is_absolute() and not path.exists():
-            path = next((d / path for d in search_dirs if (d / path).exists()), path)
-        if not path.is_file():
-            raise ValueError(f"parameter 'reality_gap': file {candidate!r} not found")
-        candidate = path.read_text()
-    try:
-        data = yaml.safe_load(candidate)
-    except yaml.YAMLError as error:
-        raise ValueError(f"parameter 'reality_gap' is not valid YAML: {error}") from None
-    if isinstance(data, dict) and set(data) == {"reality_gap"}:
-        data = data["reality_gap"]
+    data = yaml_parameter(text, "reality_gap", search_dirs)
     try:
         return reality_gap_from_dict(data)
     except (TypeError, ValueError) as error:

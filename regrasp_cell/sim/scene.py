@@ -339,30 +339,36 @@ def scene_config_to_dict(cfg: SceneConfig) -> dict:
     return plain(dataclasses.asdict(cfg))
 
 
-def load_scene(text: str, search_dirs: Iterable[Path] = ()) -> SceneConfig:
-    """The scene config from a YAML mapping or a YAML file's path ('' = the defaults).
+def yaml_parameter(text: str, name: str, search_dirs: Iterable[Path] = ()) -> Any:
+    """The YAML document a parameter `name` gives, inline or as a file's path.
 
     One line that names an existing file, or ends in .yaml/.yml, is a path: as given, else
-    relative to the first of `search_dirs` that holds it. A document whose only key is `scene`
-    is unwrapped (a parameter file's section). ValueError names the parameter 'scene'."""
-    if not text.strip():
-        return SceneConfig()
+    relative to the first of `search_dirs` that holds it. A document whose only key is `name`
+    is unwrapped (a parameter file's section). ValueError names the parameter."""
     candidate = text.strip()
-    data: Any
     if "\n" not in candidate and (candidate.endswith((".yaml", ".yml"))
                                   or Path(candidate).is_file()):
         path = Path(candidate)
         if not path.is_absolute() and not path.exists():
             path = next((d / path for d in search_dirs if (d / path).exists()), path)
         if not path.is_file():
-            raise ValueError(f"parameter 'scene': file {candidate!r} not found")
+            raise ValueError(f"parameter '{name}': file {candidate!r} not found")
         text = path.read_text()
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as error:
-        raise ValueError(f"parameter 'scene' is not valid YAML: {error}") from None
-    if isinstance(data, dict) and len(data) == 1 and "scene" in data:
-        data = data["scene"]
+        raise ValueError(f"parameter '{name}' is not valid YAML: {error}") from None
+    if isinstance(data, dict) and set(data) == {name}:
+        data = data[name]
+    return data
+
+
+def load_scene(text: str, search_dirs: Iterable[Path] = ()) -> SceneConfig:
+    """The scene config from a YAML mapping or a YAML file's path ('' = the defaults; the
+    rules of `yaml_parameter`). ValueError names the parameter 'scene'."""
+    if not text.strip():
+        return SceneConfig()
+    data = yaml_parameter(text, "scene", search_dirs)
     try:
         return scene_config_from_dict(data or {})
     except (TypeError, ValueError) as error:
