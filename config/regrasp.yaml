@@ -50,6 +50,8 @@ regrasp_runner:
     pick_retries: 2
     refill_count: 0               # 0 = the scene's queue size
     clear_lost_on_refill: true    # a refill first removes the cubes lost before
+    refill_after_loss: true       # after a cube is counted lost the queue is refilled (no piles of lost cubes)
+    platform_rest_margin_mm: 10.0 # a platform estimate centred farther outside the top is of something else
     runner_captures: true
     platform_settle_s: 0.6        # a let-go cube falls and tumbles: look at the platform after this
     move_timeout_s: 30.0

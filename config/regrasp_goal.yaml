@@ -47,6 +47,8 @@ regrasp_goal_runner:
     pick_retries: 2
     refill_count: 0
     clear_lost_on_refill: true
+    refill_after_loss: true
+    platform_rest_margin_mm: 10.0
     runner_captures: true
     platform_settle_s: 0.6
     move_timeout_s: 30.0

@@ -78,6 +78,7 @@ from regrasp_cell.regrasp.task import (
     PlacePose,
     hand_pose,
     hand_roi,
+    on_platform,
     platform_edge,
     platform_roi,
     platform_state,
@@ -283,6 +284,19 @@ class RegraspConfig(CampaignConfig):
         "technician picks up the fallen ones (at a refill none is in play); without it lost "
         "cubes pile up and slow the simulation down"
     )
+    refill_after_loss: bool = param(
+        True, "after a cube is counted lost, the next cube comes from a refilled queue (every "
+        "cube removed, the queue spawned again), as a technician who picks a fallen cube up at "
+        "once; otherwise up to a queue's worth of lost cubes piles up at the platform's foot, "
+        "and the top of a pile of three stands in the platform's view at the height of a cube "
+        "on it (soak: 2 trials in 300 recorded on_platform from such a pile)"
+    )
+    platform_rest_margin_mm: float = param(
+        10.0, "a platform estimate whose centre is farther than this outside the platform top "
+        "(or higher than a cube resting on it) is of something else and the look fails: a cube "
+        "whose centre is beyond the edge cannot rest there (mm; soak: an estimate 21.5 mm "
+        "beyond the edge, fitted to a pile of lost cubes)"
+    )
     runner_captures: bool = param(
         True, "capture the fused cloud and send it to the estimator (false: it captures)"
     )
@@ -376,7 +390,7 @@ class RegraspConfig(CampaignConfig):
                              f"1 <= s_next_looks <= max_s_next_looks, got {self.s_next_looks} "
                              f"and {self.max_s_next_looks}")
         for name in ("moved_tolerance_mm", "moved_tolerance_rad", "look_agreement_mm",
-                     "look_agreement_rad"):
+                     "look_agreement_rad", "platform_rest_margin_mm"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
         for name in ("speed_m_s", "angular_speed_rad_s", "queue_carry_speed_m_s",
@@ -500,6 +514,7 @@ class RegraspTrials:
         # so that the next trial takes a cube from the queue instead of looking again
         self._platform_cube_abandoned = False
         self.lost = 0
+        self._lost_at_refill = 0  # `lost` when the queue was last refilled
         self.refills = 0
         self._pick_attempts = 0
         self._queue_cube: Estimate | None = None
@@ -601,7 +616,8 @@ class RegraspTrials:
         """Measure the cube left on the platform by an earlier trial again before the grasp:
         a Fault when it moved beyond the tolerances, else the new estimate; None when it is not
         there any more (as a first look finds)."""
-        now = await self._estimate_cube(roi, "cube on the platform (again)")
+        now = await self._estimate_cube(roi, "cube on the platform (again)",
+                                        check=self._rests_on_platform)
         if now is None:
             return None
         self._moved_fault(platform_state(self.edge, estimate.T_world_cube).as_array(),
@@ -733,7 +749,7 @@ class RegraspTrials:
         """Looks at the platform (`_estimate_cube`) until `platform_looks` of them agree (the
         same state within the look tolerances, or no cube in each)."""
         async def look_at(k: int, label: str) -> Estimate | None:
-            return await self._estimate_cube(roi, label)
+            return await self._estimate_cube(roi, label, check=self._rests_on_platform)
 
         def words(look: Estimate | None) -> str:
             if look is None:
@@ -775,9 +791,10 @@ class RegraspTrials:
                          f"{self.config.look_agreement_rad:g} rad: "
                          + "; ".join(words(k) for k in looks), Outcome.PERCEPTION_FAILED)
 
-    async def _estimate_cube(self, roi: tuple[np.ndarray, np.ndarray],
-                             what: str) -> Estimate | None:
-        """Capture and estimate, retried with a new capture after a failure.
+    async def _estimate_cube(self, roi: tuple[np.ndarray, np.ndarray], what: str,
+                             check: Callable[[Estimate], str] | None = None) -> Estimate | None:
+        """Capture and estimate, retried with a new capture after a failure or after an
+        estimate that `check` refuses (it says why, "" to accept).
 
         None when the estimator finds no cluster in the crop box (no cube there); StepFailed
         (outcome perception_failed) when every attempt failed otherwise.
@@ -785,10 +802,25 @@ class RegraspTrials:
         reasons: list[str] = []
         for _ in range(1 + self.config.perception_retries):
             estimate, why = await self._estimate_once(roi, what, in_hand=False)
+            if estimate is not None and check is not None:
+                why = check(estimate)
+                estimate = None if why else estimate
             if estimate is not None or not why:
                 return estimate
             reasons.append(why)
         raise self._perception_failed(what, reasons)
+
+    def _rests_on_platform(self, estimate: Estimate) -> str:
+        """Why a platform estimate cannot be a cube resting on the platform top ("" if it can):
+        its centre beyond the top's outline or above a resting cube's height, by more than
+        `platform_rest_margin_mm` (a fit to a fallen cube by the edge, or to clutter)."""
+        T = estimate.T_world_cube
+        margin_mm = self.config.platform_rest_margin_mm
+        if on_platform(self.edge, T, cube_size_mm=self.cube_size_m / MM, margin_mm=margin_mm):
+            return ""
+        p = self.edge.to_edge(T[:3, 3]) / MM
+        return (f"estimate at ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm in the edge frame does "
+                f"not rest on the platform top (platform_rest_margin_mm {margin_mm:g})")
 
     def _measure_pose(self) -> np.ndarray:
         """Where in-hand states are measured: above the place pose, in view of the cameras."""
@@ -900,6 +932,8 @@ class RegraspTrials:
         return Trigger.EMPTY, "gripper empty: look on the platform"
 
     async def _locate_queue(self) -> tuple[Trigger, str]:
+        if self.config.refill_after_loss and self.lost > self._lost_at_refill:
+            return Trigger.NOT_FOUND, "a cube was lost since the last refill: refill the queue"
         estimate = await self._estimate_cube(queue_roi(self.scene.cubes), "cube in the queue")
         if estimate is None:
             return Trigger.NOT_FOUND, "no cube in the queue"
@@ -920,6 +954,7 @@ class RegraspTrials:
             names.append(await _refused_as(Outcome.REFILL_FAILED, self.ports.world.spawn(
                 self.config.object, T, "refill the queue")))
         self.refills += 1
+        self._lost_at_refill = self.lost
         return Trigger.REFILLED, f"queue refilled with {len(names)} cubes"
 
     async def _clear_lost_cubes(self) -> None:

@@ -430,3 +430,62 @@ def test_each_trial_records_its_sealed_split_when_it_starts() -> None:
         assert parse_split_note(reason) == (is_test(seed, 0.5), 0.5)
     with pytest.raises(ValueError, match="sealed_test_fraction"):
         RegraspConfig(sealed_test_fraction=1.0)
+
+
+def test_after_a_lost_cube_the_queue_is_refilled_before_the_next_pick() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["fall", "grasp", "grasp"])
+    cell.run(3)
+    outcomes = [r.outcome for r in cell.records.records]
+    assert outcomes[0] == Outcome.LOST
+    # the fallen cube was picked up: only the refilled queue's cubes (one now in hand) are left
+    assert cell.logic.refills == 1
+    assert all(not n.startswith("cube_") or int(n.split("_")[1]) >= 3 for n in cell.world.cubes)
+    assert len(cell.world.cubes) == cell.logic.scene.cubes.count
+    assert cell.log.states(1)[:4] == ["BEGIN_TRIAL", "LOCATE_QUEUE", "REFILL_QUEUE",
+                                      "LOCATE_QUEUE"]
+
+
+def test_without_refill_after_loss_lost_cubes_stay_until_the_queue_is_empty() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["fall", "grasp", "grasp"])
+    cell.run(3, refill_after_loss=False)
+    assert cell.records.records[0].outcome == Outcome.LOST
+    assert cell.logic.refills == 0
+    assert len(cell.world.cubes) == cell.logic.scene.cubes.count  # the lost one among them
+
+
+def _platform_looks_beyond_the_edge(cell: Cell, beyond_mm: float) -> None:
+    """Estimates of the cube on the platform put its centre `beyond_mm` outside the edge."""
+    world, estimate = cell.world, cell.world.estimate
+
+    def beyond(roi):
+        T, failure = estimate(roi)
+        if T is not None and world.region(roi) == "platform":
+            p = world.edge.to_edge(T[:3, 3])
+            p[0] = -beyond_mm * 1e-3
+            T[:3, 3] = world.edge.to_world(p)
+        return T, failure
+
+    world.estimate = beyond
+
+
+def test_a_platform_estimate_beyond_the_edge_gives_no_outcome() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["drop"])
+    _platform_looks_beyond_the_edge(cell, 21.5)
+    cell.run(1)
+    (record,) = cell.records.records
+    assert record.outcome == Outcome.PERCEPTION_FAILED and not record.grasped
+    assert "does not rest on the platform top" in record.reason
+
+
+def test_a_platform_estimate_within_the_rest_margin_is_an_outcome() -> None:
+    cell = fake_cell(seed=4)
+    cell.world.regrasp_script.extend(["drop"])
+    _platform_looks_beyond_the_edge(cell, 5.0)
+    cell.run(1)
+    (record,) = cell.records.records
+    assert record.outcome == Outcome.ON_PLATFORM
+    with pytest.raises(ValueError, match="platform_rest_margin_mm"):
+        RegraspConfig(platform_rest_margin_mm=0.0)
