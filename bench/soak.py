@@ -37,6 +37,10 @@ Checks, once the campaign is complete (from its index and bags, `regrasp_cell.ba
   fault (the one in flight, or the next to ask); a kill that came and went while no trial
   asked the estimator ends no trial, and one whose next trial ended `timeout` is counted in
   the figure's `timeouts` (a killed server seen only when the deadline passed).
+- `soak_on_platform_beside_lost_cubes`: on_platform trials that started with two or more cubes
+  lying off the platform by its edge (a falling cube can rest on such a pile at the platform's
+  height); `by_outcome` gives the count for every outcome. `--check DIR` prints the figures the
+  kept bags of a run give, without running one.
 - `soak_trials_unchecked`: usable trials the checks could not judge: no s_true or s_next_true (the
   runner's ground-truth query failed), no ground truth in the bag, or no fault log (their bag
   lacks the rates status every randomize publishes).
@@ -79,6 +83,7 @@ from regrasp_cell.campaign.ports import EventKind  # noqa: E402
 from regrasp_cell.nodes.sim_world import FAULT_RATES_NAME, FAULTS_TOPIC  # noqa: E402
 from regrasp_cell.regrasp.dataset import TRIALS_TOPIC  # noqa: E402
 from regrasp_cell.regrasp.records import USABLE_OUTCOMES, Outcome  # noqa: E402
+from regrasp_cell.regrasp.task import platform_edge  # noqa: E402
 from regrasp_cell.ros.cell import (  # noqa: E402
     DDS_PROFILE_ENV,
     check_parameters,
@@ -352,6 +357,8 @@ class Checks:
     mislabeled: dict[int, str] = field(default_factory=dict)
     unverified: list[int] = field(default_factory=list)
     outcomes: Counter = field(default_factory=Counter)
+    # per outcome, the trials that started with two or more cubes lying by the platform's edge
+    beside_lost_cubes: Counter = field(default_factory=Counter)
 
 
 def index_ids(folder: Path) -> list[int]:
@@ -385,6 +392,19 @@ def cube_on_platform(poses: Any, scene: SceneConfig) -> bool:
                 and abs(p.y - cy) <= hy + margin and top <= p.z <= top + 2 * scene.cubes.size_m):
             return True
     return False
+
+
+def cubes_beside_edge(poses: Any, scene: SceneConfig) -> int:
+    """Cubes lying off the platform by its regrasp edge (centres outside the top, within two
+    cube sides of the edge face, at any height): lost cubes a falling cube can come to rest on."""
+    edge = platform_edge(scene)
+    half_length, side = 0.5 * edge.top_size_m[1], scene.cubes.size_m
+    count = 0
+    for name, pose in zip(poses.names, poses.poses, strict=True):
+        p = edge.to_edge(np.array([pose.position.x, pose.position.y, pose.position.z]))
+        if name.startswith("cube") and -2 * side <= p[0] < 0.0 and abs(p[1]) <= half_length + side:
+            count += 1
+    return count
 
 
 def fault_stamp_ns(fault: Any) -> int:
@@ -478,10 +498,12 @@ def check_campaign(root: Path, trials: int, tol_mm: float, tol_rad: float) -> Ch
     scene = SceneConfig()
     for trial in read.trials:
         report.outcomes[trial.outcome] += 1
+        truths = trial.messages.get(GROUND_TRUTH_TOPIC, [])
+        if truths and cubes_beside_edge(truths[0].msg, scene) >= 2:
+            report.beside_lost_cubes[trial.outcome] += 1
         record = trial.first(TRIALS_TOPIC)
         if record is None or str(record.outcome) not in USABLE_OUTCOMES:
             continue
-        truths = trial.messages.get(GROUND_TRUTH_TOPIC, [])
         faults = [m.msg for m in trial.messages.get(FAULTS_TOPIC, [])]
         why, checked = check_trial(record, truths[-1].msg if truths else None, faults,
                                    trial_resends(trial), tol_mm, tol_rad, scene)
@@ -531,8 +553,17 @@ def main() -> None:
                         help="wall s after which the campaign is stopped (default 40 + 4/trial)")
     parser.add_argument("--keep", type=Path, default=None,
                         help="write bags and logs here instead of a temporary folder")
+    parser.add_argument("--check", type=Path, default=None, metavar="DIR",
+                        help="run nothing: check the bags a run kept in DIR (its --keep)")
     args = parser.parse_args()
     args.trials = args.trials or (8 if args.quick else 300)
+    if args.check is not None:
+        checks = check_campaign(args.check / "bags", args.trials, args.tol_mm, args.tol_rad)
+        print_checks(checks)
+        for figure, value, unit, extra in check_figures(checks):
+            print(json.dumps({"figure": figure, "ours": value, "anchor": None, "unit": unit,
+                              "ratio": None, "seed": args.seed, **extra}))
+        return
     kills_each = args.kills if args.kills is not None else (1 if args.quick else 3)
     if args.quick and args.service_timeout_s is None:
         args.service_timeout_s = 6.0
@@ -566,30 +597,45 @@ def main() -> None:
               f"wall s to: first fault reported {_s(kill.detected_s)}, next trial ended "
               f"{_s(kill.next_ended_s)} ({kill.next_outcome}), next fault trial ended "
               f"{_s(kill.fault_ended_s)}", file=sys.stderr)
-    for trial_id, why in sorted(checks.mislabeled.items()):
-        print(f"mislabeled trial {trial_id}: {why}", file=sys.stderr)
-    if checks.lost or checks.duplicated or checks.unverified:
-        print(f"lost {checks.lost}; duplicated {checks.duplicated}; usable but not checkable "
-              f"against ground truth {checks.unverified}", file=sys.stderr)
+    print_checks(checks)
     reactions = [k.fault_ended_s for k in run.kills if k.group == SIM]
     reaction = (max(reactions) if reactions and None not in reactions else None)
     seen = [k.next_ended_s for k in run.kills
             if k.group == PERCEPTION and k.next_outcome == FAULT_OUTCOME]
     timeouts = sum(k.group == PERCEPTION and k.next_outcome == str(Outcome.TIMEOUT)
                    for k in run.kills)
-    for figure, value, unit in (
-        ("soak_trials", checks.trials, "trials"),
-        ("soak_trials_lost", len(checks.lost), "trials"),
-        ("soak_trials_duplicated", len(checks.duplicated), "trials"),
-        ("soak_trials_mislabeled", len(checks.mislabeled), "trials"),
-        ("soak_kills_survived", sum(k.survived for k in run.kills), "kills"),
-        ("soak_stall_reaction_s", None if reaction is None else round(reaction, 2), "s"),
-        ("soak_perception_reaction_s", round(max(seen), 2) if seen else None, "s"),
-        ("soak_trials_unchecked", len(checks.unverified), "trials"),
+    for figure, value, unit, extra in (
+        *check_figures(checks),
+        ("soak_kills_survived", sum(k.survived for k in run.kills), "kills", {}),
+        ("soak_stall_reaction_s", None if reaction is None else round(reaction, 2), "s", {}),
+        ("soak_perception_reaction_s", round(max(seen), 2) if seen else None, "s",
+         {"timeouts": timeouts}),
     ):
-        extra = {"timeouts": timeouts} if figure == "soak_perception_reaction_s" else {}
         print(json.dumps({"figure": figure, "ours": value, "anchor": None, "unit": unit,
                           "ratio": None, "kills": len(run.kills), "seed": args.seed, **extra}))
+
+
+def print_checks(checks: Checks) -> None:
+    for trial_id, why in sorted(checks.mislabeled.items()):
+        print(f"mislabeled trial {trial_id}: {why}", file=sys.stderr)
+    if checks.lost or checks.duplicated or checks.unverified:
+        print(f"lost {checks.lost}; duplicated {checks.duplicated}; usable but not checkable "
+              f"against ground truth {checks.unverified}", file=sys.stderr)
+
+
+def check_figures(checks: Checks) -> list[tuple[str, int, str, dict]]:
+    """The figures the bags alone give: (figure, value, unit, extra fields)."""
+    beside = {"by_outcome": {str(k): v for k, v in sorted(checks.beside_lost_cubes.items())},
+              "outcomes": {str(k): v for k, v in sorted(checks.outcomes.items())}}
+    return [
+        ("soak_trials", checks.trials, "trials", {}),
+        ("soak_trials_lost", len(checks.lost), "trials", {}),
+        ("soak_trials_duplicated", len(checks.duplicated), "trials", {}),
+        ("soak_trials_mislabeled", len(checks.mislabeled), "trials", {}),
+        ("soak_trials_unchecked", len(checks.unverified), "trials", {}),
+        ("soak_on_platform_beside_lost_cubes",
+         checks.beside_lost_cubes[str(Outcome.ON_PLATFORM)], "trials", beside),
+    ]
 
 
 if __name__ == "__main__":

@@ -110,3 +110,22 @@ def test_a_grasp_without_truth_at_its_look_is_unchecked_not_mislabeled() -> None
     assert check(rec, [RATES], []) == (None, False)
     rec.s_next_true = np.full(3, np.nan)
     assert check(rec, [RATES], []) == (None, False)
+
+
+def test_cubes_lying_by_the_edge_are_counted_at_any_height_and_no_others() -> None:
+    from regrasp_cell.regrasp.task import platform_edge
+
+    scene = SceneConfig()
+    edge = platform_edge(scene)
+
+    def at(x_mm: float, y_mm: float, z_mm: float) -> SimpleNamespace:
+        p = edge.to_world(np.array([x_mm, y_mm, z_mm]) * 1e-3)
+        return SimpleNamespace(position=SimpleNamespace(x=p[0], y=p[1], z=p[2]))
+
+    # a pile of three at the foot (the top one at a platform cube's height), a cube on the
+    # platform, one far from the edge on the table, and the hand's tool frame
+    names = ["cube_1", "cube_2", "cube_3", "cube_4", "cube_5", "panda_hand"]
+    poses = [at(-26, 3, -75), at(-26, 3, -25), at(-26, 3, 25), at(30, 0, 25),
+             at(-150, 0, -75), at(-26, 3, 25)]
+    truth = SimpleNamespace(names=names, poses=poses)
+    assert soak.cubes_beside_edge(truth, scene) == 3
