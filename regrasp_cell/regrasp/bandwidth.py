@@ -15,6 +15,8 @@ seeded subset of query_rows rows, every sample staying a kernel centre, which ma
 evaluation cost O(query_rows x N) (KDEBayesClassifier's large fits).  The PAIRS engine's sums
 over query rows run on an executor (rowblocks: in process, or as Ray tasks when a fit runs
 under rowblocks.executing), added block by block in a fixed order, so both give one answer.
+engine_for picks DENSE in process and PAIRS where the objective would run on Ray (the
+conditional model's choice).
 """
 
 from __future__ import annotations
@@ -50,6 +52,17 @@ def check_engine(engine: str) -> str:
     if engine not in ENGINES:
         raise ValueError(f"engine: expected one of {ENGINES}, got {engine!r}")
     return engine
+
+
+def engine_for(n_pairs: int, executor: Executor | None = None) -> str:
+    """The engine of an objective of n_pairs pairs per evaluation (its RowWork's n_pairs; the
+    objectives' pairs_per_evaluation): PAIRS where executor (by default
+    rowblocks.current_executor(), the one a fit runs under) would run it on Ray, so that its
+    row blocks go there; DENSE otherwise, which in one process is the faster engine of the
+    conditional model's objectives on the at most ConditionalKDE.search_n trials they search
+    on (its LSCV twice as fast at 2000 trials).  Both engines give the same numbers to rounding
+    (test_pairsum)."""
+    return PAIRS if (executor or current_executor()).on_ray(n_pairs) else DENSE
 
 
 def check_query_rows(query_rows: int | None) -> int | None:
@@ -197,6 +210,12 @@ class ConditionalLooLikelihood:
     LooLikelihood.
     """
 
+    @staticmethod
+    def pairs_per_evaluation(n: int, block_rows: int) -> int:
+        """The PAIRS engine's pairs per evaluation on n samples, every row a query (its
+        RowWork's n_pairs; block_rows does not change it)."""
+        return n * n
+
     def __init__(self, y_groups: Sequence[KernelGroup], x_groups: Sequence[KernelGroup],
                  Y: np.ndarray, X: np.ndarray, *, block_rows: int = 512, engine: str = PAIRS,
                  query_rows: int | None = None, seed: int = 0,
@@ -311,7 +330,7 @@ class _LSCVRows:
 
     @property
     def n_pairs(self) -> int:
-        return self.n_rows * self.n_rows
+        return ConditionalLSCV.pairs_per_evaluation(self.n_rows, self.block_rows)
 
     def terms(self, h: np.ndarray, start: int, stop: int, with_grad: bool,
               serial: bool) -> np.ndarray:
@@ -386,6 +405,13 @@ class ConditionalLSCV:
     its blocks run on executor as in LooLikelihood.
     u = log h for y_groups then x_groups.
     """
+
+    @staticmethod
+    def pairs_per_evaluation(n: int, block_rows: int) -> int:
+        """The PAIRS engine's kernel pairs per evaluation on n samples: each block of
+        block_rows rows computes all n x n of C, and every row its x and y kernels against
+        all n."""
+        return (-(-n // block_rows) + 2) * n * n
 
     def __init__(self, y_groups: Sequence[KernelGroup], x_groups: Sequence[KernelGroup],
                  Y: np.ndarray, X: np.ndarray, *, block_rows: int = 512, engine: str = PAIRS,

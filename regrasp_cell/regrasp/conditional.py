@@ -24,9 +24,10 @@ import numpy as np
 from scipy.special import logsumexp
 
 from .bandwidth import (
-    DENSE,
     ConditionalLooLikelihood,
     ConditionalLSCV,
+    check_engine,
+    engine_for,
     minimize_bandwidth,
     start_bandwidths,
 )
@@ -59,9 +60,12 @@ class ConditionalKDE:
                  rho_mm: float = RHO_MM, plain_gaussian: bool = False, method: str = "ls",
                  bandwidth: Sequence[float] | None = None, warm_start_n: int | None = 600,
                  seed: int = 0, max_iter: int = 100, block_rows: int = 512,
-                 search_n: int | None = 3000, engine: str = DENSE) -> None:
-        """engine: the CV objective's pair sums (bandwidth.ENGINES); DENSE by default, twice
-        as fast as PAIRS for the LSCV at 2000 trials, and at most search_n^2 in size."""
+                 search_n: int | None = 3000, engine: str | None = None) -> None:
+        """engine: the CV objectives' pair sums (bandwidth.ENGINES), or None: chosen per
+        objective by bandwidth.engine_for, DENSE in process (twice as fast as PAIRS for the
+        LSCV at 2000 trials, and at most search_n^2 in size) and PAIRS where the fit runs
+        under a Ray executor that takes an objective of its size (rowblocks.RayBlocks), so
+        that its row-block sums run there.  cv_engine_ says which the final search used."""
         self.state = state
         self.action = action
         self.rho_mm = rho_mm
@@ -92,18 +96,23 @@ class ConditionalKDE:
             raise ValueError(f"a: expected {S.shape[0]} rows like s, got {A.shape[0]}")
         return np.hstack([S, A])
 
-    def _objective(self, Y, X):
+    def cv_objective(self, Y: np.ndarray, X: np.ndarray
+                     ) -> ConditionalLSCV | ConditionalLooLikelihood:
+        """The CV objective fit minimises for method on s' rows Y given conditions X (s, then
+        a): its engine self.engine, or engine_for's for its size where it is built."""
         yg, xg = self._groups()
-        if self.method == "ls":
-            return ConditionalLSCV(yg, xg, Y, X, block_rows=self.block_rows, engine=self.engine)
-        return ConditionalLooLikelihood(yg, xg, Y, X, block_rows=self.block_rows,
-                                        engine=self.engine)
+        kind = ConditionalLSCV if self.method == "ls" else ConditionalLooLikelihood
+        engine = self.engine if self.engine is not None else engine_for(
+            kind.pairs_per_evaluation(X.shape[0], self.block_rows))
+        return kind(yg, xg, Y, X, block_rows=self.block_rows, engine=engine)
 
     def fit(self, s: object, a: object, s_next: object) -> ConditionalKDE:
         """Fit on grasped trials: initial states s, actions a, final states s_next."""
         t0 = time.perf_counter()
         if self.method not in ("ls", "ml"):
             raise ValueError(f"method: expected 'ls' or 'ml', got {self.method!r}")
+        if self.engine is not None:
+            check_engine(self.engine)
         if np.asarray(s, dtype=object).size == 0:
             raise FitError("fit: no data")
         X = self._condition(s, a)
@@ -125,7 +134,8 @@ class ConditionalKDE:
             if bw.shape != (n_bw,) or not np.all(np.isfinite(bw)) or np.any(bw <= 0):
                 raise ValueError(f"bandwidth: expected {n_bw} positive values, got "
                                  f"{np.asarray(self.bandwidth).tolist()}")
-            objective = float(self._objective(Y, X)(np.log(bw), False))
+            given = self.cv_objective(Y, X)
+            objective, engine = float(given(np.log(bw), False)), given.engine
         elif self.search_n is not None and n > self.search_n:
             rows = np.sort(np.random.default_rng(self.seed).choice(n, size=self.search_n,
                                                                    replace=False))
@@ -133,21 +143,23 @@ class ConditionalKDE:
                 X[rows, :st.dim], X[rows, st.dim:], Y[rows])
             bw = sub.bandwidth_ * (self.search_n / n) ** (1.0 / (4.0 + d))
             nfev, objective, success = sub.n_evaluations_, sub.cv_score_, sub.converged_
+            engine = sub.cv_engine_
         else:
             h0 = np.concatenate([start_bandwidths(yg, Y, d), start_bandwidths(xg, X, d)])
             if self.warm_start_n is not None and n > self.warm_start_n:
                 rng = np.random.default_rng(self.seed)
                 idx = rng.choice(n, size=self.warm_start_n, replace=False)
-                sub = self._objective(Y[idx], X[idx])
+                sub = self.cv_objective(Y[idx], X[idx])
                 hs0 = np.concatenate([start_bandwidths(yg, Y[idx], d),
                                       start_bandwidths(xg, X[idx], d)])
                 # only a starting point: a looser tolerance is enough
                 rs = minimize_bandwidth(sub, hs0, max_iter=self.max_iter, tol=1e-7)
                 h0 = rs.bandwidth * (self.warm_start_n / n) ** (1.0 / (4.0 + d))
                 self.warm_start_evaluations_ = rs.nfev
-            obj = self._objective(Y, X)
+            obj = self.cv_objective(Y, X)
             res = minimize_bandwidth(obj, h0, max_iter=self.max_iter)
             bw, nfev, objective, success = res.bandwidth, res.nfev, res.objective, res.success
+            engine = obj.engine
         self.y_groups_, self.x_groups_ = yg, xg
         self.bandwidth_ = bw
         self.X_ = X.copy()
@@ -155,6 +167,7 @@ class ConditionalKDE:
         self.cv_score_ = objective
         self.n_evaluations_ = int(nfev)
         self.converged_ = bool(success)
+        self.cv_engine_ = engine
         self.n_samples_ = n
         self.fit_time_s_ = time.perf_counter() - t0
         return self
@@ -443,7 +456,8 @@ class ConditionalKDE:
                            "engine": self.engine,
                            "state": st.to_dict(), "action": ac.to_dict()},
                 "cv_score": self.cv_score_, "n_evaluations": self.n_evaluations_,
-                "converged": self.converged_, "fit_time_s": self.fit_time_s_}
+                "converged": self.converged_, "cv_engine": self.cv_engine_,
+                "fit_time_s": self.fit_time_s_}
         return meta, {"bandwidth": self.bandwidth_, "X": self.X_, "Y": self.Y_}
 
     @classmethod
@@ -454,7 +468,7 @@ class ConditionalKDE:
                 plain_gaussian=p["plain_gaussian"], method=p["method"],
                 warm_start_n=p["warm_start_n"], seed=p["seed"], max_iter=p["max_iter"],
                 block_rows=p["block_rows"], search_n=p.get("search_n"),
-                engine=p.get("engine", DENSE))
+                engine=p.get("engine"))
         m.y_groups_, m.x_groups_ = m._groups()
         m.bandwidth_ = np.asarray(arrays["bandwidth"], dtype=np.float64)
         m.X_ = np.asarray(arrays["X"], dtype=np.float64)
@@ -463,5 +477,6 @@ class ConditionalKDE:
         m.cv_score_ = float(meta["cv_score"])
         m.n_evaluations_ = int(meta["n_evaluations"])
         m.converged_ = bool(meta["converged"])
+        m.cv_engine_ = meta.get("cv_engine")  # None: saved before it was recorded
         m.fit_time_s_ = float(meta.get("fit_time_s", math.nan))
         return m

@@ -127,6 +127,10 @@ class InProcess:
     def __init__(self) -> None:
         self.record = ExecutionRecord(where="in process")
 
+    def on_ray(self, n_pairs: int) -> bool:
+        """Whether an objective of n_pairs pairs per evaluation would run on Ray: never."""
+        return False
+
     def bind(self, work: RowWork) -> Evaluate:
         self.record.in_process += 1
 
@@ -189,8 +193,13 @@ class RayBlocks:
             self._actors = [worker.remote() for _ in range(self.record.workers)]
         return self._actors
 
+    def on_ray(self, n_pairs: int) -> bool:
+        """Whether bind sends an objective of n_pairs pairs per evaluation to the actors (at
+        least min_pairs) or keeps it in process."""
+        return n_pairs >= self.min_pairs
+
     def bind(self, work: RowWork) -> Evaluate:
-        if work.n_pairs < self.min_pairs:
+        if not self.on_ray(work.n_pairs):
             self.record.in_process += 1
             return self._in_process.bind(work)
         import ray
@@ -225,6 +234,10 @@ class RayBlocks:
 
 
 def _drop(actors: list, key: int) -> None:
+    import ray
+
+    if not ray.is_initialized():
+        return  # Ray has shut down, its actors with it; a call now would start a new Ray
     for actor in actors:
         actor.drop.remote(key)
 

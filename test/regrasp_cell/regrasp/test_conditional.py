@@ -7,7 +7,8 @@ import pytest
 from scipy import integrate, stats
 
 from regrasp_cell.regrasp import RHO_MM, ConditionalKDE, FitError, NotFittedError
-from regrasp_cell.regrasp.bandwidth import ConditionalLSCV
+from regrasp_cell.regrasp.bandwidth import DENSE, ConditionalLSCV
+from regrasp_cell.regrasp.rowblocks import InProcess, executing
 from regrasp_cell.regrasp.synthetic import make_regrasp_data
 
 TH = np.linspace(-math.pi, math.pi, 256, endpoint=False)
@@ -118,6 +119,18 @@ def test_samples_mean_and_modes(fitted, data):
                                fitted.mean(s[410:412], a[410:412]))
 
 
+def test_in_process_the_default_fit_is_the_dense_one(fitted, data):
+    """No Ray executor: the engine left to engine_for is DENSE, and the fit is the one with
+    engine=DENSE given (the default before the choice), to the last bit."""
+    s, a, sn = data
+    given = ConditionalKDE(engine=DENSE).fit(s[:400], a[:400], sn[:400])
+    assert fitted.cv_engine_ == DENSE
+    np.testing.assert_array_equal(fitted.bandwidth_, given.bandwidth_)
+    assert (fitted.cv_score_, fitted.n_evaluations_) == (given.cv_score_, given.n_evaluations_)
+    with executing(InProcess()):  # as fit_on("") runs a fit
+        assert ConditionalKDE().cv_objective(fitted.Y_, fitted.X_).engine == DENSE
+
+
 def test_warm_start_reaches_the_same_optimum(data):
     s, a, sn = data
     n = 350
@@ -154,6 +167,8 @@ def test_bad_inputs(fitted, data):
         fitted.sample(s[0], a[0], 5, 42)
     with pytest.raises(ValueError, match="method"):
         ConditionalKDE(method="x").fit(s[:5], a[:5], sn[:5])
+    with pytest.raises(ValueError, match="engine"):
+        ConditionalKDE(engine="sparse").fit(s[:5], a[:5], sn[:5])
     with pytest.raises(NotFittedError):
         ConditionalKDE().mean(s[:1], a[:1])
     with pytest.raises(FitError, match="no data"):

@@ -14,15 +14,18 @@ import numpy as np
 import pytest
 
 from regrasp_cell.regrasp.bandwidth import (
+    DENSE,
     PAIRS,
     ConditionalLooLikelihood,
     ConditionalLSCV,
     LooLikelihood,
     LooPosteriorLogLoss,
+    engine_for,
 )
 from regrasp_cell.regrasp.classifier import KDEBayesClassifier
+from regrasp_cell.regrasp.conditional import ConditionalKDE
 from regrasp_cell.regrasp.kernels import action_group, per_coordinate, state_group
-from regrasp_cell.regrasp.rowblocks import InProcess, RayBlocks, executing
+from regrasp_cell.regrasp.rowblocks import RAY_MIN_PAIRS, InProcess, RayBlocks, executing
 from regrasp_cell.regrasp.synthetic import make_regrasp_data
 
 PAPER = (state_group(), action_group())
@@ -68,8 +71,12 @@ def _data(n: int, seed: int = 3):
 
 def _same(make, u: np.ndarray, ray_blocks: RayBlocks) -> None:
     """make(executor) -> objective; in process and on Ray: value, gradient, value alone."""
+    _same_answers(make(InProcess()), make(ray_blocks), u, ray_blocks)
+
+
+def _same_answers(local, remote, u: np.ndarray, ray_blocks: RayBlocks) -> None:
+    """An objective in process and one whose sums run on ray_blocks give the same answers."""
     calls = ray_blocks.record.calls
-    local, remote = make(InProcess()), make(ray_blocks)
     v0, g0 = local(u)
     v1, g1 = remote(u)
     assert v1 == pytest.approx(v0, rel=REL, abs=0.0)
@@ -139,3 +146,53 @@ def test_a_seeded_fit_on_ray_gives_the_same_bandwidths(ray_blocks) -> None:
     # each evaluation agrees to 1e-12 (above); numpy's sums may round the last bit apart in
     # another process (a clean-clone run on two nodes: 1.2e-10 relative after 141 evaluations)
     np.testing.assert_allclose(remote.bandwidth_, local.bandwidth_, rtol=1e-8)
+
+
+CONDITIONAL_BLOCK_ROWS = 37
+"""LSCV row blocks of the conditional tests: a few per objective at small N, so that an
+evaluation is split into calls on both actors."""
+
+
+def test_the_engine_follows_where_the_objective_runs(ray_blocks) -> None:
+    """engine_for: DENSE in process and below RayBlocks' min_pairs, PAIRS from it on."""
+    cluster_default = RayBlocks(ray_blocks.address)  # RAY_MIN_PAIRS; no actor started
+    assert engine_for(10**9, InProcess()) == DENSE
+    assert engine_for(RAY_MIN_PAIRS - 1, cluster_default) == DENSE
+    assert engine_for(RAY_MIN_PAIRS, cluster_default) == PAIRS
+    assert engine_for(1, ray_blocks) == PAIRS
+
+
+@pytest.mark.parametrize("method", ["ls", "ml"])
+def test_the_conditional_objective_on_ray_equals_the_in_process_one(ray_blocks, method) -> None:
+    """The objective ConditionalKDE builds under a Ray executor (the streamed engine, its
+    blocks on the actors) against the one it builds in process (the dense engine)."""
+    d, X = _data(250)
+    g = d.grasped
+    model = ConditionalKDE(method=method, block_rows=CONDITIONAL_BLOCK_ROWS)
+    local = model.cv_objective(d.s_next[g], X[g])
+    with executing(ray_blocks):
+        remote = model.cv_objective(d.s_next[g], X[g])
+    assert (local.engine, remote.engine) == (DENSE, PAIRS)
+    _same_answers(local, remote, np.log([3.0, 4.0, 3.0]), ray_blocks)
+
+
+def test_a_seeded_conditional_fit_on_ray_gives_the_same_bandwidths(ray_blocks) -> None:
+    """III.C's LSCV fit with its warm start on a subsample, as the cell fits it: in process
+    on the dense engine, under `executing` on the streamed one with its blocks on Ray."""
+    d = make_regrasp_data(200, seed=11)
+    g = d.grasped
+
+    def fit() -> ConditionalKDE:
+        return ConditionalKDE(warm_start_n=60, block_rows=CONDITIONAL_BLOCK_ROWS, seed=0).fit(
+            d.s[g], d.a[g], d.s_next[g])
+
+    local = fit()
+    before = ray_blocks.record.on_ray
+    with executing(ray_blocks):
+        remote = fit()
+    assert (local.cv_engine_, remote.cv_engine_) == (DENSE, PAIRS)
+    assert ray_blocks.record.on_ray - before == 2  # the warm start's and the full search's
+    # the engines agree to about 1e-15 per evaluation; the classifier's test allows 1e-8 on
+    # the bandwidths of a fit for last-bit differences in another process
+    np.testing.assert_allclose(remote.bandwidth_, local.bandwidth_, rtol=1e-8)
+    assert remote.cv_score_ == pytest.approx(local.cv_score_, rel=1e-12, abs=0.0)
