@@ -1,6 +1,6 @@
 """Benchmark: regrasp fits with their CV sums on Ray, against the same fit in process (issue 21).
 
-  .venv/bin/python bench/regrasp_fit_ray.py --quick                 # 2000 trials, ~1 minute
+  .venv/bin/python bench/regrasp_fit_ray.py --quick                 # 2000 trials, ~2 minutes
   .venv/bin/python bench/regrasp_fit_ray.py                         # 2000, 4000, 16 000 trials
   .venv/bin/python bench/regrasp_fit_ray.py --ray-address HEAD:6379 # on a cluster
 
@@ -10,17 +10,25 @@ anchor: numba's threads on every core) and then with the objectives' row-block s
 (regrasp/rowblocks.py: a pool of one actor per CPU, started per fit as fit_on does), same data,
 same seed, same run. Ray itself is started (or joined) once for the run; its start-up is its
 own figure, not in the fits. Wall seconds; the 1-minute load average before and after each fit
-is printed beside it (the machine is shared), and whether both fits gave identical bandwidths.
+is printed beside it (the machine is shared), and whether both fits gave identical bandwidths
+(and how far apart they are).  Within the same two fits, the model of s' (ConditionalKDE, LSCV)
+times its own fit: in process on its dense engine, on Ray on the streamed one with its row
+blocks on the actors where its objective is large enough (bandwidth.engine_for).
 
 Before the fits, one evaluation (value and gradient) of the classifier's posterior criterion
 over all N trials (per-coordinate bandwidths, the objective a large fit spends its time in),
 best of EVAL_REPEATS: on the actor pool, as plain Ray tasks that fetch the objective's data
-from the object store at each call (the design rowblocks did not choose), and in process.
+from the object store at each call (the design rowblocks did not choose), and in process; and
+one evaluation of the LSCV of the model of s' over the grasped trials, best of
+LSCV_EVAL_REPEATS, streamed on the actors against dense in process (each engine where a fit
+uses it).
 
 Figures (one JSON line each, last): fit_time_s_ray_<N> (ours: the fit on Ray; anchor: the fit
 in process; ratio ours / anchor), eval_ms_ray_<N> (ours: one evaluation on the actors;
 anchor: in process), eval_ms_actors_vs_tasks_<N> (ours: actors; anchor: plain tasks),
-ray_start_s (anchor: none).
+conditional_fit_time_s_ray_<N> (ours: the conditional's fit within the fit on Ray; anchor:
+within the fit in process), eval_ms_lscv_ray_<N> (ours: one LSCV evaluation on the actors;
+anchor: dense in process), ray_start_s (anchor: none).
 """
 
 from __future__ import annotations
@@ -36,7 +44,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from regrasp_cell.regrasp.bandwidth import LooPosteriorLogLoss
+from regrasp_cell.regrasp.bandwidth import DENSE, PAIRS, LooPosteriorLogLoss
+from regrasp_cell.regrasp.conditional import ConditionalKDE
 from regrasp_cell.regrasp.dataset import RegraspDataset
 from regrasp_cell.regrasp.kernels import action_group, per_coordinate, state_group
 from regrasp_cell.regrasp.models import RegraspModels
@@ -55,8 +64,12 @@ SIZES = {True: (2000,), False: (2000, 4000, 16_000)}
 WARM_UP_TRIALS = 300
 """A first small fit in process compiles numba's kernels, so that neither timed fit pays it."""
 EVAL_REPEATS = 5
+LSCV_EVAL_REPEATS = 3
+"""An LSCV evaluation over 1000 trials takes about a second: three are enough for a best."""
 H_EVAL = np.tile([1487.0, 1.9, 2.1, 2.6, 16.0, 737.0], 2)
 """Per-coordinate bandwidths of an in-hand fit, both classes (test_pairsum's)."""
+H_LSCV = np.array([3.0, 4.0, 3.0])
+"""(h3, h4, h5) of the LSCV evaluation (test_rowblocks_ray's)."""
 
 
 def dataset(n: int, seed: int) -> RegraspDataset:
@@ -68,22 +81,23 @@ def dataset(n: int, seed: int) -> RegraspDataset:
         trial_id=np.arange(n), campaign=["bench"] * n, outcome=[""] * n)
 
 
-def timed_fit(data: RegraspDataset, seed: int) -> tuple[float, np.ndarray, float, float]:
-    """(wall s, the in-hand classifier's and the conditional's bandwidths, load before,
-    load after)."""
+def timed_fit(data: RegraspDataset, seed: int
+              ) -> tuple[float, np.ndarray, RegraspModels, float, float]:
+    """(wall s, the in-hand classifier's and the conditional's bandwidths, the models, load
+    before, load after)."""
     load_before = os.getloadavg()[0]
     started = time.perf_counter()
     models = RegraspModels(seed=seed).fit(data)
     wall = time.perf_counter() - started
     bandwidths = np.concatenate([np.ravel(models.in_hand.bandwidth_),
                                  np.ravel(models.conditional.bandwidth_)])
-    return wall, bandwidths, load_before, os.getloadavg()[0]
+    return wall, bandwidths, models, load_before, os.getloadavg()[0]
 
 
-def best_ms(evaluate) -> float:
+def best_ms(evaluate, repeats: int = EVAL_REPEATS) -> float:
     evaluate()  # the first call starts the actors or workers
     times = []
-    for _ in range(EVAL_REPEATS):
+    for _ in range(repeats):
         started = time.perf_counter()
         evaluate()
         times.append(time.perf_counter() - started)
@@ -119,6 +133,26 @@ def evaluation_ms(data: RegraspDataset, executor: RayBlocks) -> dict[str, float]
     executor.close()  # the actors' CPUs, for the tasks
     return {"actors": actors_ms, "tasks": best_ms(as_tasks),
             "in_process": best_ms(lambda: in_process(u))}
+
+
+def lscv_evaluation_ms(data: RegraspDataset, executor: RayBlocks) -> dict[str, float]:
+    """One LSCV evaluation of the model of s' (its defaults) over the grasped trials: streamed
+    on the actors, dense in process."""
+    model = ConditionalKDE()
+    keep = data.grasped
+    Y, X = data.s_next[keep], np.hstack([data.s[keep], data.a[keep]])
+    u = np.log(H_LSCV)
+    with executing(executor):
+        on_actors = model.cv_objective(Y, X)
+    actors_ms = best_ms(lambda: on_actors(u), LSCV_EVAL_REPEATS)
+    executor.close()
+    dense = model.cv_objective(Y, X)
+    assert (on_actors.engine, dense.engine) == (PAIRS, DENSE)
+    return {"actors": actors_ms, "in_process": best_ms(lambda: dense(u), LSCV_EVAL_REPEATS)}
+
+
+def rel_diff(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.max(np.abs(a - b) / np.abs(b)))
 
 
 def line(figure: str, ours: float, anchor: float | None, unit: str, **extra: object) -> None:
@@ -157,23 +191,47 @@ def main() -> None:
                             {"n": n}))
             figures.append((f"eval_ms_actors_vs_tasks_{n}", evals["actors"], evals["tasks"],
                             {"n": n}))
-            local_s, local_bw, load0, load1 = timed_fit(data, args.seed)
+            grasped = int(data.grasped.sum())
+            lscv = lscv_evaluation_ms(data, RayBlocks(address, min_pairs=0))
+            print(f"N = {n}: one LSCV evaluation over {grasped} grasped trials "
+                  f"{lscv['actors']:.0f} ms on the actors, {lscv['in_process']:.0f} ms dense "
+                  f"in process (load {os.getloadavg()[0]:.1f})", flush=True)
+            figures.append((f"eval_ms_lscv_ray_{n}", lscv["actors"], lscv["in_process"],
+                            {"n": n, "grasped": grasped}))
+            local_s, local_bw, local, load0, load1 = timed_fit(data, args.seed)
             executor = RayBlocks(address)
             try:
                 with executing(executor):
-                    ray_s, ray_bw, load2, load3 = timed_fit(data, args.seed)
+                    ray_s, ray_bw, remote, load2, load3 = timed_fit(data, args.seed)
             finally:
                 executor.close()
             same = bool(np.array_equal(ray_bw, local_bw))
+            loads = [round(v, 2) for v in (load0, load1, load2, load3)]
             print(f"N = {n}: in process {local_s:.1f} s (load {load0:.1f} -> {load1:.1f}), "
                   f"on Ray {ray_s:.1f} s (load {load2:.1f} -> {load3:.1f}); "
-                  f"{executor.record.describe()}; identical bandwidths: {same}", flush=True)
+                  f"{executor.record.describe()}; identical bandwidths: {same} "
+                  f"(at most {rel_diff(ray_bw, local_bw):.1e} relative apart)", flush=True)
             figures.append((f"fit_time_s_ray_{n}", ray_s, local_s,
                             {"n": n, "identical_bandwidths": same,
+                             "bandwidth_rel_diff": rel_diff(ray_bw, local_bw),
                              "workers": executor.record.workers,
                              "nodes": executor.record.nodes,
                              "objectives_on_ray": executor.record.on_ray,
-                             "load_1min": [round(v, 2) for v in (load0, load1, load2, load3)]}))
+                             "load_1min": loads}))
+            c_local, c_remote = local.conditional, remote.conditional
+            print(f"N = {n}: the model of s' on {grasped} grasped trials: in process "
+                  f"{c_local.fit_time_s_:.1f} s ({c_local.cv_engine_}), on Ray "
+                  f"{c_remote.fit_time_s_:.1f} s ({c_remote.cv_engine_}); bandwidths at most "
+                  f"{rel_diff(c_remote.bandwidth_, c_local.bandwidth_):.1e} relative apart",
+                  flush=True)
+            figures.append((f"conditional_fit_time_s_ray_{n}", c_remote.fit_time_s_,
+                            c_local.fit_time_s_,
+                            {"n": n, "grasped": grasped,
+                             "engines": [c_remote.cv_engine_, c_local.cv_engine_],
+                             "evaluations": [c_remote.n_evaluations_, c_local.n_evaluations_],
+                             "bandwidth_rel_diff": rel_diff(c_remote.bandwidth_,
+                                                            c_local.bandwidth_),
+                             "load_1min": loads}))
     finally:
         ray.shutdown()
     for figure, ours, anchor, extra in figures:
