@@ -128,9 +128,11 @@ class RegraspModels:
         per_coordinate_min_class_trials: a condition whose smaller class has fewer training
         trials gets per-coordinate bandwidths only where cross-validation prefers them
         (`choose_per_coordinate`).  engine: the classifiers' CV pair sums
-        (`KDEBayesClassifier.engine`).  large_fits: above a few thousand trials search on a
-        subsample first (`KDEBayesClassifier.warm_start_n`, `ConditionalKDE.search_n`);
-        False searches over every trial exactly (the fit before issue 21)."""
+        (`KDEBayesClassifier.engine`); the models of s' choose theirs where the fit runs
+        (`ConditionalKDE.engine`: dense in process, streamed on Ray).  large_fits: above a
+        few thousand trials search on a subsample first (`KDEBayesClassifier.warm_start_n`,
+        `ConditionalKDE.search_n`); False searches over every trial exactly (the fit before
+        issue 21)."""
         for name, value in (("hand_criterion", hand_criterion),
                             ("platform_criterion", platform_criterion)):
             if value not in KDEBayesClassifier.CRITERIA:
