@@ -262,6 +262,12 @@ def _yerr(rates: Sequence[float], intervals: Sequence[tuple[float, float]]) -> n
     return np.vstack([rates - lo, hi - rates])
 
 
+def _planner_label(summary: VariantSummary) -> str:
+    """A planner's tick label: a line per word of its name (side by side they ran together),
+    then its episode count."""
+    return "\n".join([*summary.planner.split("_"), f"(n = {summary.episodes})"])
+
+
 def success_figure(summaries: Sequence[VariantSummary],
                    per_goal: dict[tuple[float, float, float], list[VariantSummary]]):
     """Two panels: success within K per variant overall, and per goal, as bars (percent) with
@@ -274,7 +280,7 @@ def success_figure(summaries: Sequence[VariantSummary],
     overall.bar(x, [100 * s.rate for s in summaries],
                 yerr=_yerr([s.rate for s in summaries], [s.interval for s in summaries]),
                 capsize=4, color=[colors[p] for p in planners], label="_overall")
-    overall.set_xticks(x, [f"{s.planner}\n(n = {s.episodes})" for s in summaries])
+    overall.set_xticks(x, [_planner_label(s) for s in summaries])
     overall.set_title("all goals")
     overall.set_ylabel("reached the goal within K (%)")
     width = 0.8 / max(len(planners), 1)
