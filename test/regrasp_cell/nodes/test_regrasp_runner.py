@@ -25,6 +25,7 @@ from regrasp_cell.bagio import read_campaign
 from regrasp_cell.campaign.runner import PAUSED_STATE
 from regrasp_cell.nodes.bag_recorder import BagRecorder
 from regrasp_cell.nodes.regrasp_runner import RegraspRunner
+from regrasp_cell.regrasp.task import queue_roi
 from regrasp_cell.regrasp.trials import RegraspConfig as RunnerConfig
 from regrasp_cell.regrasp.trials import State
 from regrasp_cell.ros.conversions import ns_from_stamp
@@ -293,21 +294,24 @@ def test_cube_fallen_off_is_lost_and_replaced_from_the_queue(ros, tmp_path: Path
     start_cell(ros, tmp_path, world)
     runner = start_runner(ros, 2)
     finish(ros, runner)
-    first_cube = "cube_0" if not world.cube_on_platform("cube_0") else None
     assert runner.trials.lost == 1
     trials, records = read_trials(ros, tmp_path)
     assert records[0].outcome == "lost" and not records[0].grasped
     assert records[1].condition == RegraspTrial.IN_HAND and records[1].grasped
-    assert states_of(trials[1])[:4] == ["BEGIN_TRIAL", "LOCATE_QUEUE", "PICK_QUEUE",
-                                        "MEASURE_BEFORE"]
-    # two different cubes: the lost one lies on the table off the platform, another is held
+    # the loss is followed by a refill (refill_after_loss): the fallen cube is picked up
+    assert states_of(trials[1])[:6] == ["BEGIN_TRIAL", "LOCATE_QUEUE", "REFILL_QUEUE",
+                                        "LOCATE_QUEUE", "PICK_QUEUE", "MEASURE_BEFORE"]
+    assert runner.trials.refills == 1 and world.spawned == 6
     held = world.held
-    assert held is not None and held != first_cube
-    lost = [n for n in world.cubes if n != held and not world.cube_on_platform(n)
-            and world.cube_pose(n)[2, 3] < 0.03 and
-            np.linalg.norm(world.cube_pose(n)[:2, 3] - [0.45, -0.2]) > 0.05]
-    assert len(lost) == 1
-    assert world.spawned == 3  # no refill needed
+    assert held is not None and int(held.split("_")[1]) >= 3  # a cube of the refill
+    lo, hi = queue_roi(world.scene.cubes)
+
+    def in_queue(name: str) -> bool:
+        p = world.cube_pose(name)[:3, 3]
+        return bool(np.all(p >= lo) and np.all(p <= hi))
+
+    # nothing lies about: every cube but the held one is in the queue
+    assert all(n == held or in_queue(n) for n in world.cubes) and len(world.cubes) == 3
 
 
 @pytest.mark.parametrize("empty_box", ["NO_CLUSTER", "NO_POINTS"])
@@ -419,9 +423,11 @@ def test_a_cube_that_cannot_be_measured_on_the_platform_is_given_up(ros, tmp_pat
     assert [r.outcome for r in records] == ["perception_failed", "on_platform", "grasped"]
     assert "failed 3 times" in records[0].reason and "counted lost" in records[0].reason
     assert world.estimate_log[:3] == ["platform"] * 3
-    # the next trial does not look again: straight to the queue
-    assert states_of(trials[1])[:5] == ["BEGIN_TRIAL", "CHECK_HAND", "LOCATE_PLATFORM",
-                                        "LOCATE_QUEUE", "PICK_QUEUE"]
+    # the next trial does not look again: straight to the queue, refilled since a cube was
+    # counted lost (refill_after_loss)
+    assert states_of(trials[1])[:7] == ["BEGIN_TRIAL", "CHECK_HAND", "LOCATE_PLATFORM",
+                                        "LOCATE_QUEUE", "REFILL_QUEUE", "LOCATE_QUEUE",
+                                        "PICK_QUEUE"]
     assert world.estimate_log[3] == "queue"
     # a cube that can be measured there again is picked up as before (a platform trial)
     assert records[2].condition == RegraspTrial.PLATFORM
