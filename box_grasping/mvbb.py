@@ -39,6 +39,7 @@ __all__ = [
     "as_cloud",
     "best_cut",
     "decompose",
+    "decompose_leaves",
     "fit_box",
 ]
 
@@ -402,6 +403,22 @@ def decompose(
     `fit` and `cut_search` default to `fit_box` and `best_cut`; the benchmark passes naive ones
     (Open3D on raw points, brute-force cut search) as the anchor.
     """
+    return [box for box, _ in decompose_leaves(points, rule=rule, max_boxes=max_boxes,
+                                               max_depth=max_depth, fit=fit,
+                                               cut_search=cut_search)]
+
+
+def decompose_leaves(
+    points: np.ndarray,
+    *,
+    rule: SplitRule | None = None,
+    max_boxes: int = 32,
+    max_depth: int = 10,
+    fit: Callable[[np.ndarray], Box] = fit_box,
+    cut_search: Callable[..., Cut | None] | None = None,
+) -> list[tuple[Box, np.ndarray]]:
+    """`decompose` with each leaf box's own points (the subset it was fitted to): the leaves
+    partition the cloud, which the automatic choice of t (planner) scores box by box."""
     cut_search = cut_search or best_cut
     rule = rule or SplitRule()
     rule.validate()
@@ -409,17 +426,17 @@ def decompose(
     if len(pts) == 0:
         raise CloudError("points is empty: nothing to decompose")
     root = fit(pts)
-    leaves: list[Box] = []
+    leaves: list[tuple[Box, np.ndarray]] = []
     stack: list[tuple[Box, np.ndarray, int]] = [(root, pts, 0)]
     while stack:
         box, sub, depth = stack.pop()
         if depth >= max_depth or len(leaves) + len(stack) + 2 > max_boxes:
-            leaves.append(box)
+            leaves.append((box, sub))
             continue
         local = box.to_local(sub)
         cut = cut_search(local, min_points=rule.min_points)
         if cut is None:
-            leaves.append(box)
+            leaves.append((box, sub))
             continue
         left = local[:, cut.axis] <= cut.value
         a, b = fit(sub[left]), fit(sub[~left])
@@ -427,5 +444,5 @@ def decompose(
             stack.append((b, sub[~left], depth + 1))
             stack.append((a, sub[left], depth + 1))
         else:
-            leaves.append(box)
+            leaves.append((box, sub))
     return leaves

@@ -15,6 +15,11 @@ on one grasp at a time and removes rejected ones; we pass all remaining grasps o
 selection order in one call and take the first accepted one - the same choice with one
 reachability request per box.
 
+`PlannerConfig.t_mode` = AUTO chooses t per cloud instead (split_t.py: the candidates
+`t_candidates` in increasing description length of their decompositions, the first with a
+feasible grasp; `t_recovery` is then not used, the other candidates are the recovery).  The
+default FIXED is the paper's fixed t with its recovery.
+
 `PlannerConfig.candidates` = BOX_CENTER swaps the 48 predicted grasps for the geometric
 baseline's 8 centre grasps (`baseline_center_grasps`, in their own order) and keeps everything
 else: the fair baseline, checked like Algorithm 3.
@@ -35,6 +40,7 @@ from scipy.spatial.transform import Rotation
 from box_grasping.candidates import FACES, SIDES, PosePredictor, candidate_grasps
 from box_grasping.mvbb import Box, SplitRule, decompose
 from box_grasping.sorting import sort_boxes
+from box_grasping.split_t import SplitTMode, TScore, rank_t_candidates
 from regrasp_cell.geometry import HandCollisionChecker, HandModel
 
 __all__ = [
@@ -48,6 +54,7 @@ __all__ = [
     "plan_grasp",
     "plan_grasp_steps",
     "pose7_from_matrix",
+    "t_choice_note",
 ]
 
 FeasibilityFn = Callable[[np.ndarray], np.ndarray]
@@ -63,7 +70,11 @@ class CandidateRule(enum.StrEnum):
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    """Parameters of the planner; `rule.t` is the paper's t (5e-5, see mvbb.SplitRule)."""
+    """Parameters of the planner; `rule.t` is the paper's t (5e-5, see mvbb.SplitRule).
+
+    t_mode AUTO (split_t.py) tries `t_candidates` (the paper's t, its recovery values and one
+    step finer and coarser) instead of rule.t and t_recovery; `t_noise_m` is the depth noise
+    floor of its criterion (the cell's cameras: sigma 1.3-1.9 mm at 0.6-1 m, 1 mm steps)."""
 
     rule: SplitRule = field(default_factory=SplitRule)
     t_recovery: tuple[float, ...] = (2.5e-5, 1e-4)
@@ -77,12 +88,29 @@ class PlannerConfig:
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
     seed: int = 0
     candidates: CandidateRule = CandidateRule.PREDICTED
+    t_mode: SplitTMode = SplitTMode.FIXED
+    t_candidates: tuple[float, ...] = (1e-5, 2.5e-5, 5e-5, 1e-4, 2e-4)
+    t_noise_m: float = 0.002
 
     def validate(self) -> None:
         self.rule.validate()
         CandidateRule(self.candidates)
         for t in self.t_recovery:
             replace(self.rule, t=t).validate()
+        if self.t_mode not in tuple(SplitTMode):
+            raise ValueError(f"PlannerConfig.t_mode must be one of "
+                             f"{[str(m) for m in SplitTMode]}, got {self.t_mode!r}")
+        if self.t_mode == SplitTMode.AUTO and not self.t_candidates:
+            raise ValueError("PlannerConfig.t_candidates must not be empty with t_mode 'auto'")
+        if len(set(self.t_candidates)) != len(self.t_candidates):
+            raise ValueError(f"PlannerConfig.t_candidates must be distinct, "
+                             f"got {self.t_candidates}")
+        for t in self.t_candidates:
+            if not (np.isfinite(t) and t >= 0):
+                raise ValueError(f"PlannerConfig.t_candidates must be finite and >= 0, got {t!r}")
+        if not (np.isfinite(self.t_noise_m) and self.t_noise_m > 0):
+            raise ValueError(f"PlannerConfig.t_noise_m must be finite and > 0, "
+                             f"got {self.t_noise_m!r}")
         for name in ("max_object_hits", "max_env_hits"):
             if getattr(self, name) < 0:
                 raise ValueError(f"PlannerConfig.{name} must be >= 0, got {getattr(self, name)}")
@@ -113,7 +141,8 @@ class RankedGrasp:
 class PlanResult:
     """Outcome: `ok` with `chosen`, or a `reason`; `ranked` are the collision-free grasps of the
     box the search ended on, in selection order; `boxes` the Alg. 2 order of the last
-    decomposition, `box_scores` their P."""
+    decomposition, `box_scores` their P; `t_scores` (t_mode AUTO only) every candidate t in
+    the order tried, increasing description length."""
 
     ok: bool
     reason: str
@@ -125,6 +154,8 @@ class PlanResult:
     attempts: list[dict] = field(default_factory=list)
     n_dropped_nonfinite: int = 0
     timings_ms: dict = field(default_factory=dict)
+    t_mode: SplitTMode = SplitTMode.FIXED
+    t_scores: list[TScore] = field(default_factory=list)
 
 
 def _cloud(points: object, name: str) -> tuple[np.ndarray, int]:
@@ -249,12 +280,22 @@ def plan_grasp_steps(
         env = _cap(env, cfg.max_env_points, rng)
     timings = {"decompose_ms": 0.0, "select_ms": 0.0, "feasibility_ms": 0.0}
     attempts: list[dict] = []
-    result = PlanResult(False, "", n_dropped_nonfinite=dropped)
+    result = PlanResult(False, "", n_dropped_nonfinite=dropped, t_mode=cfg.t_mode)
     obj_checker = HandCollisionChecker(obj, cfg.hand)
     env_checker = HandCollisionChecker(env, cfg.hand)
-    for t in (cfg.rule.t, *cfg.t_recovery):
+    plan_order: list[tuple[float, list[Box] | None]]
+    if cfg.t_mode == SplitTMode.AUTO:
         td = time.perf_counter()
-        boxes = decompose(obj, rule=replace(cfg.rule, t=t), max_boxes=cfg.max_boxes)
+        result.t_scores = rank_t_candidates(obj, cfg.t_candidates, rule=cfg.rule,
+                                            max_boxes=cfg.max_boxes, noise_m=cfg.t_noise_m)
+        timings["decompose_ms"] += 1e3 * (time.perf_counter() - td)
+        plan_order = [(s.t, s.boxes) for s in result.t_scores]
+    else:
+        plan_order = [(t, None) for t in (cfg.rule.t, *cfg.t_recovery)]
+    for t, auto_boxes in plan_order:
+        td = time.perf_counter()
+        boxes = auto_boxes if auto_boxes is not None else decompose(
+            obj, rule=replace(cfg.rule, t=t), max_boxes=cfg.max_boxes)
         ranking = sort_boxes(obj, boxes)
         timings["decompose_ms"] += 1e3 * (time.perf_counter() - td)
         result.boxes, result.box_scores, result.t_used = ranking.sorted(boxes), ranking.P[
@@ -292,7 +333,9 @@ def plan_grasp_steps(
                 timings["plan_ms"] = 1e3 * (time.perf_counter() - t0)
                 return result
     n_free = sum(a["n_collision_free"] for a in attempts)
-    ts = ", ".join(f"{t:g}" for t in (cfg.rule.t, *cfg.t_recovery))
+    ts = ", ".join(f"{t:g}" for t, _ in plan_order)
+    if cfg.t_mode == SplitTMode.AUTO:
+        ts += " by increasing description length"
     if n_free == 0:
         why = "no collision-free grasp"
     else:
@@ -303,6 +346,19 @@ def plan_grasp_steps(
     timings["plan_ms"] = 1e3 * (time.perf_counter() - t0)
     result.timings_ms = timings
     return result
+
+
+def t_choice_note(result: PlanResult) -> str:
+    """How t was chosen, for a message: "" for the fixed t, else the candidates (coarsest first)
+    and the chosen one's rank in increasing description length."""
+    if result.t_mode != SplitTMode.AUTO or result.t_used is None:
+        return ""
+    tried = [s.t for s in result.t_scores]
+    rank = tried.index(result.t_used)
+    among = ", ".join(f"{t:g}" for t in sorted(tried, key=lambda t: -t))
+    return (f"t = {result.t_used:g} chosen automatically among {among} by description length "
+            f"(rank {rank + 1} of {len(tried)}, "
+            f"{result.t_scores[rank].description_length:.0f} nats)")
 
 
 def pose7_from_matrix(T: np.ndarray) -> np.ndarray:

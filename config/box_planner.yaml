@@ -19,6 +19,11 @@ box_grasp_planner:
     split_min_rel_gain: 0.1
     split_min_points: 10
     t_recovery: [2.5e-5, 1.0e-4]  # the paper's recovery: other values of t, in turn
+    # automatic t per cloud (issue 23; box_grasping/split_t.py): 'auto' tries these values of t
+    # in increasing description length of their decompositions (t_recovery then unused)
+    split_t_mode: fixed           # fixed (the paper) | auto
+    auto_t_candidates: [1.0e-5, 2.5e-5, 5.0e-5, 1.0e-4, 2.0e-4]
+    auto_t_noise_m: 0.002         # m: sim cameras sigma 1.3-1.9 mm at 0.6-1 m, 1 mm steps
     # Algorithm 3 collision thresholds (points inside the hand boxes)
     max_object_hits: 5
     max_env_hits: 5

@@ -43,7 +43,9 @@ from box_grasping.planner import (
     PlanResult,
     plan_grasp_steps,
     pose7_from_matrix,
+    t_choice_note,
 )
+from box_grasping.split_t import SplitTMode
 from regrasp_cell.geometry import HandModel
 from regrasp_cell.ros.conversions import points_from_cloud
 from regrasp_cell.ros.futures import wait_for, wait_until
@@ -85,6 +87,18 @@ class BoxGraspPlannerConfig:
         0.0, "reachability orientation tolerance (rad); 0 = driver's"
     )
     split_t: float = param(_RULE.t, "the paper's t of the MVBB split rule (see split_t_meaning)")
+    split_t_mode: str = param(
+        str(_PLANNER.t_mode), "'fixed': split_t, then t_recovery (the paper); 'auto': t chosen "
+        "per cloud among auto_t_candidates by description length (box_grasping.split_t)"
+    )
+    auto_t_candidates: list[float] = param(
+        list(_PLANNER.t_candidates), "split_t_mode auto: the values of t (split_t_meaning's "
+        "unit) tried, in increasing description length; ties keep this order"
+    )
+    auto_t_noise_m: float = param(
+        _PLANNER.t_noise_m, "split_t_mode auto: the depth noise (m) below which a closer fit "
+        "of the boxes' faces to the points counts for nothing"
+    )
     split_t_meaning: str = param(
         _RULE.t_meaning, "min_child_volume_m3 (t in m^3), abs_gain_m3 (m^3) or rel_gain (1)"
     )
@@ -126,8 +140,19 @@ class BoxGraspPlannerConfig:
         if self.split_t_meaning not in _T_MEANINGS:
             raise ValueError(f"split_t_meaning must be one of {_T_MEANINGS}, "
                              f"got {self.split_t_meaning!r}")
+        modes = tuple(str(m) for m in SplitTMode)
+        if self.split_t_mode not in modes:
+            raise ValueError(f"split_t_mode must be one of {modes}, got {self.split_t_mode!r}")
+        if self.split_t_mode == SplitTMode.AUTO and not self.auto_t_candidates:
+            raise ValueError("auto_t_candidates must not be empty with split_t_mode 'auto'")
+        if len(set(self.auto_t_candidates)) != len(self.auto_t_candidates):
+            raise ValueError(f"auto_t_candidates must be distinct, got {self.auto_t_candidates}")
+        if not (np.isfinite(self.auto_t_noise_m) and self.auto_t_noise_m > 0):
+            raise ValueError(f"auto_t_noise_m must be finite and > 0, got {self.auto_t_noise_m}")
         values = {"split_t": self.split_t}
         values.update({f"t_recovery[{i}]": t for i, t in enumerate(self.t_recovery)})
+        values.update({f"auto_t_candidates[{i}]": t
+                       for i, t in enumerate(self.auto_t_candidates)})
         for name, value in values.items():
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
@@ -172,6 +197,9 @@ class BoxGraspPlannerConfig:
             up=tuple(self.up),
             seed=self.seed,
             candidates=CandidateRule(self.candidate_rule),
+            t_mode=SplitTMode(self.split_t_mode),
+            t_candidates=tuple(self.auto_t_candidates),
+            t_noise_m=self.auto_t_noise_m,
         )
 
 
@@ -330,9 +358,10 @@ class BoxGraspPlanner(CellNode):
             response.chosen_index = next(i for i, g in enumerate(ranked) if g is chosen)
             response.grasp.header = header
             response.grasp.pose = _poses(chosen.T_world_hand)[0]
+            how_t = t_choice_note(result) or f"t = {result.t_used:g}"
             summary = (f"grasp {response.chosen_index} of {len(ranked)} on box "
                        f"{chosen.box_rank} of {len(result.boxes)} (face {chosen.face}, "
-                       f"t = {result.t_used:g})")
+                       f"{how_t})")
         else:
             summary = result.reason
         response.message = "; ".join([summary, *notes])
