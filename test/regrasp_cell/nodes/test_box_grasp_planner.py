@@ -16,6 +16,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from box_grasping.demonstrations import synthetic_demonstrations
 from box_grasping.expert_tree import ExpertTree
 from box_grasping.planner import PlannerConfig, plan_grasp, pose7_from_matrix
+from box_grasping.split_t import SplitTMode
 from regrasp_cell.nodes.box_grasp_planner import BoxGraspPlanner, BoxGraspPlannerConfig
 from regrasp_cell.ros.conversions import (
     cloud_from_points,
@@ -43,6 +44,25 @@ def box_on_table(rng, ext=(0.05, 0.04, 0.12), n=3000, yaw=0.6):
     tx, ty = np.meshgrid(g + 0.5, g + 0.1)
     table = np.c_[tx.ravel(), ty.ravel(), np.full(tx.size, -0.001)]
     return p, table
+
+
+def l_shape(rng, n=4000):
+    """A standing L bracket on the table (test_split_t.py's): a 120 x 40 x 40 mm foot and a 40 x
+    40 x 80 mm post, their outer faces (not the shared one, not the bottom)."""
+    pts = []
+    bars = (([0.44, 0.08, 0.0], [0.56, 0.12, 0.04]), ([0.44, 0.08, 0.04], [0.48, 0.12, 0.12]))
+    for lo, hi in bars:
+        lo, hi = np.asarray(lo), np.asarray(hi)
+        ext = hi - lo
+        areas = np.repeat([ext[1] * ext[2], ext[0] * ext[2], ext[0] * ext[1]], 2)
+        face = rng.choice(6, n // 2, p=areas / areas.sum())
+        p = lo + rng.uniform(0, 1, (n // 2, 3)) * ext
+        p[np.arange(n // 2), face // 2] = np.where(face % 2 == 0, lo[face // 2], hi[face // 2])
+        pts.append(p)
+    p = np.concatenate(pts)
+    shared = (np.abs(p[:, 2] - 0.04) < 1e-12) & (p[:, 0] <= 0.48)
+    _, table = box_on_table(rng, n=10)
+    return p[~shared & (p[:, 2] > 1e-9)], table
 
 
 def cloud(points, frame="world") -> PointCloud2:
@@ -177,6 +197,19 @@ def test_without_the_check_every_free_grasp_is_feasible(ros) -> None:
     assert answer.success and all(answer.grasp_kin_feasible) and answer.reachability_calls == 0
 
 
+def test_auto_t_mode_answers_the_chosen_t_and_says_how(ros) -> None:
+    candidates = [2e-4, 5e-5]  # an L bracket: one box with the first, its two bars with the second
+    planner(ros, check_reachability=False, split_t_mode="auto", auto_t_candidates=candidates)
+    obj, table = l_shape(np.random.default_rng(5))
+    answer = plan(ros, client(ros), obj, table)
+    auto = PlannerConfig(t_mode=SplitTMode.AUTO, t_candidates=tuple(candidates))
+    direct = plan_grasp(as_sent(obj), as_sent(table), config=auto)
+    assert_matches(answer, direct)
+    assert answer.success and answer.split_t == 5e-5 and len(answer.boxes.poses) == 2
+    assert "t = 5e-05 chosen automatically among 0.0002, 5e-05 by description length" in (
+        answer.message)
+
+
 def test_expert_tree_from_npz_is_used(ros, tmp_path) -> None:
     tree = ExpertTree().fit_demonstrations(synthetic_demonstrations(np.random.default_rng(3)))
     path = tmp_path / "tree.npz"
@@ -217,6 +250,16 @@ def test_bad_parameters_stop_the_node_naming_them(ros, tmp_path) -> None:
         BoxGraspPlannerConfig(split_t_meaning="volume")
     with pytest.raises(ValueError, match="palm_extent_m"):
         BoxGraspPlannerConfig(palm_extent_m=[0.1, 0.2])
+    with pytest.raises(ValueError, match="split_t_mode"):
+        BoxGraspPlannerConfig(split_t_mode="sometimes")
+    with pytest.raises(ValueError, match="auto_t_candidates must not be empty"):
+        BoxGraspPlannerConfig(split_t_mode="auto", auto_t_candidates=[])
+    with pytest.raises(ValueError, match="auto_t_candidates\\[1\\]"):
+        BoxGraspPlannerConfig(auto_t_candidates=[1e-5, -1.0])
+    with pytest.raises(ValueError, match="auto_t_candidates must be distinct"):
+        BoxGraspPlannerConfig(auto_t_candidates=[1e-5, 1e-5])
+    with pytest.raises(ValueError, match="auto_t_noise_m"):
+        BoxGraspPlannerConfig(auto_t_noise_m=0.0)
 
 
 def test_driver_rejecting_everything_is_a_reason(ros) -> None:
