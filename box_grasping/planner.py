@@ -89,7 +89,7 @@ class PlannerConfig:
     seed: int = 0
     candidates: CandidateRule = CandidateRule.PREDICTED
     t_mode: SplitTMode = SplitTMode.FIXED
-    t_candidates: tuple[float, ...] = (1e-5, 2.5e-5, 5e-5, 1e-4, 2e-4)
+    t_candidates: tuple[float, ...] = (5e-5, 2.5e-5, 1e-4, 1e-5, 2e-4)
     t_noise_m: float = 0.002
 
     def validate(self) -> None:

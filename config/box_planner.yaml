@@ -22,7 +22,7 @@ box_grasp_planner:
     # automatic t per cloud (issue 23; box_grasping/split_t.py): 'auto' tries these values of t
     # in increasing description length of their decompositions (t_recovery then unused)
     split_t_mode: fixed           # fixed (the paper) | auto
-    auto_t_candidates: [1.0e-5, 2.5e-5, 5.0e-5, 1.0e-4, 2.0e-4]
+    auto_t_candidates: [5.0e-5, 2.5e-5, 1.0e-4, 1.0e-5, 2.0e-4]  # ties: the first listed
     auto_t_noise_m: 0.002         # m: sim cameras sigma 1.3-1.9 mm at 0.6-1 m, 1 mm steps
     # Algorithm 3 collision thresholds (points inside the hand boxes)
     max_object_hits: 5
