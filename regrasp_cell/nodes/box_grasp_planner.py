@@ -13,7 +13,9 @@ batch IK check) for the kinematic feasibility of each box's grasps, unless
 
 The planner is `box_grasping.planner.plan_grasp_steps`; its grasp poses come from the expert
 tree saved at `expert_tree_path` (`box_grasping.expert_tree.ExpertTree` npz) or, when the path is
-empty, from the geometric `box_grasping.candidates.CenteredPredictor`. The planner yields
+empty, from the geometric `box_grasping.candidates.CenteredPredictor`. `split_t_mode: auto`
+chooses the MVBB parameter t per cloud (`box_grasping.split_t`); the answer's `split_t` is the
+chosen t and its message says among which candidates. The planner yields
 once per box the poses whose feasibility it needs; the service callback sends them to the
 reachability service and awaits the answer, so the executor keeps spinning meanwhile. The
 planning itself runs in the executor's thread: a worker thread was starved of the GIL by a
