@@ -470,22 +470,19 @@ def _platform_looks_beyond_the_edge(cell: Cell, beyond_mm: float) -> None:
     world.estimate = beyond
 
 
-def test_a_platform_estimate_beyond_the_edge_gives_no_outcome() -> None:
+@pytest.mark.parametrize(("beyond_mm", "outcome"), [(21.5, Outcome.PERCEPTION_FAILED),
+                                                     (5.0, Outcome.ON_PLATFORM)])
+def test_a_platform_estimate_must_rest_on_the_platform_top(beyond_mm: float,
+                                                           outcome: Outcome) -> None:
+    """A look whose cube centre lies beyond the edge by more than platform_rest_margin_mm
+    (10) is of something else: no outcome; within it, an outcome."""
     cell = fake_cell(seed=4)
     cell.world.regrasp_script.extend(["drop"])
-    _platform_looks_beyond_the_edge(cell, 21.5)
+    _platform_looks_beyond_the_edge(cell, beyond_mm)
     cell.run(1)
     (record,) = cell.records.records
-    assert record.outcome == Outcome.PERCEPTION_FAILED and not record.grasped
-    assert "does not rest on the platform top" in record.reason
-
-
-def test_a_platform_estimate_within_the_rest_margin_is_an_outcome() -> None:
-    cell = fake_cell(seed=4)
-    cell.world.regrasp_script.extend(["drop"])
-    _platform_looks_beyond_the_edge(cell, 5.0)
-    cell.run(1)
-    (record,) = cell.records.records
-    assert record.outcome == Outcome.ON_PLATFORM
+    assert record.outcome == outcome and not record.grasped
+    if outcome == Outcome.PERCEPTION_FAILED:
+        assert "does not rest on the platform top" in record.reason
     with pytest.raises(ValueError, match="platform_rest_margin_mm"):
         RegraspConfig(platform_rest_margin_mm=0.0)
