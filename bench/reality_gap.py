@@ -55,6 +55,7 @@ from regrasp_cell.regrasp.simulator_baseline import SimulatorBaseline
 from regrasp_cell.sim.cell import SimCell, build_cell
 from regrasp_cell.sim.reality_gap import (
     CameraError,
+    CheckResult,
     RealityGap,
     reality_gap_from_dict,
 )
@@ -133,9 +134,12 @@ def recorded_gap(record: dict | None, scale: float = 1.0) -> RealityGap | None:
                               tuple(scale * v for v in e["rotvec_rad"]),
                               scale * e["depth_bias_m"])
                for n, e in record["cameras"].items()}
+    # the acceptance check's verdict holds for the recorded errors only (and is absent in bags
+    # from before the check was declared)
+    check = record.get("calibration_check") if scale == 1.0 else None
     return RealityGap(config=dataclasses.replace(config, scale=scale), seed=int(record["seed"]),
                       platform_offset=tuple(scale * v for v in record["platform_offset_m_rad"]),
-                      cameras=cameras)
+                      cameras=cameras, check=None if check is None else CheckResult(**check))
 
 
 class WorldReplay(SimulatorBaseline):

@@ -6,6 +6,12 @@
 # errors from `reality_gap_seed` (config/regrasp_evidence.cell.yaml sets both).
 # Units SI (m, deg where named). Each value says where it comes from; "judgement" marks a
 # value chosen within a published range rather than read off a source.
+# New declaration, 2026-12-22: `acceptance` (the calibration acceptance check, at the end) was
+# added after the validation finding of docs/reality_gap.md (gap seed 1000: a camera 10 mm
+# off, 37 of 160 trials failed perception) and before the evidence run. Its rule and bound
+# come from the lab practice and the estimator's own inlier distance, not from any campaign's
+# outcomes; nothing else in this file changed. Bags recorded before it keep the old
+# declaration (their `config` has no `acceptance`).
 reality_gap:
   scale: 1.0      # multiplies every sigma and size below; 1 = as declared (sensitivity studies)
   calibration:
@@ -49,3 +55,30 @@ reality_gap:
     # a finger pad pressed on a flat face) this is 2.4 mm, as Bullet's combined spinning
     # friction (the URDF's pads combine to 62 mm with the nominal cube).
     pad_torsion_m: 0.0024
+  acceptance:
+    # Declared 2026-12-22 (see the header): the lab's acceptance check of a camera
+    # calibration. After calibrating, a lab shows the rig a known object and rejects the
+    # calibration when the cameras' views of it disagree by more than a bound, then
+    # calibrates again. Modelled without rendering: each check point is located by every
+    # camera through its drawn error (true pose, depth offset) and its calibrated pose; the
+    # calibration passes when at every point the largest distance between two cameras'
+    # placements is at most max_disagreement_m, otherwise the camera errors are drawn again
+    # from the same seeded stream. Pairwise, not against the truth: the fused cloud fails the
+    # estimator when its views disagree with each other (a shift common to all views moves
+    # the estimate but leaves the fit good), and that disagreement is what a lab sees without
+    # an external reference. The distance to the truth is recorded beside it.
+    # Bound: the pose estimator's inlier distance (PoseEstimatorConfig.fitness_distance_m, 4 mm,
+    # regrasp_cell/perception/estimator.py): the distance within which a point counts as on
+    # the model, i.e. the level of agreement the cell's perception is specified to work at.
+    max_disagreement_m: 0.004
+    # Where the lab puts its known object: the cube's two places in the regrasp task, from
+    # config/regrasp.yaml and the default scene (regrasp_cell.regrasp.task, edge frame of
+    # the platform at (0.55, 0.07, 0.10), E x = world +y): the in-hand view (hand centre at
+    # place_d_mm 30 from the edge, place_height_mm 60 + lift_mm 80 above the platform top)
+    # and a cube lying on the platform at the place distance (its centre half a cube, 25 mm,
+    # above the top). test_the_check_points_are_the_cells_places checks them against config.
+    check_points_m: [[0.55, 0.10, 0.24], [0.55, 0.10, 0.125]]
+    # A computation bound, not a lab's patience: with the declared camera errors about
+    # 1 draw in 10^5 passes (docs/reality_gap.md), so 10^6 draws fail to find one with
+    # probability below 1e-4 for any seed; then sim_world refuses to start, naming the field.
+    max_redraws: 1000000

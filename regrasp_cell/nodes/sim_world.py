@@ -261,7 +261,8 @@ class SimWorldNode(CellNode):
         hand_pose = cfg.tactile_hand_pose if cfg.tactile_hand and cfg.tactile_hand_pose else None
         gap_config = load_reality_gap(cfg.reality_gap, config_dirs())
         gap = (None if gap_config is None else
-               gap_config.draw(cfg.reality_gap_seed, [c.name for c in scene.cameras]))
+               gap_config.draw(cfg.reality_gap_seed, [c.name for c in scene.cameras],
+                               {c.name: c.T_world_camera() for c in scene.cameras}))
         self.cell = build_cell(scene, seed=self._seed, nominal=not self._randomized,
                                sleep_threshold=cfg.sleep_threshold, hand_pose=hand_pose,
                                reality_gap=gap)

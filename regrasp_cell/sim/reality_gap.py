@@ -7,6 +7,10 @@ extrinsics (the cell keeps believing the nominal poses of the scene config), a p
 depth offset and flying pixels at depth edges (time-of-flight sensor effects beside the
 scene's axial noise and quantisation), a per-cube offset of the centre of mass and the
 torsional friction of the finger pads' contact patch. ``to_dict`` is what the bags record.
+
+A declared :class:`CalibrationCheck` is the lab's acceptance test of the camera calibration: a
+drawn set of camera errors whose views of known check points disagree by more than its bound is
+rejected and drawn again from the same seeded stream, as a lab recalibrates a rig that fails it.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import zlib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,6 +29,9 @@ from regrasp_cell.sim.scene import yaml_parameter
 
 GAP_STREAM = 0x6A9
 """Second word of the gap's seeds, so no draw equals another stream of the same seed."""
+PROPOSAL_BATCH = 16384
+"""Camera-error proposals drawn and checked at once by the acceptance check (a fixed batch, so
+the accepted draw depends on the seed only)."""
 
 
 def _nonnegative(where: str, value: object) -> float:
@@ -72,6 +80,107 @@ class ContactGap:
 
 
 @dataclass(frozen=True)
+class CalibrationCheck:
+    """The acceptance test of a camera calibration with a known object (no rendering).
+
+    Each check point (world, m: where the lab puts its known object) is located by every
+    camera as its calibration places it: the point seen from the camera's true pose, its depth
+    off by the camera's offset, put in the world through the calibrated pose. The calibration
+    passes when, at every point, the cameras' placements lie within ``max_disagreement_m`` of
+    each other (largest pairwise distance); otherwise the camera errors are drawn again, at
+    most ``max_redraws`` times.
+    """
+
+    max_disagreement_m: float
+    check_points_m: tuple[tuple[float, float, float], ...]
+    max_redraws: int = 1000
+
+    def __post_init__(self) -> None:
+        if not (_nonnegative("acceptance.max_disagreement_m", self.max_disagreement_m) > 0):
+            raise ValueError("reality_gap.acceptance.max_disagreement_m must be > 0, got "
+                             f"{self.max_disagreement_m!r}")
+        try:
+            points = np.asarray(self.check_points_m, dtype=float)
+        except (TypeError, ValueError):
+            points = np.zeros(0)
+        if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0 or not np.all(
+                np.isfinite(points)):
+            raise ValueError("reality_gap.acceptance.check_points_m must be a non-empty list of "
+                             f"finite (x, y, z) points, got {self.check_points_m!r}")
+        object.__setattr__(self, "check_points_m",
+                           tuple(tuple(float(v) for v in row) for row in points))
+        if isinstance(self.max_redraws, bool) or not isinstance(self.max_redraws, int) or (
+                self.max_redraws < 0):
+            raise ValueError("reality_gap.acceptance.max_redraws must be an int >= 0, got "
+                             f"{self.max_redraws!r}")
+
+    def placements(self, translation_m: np.ndarray, rotvec_rad: np.ndarray,
+                   depth_bias_m: np.ndarray, calibrated: np.ndarray) -> np.ndarray:
+        """Where the cameras' calibrations place the check points, for a batch of draws:
+        errors (n, cameras, 3), (n, cameras, 3), (n, cameras); calibrated T_world_camera
+        (cameras, 4, 4); placements (n, cameras, points, 3)."""
+        from scipy.spatial.transform import Rotation
+
+        n, m = depth_bias_m.shape
+        points = np.asarray(self.check_points_m)
+        R = Rotation.from_rotvec(rotvec_rad.reshape(-1, 3)).as_matrix().reshape(n, m, 3, 3)
+        Rc, tc = calibrated[:, :3, :3], calibrated[:, :3, 3]
+        R_true = Rc @ R
+        eye_true = tc + (Rc @ translation_m[..., None])[..., 0]
+        # optical-frame coordinates from the true pose; z is the depth the camera reports
+        local = (points[None, None] - eye_true[:, :, None]) @ R_true
+        local = local * ((local[..., 2:] + depth_bias_m[..., None, None]) / local[..., 2:])
+        return local @ np.swapaxes(Rc, 1, 2) + tc[None, :, None]
+
+    def disagreements(self, placed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per draw: the largest pairwise distance between two cameras' placements of a check
+        point (what the check judges) and the largest distance of a placement from the point
+        (recorded)."""
+        m = placed.shape[1]
+        spread = np.zeros(placed.shape[0])
+        for i in range(m):
+            for j in range(i + 1, m):
+                spread = np.maximum(spread, np.linalg.norm(placed[:, i] - placed[:, j],
+                                                           axis=-1).max(axis=-1))
+        off = (np.linalg.norm(placed - np.asarray(self.check_points_m), axis=-1).max(axis=(1, 2))
+               if m else np.zeros(placed.shape[0]))
+        return spread, off
+
+    def judge(self, cameras: Mapping[str, CameraError],
+              calibrated_poses: Mapping[str, np.ndarray], rejected_draws: int = 0) -> (
+            CheckResult):
+        """The check's verdict on one draw of the camera errors."""
+        errors = list(cameras.values())
+        placed = self.placements(
+            np.array([[e.translation_m for e in errors]]).reshape(1, -1, 3),
+            np.array([[e.rotvec_rad for e in errors]]).reshape(1, -1, 3),
+            np.array([[e.depth_bias_m for e in errors]]).reshape(1, -1),
+            _calibrated(list(cameras), calibrated_poses))
+        spread, off = self.disagreements(placed)
+        return CheckResult(float(spread[0]), float(off[0]), rejected_draws,
+                           bool(spread[0] <= self.max_disagreement_m))
+
+
+def _calibrated(names: list[str], poses: Mapping[str, np.ndarray]) -> np.ndarray:
+    missing = [n for n in names if n not in poses]
+    if missing:
+        raise ValueError(f"reality_gap.acceptance: no calibrated pose for cameras {missing!r}")
+    return np.array([np.asarray(poses[n], dtype=float) for n in names]).reshape(-1, 4, 4)
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """The calibration check on one draw: the cameras' largest pairwise disagreement at a
+    check point, the largest distance of a placement from the point's truth (recorded, not
+    judged), how many draws before it were rejected, and the verdict."""
+
+    disagreement_m: float
+    max_error_m: float
+    rejected_draws: int
+    accepted: bool
+
+
+@dataclass(frozen=True)
 class RealityGapConfig:
     """The declared gap: the distributions a campaign's :class:`RealityGap` is drawn from;
     ``scale`` multiplies every standard deviation and size (sensitivity studies, 1 = declared)."""
@@ -80,6 +189,8 @@ class RealityGapConfig:
     depth: DepthGap = dataclasses.field(default_factory=DepthGap)
     contact: ContactGap = dataclasses.field(default_factory=ContactGap)
     scale: float = 1.0
+    acceptance: CalibrationCheck | None = None
+    """The calibration acceptance check; None: every draw is accepted."""
 
     def __post_init__(self) -> None:
         for part in ("calibration", "depth", "contact"):
@@ -99,8 +210,14 @@ class RealityGapConfig:
                              f"{self.depth.edge_jump_m!r}")
         _nonnegative("scale", self.scale)
 
-    def draw(self, seed: int, camera_names: list[str]) -> RealityGap:
-        """The campaign's fixed errors, drawn from ``seed`` (one draw per camera, in order)."""
+    def draw(self, seed: int, camera_names: list[str],
+             calibrated_poses: Mapping[str, np.ndarray] | None = None) -> RealityGap:
+        """The campaign's fixed errors, drawn from ``seed`` (one draw per camera, in order).
+
+        With an ``acceptance`` check the camera errors are drawn again from the same stream
+        while the check rejects them (``calibrated_poses``: each camera's calibrated
+        T_world_camera); the platform's error is drawn once (its calibration is another one).
+        """
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
             raise ValueError(f"reality_gap seed must be a non-negative int, got {seed!r}")
         rng = np.random.default_rng([int(seed), GAP_STREAM])
@@ -108,15 +225,52 @@ class RealityGapConfig:
         platform = (*(rng.normal(0.0, k * c.platform_xy_sigma_m, 2)),
                     float(rng.normal(0.0, k * c.platform_z_sigma_m)),
                     float(rng.normal(0.0, math.radians(k * c.platform_yaw_sigma_deg))))
-        cameras = {}
-        for name in camera_names:
-            t = rng.normal(0.0, k * c.camera_translation_sigma_m, 3)
-            r = rng.normal(0.0, math.radians(k * c.camera_rotation_sigma_deg), 3)
-            b = float(rng.normal(0.0, k * self.depth.bias_sigma_m))
-            cameras[name] = CameraError(tuple(float(v) for v in t),
-                                        tuple(float(v) for v in r), b)
+        if self.acceptance is None:
+            cameras = {}
+            for name in camera_names:
+                t = rng.normal(0.0, k * c.camera_translation_sigma_m, 3)
+                r = rng.normal(0.0, math.radians(k * c.camera_rotation_sigma_deg), 3)
+                b = float(rng.normal(0.0, k * self.depth.bias_sigma_m))
+                cameras[name] = CameraError(tuple(float(v) for v in t),
+                                            tuple(float(v) for v in r), b)
+            check = None
+        else:
+            cameras, check = self._accepted_cameras(rng, camera_names, calibrated_poses or {})
         return RealityGap(config=self, seed=int(seed),
-                          platform_offset=tuple(float(v) for v in platform), cameras=cameras)
+                          platform_offset=tuple(float(v) for v in platform), cameras=cameras,
+                          check=check)
+
+    def _accepted_cameras(self, rng: np.random.Generator, names: list[str],
+                          poses: Mapping[str, np.ndarray]) -> tuple[
+            dict[str, CameraError], CheckResult]:
+        """The first draw of the camera errors that passes the acceptance check: proposals
+        come in full batches of PROPOSAL_BATCH from ``rng`` (vectorised), so proposal i is a
+        function of the seed and i alone; the first accepted one in order is taken."""
+        assert self.acceptance is not None
+        check, c, k = self.acceptance, self.calibration, self.scale
+        calibrated, m = _calibrated(names, poses), len(names)
+        if m == 0:
+            return {}, CheckResult(0.0, 0.0, 0, True)
+        total, done = 1 + check.max_redraws, 0
+        while done < total:
+            n = PROPOSAL_BATCH
+            t = rng.normal(0.0, k * c.camera_translation_sigma_m, (n, m, 3))
+            r = rng.normal(0.0, math.radians(k * c.camera_rotation_sigma_deg), (n, m, 3))
+            b = rng.normal(0.0, k * self.depth.bias_sigma_m, (n, m))
+            spread, off = check.disagreements(check.placements(t, r, b, calibrated))
+            passed = np.flatnonzero(spread[:total - done] <= check.max_disagreement_m)
+            if len(passed):
+                i = int(passed[0])
+                cameras = {name: CameraError(tuple(float(v) for v in t[i, j]),
+                                             tuple(float(v) for v in r[i, j]), float(b[i, j]))
+                           for j, name in enumerate(names)}
+                return cameras, CheckResult(float(spread[i]), float(off[i]), done + i, True)
+            done += n
+        raise ValueError(
+            f"reality_gap.acceptance: no camera calibration passed the check in {total} draws "
+            f"(max_disagreement_m {check.max_disagreement_m}, max_redraws "
+            f"{check.max_redraws}): the declared camera errors rarely give views that agree "
+            "within the bound")
 
 
 @dataclass(frozen=True)
@@ -147,6 +301,8 @@ class RealityGap:
     seed: int
     platform_offset: tuple[float, float, float, float]
     cameras: dict[str, CameraError]
+    check: CheckResult | None = None
+    """The calibration check's verdict on these camera errors (None: no check declared)."""
 
     def camera(self, name: str) -> CameraError:
         return self.cameras.get(name, CameraError((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0))
@@ -170,17 +326,37 @@ class RealityGap:
             "cameras": {n: {"translation_m": list(e.translation_m),
                             "rotvec_rad": list(e.rotvec_rad), "depth_bias_m": e.depth_bias_m}
                         for n, e in self.cameras.items()},
+            **({} if self.check is None else
+               {"calibration_check": dataclasses.asdict(self.check)}),
         }
 
 
 _PARTS = {"calibration": CalibrationGap, "depth": DepthGap, "contact": ContactGap}
 
 
+def _acceptance_from_dict(d: object) -> CalibrationCheck | None:
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        raise ValueError(f"reality_gap.acceptance must be a mapping, got {d!r}")
+    names = {f.name for f in dataclasses.fields(CalibrationCheck)}
+    bad = set(d) - names
+    if bad:
+        raise ValueError(f"reality_gap.acceptance has unknown fields {sorted(bad)!r}")
+    missing = {"max_disagreement_m", "check_points_m"} - set(d)
+    if missing:
+        raise ValueError(f"reality_gap.acceptance needs the fields {sorted(missing)!r}")
+    try:
+        return CalibrationCheck(**d)
+    except TypeError as error:
+        raise ValueError(f"reality_gap.acceptance: {error}") from None
+
+
 def reality_gap_from_dict(d: object) -> RealityGapConfig:
     """The declared gap from plain data (a YAML mapping); ValueError names a bad field."""
     if not isinstance(d, dict):
         raise ValueError(f"reality_gap must be a mapping, got {d!r}")
-    unknown = set(d) - {*_PARTS, "scale"}
+    unknown = set(d) - {*_PARTS, "scale", "acceptance"}
     if unknown:
         raise ValueError(f"reality_gap has unknown fields {sorted(unknown)!r}")
     kw: dict[str, Any] = {}
@@ -195,6 +371,7 @@ def reality_gap_from_dict(d: object) -> RealityGapConfig:
         kw[part] = cls(**sub)
     if "scale" in d:
         kw["scale"] = d["scale"]
+    kw["acceptance"] = _acceptance_from_dict(d.get("acceptance"))
     return RealityGapConfig(**kw)
 
 

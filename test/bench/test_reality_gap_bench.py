@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from regrasp_cell.sim.reality_gap import load_reality_gap
+from regrasp_cell.sim.scene import ring_of_cameras
 
 ROOT = Path(__file__).resolve().parents[2]
 _SPEC = importlib.util.spec_from_file_location("reality_gap_bench",
@@ -22,10 +23,14 @@ _SPEC.loader.exec_module(bench)
 
 
 def test_the_recorded_gap_is_read_back_and_scaled() -> None:
-    gap = load_reality_gap("reality_gap.yaml", [ROOT / "config"]).draw(7, ["cam0", "cam1"])
+    declared = load_reality_gap("reality_gap.yaml", [ROOT / "config"])
+    cameras = ring_of_cameras(2)
+    gap = declared.draw(7, [c.name for c in cameras],
+                        {c.name: c.T_world_camera() for c in cameras})
     record = json.loads(json.dumps(gap.to_dict()))  # as a bag holds it
     again = bench.recorded_gap(record)
-    assert again.to_dict() == gap.to_dict()
+    assert again.to_dict() == gap.to_dict() and again.check == gap.check
+    assert gap.check is not None and gap.check.accepted
     assert again.cube_com_offset("cube_3") == gap.cube_com_offset("cube_3")
     half = bench.recorded_gap(record, 0.5)
     np.testing.assert_allclose(half.platform_offset, 0.5 * np.array(gap.platform_offset))
@@ -34,6 +39,7 @@ def test_the_recorded_gap_is_read_back_and_scaled() -> None:
     np.testing.assert_allclose(half.cube_com_offset("cube_3"),
                                0.5 * np.array(gap.cube_com_offset("cube_3")))
     assert half.pad_torsion_m == pytest.approx(0.5 * gap.pad_torsion_m)
+    assert half.check is None  # the check judged the recorded errors, not scaled ones
     assert bench.recorded_gap(None) is None
 
 

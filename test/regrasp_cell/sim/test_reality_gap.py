@@ -3,17 +3,22 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pybullet as p
 import pytest
+import yaml
 from scipy.spatial.transform import Rotation
 
-from regrasp_cell.regrasp.task import platform_edge
+from regrasp_cell.geometry import lifted
+from regrasp_cell.perception.estimator import PoseEstimatorConfig
+from regrasp_cell.regrasp.task import PlacePose, platform_edge
 from regrasp_cell.sim.cell import build_cell
 from regrasp_cell.sim.reality_gap import (
+    CalibrationCheck,
     CalibrationGap,
     CameraError,
     ContactGap,
@@ -22,6 +27,7 @@ from regrasp_cell.sim.reality_gap import (
     RealityGapConfig,
     edge_pixels,
     load_reality_gap,
+    reality_gap_from_dict,
 )
 from regrasp_cell.sim.robot import FINGER_JOINTS
 from regrasp_cell.sim.scene import CameraNoiseConfig, SceneConfig, ring_of_cameras
@@ -30,6 +36,10 @@ CONFIG = Path(__file__).resolve().parents[3] / "config"
 CLEAN = CameraNoiseConfig(sigma_a_m=0.0, sigma_b_per_m=0.0, dropout=0.0,
                           grazing_dropout_deg=None, quantization_m=0.0)
 DECLARED = load_reality_gap("reality_gap.yaml", [CONFIG])
+RAW = dataclasses.replace(DECLARED, acceptance=None)  # the declared errors, every draw accepted
+SCENE_CAMERAS = SceneConfig().cameras
+NAMES = [c.name for c in SCENE_CAMERAS]
+POSES = {c.name: c.T_world_camera() for c in SCENE_CAMERAS}
 
 
 def _gap_with_camera(error: CameraError, depth: DepthGap | None = None) -> RealityGap:
@@ -50,14 +60,14 @@ def test_the_declared_gap_has_every_element() -> None:
 
 def test_a_draw_is_a_function_of_the_seed_and_is_recorded() -> None:
     names = ["cam0", "cam1"]
-    a, b, c = DECLARED.draw(3, names), DECLARED.draw(3, names), DECLARED.draw(4, names)
+    a, b, c = RAW.draw(3, names), RAW.draw(3, names), RAW.draw(4, names)
     assert a.to_dict() == b.to_dict() and a.to_dict() != c.to_dict()
     record = a.to_dict()
     assert record["seed"] == 3 and set(record["cameras"]) == set(names)
     assert record["config"]["calibration"]["camera_rotation_sigma_deg"] == 0.3
     assert a.cube_com_offset("cube_1") == b.cube_com_offset("cube_1")
     assert a.cube_com_offset("cube_1") != a.cube_com_offset("cube_2")
-    zero = dataclasses.replace(DECLARED, scale=0.0).draw(3, names)
+    zero = dataclasses.replace(RAW, scale=0.0).draw(3, names)
     assert zero.platform_offset == (0.0, 0.0, 0.0, 0.0)
     assert zero.camera("cam1").translation_m == (0.0, 0.0, 0.0)
     assert zero.cube_com_offset("cube_0") == (0.0, 0.0, 0.0) and zero.pad_torsion_m == 0.0
@@ -65,7 +75,7 @@ def test_a_draw_is_a_function_of_the_seed_and_is_recorded() -> None:
 
 def test_drawn_errors_are_of_the_declared_size() -> None:
     names = [f"cam{k}" for k in range(4)]
-    draws = [DECLARED.draw(seed, names) for seed in range(200)]
+    draws = [RAW.draw(seed, names) for seed in range(200)]
     xy = np.array([d.platform_offset[:2] for d in draws]).ravel()
     rot = np.array([d.camera(n).rotvec_rad for d in draws for n in names]).ravel()
     assert np.std(xy) == pytest.approx(DECLARED.calibration.platform_xy_sigma_m, rel=0.15)
@@ -79,6 +89,15 @@ def test_drawn_errors_are_of_the_declared_size() -> None:
     ("contact: {pad_radius: 0.01}", "pad_radius"),
     ("lens: {}", "lens"),
     ("depth: {edge_flying: 1}", "edge_flying"),
+    ("acceptance: {max_disagreement_m: 0, check_points_m: [[0, 0, 0]]}", "max_disagreement_m"),
+    ("acceptance: {max_disagreement_m: 0.004}", "check_points_m"),
+    ("acceptance: {max_disagreement_m: 0.004, check_points_m: [[0, 0]]}", "check_points_m"),
+    ("acceptance: {max_disagreement_m: 0.004, check_points_m: []}", "check_points_m"),
+    ("acceptance: {max_disagreement_m: 0.004, check_points_m: [[0, 0, 0]], max_redraws: -1}",
+     "max_redraws"),
+    ("acceptance: {max_disagreement_m: 0.004, check_points_m: [[0, 0, 0]], target: 1}",
+     "target"),
+    ("acceptance: 3", "acceptance"),
 ])
 def test_bad_gap_files_name_the_field(text: str, field: str) -> None:
     with pytest.raises(ValueError, match=field):
@@ -168,6 +187,7 @@ def test_depth_bias_and_flying_pixels() -> None:
 def test_platform_cubes_and_pads_follow_the_gap() -> None:
     cfg = SceneConfig(cameras=())
     gap = DECLARED.draw(5, [])
+    assert gap.check is not None and gap.check.accepted  # no camera, nothing to disagree
     cell = build_cell(cfg, seed=2, reality_gap=gap)
     try:
         w = cell.world
@@ -256,3 +276,107 @@ def _default_world_fingerprint() -> str:
 
 def test_the_default_world_is_bit_for_bit_as_before_the_gap() -> None:
     assert _default_world_fingerprint() == BASE_FINGERPRINT
+
+
+# ------------------------------------------------------------------ calibration acceptance check
+def _errors(**by_camera: CameraError) -> dict[str, CameraError]:
+    zero = CameraError((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+    return {n: by_camera.get(n, zero) for n in NAMES}
+
+
+def test_the_check_rejects_a_draw_over_the_bound_and_accepts_one_under() -> None:
+    check = DECLARED.acceptance
+    assert check is not None and check.max_disagreement_m == pytest.approx(0.004)
+    exact = check.judge(_errors(), POSES)
+    assert exact.accepted and exact.disagreement_m == pytest.approx(0.0, abs=1e-12)
+    # a camera off by t in its optical frame places every point off by -R t: the views
+    # disagree by |t|, judged against the bound
+    for size, accepted in ((0.003, True), (0.005, False)):
+        one = check.judge(_errors(cam2=CameraError((0.0, size, 0.0), (0.0, 0.0, 0.0), 0.0)),
+                          POSES)
+        assert one.disagreement_m == pytest.approx(size, rel=1e-9)
+        assert one.max_error_m == pytest.approx(size, rel=1e-9)
+        assert one.accepted is accepted
+    # a depth offset b moves a point along its ray by b |p| / z in the optical frame
+    b = 0.003
+    result = check.judge(_errors(cam1=CameraError((0.0,) * 3, (0.0,) * 3, b)), POSES)
+    T = POSES["cam1"]
+    local = (np.asarray(check.check_points_m) - T[:3, 3]) @ T[:3, :3]
+    expected = (b * np.linalg.norm(local, axis=1) / local[:, 2]).max()
+    assert result.disagreement_m == pytest.approx(expected, rel=1e-9) and expected > b
+    # a rotation about the optical axis moves a point on that axis by nothing, one about
+    # another axis by about depth * angle
+    tilt = math.radians(0.3)
+    roll = check.judge(_errors(cam0=CameraError((0.0,) * 3, (0.0, 0.0, tilt), 0.0)), POSES)
+    pitch = check.judge(_errors(cam0=CameraError((0.0,) * 3, (tilt, 0.0, 0.0), 0.0)), POSES)
+    depth = np.linalg.norm(np.asarray(check.check_points_m) - POSES["cam0"][:3, 3], axis=1)
+    assert roll.disagreement_m < 0.3 * pitch.disagreement_m
+    assert pitch.disagreement_m == pytest.approx(depth.max() * tilt, rel=0.1)
+    assert not pitch.accepted  # 0.3 deg at 1 m: 5 mm
+
+
+def test_seed_1000s_large_draw_is_rejected_and_redrawn() -> None:
+    # the first draw of gap seed 1000 is the one of docs/reality_gap.md's validation finding
+    # (cam0 10.2 mm off): the check rejects it, the accepted redraw agrees within the bound
+    first = RAW.draw(1000, NAMES)
+    assert np.linalg.norm(first.camera("cam0").translation_m) == pytest.approx(0.01023, abs=1e-5)
+    verdict = DECLARED.acceptance.judge(first.cameras, POSES)
+    assert not verdict.accepted and verdict.disagreement_m > 0.01
+    gap = DECLARED.draw(1000, NAMES, POSES)
+    assert gap.platform_offset == first.platform_offset  # the platform is not recalibrated
+    assert gap.check is not None and gap.check.accepted and gap.check.rejected_draws > 0
+    assert gap.check.disagreement_m <= DECLARED.acceptance.max_disagreement_m
+    again = DECLARED.acceptance.judge(gap.cameras, POSES)
+    assert again.disagreement_m == pytest.approx(gap.check.disagreement_m, rel=1e-9)
+    record = gap.to_dict()["calibration_check"]
+    assert record["rejected_draws"] == gap.check.rejected_draws and record["accepted"]
+
+
+def _loose(bound_m: float, max_redraws: int = 1000) -> RealityGapConfig:
+    check = dataclasses.replace(DECLARED.acceptance, max_disagreement_m=bound_m,
+                                max_redraws=max_redraws)
+    return dataclasses.replace(DECLARED, acceptance=check)
+
+
+def test_the_accepted_draw_is_a_function_of_the_seed_and_is_recorded() -> None:
+    config = _loose(0.012)  # a bound some draws pass quickly, so the test is fast
+    a, b, c = (config.draw(s, NAMES, POSES) for s in (3, 3, 4))
+    assert a.to_dict() == b.to_dict() and a.to_dict() != c.to_dict()
+    assert a.check.disagreement_m <= 0.012 and c.check.disagreement_m <= 0.012
+    assert max(a.check.rejected_draws, c.check.rejected_draws) > 0  # fails often
+    record = json.loads(json.dumps(a.to_dict()))  # as a bag holds it
+    assert reality_gap_from_dict(record["config"]) == config
+    assert record["calibration_check"]["disagreement_m"] == a.check.disagreement_m
+    # scale 0: no error, accepted at once
+    zero = dataclasses.replace(config, scale=0.0).draw(3, NAMES, POSES)
+    assert zero.check.rejected_draws == 0 and zero.check.disagreement_m < 1e-12
+
+
+def test_a_check_no_draw_passes_ends_with_a_clear_error() -> None:
+    with pytest.raises(ValueError, match=r"acceptance.*2 draws.*max_redraws 1"):
+        _loose(1e-7, max_redraws=1).draw(0, NAMES, POSES)
+    with pytest.raises(ValueError, match=r"no calibrated pose for cameras \['cam3'\]"):
+        DECLARED.draw(0, NAMES, {n: POSES[n] for n in NAMES[:3]})
+
+
+def test_the_check_is_declared_from_the_cells_config() -> None:
+    # the bound is the estimator's inlier distance; the check points are where the runner
+    # looks at the cube in the hand and where a placed cube lies on the platform
+    check = DECLARED.acceptance
+    assert check.max_disagreement_m == PoseEstimatorConfig().fitness_distance_m
+    runner = yaml.safe_load((CONFIG / "regrasp.yaml").read_text())[
+        "regrasp_runner"]["ros__parameters"]
+    assert not runner["scene"]  # the default scene, as the check points assume
+    edge = platform_edge(SceneConfig())
+    place = PlacePose(runner["place_d_mm"], runner["place_height_mm"],
+                      runner["place_alpha_rad"], runner["place_along_edge_mm"])
+    in_hand = lifted(place.pose(edge), runner["lift_mm"] * 1e-3)[:3, 3]
+    on_platform = edge.to_world(np.array([runner["place_d_mm"] * 1e-3,
+                                          runner["place_along_edge_mm"] * 1e-3,
+                                          0.5 * SceneConfig().cubes.size_m]))
+    np.testing.assert_allclose(check.check_points_m, [in_hand, on_platform], atol=1e-9)
+
+
+def test_check_points_must_be_points() -> None:
+    with pytest.raises(ValueError, match="check_points_m"):
+        CalibrationCheck(0.004, (("a", 0.0, 0.0),))
