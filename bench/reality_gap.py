@@ -25,6 +25,17 @@ recorded outcomes), (b) against replays of (true s, a) in gap worlds whose physi
   .venv/bin/python bench/reality_gap.py bags/gap_on_40 [--scales 0,0.5,1,2]
   .venv/bin/python bench/reality_gap.py bags/gap_on_40 --quick       # 5 trials, about a minute
 
+On a large campaign, `--subset N` replays only the first N usable in-hand trials of its sealed
+test set by trial seed (`--test-fraction`, the runner's sealed_test_fraction; a fixed subset,
+whatever else is recorded). `--model` adds the data-driven model to the sensitivity (a): the
+cell's classifier, chosen and fitted as `regrasp_report` does on the campaign's sealed training
+trials, predicts the same trials from s_true + k (s - s_true); `--no-replays` computes that
+and the perception figures only, without the simulations:
+
+  .venv/bin/python bench/reality_gap.py bags/evidence_3304 --subset 80 --scales 0,0.5,1,2
+  .venv/bin/python bench/reality_gap.py bags/evidence_3304 --subset 80 --scales 0,0.5,1,2 \
+      --model --no-replays
+
 Ends with one JSON line per figure: {"figure","ours","anchor","unit","ratio"}; ratio = ours /
 anchor (agreement: < 1 means the baseline predicts worse than the noise ceiling; errors: > 1
 means the baseline is that many times farther off than the ceiling or the paper's figure).
@@ -50,7 +61,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from regrasp_cell.bagio import read_campaign
 from regrasp_cell.regrasp.dataset import IN_HAND, TRIALS_TOPIC
+from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.records import USABLE_OUTCOMES
+from regrasp_cell.regrasp.sealed import is_test
 from regrasp_cell.regrasp.simulator_baseline import SimulatorBaseline
 from regrasp_cell.sim.cell import SimCell, build_cell
 from regrasp_cell.sim.reality_gap import (
@@ -103,6 +116,42 @@ def read_trials(folders: list[str]) -> list[Trial]:
                     s_next_true=(np.asarray(r.s_next_true, float) if r.s_next_true_valid
                                  else nan),
                     gap=hidden.get("reality_gap")))
+    return out
+
+
+def sealed_subset(trials: list[Trial], n: int, test_fraction: float) -> list[Trial]:
+    """The first ``n`` trials of the sealed test set (regrasp.sealed) by trial seed."""
+    test = [t for t in trials if is_test(t.seed, test_fraction)]
+    return sorted(test, key=lambda t: t.seed)[:n]
+
+
+def model_sensitivity(folders: list[str], trials: list[Trial], scales: list[float]) -> (
+        list[tuple[float, float]]):
+    """The data-driven classifier's agreement with the recorded outcomes of ``trials`` from
+    inputs s_true + k (s - s_true), for each scale k: the classifier regrasp_report reports
+    (variant chosen by cross-validation and fitted on the sealed training trials of
+    ``folders``; config/regrasp_validation.yaml), thresholded at 0.5."""
+    from regrasp_cell.regrasp.dataset import read_campaigns
+    from regrasp_cell.regrasp.report_cli import load_config
+    from regrasp_cell.regrasp.validation import chosen_config, split
+
+    data, _ = read_campaigns(folders)
+    config = load_config(None)
+    train, test = split(data, config)
+    test_seeds = {int(v) for v in data.seed[test]}
+    if any(t.seed not in test_seeds for t in trials):
+        raise SystemExit("--model: a replayed trial is not in the report's sealed test set")
+    trained = data.subset(train)
+    config, _ = chosen_config(trained, config)
+    models = RegraspModels(**config.model_options()).fit(trained, require_classifier=False)
+    s = np.array([t.s for t in trials])
+    s_true = np.array([t.s_true for t in trials])
+    a = np.array([t.a for t in trials])
+    recorded = np.array([t.grasped for t in trials])
+    out = []
+    for k in scales:
+        p = models.p_grasped(IN_HAND, s_true + k * (s - s_true), a)
+        out.append((k, float(np.mean((p >= 0.5) == recorded))))
     return out
 
 
@@ -187,6 +236,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("campaigns", nargs="+", help="campaign folders (bags/<campaign>)")
     parser.add_argument("--quick", action="store_true", help=f"first {QUICK_TRIALS} trials")
     parser.add_argument("--scales", default="", help="sensitivity: comma-separated gap scales")
+    parser.add_argument("--subset", type=int, default=0, metavar="N",
+                        help="only the first N usable in-hand trials of the sealed test set by "
+                             "trial seed (0: every usable in-hand trial)")
+    parser.add_argument("--test-fraction", type=float, default=0.3,
+                        help="the campaign's sealed_test_fraction (config/regrasp.yaml), for "
+                             "--subset")
+    parser.add_argument("--model", action="store_true",
+                        help="sensitivity (a) of the data-driven model too, fitted as "
+                             "regrasp_report fits it on the sealed training trials")
+    parser.add_argument("--no-replays", action="store_true",
+                        help="no simulation: perception figures and --model only")
     parser.add_argument("--gap-off", nargs="*", default=[],
                         help="campaign folders of the same cell without the gap: their share of "
                              "failed trials (queue picks, perception, motion) is the anchor of "
@@ -194,6 +254,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
     trials = read_trials(args.campaigns)
+    if args.subset:
+        trials = sealed_subset(trials, args.subset, args.test_fraction)
     if args.quick:
         trials = trials[:QUICK_TRIALS]
     if not trials:
@@ -217,6 +279,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"drawn {name} error: {1e3 * np.linalg.norm(e['translation_m']):.2f} mm, "
                   f"{np.degrees(np.linalg.norm(e['rotvec_rad'])):.3f} deg, depth offset "
                   f"{1e3 * e['depth_bias_m']:+.2f} mm")
+        check = gap_record.get("calibration_check")
+        if check:
+            print(f"calibration check: accepted after {check['rejected_draws']} rejected draws; "
+                  f"views disagree by {1e3 * check['disagreement_m']:.2f} mm at most, "
+                  f"{1e3 * check['max_error_m']:.2f} mm from the check points' truth")
     counts = outcome_counts(args.campaigns)
     print(f"outcomes: {counts}; failed fraction {failed_fraction(counts):.3f}")
     counts_off = outcome_counts(args.gap_off) if args.gap_off else {}
@@ -228,6 +295,74 @@ def main(argv: list[str] | None = None) -> int:
     perception_s_next = xy_error(s_next, s_next_true)
     theta_err = np.degrees(np.abs(s[:, 2] - s_true[:, 2]))
 
+    scales = [float(text) for text in filter(None, args.scales.split(","))]
+    majority = max(recorded.mean(), 1 - recorded.mean())
+    print(f"recorded grasped {recorded.mean():.3f} (majority class {majority:.3f})")
+    print(f"perception s error (x, y) mm: median {stats(perception_s)[0]:.2f}, p95 "
+          f"{stats(perception_s)[1]:.2f} (n {len(perception_s)}); theta deg median "
+          f"{np.median(theta_err):.2f}; s' error median {stats(perception_s_next)[0]:.2f}, p95 "
+          f"{stats(perception_s_next)[1]:.2f} (n {len(perception_s_next)})")
+    model_curve = model_sensitivity(args.campaigns, trials, scales) if args.model else []
+    for k, agree in model_curve:
+        print(f"scale {k:g}: data-driven model agreement with perception errors x{k:g} "
+              f"{agree:.3f}")
+    replayed = None if args.no_replays else replays(trials, gap_record, scales)
+    print(f"wall {time.perf_counter() - t0:.0f} s")
+
+    def figure(name: str, ours: float, anchor: float, unit: str) -> None:
+        print(json.dumps({"figure": name, "ours": round(float(ours), 4),
+                          "anchor": round(float(anchor), 4), "unit": unit,
+                          "ratio": round(float(ours) / float(anchor), 4) if anchor else None}))
+
+    if counts_off:
+        figure("failed_trial_fraction_vs_gap_off", failed_fraction(counts),
+               failed_fraction(counts_off), "fraction")
+    figure("perception_s_error_median_vs_paper", stats(perception_s)[0], PAPER_PERCEPTION_MM,
+           "mm")
+    figure("perception_s_error_p95_vs_paper", stats(perception_s)[1], PAPER_PERCEPTION_MM, "mm")
+    for k, agree in model_curve:
+        figure(f"sensitivity_model_perception_x{k:g}_agreement_vs_majority_class", agree,
+               majority, "fraction")
+    if replayed is None:
+        return 0
+    rows, sensitivity = replayed
+    ceiling_agree, (ceiling_med, ceiling_p95) = rows[
+        "world, another draw (true s) vs true s' [ceiling]"]
+    meas_agree, (meas_med, meas_p95) = rows["baseline (measured s) vs measured s'"]
+    true_agree, (true_med, true_p95) = rows["baseline (true s) vs true s'"]
+    phys_agree, (phys_med, phys_p95) = rows["baseline (true s) vs world replay"]
+    rep_agree, (rep_med, rep_p95) = rows[
+        "world replay vs world replay, another draw [replay ceiling]"]
+    figure("baseline_outcome_agreement_vs_noise_ceiling", meas_agree, ceiling_agree, "fraction")
+    figure("baseline_true_s_outcome_agreement_vs_noise_ceiling", true_agree, ceiling_agree,
+           "fraction")
+    figure("baseline_s_next_error_median_vs_noise_ceiling", meas_med, ceiling_med, "mm")
+    figure("baseline_s_next_error_p95_vs_noise_ceiling", meas_p95, ceiling_p95, "mm")
+    figure("baseline_true_s_s_next_error_median_vs_noise_ceiling", true_med, ceiling_med, "mm")
+    figure("baseline_true_s_s_next_error_p95_vs_noise_ceiling", true_p95, ceiling_p95, "mm")
+    figure("baseline_vs_world_replay_agreement_vs_replay_ceiling", phys_agree, rep_agree,
+           "fraction")
+    figure("baseline_vs_world_replay_s_next_error_median_vs_replay_ceiling", phys_med, rep_med,
+           "mm")
+    figure("baseline_vs_world_replay_s_next_error_p95_vs_replay_ceiling", phys_p95, rep_p95,
+           "mm")
+    for k, agree_perception, agree_world in sensitivity:
+        figure(f"sensitivity_perception_x{k:g}_agreement_vs_noise_ceiling", agree_perception,
+               ceiling_agree, "fraction")
+        figure(f"sensitivity_physical_x{k:g}_agreement_vs_replay_ceiling", agree_world,
+               rep_agree, "fraction")
+    return 0
+
+
+def replays(trials: list[Trial], gap_record: dict | None, scales: list[float]) -> tuple[
+        dict[str, tuple[float, tuple[float, float]]], list[tuple[float, float, float]]]:
+    """The simulations: baseline and world replays of every trial's (s, a), printed, and the
+    sensitivity to the scales (see the module docstring)."""
+    s = np.array([t.s for t in trials])
+    s_true = np.array([t.s_true for t in trials])
+    recorded = np.array([t.grasped for t in trials])
+    s_next = np.array([t.s_next for t in trials])
+    s_next_true = np.array([t.s_next_true for t in trials])
     baseline = SimulatorBaseline()
     b_meas, b_meas_next = replay_all(baseline.replay, s, trials)
     b_true, b_true_next = replay_all(baseline.replay, s_true, trials)
@@ -248,19 +383,12 @@ def main(argv: list[str] | None = None) -> int:
         "world replay vs world replay, another draw [replay ceiling]": (
             np.mean(w_other == w_true), stats(xy_error(w_other_next, w_true_next))),
     }
-    print(f"recorded grasped {recorded.mean():.3f} (majority class "
-          f"{max(recorded.mean(), 1 - recorded.mean()):.3f})")
-    print(f"perception s error (x, y) mm: median {stats(perception_s)[0]:.2f}, p95 "
-          f"{stats(perception_s)[1]:.2f} (n {len(perception_s)}); theta deg median "
-          f"{np.median(theta_err):.2f}; s' error median {stats(perception_s_next)[0]:.2f}, p95 "
-          f"{stats(perception_s_next)[1]:.2f} (n {len(perception_s_next)})")
     for name, (agree, (med, p95)) in rows.items():
         print(f"{name}: outcome agreement {agree:.3f}, s' error median {med:.2f} mm, "
               f"p95 {p95:.2f} mm")
 
     sensitivity = []
-    for text in filter(None, args.scales.split(",")):
-        k = float(text)
+    for k in scales:
         g_k, _ = replay_all(baseline.replay, s_true + k * (s - s_true), trials)
         scaled = WorldReplay(recorded_gap(gap_record, k))
         w_k, _ = replay_all(scaled.replay, s_true, trials, scaled)
@@ -270,46 +398,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{sensitivity[-1][1]:.3f}; baseline (true s) against the world with its physical "
               f"gap x{k:g} {sensitivity[-1][2]:.3f}")
     baseline.close()
-    print(f"wall {time.perf_counter() - t0:.0f} s")
-
-    ceiling_agree, (ceiling_med, ceiling_p95) = rows[
-        "world, another draw (true s) vs true s' [ceiling]"]
-    meas_agree, (meas_med, meas_p95) = rows["baseline (measured s) vs measured s'"]
-    true_agree, (true_med, true_p95) = rows["baseline (true s) vs true s'"]
-    phys_agree, (phys_med, phys_p95) = rows["baseline (true s) vs world replay"]
-    rep_agree, (rep_med, rep_p95) = rows[
-        "world replay vs world replay, another draw [replay ceiling]"]
-
-    def figure(name: str, ours: float, anchor: float, unit: str) -> None:
-        print(json.dumps({"figure": name, "ours": round(float(ours), 4),
-                          "anchor": round(float(anchor), 4), "unit": unit,
-                          "ratio": round(float(ours) / float(anchor), 4) if anchor else None}))
-
-    if counts_off:
-        figure("failed_trial_fraction_vs_gap_off", failed_fraction(counts),
-               failed_fraction(counts_off), "fraction")
-    figure("perception_s_error_median_vs_paper", stats(perception_s)[0], PAPER_PERCEPTION_MM,
-           "mm")
-    figure("perception_s_error_p95_vs_paper", stats(perception_s)[1], PAPER_PERCEPTION_MM, "mm")
-    figure("baseline_outcome_agreement_vs_noise_ceiling", meas_agree, ceiling_agree, "fraction")
-    figure("baseline_true_s_outcome_agreement_vs_noise_ceiling", true_agree, ceiling_agree,
-           "fraction")
-    figure("baseline_s_next_error_median_vs_noise_ceiling", meas_med, ceiling_med, "mm")
-    figure("baseline_s_next_error_p95_vs_noise_ceiling", meas_p95, ceiling_p95, "mm")
-    figure("baseline_true_s_s_next_error_median_vs_noise_ceiling", true_med, ceiling_med, "mm")
-    figure("baseline_true_s_s_next_error_p95_vs_noise_ceiling", true_p95, ceiling_p95, "mm")
-    figure("baseline_vs_world_replay_agreement_vs_replay_ceiling", phys_agree, rep_agree,
-           "fraction")
-    figure("baseline_vs_world_replay_s_next_error_median_vs_replay_ceiling", phys_med, rep_med,
-           "mm")
-    figure("baseline_vs_world_replay_s_next_error_p95_vs_replay_ceiling", phys_p95, rep_p95,
-           "mm")
-    for k, agree_perception, agree_world in sensitivity:
-        figure(f"sensitivity_perception_x{k:g}_agreement_vs_noise_ceiling", agree_perception,
-               ceiling_agree, "fraction")
-        figure(f"sensitivity_physical_x{k:g}_agreement_vs_replay_ceiling", agree_world,
-               rep_agree, "fraction")
-    return 0
+    return rows, sensitivity
 
 
 if __name__ == "__main__":

@@ -55,3 +55,15 @@ def test_the_failed_fraction_counts_unusable_outcomes() -> None:
     counts = {"in_hand/grasped": 6, "in_hand/perception_failed": 1, "platform/lost": 2,
               "platform/pick_failed": 1}
     assert bench.failed_fraction(counts) == pytest.approx(0.2)
+
+
+def test_the_subset_is_the_sealed_test_sets_first_trials_by_seed() -> None:
+    from regrasp_cell.regrasp.sealed import is_test
+
+    nan = np.full(3, np.nan)
+    trials = [bench.Trial(seed, nan, nan, nan, True, nan, nan, None)
+              for seed in (47, 3, 13, 8, 41, 11, 0, 28, 5, 21)]
+    subset = bench.sealed_subset(trials, 2, 0.3)
+    test = sorted(t.seed for t in trials if is_test(t.seed, 0.3))
+    assert test == [13, 28, 41, 47] and [t.seed for t in subset] == [13, 28]
+    assert [t.seed for t in bench.sealed_subset(list(reversed(trials)), 2, 0.3)] == test[:2]
