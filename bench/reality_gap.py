@@ -36,6 +36,13 @@ and the perception figures only, without the simulations:
   .venv/bin/python bench/reality_gap.py bags/evidence_3304 --subset 80 --scales 0,0.5,1,2 \
       --model --no-replays
 
+`--check-rate N` instead describes the declared calibration acceptance check
+(config/reality_gap.yaml, `acceptance`) on the default scene's cameras, no campaign needed: the
+share of N proposals of the declared camera errors it accepts, and for the gap seeds named by
+`--check-seeds` the first draw's disagreement and the accepted draw:
+
+  .venv/bin/python bench/reality_gap.py --check-rate 2000000 --check-seeds 0,1000
+
 Ends with one JSON line per figure: {"figure","ours","anchor","unit","ratio"}; ratio = ours /
 anchor (agreement: < 1 means the baseline predicts worse than the noise ceiling; errors: > 1
 means the baseline is that many times farther off than the ceiling or the paper's figure).
@@ -117,6 +124,59 @@ def read_trials(folders: list[str]) -> list[Trial]:
                                  else nan),
                     gap=hidden.get("reality_gap")))
     return out
+
+
+def check_rate(n: int, seeds: list[int]) -> int:
+    """The declared acceptance check on the default scene's cameras: its acceptance share over
+    ``n`` proposals of the declared camera errors, and the named gap seeds' draws."""
+    from regrasp_cell.sim.reality_gap import load_reality_gap
+
+    config_dir = Path(__file__).resolve().parents[1] / "config"
+    declared = load_reality_gap("reality_gap.yaml", [config_dir])
+    if declared is None or declared.acceptance is None:
+        raise SystemExit("config/reality_gap.yaml declares no acceptance check")
+    check, c = declared.acceptance, declared.calibration
+    cameras = SceneConfig().cameras
+    names = [cam.name for cam in cameras]
+    poses = {cam.name: cam.T_world_camera() for cam in cameras}
+    t0 = time.perf_counter()
+    print(f"load average {os.getloadavg()[0]:.1f}; {time.strftime('%Y-%m-%d %H:%M')}; bound "
+          f"{1e3 * check.max_disagreement_m:.1f} mm at {len(check.check_points_m)} points")
+    rng = np.random.default_rng([20261222, 0x6A9])
+    calibrated = np.array([poses[name] for name in names])
+    accepted, spreads, offs = 0, [], []
+    for start in range(0, n, 100_000):
+        m = min(100_000, n - start)
+        t = rng.normal(0.0, c.camera_translation_sigma_m, (m, len(names), 3))
+        r = rng.normal(0.0, np.radians(c.camera_rotation_sigma_deg), (m, len(names), 3))
+        b = rng.normal(0.0, declared.depth.bias_sigma_m, (m, len(names)))
+        spread, off = check.disagreements(check.placements(t, r, b, calibrated))
+        ok = spread <= check.max_disagreement_m
+        accepted += int(ok.sum())
+        spreads.append(spread[:1000])
+        offs.append(off[ok])
+    spread, off = np.concatenate(spreads), np.concatenate(offs)
+    print(f"{accepted} of {n} proposals accepted ({accepted / n:.2e}); disagreement of a "
+          f"proposal median {1e3 * np.median(spread):.1f} mm, p5 "
+          f"{1e3 * np.percentile(spread, 5):.1f} mm; accepted proposals' largest distance from "
+          "the truth median "
+          f"{1e3 * np.median(off) if len(off) else float('nan'):.1f} mm")
+    raw = dataclasses.replace(declared, acceptance=None)
+    for seed in seeds:
+        first = check.judge(raw.draw(seed, names).cameras, poses)
+        gap = declared.draw(seed, names, poses)
+        print(f"gap seed {seed}: first draw disagrees by {1e3 * first.disagreement_m:.2f} mm "
+              f"({'accepted' if first.accepted else 'rejected'}); accepted draw after "
+              f"{gap.check.rejected_draws} rejected: {1e3 * gap.check.disagreement_m:.2f} mm, "
+              f"{1e3 * gap.check.max_error_m:.2f} mm from the truth")
+        for name, e in gap.cameras.items():
+            print(f"  {name}: {1e3 * np.linalg.norm(e.translation_m):.2f} mm, "
+                  f"{np.degrees(np.linalg.norm(e.rotvec_rad)):.3f} deg, depth offset "
+                  f"{1e3 * e.depth_bias_m:+.2f} mm")
+    print(f"wall {time.perf_counter() - t0:.0f} s")
+    print(json.dumps({"figure": "calibration_check_acceptance_share", "ours": accepted / n,
+                      "anchor": None, "unit": "fraction", "ratio": None}))
+    return 0
 
 
 def sealed_subset(trials: list[Trial], n: int, test_fraction: float) -> list[Trial]:
@@ -233,7 +293,11 @@ def stats(errors: np.ndarray) -> tuple[float, float]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("campaigns", nargs="+", help="campaign folders (bags/<campaign>)")
+    parser.add_argument("campaigns", nargs="*", help="campaign folders (bags/<campaign>)")
+    parser.add_argument("--check-rate", type=int, default=0, metavar="N",
+                        help="only describe the declared calibration check on N proposals")
+    parser.add_argument("--check-seeds", default="0,1000",
+                        help="with --check-rate: gap seeds whose draws to show")
     parser.add_argument("--quick", action="store_true", help=f"first {QUICK_TRIALS} trials")
     parser.add_argument("--scales", default="", help="sensitivity: comma-separated gap scales")
     parser.add_argument("--subset", type=int, default=0, metavar="N",
@@ -252,6 +316,10 @@ def main(argv: list[str] | None = None) -> int:
                              "failed trials (queue picks, perception, motion) is the anchor of "
                              "the gap world's")
     args = parser.parse_args(argv)
+    if args.check_rate:
+        return check_rate(args.check_rate, [int(v) for v in args.check_seeds.split(",") if v])
+    if not args.campaigns:
+        parser.error("campaign folders are needed (or --check-rate)")
     t0 = time.perf_counter()
     trials = read_trials(args.campaigns)
     if args.subset:
