@@ -319,9 +319,13 @@ class RealityGap:
 
     def to_dict(self) -> dict[str, Any]:
         """What a bag records of the gap (the drawn errors and the declared config)."""
+        config = dataclasses.asdict(self.config)
+        if config["acceptance"] is not None:  # plain lists, as a bag's JSON reads back
+            config["acceptance"]["check_points_m"] = [
+                list(point) for point in config["acceptance"]["check_points_m"]]
         return {
             "seed": self.seed,
-            "config": dataclasses.asdict(self.config),
+            "config": config,
             "platform_offset_m_rad": list(self.platform_offset),
             "cameras": {n: {"translation_m": list(e.translation_m),
                             "rotvec_rad": list(e.rotvec_rad), "depth_bias_m": e.depth_bias_m}

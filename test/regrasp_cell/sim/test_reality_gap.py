@@ -330,6 +330,7 @@ def test_seed_1000s_large_draw_is_rejected_and_redrawn() -> None:
     assert again.disagreement_m == pytest.approx(gap.check.disagreement_m, rel=1e-9)
     record = gap.to_dict()["calibration_check"]
     assert record["rejected_draws"] == gap.check.rejected_draws and record["accepted"]
+    assert json.loads(json.dumps(gap.to_dict())) == gap.to_dict()  # what sim_world records
 
 
 def _loose(bound_m: float, max_redraws: int = 1000) -> RealityGapConfig:
