@@ -179,6 +179,44 @@ def check_rate(n: int, seeds: list[int]) -> int:
     return 0
 
 
+def saved_curve(path: Path) -> list[tuple[float, float]]:
+    """The baseline's sensitivity (a) from a saved output of this bench (its figure lines)."""
+    prefix, suffix = "sensitivity_perception_x", "_agreement_vs_noise_ceiling"
+    curve = []
+    for line in path.read_text().splitlines():
+        if line.startswith("{"):
+            row = json.loads(line)
+            name = row.get("figure", "")
+            if name.startswith(prefix) and name.endswith(suffix):
+                curve.append((float(name[len(prefix):-len(suffix)]), float(row["ours"])))
+    if not curve:
+        raise SystemExit(f"--baseline-curve: no sensitivity figures in {path}")
+    return sorted(curve)
+
+
+def draw_curves(curves: dict[str, list[tuple[float, float]]], majority: float, path: Path,
+                what: str) -> None:
+    """Agreement with the recorded outcomes against the scale k on the perception errors."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for label, curve in curves.items():
+        k, agree = zip(*sorted(curve), strict=True)
+        ax.plot(k, agree, marker="o", label=label)
+    ax.axhline(majority, color="grey", linestyle=":", label="majority class")
+    ax.set_xlabel("scale k on the perception errors: input s_true + k (s - s_true)")
+    ax.set_ylabel("agreement with the recorded outcome")
+    ax.set_title(f"Sensitivity to the perception gap ({what})", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    print(f"wrote {path}")
+
+
 def sealed_subset(trials: list[Trial], n: int, test_fraction: float) -> list[Trial]:
     """The first ``n`` trials of the sealed test set (regrasp.sealed) by trial seed."""
     test = [t for t in trials if is_test(t.seed, test_fraction)]
@@ -311,6 +349,11 @@ def main(argv: list[str] | None = None) -> int:
                              "regrasp_report fits it on the sealed training trials")
     parser.add_argument("--no-replays", action="store_true",
                         help="no simulation: perception figures and --model only")
+    parser.add_argument("--png", type=Path, default=None,
+                        help="draw the sensitivity (a) curves of this run to this PNG file")
+    parser.add_argument("--baseline-curve", type=Path, default=None, metavar="OUTPUT",
+                        help="with --png: also draw the baseline's curve (a) from a saved output "
+                             "of this bench on the same trials (its sensitivity figure lines)")
     parser.add_argument("--gap-off", nargs="*", default=[],
                         help="campaign folders of the same cell without the gap: their share of "
                              "failed trials (queue picks, perception, motion) is the anchor of "
@@ -375,6 +418,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"scale {k:g}: data-driven model agreement with perception errors x{k:g} "
               f"{agree:.3f}")
     replayed = None if args.no_replays else replays(trials, gap_record, scales)
+    if args.png:
+        curves = {}
+        if model_curve:
+            curves["data-driven (cell's classifier)"] = model_curve
+        if replayed is not None:
+            curves["catalog simulator baseline"] = [(k, a) for k, a, _ in replayed[1]]
+        if args.baseline_curve:
+            curves["catalog simulator baseline"] = saved_curve(args.baseline_curve)
+        draw_curves(curves, majority, args.png, f"{n} sealed-test in-hand trials")
     print(f"wall {time.perf_counter() - t0:.0f} s")
 
     def figure(name: str, ours: float, anchor: float, unit: str) -> None:

@@ -67,3 +67,18 @@ def test_the_subset_is_the_sealed_test_sets_first_trials_by_seed() -> None:
     test = sorted(t.seed for t in trials if is_test(t.seed, 0.3))
     assert test == [13, 28, 41, 47] and [t.seed for t in subset] == [13, 28]
     assert [t.seed for t in bench.sealed_subset(list(reversed(trials)), 2, 0.3)] == test[:2]
+
+
+def test_a_saved_baseline_curve_is_read_back(tmp_path: Path) -> None:
+    out = tmp_path / "out.txt"
+    out.write_text("header\n" + "\n".join(json.dumps(
+        {"figure": f"sensitivity_perception_x{k:g}_agreement_vs_noise_ceiling", "ours": v,
+         "anchor": 0.9, "unit": "fraction", "ratio": v / 0.9})
+        for k, v in ((1.0, 0.8), (0.5, 0.85), (0.0, 0.9))) + "\n")
+    assert bench.saved_curve(out) == [(0.0, 0.9), (0.5, 0.85), (1.0, 0.8)]
+    png = tmp_path / "curve.png"
+    bench.draw_curves({"baseline": bench.saved_curve(out)}, 0.6, png, "3 trials")
+    assert png.stat().st_size > 1000
+    (tmp_path / "empty.txt").write_text("no figures\n")
+    with pytest.raises(SystemExit, match="no sensitivity figures"):
+        bench.saved_curve(tmp_path / "empty.txt")
