@@ -365,6 +365,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("campaign folders are needed (or --check-rate)")
     t0 = time.perf_counter()
     trials = read_trials(args.campaigns)
+    distinct = {json.dumps(t.gap, sort_keys=True) for t in trials}
+    print(f"{len(distinct)} distinct reality_gap record(s) among the {len(trials)} usable in-hand "
+          "trials read (one per campaign: every shard and resume drew the same gap)")
     if args.subset:
         trials = sealed_subset(trials, args.subset, args.test_fraction)
     if args.quick:
