@@ -367,7 +367,7 @@ def main(argv: list[str] | None = None) -> int:
     trials = read_trials(args.campaigns)
     distinct = {json.dumps(t.gap, sort_keys=True) for t in trials}
     print(f"{len(distinct)} distinct reality_gap record(s) among the {len(trials)} usable in-hand "
-          "trials read (one per campaign: every shard and resume drew the same gap)")
+          "trials read" + (": the trials do not share one gap" if len(distinct) > 1 else ""))
     if args.subset:
         trials = sealed_subset(trials, args.subset, args.test_fraction)
     if args.quick:
