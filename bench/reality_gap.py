@@ -67,6 +67,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from regrasp_cell.bagio import read_campaign
+from regrasp_cell.perception.state import fold_theta
 from regrasp_cell.regrasp.dataset import IN_HAND, TRIALS_TOPIC
 from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.records import USABLE_OUTCOMES
@@ -217,6 +218,17 @@ def draw_curves(curves: dict[str, list[tuple[float, float]]], majority: float, p
     print(f"wrote {path}")
 
 
+def scaled_state(s: np.ndarray, s_true: np.ndarray, k: float) -> np.ndarray:
+    """s_true + k (s - s_true), with the theta error taken modulo the cube's quarter turn (a
+    measured theta of pi/4 - e and a true one of -pi/4 + e are 2 e apart, not pi/2) and the
+    result folded into [-pi/4, pi/4) as measured states are."""
+    error = np.array(s, dtype=float) - s_true
+    error[:, 2] = fold_theta(error[:, 2])
+    out = s_true + k * error
+    out[:, 2] = fold_theta(out[:, 2])
+    return out
+
+
 def sealed_subset(trials: list[Trial], n: int, test_fraction: float) -> list[Trial]:
     """The first ``n`` trials of the sealed test set (regrasp.sealed) by trial seed."""
     test = [t for t in trials if is_test(t.seed, test_fraction)]
@@ -231,11 +243,13 @@ def model_sensitivity(folders: list[str], trials: list[Trial], scales: list[floa
     ``folders``; config/regrasp_validation.yaml), thresholded at 0.5."""
     from regrasp_cell.regrasp.dataset import read_campaigns
     from regrasp_cell.regrasp.report_cli import load_config
-    from regrasp_cell.regrasp.validation import chosen_config, split
+    from regrasp_cell.regrasp.sealed import sealed_split
+    from regrasp_cell.regrasp.validation import chosen_config
 
     data, _ = read_campaigns(folders)
     config = load_config(None)
-    train, test = split(data, config)
+    sealed = sealed_split(data, config.test_fraction)
+    train, test = sealed.train, sealed.test
     test_seeds = {int(v) for v in data.seed[test]}
     if any(t.seed not in test_seeds for t in trials):
         raise SystemExit("--model: a replayed trial is not in the report's sealed test set")
@@ -248,7 +262,7 @@ def model_sensitivity(folders: list[str], trials: list[Trial], scales: list[floa
     recorded = np.array([t.grasped for t in trials])
     out = []
     for k in scales:
-        p = models.p_grasped(IN_HAND, s_true + k * (s - s_true), a)
+        p = models.p_grasped(IN_HAND, scaled_state(s, s_true, k), a)
         out.append((k, float(np.mean((p >= 0.5) == recorded))))
     return out
 
@@ -429,7 +443,8 @@ def main(argv: list[str] | None = None) -> int:
             curves["catalog simulator baseline"] = [(k, a) for k, a, _ in replayed[1]]
         if args.baseline_curve:
             curves["catalog simulator baseline"] = saved_curve(args.baseline_curve)
-        draw_curves(curves, majority, args.png, f"{n} sealed-test in-hand trials")
+        draw_curves(curves, majority, args.png,
+                    f"{n} {'sealed-test ' if args.subset else ''}in-hand trials")
     print(f"wall {time.perf_counter() - t0:.0f} s")
 
     def figure(name: str, ours: float, anchor: float, unit: str) -> None:
@@ -512,7 +527,7 @@ def replays(trials: list[Trial], gap_record: dict | None, scales: list[float]) -
 
     sensitivity = []
     for k in scales:
-        g_k, _ = replay_all(baseline.replay, s_true + k * (s - s_true), trials)
+        g_k, _ = replay_all(baseline.replay, scaled_state(s, s_true, k), trials)
         scaled = WorldReplay(recorded_gap(gap_record, k))
         w_k, _ = replay_all(scaled.replay, s_true, trials, scaled)
         scaled.close()

@@ -82,3 +82,16 @@ def test_a_saved_baseline_curve_is_read_back(tmp_path: Path) -> None:
     (tmp_path / "empty.txt").write_text("no figures\n")
     with pytest.raises(SystemExit, match="no sensitivity figures"):
         bench.saved_curve(tmp_path / "empty.txt")
+
+
+def test_scaled_states_take_the_theta_error_modulo_a_quarter_turn() -> None:
+    s = np.array([[10.0, 4.0, np.pi / 4 - 0.01], [0.0, 0.0, 0.1]])
+    s_true = np.array([[8.0, 2.0, -np.pi / 4 + 0.01], [1.0, 1.0, 0.0]])
+    half = bench.scaled_state(s, s_true, 0.5)
+    np.testing.assert_allclose(half[:, :2], [[9.0, 3.0], [0.5, 0.5]])
+    # 0.02 rad apart across the fold: half-way is the fold itself, not the cube's centre angle
+    assert half[0, 2] == pytest.approx(-np.pi / 4, abs=1e-9)
+    assert half[1, 2] == pytest.approx(0.05)
+    np.testing.assert_allclose(bench.scaled_state(s, s_true, 0.0), s_true)
+    np.testing.assert_allclose(bench.scaled_state(s, s_true, 1.0)[:, :2], s[:, :2])
+    assert np.all(np.abs(bench.scaled_state(s, s_true, 2.0)[:, 2]) <= np.pi / 4)
