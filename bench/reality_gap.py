@@ -25,6 +25,24 @@ recorded outcomes), (b) against replays of (true s, a) in gap worlds whose physi
   .venv/bin/python bench/reality_gap.py bags/gap_on_40 [--scales 0,0.5,1,2]
   .venv/bin/python bench/reality_gap.py bags/gap_on_40 --quick       # 5 trials, about a minute
 
+On a large campaign, `--subset N` replays only the first N usable in-hand trials of its sealed
+test set by trial seed (`--test-fraction`, the runner's sealed_test_fraction; a fixed subset,
+whatever else is recorded). `--model` adds the data-driven model to the sensitivity (a): the
+cell's classifier, chosen and fitted as `regrasp_report` does on the campaign's sealed training
+trials, predicts the same trials from s_true + k (s - s_true); `--no-replays` computes that
+and the perception figures only, without the simulations:
+
+  .venv/bin/python bench/reality_gap.py bags/evidence_3304 --subset 80 --scales 0,0.5,1,2
+  .venv/bin/python bench/reality_gap.py bags/evidence_3304 --subset 80 --scales 0,0.5,1,2 \
+      --model --no-replays
+
+`--check-rate N` instead describes the declared calibration acceptance check
+(config/reality_gap.yaml, `acceptance`) on the default scene's cameras, no campaign needed: the
+share of N proposals of the declared camera errors it accepts, and for the gap seeds named by
+`--check-seeds` the first draw's disagreement and the accepted draw:
+
+  .venv/bin/python bench/reality_gap.py --check-rate 2000000 --check-seeds 0,1000
+
 Ends with one JSON line per figure: {"figure","ours","anchor","unit","ratio"}; ratio = ours /
 anchor (agreement: < 1 means the baseline predicts worse than the noise ceiling; errors: > 1
 means the baseline is that many times farther off than the ceiling or the paper's figure).
@@ -49,12 +67,16 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from regrasp_cell.bagio import read_campaign
+from regrasp_cell.perception.state import fold_theta
 from regrasp_cell.regrasp.dataset import IN_HAND, TRIALS_TOPIC
+from regrasp_cell.regrasp.models import RegraspModels
 from regrasp_cell.regrasp.records import USABLE_OUTCOMES
+from regrasp_cell.regrasp.sealed import is_test
 from regrasp_cell.regrasp.simulator_baseline import SimulatorBaseline
 from regrasp_cell.sim.cell import SimCell, build_cell
 from regrasp_cell.sim.reality_gap import (
     CameraError,
+    CheckResult,
     RealityGap,
     reality_gap_from_dict,
 )
@@ -105,6 +127,146 @@ def read_trials(folders: list[str]) -> list[Trial]:
     return out
 
 
+def check_rate(n: int, seeds: list[int]) -> int:
+    """The declared acceptance check on the default scene's cameras: its acceptance share over
+    ``n`` proposals of the declared camera errors, and the named gap seeds' draws."""
+    from regrasp_cell.sim.reality_gap import load_reality_gap
+
+    config_dir = Path(__file__).resolve().parents[1] / "config"
+    declared = load_reality_gap("reality_gap.yaml", [config_dir])
+    if declared is None or declared.acceptance is None:
+        raise SystemExit("config/reality_gap.yaml declares no acceptance check")
+    check, c = declared.acceptance, declared.calibration
+    cameras = SceneConfig().cameras
+    names = [cam.name for cam in cameras]
+    poses = {cam.name: cam.T_world_camera() for cam in cameras}
+    t0 = time.perf_counter()
+    print(f"load average {os.getloadavg()[0]:.1f}; {time.strftime('%Y-%m-%d %H:%M')}; bound "
+          f"{1e3 * check.max_disagreement_m:.1f} mm at {len(check.check_points_m)} points")
+    rng = np.random.default_rng([20261222, 0x6A9])
+    calibrated = np.array([poses[name] for name in names])
+    accepted, spreads, offs = 0, [], []
+    for start in range(0, n, 100_000):
+        m = min(100_000, n - start)
+        t = rng.normal(0.0, c.camera_translation_sigma_m, (m, len(names), 3))
+        r = rng.normal(0.0, np.radians(c.camera_rotation_sigma_deg), (m, len(names), 3))
+        b = rng.normal(0.0, declared.depth.bias_sigma_m, (m, len(names)))
+        spread, off = check.disagreements(check.placements(t, r, b, calibrated))
+        ok = spread <= check.max_disagreement_m
+        accepted += int(ok.sum())
+        spreads.append(spread[:1000])
+        offs.append(off[ok])
+    spread, off = np.concatenate(spreads), np.concatenate(offs)
+    print(f"{accepted} of {n} proposals accepted ({accepted / n:.2e}); disagreement of a "
+          f"proposal median {1e3 * np.median(spread):.1f} mm, p5 "
+          f"{1e3 * np.percentile(spread, 5):.1f} mm; accepted proposals' largest distance from "
+          "the truth median "
+          f"{1e3 * np.median(off) if len(off) else float('nan'):.1f} mm")
+    raw = dataclasses.replace(declared, acceptance=None)
+    for seed in seeds:
+        first = check.judge(raw.draw(seed, names).cameras, poses)
+        gap = declared.draw(seed, names, poses)
+        print(f"gap seed {seed}: first draw disagrees by {1e3 * first.disagreement_m:.2f} mm "
+              f"({'accepted' if first.accepted else 'rejected'}); accepted draw after "
+              f"{gap.check.rejected_draws} rejected: {1e3 * gap.check.disagreement_m:.2f} mm, "
+              f"{1e3 * gap.check.max_error_m:.2f} mm from the truth")
+        for name, e in gap.cameras.items():
+            print(f"  {name}: {1e3 * np.linalg.norm(e.translation_m):.2f} mm, "
+                  f"{np.degrees(np.linalg.norm(e.rotvec_rad)):.3f} deg, depth offset "
+                  f"{1e3 * e.depth_bias_m:+.2f} mm")
+    print(f"wall {time.perf_counter() - t0:.0f} s")
+    print(json.dumps({"figure": "calibration_check_acceptance_share", "ours": accepted / n,
+                      "anchor": None, "unit": "fraction", "ratio": None}))
+    return 0
+
+
+def saved_curve(path: Path) -> list[tuple[float, float]]:
+    """The baseline's sensitivity (a) from a saved output of this bench (its figure lines)."""
+    prefix, suffix = "sensitivity_perception_x", "_agreement_vs_noise_ceiling"
+    curve = []
+    for line in path.read_text().splitlines():
+        if line.startswith("{"):
+            row = json.loads(line)
+            name = row.get("figure", "")
+            if name.startswith(prefix) and name.endswith(suffix):
+                curve.append((float(name[len(prefix):-len(suffix)]), float(row["ours"])))
+    if not curve:
+        raise SystemExit(f"--baseline-curve: no sensitivity figures in {path}")
+    return sorted(curve)
+
+
+def draw_curves(curves: dict[str, list[tuple[float, float]]], majority: float, path: Path,
+                what: str) -> None:
+    """Agreement with the recorded outcomes against the scale k on the perception errors."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for label, curve in curves.items():
+        k, agree = zip(*sorted(curve), strict=True)
+        ax.plot(k, agree, marker="o", label=label)
+    ax.axhline(majority, color="grey", linestyle=":", label="majority class")
+    ax.set_xlabel("scale k on the perception errors: input s_true + k (s - s_true)")
+    ax.set_ylabel("agreement with the recorded outcome")
+    ax.set_title(f"Sensitivity to the perception gap ({what})", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    print(f"wrote {path}")
+
+
+def scaled_state(s: np.ndarray, s_true: np.ndarray, k: float) -> np.ndarray:
+    """s_true + k (s - s_true), with the theta error taken modulo the cube's quarter turn (a
+    measured theta of pi/4 - e and a true one of -pi/4 + e are 2 e apart, not pi/2) and the
+    result folded into [-pi/4, pi/4) as measured states are."""
+    error = np.array(s, dtype=float) - s_true
+    error[:, 2] = fold_theta(error[:, 2])
+    out = s_true + k * error
+    out[:, 2] = fold_theta(out[:, 2])
+    return out
+
+
+def sealed_subset(trials: list[Trial], n: int, test_fraction: float) -> list[Trial]:
+    """The first ``n`` trials of the sealed test set (regrasp.sealed) by trial seed."""
+    test = [t for t in trials if is_test(t.seed, test_fraction)]
+    return sorted(test, key=lambda t: t.seed)[:n]
+
+
+def model_sensitivity(folders: list[str], trials: list[Trial], scales: list[float]) -> (
+        list[tuple[float, float]]):
+    """The data-driven classifier's agreement with the recorded outcomes of ``trials`` from
+    inputs s_true + k (s - s_true), for each scale k: the classifier regrasp_report reports
+    (variant chosen by cross-validation and fitted on the sealed training trials of
+    ``folders``; config/regrasp_validation.yaml), thresholded at 0.5."""
+    from regrasp_cell.regrasp.dataset import read_campaigns
+    from regrasp_cell.regrasp.report_cli import load_config
+    from regrasp_cell.regrasp.sealed import sealed_split
+    from regrasp_cell.regrasp.validation import chosen_config
+
+    data, _ = read_campaigns(folders)
+    config = load_config(None)
+    sealed = sealed_split(data, config.test_fraction)
+    train, test = sealed.train, sealed.test
+    test_seeds = {int(v) for v in data.seed[test]}
+    if any(t.seed not in test_seeds for t in trials):
+        raise SystemExit("--model: a replayed trial is not in the report's sealed test set")
+    trained = data.subset(train)
+    config, _ = chosen_config(trained, config)
+    models = RegraspModels(**config.model_options()).fit(trained, require_classifier=False)
+    s = np.array([t.s for t in trials])
+    s_true = np.array([t.s_true for t in trials])
+    a = np.array([t.a for t in trials])
+    recorded = np.array([t.grasped for t in trials])
+    out = []
+    for k in scales:
+        p = models.p_grasped(IN_HAND, scaled_state(s, s_true, k), a)
+        out.append((k, float(np.mean((p >= 0.5) == recorded))))
+    return out
+
+
 def outcome_counts(folders: list[str]) -> dict[str, int]:
     """Every recorded trial's outcome (both conditions, failed ones included), counted."""
     counts: dict[str, int] = {}
@@ -133,9 +295,12 @@ def recorded_gap(record: dict | None, scale: float = 1.0) -> RealityGap | None:
                               tuple(scale * v for v in e["rotvec_rad"]),
                               scale * e["depth_bias_m"])
                for n, e in record["cameras"].items()}
+    # the acceptance check's verdict holds for the recorded errors only (and is absent in bags
+    # from before the check was declared)
+    check = record.get("calibration_check") if scale == 1.0 else None
     return RealityGap(config=dataclasses.replace(config, scale=scale), seed=int(record["seed"]),
                       platform_offset=tuple(scale * v for v in record["platform_offset_m_rad"]),
-                      cameras=cameras)
+                      cameras=cameras, check=None if check is None else CheckResult(**check))
 
 
 class WorldReplay(SimulatorBaseline):
@@ -180,16 +345,45 @@ def stats(errors: np.ndarray) -> tuple[float, float]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("campaigns", nargs="+", help="campaign folders (bags/<campaign>)")
+    parser.add_argument("campaigns", nargs="*", help="campaign folders (bags/<campaign>)")
+    parser.add_argument("--check-rate", type=int, default=0, metavar="N",
+                        help="only describe the declared calibration check on N proposals")
+    parser.add_argument("--check-seeds", default="0,1000",
+                        help="with --check-rate: gap seeds whose draws to show")
     parser.add_argument("--quick", action="store_true", help=f"first {QUICK_TRIALS} trials")
     parser.add_argument("--scales", default="", help="sensitivity: comma-separated gap scales")
+    parser.add_argument("--subset", type=int, default=0, metavar="N",
+                        help="only the first N usable in-hand trials of the sealed test set by "
+                             "trial seed (0: every usable in-hand trial)")
+    parser.add_argument("--test-fraction", type=float, default=0.3,
+                        help="the campaign's sealed_test_fraction (config/regrasp.yaml), for "
+                             "--subset")
+    parser.add_argument("--model", action="store_true",
+                        help="sensitivity (a) of the data-driven model too, fitted as "
+                             "regrasp_report fits it on the sealed training trials")
+    parser.add_argument("--no-replays", action="store_true",
+                        help="no simulation: perception figures and --model only")
+    parser.add_argument("--png", type=Path, default=None,
+                        help="draw the sensitivity (a) curves of this run to this PNG file")
+    parser.add_argument("--baseline-curve", type=Path, default=None, metavar="OUTPUT",
+                        help="with --png: also draw the baseline's curve (a) from a saved output "
+                             "of this bench on the same trials (its sensitivity figure lines)")
     parser.add_argument("--gap-off", nargs="*", default=[],
                         help="campaign folders of the same cell without the gap: their share of "
                              "failed trials (queue picks, perception, motion) is the anchor of "
                              "the gap world's")
     args = parser.parse_args(argv)
+    if args.check_rate:
+        return check_rate(args.check_rate, [int(v) for v in args.check_seeds.split(",") if v])
+    if not args.campaigns:
+        parser.error("campaign folders are needed (or --check-rate)")
     t0 = time.perf_counter()
     trials = read_trials(args.campaigns)
+    distinct = {json.dumps(t.gap, sort_keys=True) for t in trials}
+    print(f"{len(distinct)} distinct reality_gap record(s) among the {len(trials)} usable in-hand "
+          "trials read" + (": the trials do not share one gap" if len(distinct) > 1 else ""))
+    if args.subset:
+        trials = sealed_subset(trials, args.subset, args.test_fraction)
     if args.quick:
         trials = trials[:QUICK_TRIALS]
     if not trials:
@@ -213,6 +407,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"drawn {name} error: {1e3 * np.linalg.norm(e['translation_m']):.2f} mm, "
                   f"{np.degrees(np.linalg.norm(e['rotvec_rad'])):.3f} deg, depth offset "
                   f"{1e3 * e['depth_bias_m']:+.2f} mm")
+        check = gap_record.get("calibration_check")
+        if check:
+            print(f"calibration check: accepted after {check['rejected_draws']} rejected draws; "
+                  f"views disagree by {1e3 * check['disagreement_m']:.2f} mm at most, "
+                  f"{1e3 * check['max_error_m']:.2f} mm from the check points' truth")
     counts = outcome_counts(args.campaigns)
     print(f"outcomes: {counts}; failed fraction {failed_fraction(counts):.3f}")
     counts_off = outcome_counts(args.gap_off) if args.gap_off else {}
@@ -224,6 +423,84 @@ def main(argv: list[str] | None = None) -> int:
     perception_s_next = xy_error(s_next, s_next_true)
     theta_err = np.degrees(np.abs(s[:, 2] - s_true[:, 2]))
 
+    scales = [float(text) for text in filter(None, args.scales.split(","))]
+    majority = max(recorded.mean(), 1 - recorded.mean())
+    print(f"recorded grasped {recorded.mean():.3f} (majority class {majority:.3f})")
+    print(f"perception s error (x, y) mm: median {stats(perception_s)[0]:.2f}, p95 "
+          f"{stats(perception_s)[1]:.2f} (n {len(perception_s)}); theta deg median "
+          f"{np.median(theta_err):.2f}; s' error median {stats(perception_s_next)[0]:.2f}, p95 "
+          f"{stats(perception_s_next)[1]:.2f} (n {len(perception_s_next)})")
+    model_curve = model_sensitivity(args.campaigns, trials, scales) if args.model else []
+    for k, agree in model_curve:
+        print(f"scale {k:g}: data-driven model agreement with perception errors x{k:g} "
+              f"{agree:.3f}")
+    replayed = None if args.no_replays else replays(trials, gap_record, scales)
+    if args.png:
+        curves = {}
+        if model_curve:
+            curves["data-driven (cell's classifier)"] = model_curve
+        if replayed is not None:
+            curves["catalog simulator baseline"] = [(k, a) for k, a, _ in replayed[1]]
+        if args.baseline_curve:
+            curves["catalog simulator baseline"] = saved_curve(args.baseline_curve)
+        draw_curves(curves, majority, args.png,
+                    f"{n} {'sealed-test ' if args.subset else ''}in-hand trials")
+    print(f"wall {time.perf_counter() - t0:.0f} s")
+
+    def figure(name: str, ours: float, anchor: float, unit: str) -> None:
+        print(json.dumps({"figure": name, "ours": round(float(ours), 4),
+                          "anchor": round(float(anchor), 4), "unit": unit,
+                          "ratio": round(float(ours) / float(anchor), 4) if anchor else None}))
+
+    if counts_off:
+        figure("failed_trial_fraction_vs_gap_off", failed_fraction(counts),
+               failed_fraction(counts_off), "fraction")
+    figure("perception_s_error_median_vs_paper", stats(perception_s)[0], PAPER_PERCEPTION_MM,
+           "mm")
+    figure("perception_s_error_p95_vs_paper", stats(perception_s)[1], PAPER_PERCEPTION_MM, "mm")
+    for k, agree in model_curve:
+        figure(f"sensitivity_model_perception_x{k:g}_agreement_vs_majority_class", agree,
+               majority, "fraction")
+    if replayed is None:
+        return 0
+    rows, sensitivity = replayed
+    ceiling_agree, (ceiling_med, ceiling_p95) = rows[
+        "world, another draw (true s) vs true s' [ceiling]"]
+    meas_agree, (meas_med, meas_p95) = rows["baseline (measured s) vs measured s'"]
+    true_agree, (true_med, true_p95) = rows["baseline (true s) vs true s'"]
+    phys_agree, (phys_med, phys_p95) = rows["baseline (true s) vs world replay"]
+    rep_agree, (rep_med, rep_p95) = rows[
+        "world replay vs world replay, another draw [replay ceiling]"]
+    figure("baseline_outcome_agreement_vs_noise_ceiling", meas_agree, ceiling_agree, "fraction")
+    figure("baseline_true_s_outcome_agreement_vs_noise_ceiling", true_agree, ceiling_agree,
+           "fraction")
+    figure("baseline_s_next_error_median_vs_noise_ceiling", meas_med, ceiling_med, "mm")
+    figure("baseline_s_next_error_p95_vs_noise_ceiling", meas_p95, ceiling_p95, "mm")
+    figure("baseline_true_s_s_next_error_median_vs_noise_ceiling", true_med, ceiling_med, "mm")
+    figure("baseline_true_s_s_next_error_p95_vs_noise_ceiling", true_p95, ceiling_p95, "mm")
+    figure("baseline_vs_world_replay_agreement_vs_replay_ceiling", phys_agree, rep_agree,
+           "fraction")
+    figure("baseline_vs_world_replay_s_next_error_median_vs_replay_ceiling", phys_med, rep_med,
+           "mm")
+    figure("baseline_vs_world_replay_s_next_error_p95_vs_replay_ceiling", phys_p95, rep_p95,
+           "mm")
+    for k, agree_perception, agree_world in sensitivity:
+        figure(f"sensitivity_perception_x{k:g}_agreement_vs_noise_ceiling", agree_perception,
+               ceiling_agree, "fraction")
+        figure(f"sensitivity_physical_x{k:g}_agreement_vs_replay_ceiling", agree_world,
+               rep_agree, "fraction")
+    return 0
+
+
+def replays(trials: list[Trial], gap_record: dict | None, scales: list[float]) -> tuple[
+        dict[str, tuple[float, tuple[float, float]]], list[tuple[float, float, float]]]:
+    """The simulations: baseline and world replays of every trial's (s, a), printed, and the
+    sensitivity to the scales (see the module docstring)."""
+    s = np.array([t.s for t in trials])
+    s_true = np.array([t.s_true for t in trials])
+    recorded = np.array([t.grasped for t in trials])
+    s_next = np.array([t.s_next for t in trials])
+    s_next_true = np.array([t.s_next_true for t in trials])
     baseline = SimulatorBaseline()
     b_meas, b_meas_next = replay_all(baseline.replay, s, trials)
     b_true, b_true_next = replay_all(baseline.replay, s_true, trials)
@@ -244,20 +521,13 @@ def main(argv: list[str] | None = None) -> int:
         "world replay vs world replay, another draw [replay ceiling]": (
             np.mean(w_other == w_true), stats(xy_error(w_other_next, w_true_next))),
     }
-    print(f"recorded grasped {recorded.mean():.3f} (majority class "
-          f"{max(recorded.mean(), 1 - recorded.mean()):.3f})")
-    print(f"perception s error (x, y) mm: median {stats(perception_s)[0]:.2f}, p95 "
-          f"{stats(perception_s)[1]:.2f} (n {len(perception_s)}); theta deg median "
-          f"{np.median(theta_err):.2f}; s' error median {stats(perception_s_next)[0]:.2f}, p95 "
-          f"{stats(perception_s_next)[1]:.2f} (n {len(perception_s_next)})")
     for name, (agree, (med, p95)) in rows.items():
         print(f"{name}: outcome agreement {agree:.3f}, s' error median {med:.2f} mm, "
               f"p95 {p95:.2f} mm")
 
     sensitivity = []
-    for text in filter(None, args.scales.split(",")):
-        k = float(text)
-        g_k, _ = replay_all(baseline.replay, s_true + k * (s - s_true), trials)
+    for k in scales:
+        g_k, _ = replay_all(baseline.replay, scaled_state(s, s_true, k), trials)
         scaled = WorldReplay(recorded_gap(gap_record, k))
         w_k, _ = replay_all(scaled.replay, s_true, trials, scaled)
         scaled.close()
@@ -266,46 +536,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{sensitivity[-1][1]:.3f}; baseline (true s) against the world with its physical "
               f"gap x{k:g} {sensitivity[-1][2]:.3f}")
     baseline.close()
-    print(f"wall {time.perf_counter() - t0:.0f} s")
-
-    ceiling_agree, (ceiling_med, ceiling_p95) = rows[
-        "world, another draw (true s) vs true s' [ceiling]"]
-    meas_agree, (meas_med, meas_p95) = rows["baseline (measured s) vs measured s'"]
-    true_agree, (true_med, true_p95) = rows["baseline (true s) vs true s'"]
-    phys_agree, (phys_med, phys_p95) = rows["baseline (true s) vs world replay"]
-    rep_agree, (rep_med, rep_p95) = rows[
-        "world replay vs world replay, another draw [replay ceiling]"]
-
-    def figure(name: str, ours: float, anchor: float, unit: str) -> None:
-        print(json.dumps({"figure": name, "ours": round(float(ours), 4),
-                          "anchor": round(float(anchor), 4), "unit": unit,
-                          "ratio": round(float(ours) / float(anchor), 4) if anchor else None}))
-
-    if counts_off:
-        figure("failed_trial_fraction_vs_gap_off", failed_fraction(counts),
-               failed_fraction(counts_off), "fraction")
-    figure("perception_s_error_median_vs_paper", stats(perception_s)[0], PAPER_PERCEPTION_MM,
-           "mm")
-    figure("perception_s_error_p95_vs_paper", stats(perception_s)[1], PAPER_PERCEPTION_MM, "mm")
-    figure("baseline_outcome_agreement_vs_noise_ceiling", meas_agree, ceiling_agree, "fraction")
-    figure("baseline_true_s_outcome_agreement_vs_noise_ceiling", true_agree, ceiling_agree,
-           "fraction")
-    figure("baseline_s_next_error_median_vs_noise_ceiling", meas_med, ceiling_med, "mm")
-    figure("baseline_s_next_error_p95_vs_noise_ceiling", meas_p95, ceiling_p95, "mm")
-    figure("baseline_true_s_s_next_error_median_vs_noise_ceiling", true_med, ceiling_med, "mm")
-    figure("baseline_true_s_s_next_error_p95_vs_noise_ceiling", true_p95, ceiling_p95, "mm")
-    figure("baseline_vs_world_replay_agreement_vs_replay_ceiling", phys_agree, rep_agree,
-           "fraction")
-    figure("baseline_vs_world_replay_s_next_error_median_vs_replay_ceiling", phys_med, rep_med,
-           "mm")
-    figure("baseline_vs_world_replay_s_next_error_p95_vs_replay_ceiling", phys_p95, rep_p95,
-           "mm")
-    for k, agree_perception, agree_world in sensitivity:
-        figure(f"sensitivity_perception_x{k:g}_agreement_vs_noise_ceiling", agree_perception,
-               ceiling_agree, "fraction")
-        figure(f"sensitivity_physical_x{k:g}_agreement_vs_replay_ceiling", agree_world,
-               rep_agree, "fraction")
-    return 0
+    return rows, sensitivity
 
 
 if __name__ == "__main__":
