@@ -61,6 +61,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -103,27 +104,30 @@ class Trial:
     gap: dict | None
 
 
-def read_trials(folders: list[str]) -> list[Trial]:
+def trial_records(folders: list[str]) -> list[Any]:
+    """Every recorded trial message of the campaigns (both conditions, failed ones included),
+    read once for the usable trials and the outcome counts."""
+    return [m.msg for folder in folders
+            for t in read_campaign(folder, topics=[TRIALS_TOPIC]).trials
+            for m in t.messages.get(TRIALS_TOPIC, [])]
+
+
+def usable_trials(records: list[Any]) -> list[Trial]:
     """The usable in-hand trials with finite measured and true s."""
     out = []
-    for folder in folders:
-        read = read_campaign(folder, topics=[TRIALS_TOPIC])
-        for t in read.trials:
-            for m in t.messages.get(TRIALS_TOPIC, []):
-                r = m.msg
-                s, s_true = np.asarray(r.s, float), np.asarray(r.s_true, float)
-                if (int(r.condition) != IN_HAND or str(r.outcome) not in USABLE_OUTCOMES
-                        or not (np.all(np.isfinite(s)) and np.all(np.isfinite(s_true)))):
-                    continue
-                hidden = json.loads(r.hidden_params_json or "{}")
-                nan = np.full(3, np.nan)
-                out.append(Trial(
-                    seed=int(r.seed), s=s, s_true=s_true, a=np.asarray(r.a, float),
-                    grasped=bool(r.grasped),
-                    s_next=np.asarray(r.s_next, float) if r.s_next_valid else nan,
-                    s_next_true=(np.asarray(r.s_next_true, float) if r.s_next_true_valid
-                                 else nan),
-                    gap=hidden.get("reality_gap")))
+    for r in records:
+        s, s_true = np.asarray(r.s, float), np.asarray(r.s_true, float)
+        if (int(r.condition) != IN_HAND or str(r.outcome) not in USABLE_OUTCOMES
+                or not (np.all(np.isfinite(s)) and np.all(np.isfinite(s_true)))):
+            continue
+        hidden = json.loads(r.hidden_params_json or "{}")
+        nan = np.full(3, np.nan)
+        out.append(Trial(
+            seed=int(r.seed), s=s, s_true=s_true, a=np.asarray(r.a, float),
+            grasped=bool(r.grasped),
+            s_next=np.asarray(r.s_next, float) if r.s_next_valid else nan,
+            s_next_true=np.asarray(r.s_next_true, float) if r.s_next_true_valid else nan,
+            gap=hidden.get("reality_gap")))
     return out
 
 
@@ -267,15 +271,12 @@ def model_sensitivity(folders: list[str], trials: list[Trial], scales: list[floa
     return out
 
 
-def outcome_counts(folders: list[str]) -> dict[str, int]:
+def outcome_counts(records: list[Any]) -> dict[str, int]:
     """Every recorded trial's outcome (both conditions, failed ones included), counted."""
     counts: dict[str, int] = {}
-    for folder in folders:
-        for t in read_campaign(folder, topics=[TRIALS_TOPIC]).trials:
-            for m in t.messages.get(TRIALS_TOPIC, []):
-                key = f"{'in_hand' if int(m.msg.condition) == IN_HAND else 'platform'}/" \
-                      f"{m.msg.outcome}"
-                counts[key] = counts.get(key, 0) + 1
+    for r in records:
+        key = f"{'in_hand' if int(r.condition) == IN_HAND else 'platform'}/{r.outcome}"
+        counts[key] = counts.get(key, 0) + 1
     return dict(sorted(counts.items()))
 
 
@@ -378,7 +379,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.campaigns:
         parser.error("campaign folders are needed (or --check-rate)")
     t0 = time.perf_counter()
-    trials = read_trials(args.campaigns)
+    records = trial_records(args.campaigns)
+    trials = usable_trials(records)
     distinct = {json.dumps(t.gap, sort_keys=True) for t in trials}
     print(f"{len(distinct)} distinct reality_gap record(s) among the {len(trials)} usable in-hand "
           "trials read" + (": the trials do not share one gap" if len(distinct) > 1 else ""))
@@ -412,9 +414,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"calibration check: accepted after {check['rejected_draws']} rejected draws; "
                   f"views disagree by {1e3 * check['disagreement_m']:.2f} mm at most, "
                   f"{1e3 * check['max_error_m']:.2f} mm from the check points' truth")
-    counts = outcome_counts(args.campaigns)
+    counts = outcome_counts(records)
     print(f"outcomes: {counts}; failed fraction {failed_fraction(counts):.3f}")
-    counts_off = outcome_counts(args.gap_off) if args.gap_off else {}
+    counts_off = outcome_counts(trial_records(args.gap_off)) if args.gap_off else {}
     if counts_off:
         print(f"outcomes without the gap ({args.gap_off}): {counts_off}; failed fraction "
               f"{failed_fraction(counts_off):.3f}")
